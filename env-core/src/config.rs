@@ -1,0 +1,1142 @@
+//! The configuration schema: one serde struct tree, one `Default` (the `realistic`
+//! preset), named presets, loading from TOML, JSON or a `serde_json::Value`, and
+//! validation with errors that name the field.
+//!
+//! SI units throughout unless a field's name says otherwise (`_deg`, `_kn`). A field
+//! documented as *sampled* is a [`Sampled`]: a number, or a `[lo, hi]` range drawn
+//! uniformly at every reset.
+//!
+//! Loading works by merging: the chosen preset (the top-level `preset` key, default
+//! `realistic`) is turned into a JSON value, the user's keys are merged into it key by key
+//! (tables recursively, everything else replaced), and the result is deserialised with
+//! unknown keys rejected.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::error::ConfigError;
+use crate::sampled::{RateLimit, Sampled, SampledInt};
+
+/// Standard gravity used by the `realistic` preset's conversion of the paper's kgf-based
+/// coefficients to SI, m/s².
+pub const G_STD: f64 = 9.81;
+
+/// One knot in m/s.
+pub const KNOT_M_S: f64 = 1852.0 / 3600.0;
+
+/// The complete configuration of one environment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Name of the preset these values started from (informational when read back; when
+    /// loading, the preset that the other keys are merged into). Default `"realistic"`.
+    pub preset: String,
+    /// Time stepping and episode length.
+    pub sim: SimConfig,
+    /// Initial roll state at reset.
+    pub initial: InitialConfig,
+    /// Hull and speed.
+    pub ship: ShipConfig,
+    /// The four fins (two antisymmetric pairs).
+    pub fins: FinConfig,
+    /// Irregular waves.
+    pub waves: WaveConfig,
+    /// Obstacle encounters.
+    pub obstacles: ObstacleConfig,
+    /// Model uncertainty f(x, t) and hull-coefficient spread.
+    pub uncertainty: UncertaintyConfig,
+    /// How the safe fin region is enforced.
+    pub constraint: ConstraintConfig,
+    /// Reward weights.
+    pub reward: RewardConfig,
+    /// Observation options.
+    pub observation: ObservationConfig,
+}
+
+/// Time stepping.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Control step, s. Default 0.1 (`paper`: 0.01). Valid (0, 1].
+    pub dt_s: f64,
+    /// RK4 substeps per control step. Default 2 (`paper`: 1). Valid 1–100.
+    pub substeps: u32,
+    /// Episode length, s; the episode is truncated after `episode_s / dt_s` steps (must be a
+    /// whole number). Default 200. Valid [dt_s, 1e6].
+    pub episode_s: f64,
+    /// Capsize angle: |roll| beyond it terminates the episode, deg. Default 45. Valid (0, 90].
+    pub capsize_deg: f64,
+    /// Gravitational acceleration, m/s² (wave numbers k = ω²/g, encounter frequency).
+    /// Default 9.81. Valid [9, 10.5].
+    pub gravity_m_s2: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            dt_s: 0.1,
+            substeps: 2,
+            episode_s: 200.0,
+            capsize_deg: 45.0,
+            gravity_m_s2: G_STD,
+        }
+    }
+}
+
+/// Initial state at reset (sampled per episode).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InitialConfig {
+    /// Initial roll angle, rad (sampled). Default 0.2 (the paper's); `train`: [-0.2, 0.2].
+    /// Valid |roll| < capsize.
+    pub roll_rad: Sampled,
+    /// Initial roll rate, rad/s (sampled). Default 0; `train`: [-0.05, 0.05]. Valid [-2, 2].
+    pub roll_rate_rad_s: Sampled,
+}
+
+impl Default for InitialConfig {
+    fn default() -> Self {
+        InitialConfig {
+            roll_rad: Sampled::Fixed(0.2),
+            roll_rate_rad_s: Sampled::Fixed(0.0),
+        }
+    }
+}
+
+/// Hull coefficients of the roll equation (1) and the ship's speed.
+///
+/// The `realistic` preset uses the paper's printed values multiplied by g = 9.81 (they are
+/// printed in kgf-based units); `paper` uses them exactly as printed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ShipConfig {
+    /// Ship speed, kn (sampled). Default 12; `train`: [8, 18]. Valid [1, 40].
+    pub speed_kn: Sampled,
+    /// Displacement D, kg. Default 1.4573e6 (paper). Valid > 0.
+    pub displacement_kg: f64,
+    /// Initial metacentric height h, m. Default 1.15 (paper). Valid > 0.
+    pub gm_m: f64,
+    /// Roll inertia including added inertia, I_x + ΔI_x, kg·m². Default 3.4383e6·g
+    /// (`paper`: 3.4383e6). Valid > 0.
+    pub inertia_kg_m2: f64,
+    /// Linear roll damping B1, N·m·s/rad. Default 0.636e6·g (`paper`: 0.636e6). Valid >= 0.
+    pub b1: f64,
+    /// Quadratic roll damping B2, N·m·s²/rad². Default 0.790e6·g (`paper`: 0.790e6). Valid >= 0.
+    pub b2: f64,
+    /// Linear restoring coefficient C1, N·m/rad; `null` means D·g·h from `displacement_kg`
+    /// and `gm_m` (the default). `paper`: D·h = 1.6759e6 (as printed). Valid > 0. The wave
+    /// moment is C1·α_m in both presets.
+    pub c1: Option<f64>,
+    /// Cubic restoring coefficient C2, N·m/rad³. Default 2.097e6·g (`paper`: 2.097e6).
+    pub c2: f64,
+    /// Quintic restoring coefficient C3, N·m/rad⁵. Default 4.814e6·g (`paper`: 4.814e6).
+    pub c3: f64,
+}
+
+impl Default for ShipConfig {
+    fn default() -> Self {
+        ShipConfig {
+            speed_kn: Sampled::Fixed(12.0),
+            displacement_kg: 1.4573e6,
+            gm_m: 1.15,
+            inertia_kg_m2: 3.4383e6 * G_STD,
+            b1: 0.636e6 * G_STD,
+            b2: 0.790e6 * G_STD,
+            c1: None,
+            c2: 2.097e6 * G_STD,
+            c3: 4.814e6 * G_STD,
+        }
+    }
+}
+
+impl ShipConfig {
+    /// C1 in N·m/rad: the explicit value, or D·g·h.
+    pub fn c1_value(&self, gravity_m_s2: f64) -> f64 {
+        self.c1
+            .unwrap_or(self.displacement_kg * gravity_m_s2 * self.gm_m)
+    }
+}
+
+/// The fins: hydrodynamics of the moment (2), the geometry of the equivalent cuboid used for
+/// obstacle clearance, and the actuator limits. All four fins are identical.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FinConfig {
+    /// Lift area A_f of one fin, m². Default 4.0 (≈ span × chord). Valid (0, 50].
+    pub area_m2: f64,
+    /// Lift-curve slope C_Lα, 1/rad. Default 2.6 (aspect ratio ≈ 2). Valid (0, 7].
+    pub lift_slope_per_rad: f64,
+    /// Roll moment arm l_f of the fin's lift, m; also the arm of the roll-rate-induced
+    /// angle of attack φ̇·l_f/v. Default 4.5. Valid (0, 30].
+    pub arm_m: f64,
+    /// Chord of the equivalent cuboid (x, aft), m. Default 2.49 (paper). Valid (0, 10].
+    pub chord_m: f64,
+    /// Span of the equivalent cuboid (y, outboard), m. Default 1.6. Valid (0, 10].
+    pub span_m: f64,
+    /// Thickness of the equivalent cuboid (z), m. Default 0.3. Valid (0, chord].
+    pub thickness_m: f64,
+    /// Position of the stock (rotation axis) behind the leading edge, as a fraction of the
+    /// chord. Default 0.2 (paper: 1/5 from the leading edge). Valid (0, 1).
+    pub stock_fraction: f64,
+    /// Stall angle: the effective angle of attack is clamped to ±stall (lift held
+    /// constant beyond it), deg. Default 23. Valid (0, 45].
+    pub stall_deg: f64,
+    /// Mechanical fin angle limit ±max, deg. Default 20. Valid (0, 45].
+    pub max_angle_deg: f64,
+    /// Fin rate limit, deg/s, or `"unlimited"`. Default 20; `paper`: `"unlimited"`.
+    /// Valid (0, 1000] or `"unlimited"`.
+    pub max_rate_deg_s: RateLimit,
+    /// Sea-water density ρ, kg/m³. Default 1025. Valid [900, 1100].
+    pub water_density_kg_m3: f64,
+}
+
+impl Default for FinConfig {
+    fn default() -> Self {
+        FinConfig {
+            area_m2: 4.0,
+            lift_slope_per_rad: 2.6,
+            arm_m: 4.5,
+            chord_m: 2.49,
+            span_m: 1.6,
+            thickness_m: 0.3,
+            stock_fraction: 0.2,
+            stall_deg: 23.0,
+            max_angle_deg: 20.0,
+            max_rate_deg_s: RateLimit::DegPerS(20.0),
+            water_density_kg_m3: 1025.0,
+        }
+    }
+}
+
+/// Wave spectrum family.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Spectrum {
+    /// ITTC two-parameter (modified Pierson–Moskowitz) spectrum in (Hs, T0).
+    Ittc,
+    /// JONSWAP: the ITTC shape with peak enhancement `jonswap_gamma`.
+    Jonswap,
+    /// Calm water: no wave moment.
+    None,
+}
+
+/// Irregular waves: α_m(t) = r·sin β·Σ a_i k_i sin(ω_e,i t + ε_i).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WaveConfig {
+    /// Spectrum family. Default `"ittc"`.
+    pub spectrum: Spectrum,
+    /// Sea state (3–6) giving the most probable (Hs, T0); an integer or an inclusive
+    /// `[lo, hi]` range sampled per episode. `null` (the `realistic` default) means: use
+    /// `hs_m` and `t0_s`. Setting it together with `hs_m`/`t0_s` that differ from the
+    /// `realistic` defaults is an error. Presets `ss3`…`ss6` set it; `train`: [3, 6].
+    pub sea_state: Option<SampledInt>,
+    /// Significant wave height Hs, m (sampled). Default 3.3 (sea state 5). Valid [0, 20].
+    pub hs_m: Sampled,
+    /// Modal (peak) period T0, s (sampled). Default 9.7 (sea state 5). Valid [2, 30].
+    pub t0_s: Sampled,
+    /// Heading β, deg (sampled): 90 = beam sea, 0 = following, 180 = head sea. Default 90;
+    /// `train`: [45, 135]. Valid [-360, 360].
+    pub heading_deg: Sampled,
+    /// Number of wave components. Default 64 (use more than 50 for a statistically
+    /// irregular sea). Valid 1–1024.
+    pub components: u32,
+    /// Effective wave-slope factor r (sampled). Default 1. Valid [0, 2].
+    pub slope_factor: Sampled,
+    /// JONSWAP peak-enhancement factor γ (sampled). Default 3.3. Valid [1, 10].
+    pub jonswap_gamma: Sampled,
+    /// Lowest wave frequency of the discretisation, as a multiple of the peak frequency
+    /// 2π/T0. Default 0.5. Valid (0, 1).
+    pub omega_min_factor: f64,
+    /// Highest wave frequency of the discretisation, as a multiple of the peak frequency.
+    /// Default 3.0. Valid (1, 10].
+    pub omega_max_factor: f64,
+}
+
+impl Default for WaveConfig {
+    fn default() -> Self {
+        WaveConfig {
+            spectrum: Spectrum::Ittc,
+            sea_state: None,
+            hs_m: Sampled::Fixed(3.3),
+            t0_s: Sampled::Fixed(9.7),
+            heading_deg: Sampled::Fixed(90.0),
+            components: 64,
+            slope_factor: Sampled::Fixed(1.0),
+            jonswap_gamma: Sampled::Fixed(3.3),
+            omega_min_factor: 0.5,
+            omega_max_factor: 3.0,
+        }
+    }
+}
+
+/// How encounters arrive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Arrivals {
+    /// A renewal process: after each encounter (and from t = 0) the next warning starts
+    /// after an exponential gap of mean `mean_gap_s`.
+    Poisson,
+    /// Exactly the encounters listed in `schedule`.
+    Schedule,
+}
+
+/// Which side of the fin the obstacle is placed on when its centre is sampled.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Placement {
+    /// Random: upper or lower with equal probability.
+    Random,
+    /// The obstacle limits positive (leading-edge-up) own fin angles: the safe interval is
+    /// `[-max, bound]`.
+    Upper,
+    /// The obstacle limits negative own fin angles: the safe interval is `[-bound, max]`.
+    Lower,
+}
+
+/// One scheduled encounter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncounterSpec {
+    /// Time the obstacle reaches the fin, s. The warning starts `warning_s` earlier and must
+    /// not start before t = 0. Required.
+    pub start_s: f64,
+    /// How long the obstacle stays at the fin, s. Required. Valid (0, episode].
+    pub duration_s: f64,
+    /// Fin index: 0 front port, 1 front starboard, 2 rear port, 3 rear starboard. Default 1.
+    #[serde(default = "default_fin")]
+    pub fin: u8,
+    /// Equivalent-sphere radius R, m. Default 0.25. Valid (0, 2].
+    #[serde(default = "default_radius")]
+    pub radius_m: f64,
+    /// Sphere centre P in the fin frame, m (x aft along the chord, y outboard along the
+    /// span, z up; origin on the stock at the hull). If absent, the centre is placed so
+    /// that the exact bound equals `bound_deg`.
+    #[serde(default)]
+    pub center_m: Option<[f64; 3]>,
+    /// Target safe bound of the fin's own angle, deg, used when `center_m` is absent.
+    /// If absent, drawn from `obstacles.bound_deg`.
+    #[serde(default)]
+    pub bound_deg: Option<f64>,
+    /// Side used when `center_m` is absent. Default `"upper"`.
+    #[serde(default = "default_upper")]
+    pub placement: Placement,
+}
+
+fn default_fin() -> u8 {
+    1
+}
+fn default_radius() -> f64 {
+    0.25
+}
+fn default_upper() -> Placement {
+    Placement::Upper
+}
+
+/// Obstacle encounters and the geometry sampler.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObstacleConfig {
+    /// Whether obstacles occur at all. Default true; `paper`: true (one scheduled encounter).
+    pub enabled: bool,
+    /// `"poisson"` (default) or `"schedule"` (`paper`).
+    pub arrivals: Arrivals,
+    /// Mean gap between the end of one encounter and the warning of the next, s (sampled
+    /// per encounter). Default 60. Valid [0, 1e6].
+    pub mean_gap_s: Sampled,
+    /// Warning time before an encounter starts, s (sampled per encounter). Default 5. In
+    /// `project` mode it must be at least the time to traverse the full fin range plus one
+    /// control step, so that the shield can always close in time. Valid [dt, 600].
+    pub warning_s: Sampled,
+    /// Duration of a Poisson encounter, s (sampled). Default [3, 10]. Valid (0, 600].
+    pub duration_s: Sampled,
+    /// Equivalent-sphere radius R, m (sampled). Default [0.15, 0.40]. Valid (0, 2].
+    pub radius_m: Sampled,
+    /// Target safe bound of the encountering fin's own angle, deg (sampled): the sphere's
+    /// centre is placed so that the exact bound equals it. Default [-0.5, 7] (the paper's
+    /// range). Valid (-max_angle, max_angle).
+    pub bound_deg: Sampled,
+    /// Side of the fin for sampled obstacles. Default `"random"`.
+    pub placement: Placement,
+    /// Fins that Poisson encounters may hit (indices 0–3, see [`EncounterSpec::fin`]).
+    /// Default all four.
+    pub fins: Vec<u8>,
+    /// Explicit encounters, used when `arrivals = "schedule"`, sorted by start time and not
+    /// overlapping (including their warning times).
+    pub schedule: Vec<EncounterSpec>,
+}
+
+impl Default for ObstacleConfig {
+    fn default() -> Self {
+        ObstacleConfig {
+            enabled: true,
+            arrivals: Arrivals::Poisson,
+            mean_gap_s: Sampled::Fixed(60.0),
+            warning_s: Sampled::Fixed(5.0),
+            duration_s: Sampled::Range(3.0, 10.0),
+            radius_m: Sampled::Range(0.15, 0.40),
+            bound_deg: Sampled::Range(-0.5, 7.0),
+            placement: Placement::Random,
+            fins: vec![0, 1, 2, 3],
+            schedule: Vec::new(),
+        }
+    }
+}
+
+/// Model uncertainty: f(t) = amplitude·sin(frequency·t) added to the roll acceleration of
+/// both the ship and its passive twin (the paper's f = 0.02 sin t), and an optional
+/// per-episode spread of the hull coefficients.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct UncertaintyConfig {
+    /// Amplitude of f, rad/s² (sampled). Default 0.02 (paper). Valid [0, 1].
+    pub amplitude_rad_s2: Sampled,
+    /// Angular frequency of f, rad/s. Default 1.0 (paper). Valid [0, 100].
+    pub frequency_rad_s: f64,
+    /// Relative spread s of I, B1, B2, C1, C2, C3: each is multiplied by an independent
+    /// uniform factor in [1 - s, 1 + s] per episode. Default 0. Valid [0, 0.5].
+    pub hull_spread: f64,
+}
+
+impl Default for UncertaintyConfig {
+    fn default() -> Self {
+        UncertaintyConfig {
+            amplitude_rad_s2: Sampled::Fixed(0.02),
+            frequency_rad_s: 1.0,
+            hull_spread: 0.0,
+        }
+    }
+}
+
+/// How the safe fin region is enforced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ConstraintMode {
+    /// The shield projects every command into the allowed interval (which closes during the
+    /// warning time at no more than the fin rate limit): no violation is possible.
+    Project,
+    /// No shield; penetration depth is penalised in the reward (`penalty` per metre per step).
+    Penalize,
+    /// No shield; first contact terminates the episode with reward `-penalty`.
+    Terminate,
+}
+
+/// Constraint enforcement.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ConstraintConfig {
+    /// `"project"` (default), `"penalize"` or `"terminate"`.
+    pub mode: ConstraintMode,
+    /// `penalize`: reward penalty per metre of penetration per step; `terminate`: the
+    /// one-off penalty at contact. Default 100. Valid [0, 1e9].
+    pub penalty: f64,
+}
+
+impl Default for ConstraintConfig {
+    fn default() -> Self {
+        ConstraintConfig {
+            mode: ConstraintMode::Project,
+            penalty: 100.0,
+        }
+    }
+}
+
+/// Reward r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint and capsize terms.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// Roll normalisation φ_ref, rad. Default 0.1. Valid (0, 1.6].
+    pub roll_ref_rad: f64,
+    /// Weight of the roll term. Default 1. Valid [0, 1e6].
+    pub roll_weight: f64,
+    /// Weight of the fin-rate term (per-step fin travel over the angle limit, squared,
+    /// summed over both pairs). Default 0.01. Valid [0, 1e6].
+    pub fin_rate_weight: f64,
+    /// One-off penalty when the ship capsizes. Default 100. Valid [0, 1e9].
+    pub capsize_penalty: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            roll_ref_rad: 0.1,
+            roll_weight: 1.0,
+            fin_rate_weight: 0.01,
+            capsize_penalty: 100.0,
+        }
+    }
+}
+
+/// Observation options.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObservationConfig {
+    /// Clip of the "time to the next encounter" entry, s; also its value when no encounter
+    /// is announced. Default 10. Valid (0, 1e4].
+    pub encounter_horizon_s: f64,
+}
+
+impl Default for ObservationConfig {
+    fn default() -> Self {
+        ObservationConfig {
+            encounter_horizon_s: 10.0,
+        }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            preset: "realistic".to_string(),
+            sim: SimConfig::default(),
+            initial: InitialConfig::default(),
+            ship: ShipConfig::default(),
+            fins: FinConfig::default(),
+            waves: WaveConfig::default(),
+            obstacles: ObstacleConfig::default(),
+            uncertainty: UncertaintyConfig::default(),
+            constraint: ConstraintConfig::default(),
+            reward: RewardConfig::default(),
+            observation: ObservationConfig::default(),
+        }
+    }
+}
+
+/// Sea-state table (most probable Hs and modal period T0): `(sea_state, hs_m, t0_s)`.
+pub const SEA_STATES: [(i64, f64, f64); 4] =
+    [(3, 0.9, 7.5), (4, 1.9, 8.8), (5, 3.3, 9.7), (6, 5.0, 12.4)];
+
+/// (Hs, T0) of a sea state in [`SEA_STATES`].
+pub fn sea_state_params(ss: i64) -> Option<(f64, f64)> {
+    SEA_STATES
+        .iter()
+        .find(|(s, _, _)| *s == ss)
+        .map(|&(_, h, t)| (h, t))
+}
+
+/// Names of the built-in presets.
+pub const PRESETS: [&str; 7] = ["realistic", "paper", "train", "ss3", "ss4", "ss5", "ss6"];
+
+impl Config {
+    /// A built-in preset by name (see [`PRESETS`]).
+    ///
+    /// - `realistic` (the default): consistent SI hull (paper × g), realistic fins with a
+    ///   20°/s rate limit, SS5 beam sea at 12 kn, Poisson obstacles.
+    /// - `paper`: the hull exactly as printed in the paper, the SI fin moment, no fin rate
+    ///   limit, dt 0.01 s, one scheduled encounter 125–132 s on the front starboard fin.
+    /// - `train`: `realistic` with randomised speed [8, 18] kn, sea state [3, 6], heading
+    ///   [45, 135]°, initial roll [-0.2, 0.2] rad and rate [-0.05, 0.05] rad/s.
+    /// - `ss3` … `ss6`: `realistic` in that sea state.
+    pub fn preset(name: &str) -> Result<Config, ConfigError> {
+        let mut c = Config::default();
+        match name {
+            "realistic" => {}
+            "paper" => {
+                let g = G_STD;
+                c.sim.dt_s = 0.01;
+                c.sim.substeps = 1;
+                c.ship.inertia_kg_m2 /= g;
+                c.ship.b1 /= g;
+                c.ship.b2 /= g;
+                c.ship.c1 = Some(c.ship.displacement_kg * c.ship.gm_m);
+                c.ship.c2 /= g;
+                c.ship.c3 /= g;
+                c.fins.max_rate_deg_s = RateLimit::Unlimited;
+                c.obstacles.arrivals = Arrivals::Schedule;
+                c.obstacles.schedule = vec![EncounterSpec {
+                    start_s: 125.0,
+                    duration_s: 7.0,
+                    fin: 1,
+                    radius_m: 0.25,
+                    center_m: None,
+                    bound_deg: Some(2.0),
+                    placement: Placement::Upper,
+                }];
+            }
+            "train" => {
+                c.ship.speed_kn = Sampled::Range(8.0, 18.0);
+                c.waves.sea_state = Some(SampledInt::Range(3, 6));
+                c.waves.heading_deg = Sampled::Range(45.0, 135.0);
+                c.initial.roll_rad = Sampled::Range(-0.2, 0.2);
+                c.initial.roll_rate_rad_s = Sampled::Range(-0.05, 0.05);
+            }
+            "ss3" | "ss4" | "ss5" | "ss6" => {
+                let ss = i64::from(name.as_bytes()[2] - b'0');
+                c.waves.sea_state = Some(SampledInt::Fixed(ss));
+            }
+            _ => {
+                return Err(ConfigError::UnknownPreset {
+                    name: name.to_string(),
+                    known: PRESETS.iter().map(|s| s.to_string()).collect(),
+                })
+            }
+        }
+        c.preset = name.to_string();
+        Ok(c)
+    }
+
+    /// Builds and validates a configuration from a JSON-like value: a table whose optional
+    /// `preset` key names the base preset and whose other keys override it.
+    pub fn from_value(value: &Value) -> Result<Config, ConfigError> {
+        let obj = value.as_object().ok_or_else(|| ConfigError::Parse {
+            field: String::new(),
+            message: "a configuration must be a table (dict) of sections".into(),
+        })?;
+        let preset = match obj.get("preset") {
+            None | Some(Value::Null) => "realistic".to_string(),
+            Some(Value::String(s)) => s.clone(),
+            Some(other) => {
+                return Err(ConfigError::Parse {
+                    field: "preset".into(),
+                    message: format!("expected a preset name (string), got {other}"),
+                })
+            }
+        };
+        let base = Config::preset(&preset)?;
+        let mut merged = serde_json::to_value(&base).map_err(|e| ConfigError::Parse {
+            field: String::new(),
+            message: e.to_string(),
+        })?;
+        merge_values(&mut merged, value);
+        if let Some(m) = merged.as_object_mut() {
+            m.insert("preset".into(), Value::String(preset));
+        }
+        let cfg: Config = deserialize_with_path(merged)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses TOML text (see [`Config::from_value`]).
+    pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
+        let v: Value = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            field: String::new(),
+            message: format!("invalid TOML: {}", e.message()),
+        })?;
+        Config::from_value(&v)
+    }
+
+    /// Parses JSON text (see [`Config::from_value`]).
+    pub fn from_json_str(text: &str) -> Result<Config, ConfigError> {
+        let v: Value = serde_json::from_str(text).map_err(|e| ConfigError::Parse {
+            field: String::new(),
+            message: format!("invalid JSON: {e}"),
+        })?;
+        Config::from_value(&v)
+    }
+
+    /// Reads a `.toml` or `.json` file (by extension; anything else is tried as TOML).
+    pub fn load(path: impl AsRef<Path>) -> Result<Config, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("json") => Config::from_json_str(&text),
+            _ => Config::from_toml_str(&text),
+        }
+    }
+
+    /// This configuration as a JSON value (every key present).
+    pub fn to_value(&self) -> Value {
+        // Serialisation of these plain structs cannot fail (no maps with non-string keys).
+        serde_json::to_value(self).unwrap_or(Value::Null)
+    }
+
+    /// This configuration as TOML text.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Number of control steps in an episode.
+    pub fn episode_steps(&self) -> u64 {
+        (self.sim.episode_s / self.sim.dt_s).round() as u64
+    }
+
+    /// Checks every value against its valid range and the cross-field rules.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        validate(self)
+    }
+}
+
+/// Deep-merges `over` into `base`: tables recursively, everything else replaced.
+pub fn merge_values(base: &mut Value, over: &Value) {
+    match (base, over) {
+        (Value::Object(b), Value::Object(o)) => {
+            for (k, v) in o {
+                match b.get_mut(k) {
+                    Some(bv) if bv.is_object() && v.is_object() => merge_values(bv, v),
+                    _ => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o.clone(),
+    }
+}
+
+fn deserialize_with_path(v: Value) -> Result<Config, ConfigError> {
+    serde_path_to_error::deserialize::<_, Config>(v).map_err(|e| {
+        let path = e.path().to_string();
+        let msg = e.inner().to_string();
+        if let Some(rest) = msg.strip_prefix("unknown field `") {
+            let (name, tail) = rest.split_once('`').unwrap_or((rest, ""));
+            let expected: Vec<String> = tail
+                .split('`')
+                .enumerate()
+                .filter(|(i, _)| i % 2 == 1)
+                .map(|(_, s)| s.to_string())
+                .collect();
+            let field = if path.is_empty() || path == "." {
+                name.to_string()
+            } else if path.ends_with(name) {
+                path
+            } else {
+                format!("{path}.{name}")
+            };
+            ConfigError::UnknownField { field, expected }
+        } else {
+            ConfigError::Parse {
+                field: path,
+                message: msg,
+            }
+        }
+    })
+}
+
+fn check_num(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(
+            field,
+            format!("{v} is outside the valid range [{lo}, {hi}] {unit}"),
+        ))
+    }
+}
+
+fn check_pos(field: &str, v: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(
+            field,
+            format!("{v} must be > 0 and <= {hi} {unit}"),
+        ))
+    }
+}
+
+fn check_sampled(
+    field: &str,
+    v: &Sampled,
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<(), ConfigError> {
+    v.check(field, lo, hi, unit)
+        .map_err(|m| ConfigError::invalid(field, m))
+}
+
+fn validate(c: &Config) -> Result<(), ConfigError> {
+    let s = &c.sim;
+    check_pos("sim.dt_s", s.dt_s, 1.0, "s")?;
+    if s.substeps < 1 || s.substeps > 100 {
+        return Err(ConfigError::invalid(
+            "sim.substeps",
+            format!("{} is outside the valid range [1, 100]", s.substeps),
+        ));
+    }
+    check_num("sim.episode_s", s.episode_s, s.dt_s, 1e6, "s")?;
+    let steps = s.episode_s / s.dt_s;
+    if (steps - steps.round()).abs() > 1e-6 * steps.max(1.0) {
+        return Err(ConfigError::invalid(
+            "sim.episode_s",
+            format!(
+                "{} s is not a whole number of control steps of {} s",
+                s.episode_s, s.dt_s
+            ),
+        ));
+    }
+    check_pos("sim.capsize_deg", s.capsize_deg, 90.0, "deg")?;
+    check_num("sim.gravity_m_s2", s.gravity_m_s2, 9.0, 10.5, "m/s²")?;
+
+    let capsize = s.capsize_deg.to_radians();
+    check_sampled(
+        "initial.roll_rad",
+        &c.initial.roll_rad,
+        -capsize,
+        capsize,
+        "rad (|roll| must be below the capsize angle)",
+    )?;
+    check_sampled(
+        "initial.roll_rate_rad_s",
+        &c.initial.roll_rate_rad_s,
+        -2.0,
+        2.0,
+        "rad/s",
+    )?;
+
+    let sh = &c.ship;
+    check_sampled("ship.speed_kn", &sh.speed_kn, 1.0, 40.0, "kn")?;
+    check_pos("ship.displacement_kg", sh.displacement_kg, 1e12, "kg")?;
+    check_pos("ship.gm_m", sh.gm_m, 100.0, "m")?;
+    check_pos("ship.inertia_kg_m2", sh.inertia_kg_m2, 1e15, "kg·m²")?;
+    check_num("ship.b1", sh.b1, 0.0, 1e15, "N·m·s/rad")?;
+    check_num("ship.b2", sh.b2, 0.0, 1e15, "N·m·s²/rad²")?;
+    if let Some(c1) = sh.c1 {
+        check_pos("ship.c1", c1, 1e15, "N·m/rad")?;
+    }
+    check_num("ship.c2", sh.c2, -1e15, 1e15, "N·m/rad³")?;
+    check_num("ship.c3", sh.c3, -1e15, 1e15, "N·m/rad⁵")?;
+
+    let f = &c.fins;
+    check_pos("fins.area_m2", f.area_m2, 50.0, "m²")?;
+    check_pos(
+        "fins.lift_slope_per_rad",
+        f.lift_slope_per_rad,
+        7.0,
+        "1/rad",
+    )?;
+    check_pos("fins.arm_m", f.arm_m, 30.0, "m")?;
+    check_pos("fins.chord_m", f.chord_m, 10.0, "m")?;
+    check_pos("fins.span_m", f.span_m, 10.0, "m")?;
+    check_pos(
+        "fins.thickness_m",
+        f.thickness_m,
+        f.chord_m,
+        "m (at most the chord)",
+    )?;
+    if !(f.stock_fraction > 0.0 && f.stock_fraction < 1.0) {
+        return Err(ConfigError::invalid(
+            "fins.stock_fraction",
+            format!("{} must be strictly between 0 and 1", f.stock_fraction),
+        ));
+    }
+    check_pos("fins.stall_deg", f.stall_deg, 45.0, "deg")?;
+    check_pos("fins.max_angle_deg", f.max_angle_deg, 45.0, "deg")?;
+    if let RateLimit::DegPerS(r) = f.max_rate_deg_s {
+        check_pos("fins.max_rate_deg_s", r, 1000.0, "deg/s")?;
+    }
+    check_num(
+        "fins.water_density_kg_m3",
+        f.water_density_kg_m3,
+        900.0,
+        1100.0,
+        "kg/m³",
+    )?;
+
+    let w = &c.waves;
+    check_sampled("waves.hs_m", &w.hs_m, 0.0, 20.0, "m")?;
+    check_sampled("waves.t0_s", &w.t0_s, 2.0, 30.0, "s")?;
+    check_sampled("waves.heading_deg", &w.heading_deg, -360.0, 360.0, "deg")?;
+    check_sampled("waves.slope_factor", &w.slope_factor, 0.0, 2.0, "")?;
+    check_sampled("waves.jonswap_gamma", &w.jonswap_gamma, 1.0, 10.0, "")?;
+    if w.components < 1 || w.components > 1024 {
+        return Err(ConfigError::invalid(
+            "waves.components",
+            format!("{} is outside the valid range [1, 1024]", w.components),
+        ));
+    }
+    if !(w.omega_min_factor > 0.0 && w.omega_min_factor < 1.0) {
+        return Err(ConfigError::invalid(
+            "waves.omega_min_factor",
+            format!("{} must be strictly between 0 and 1", w.omega_min_factor),
+        ));
+    }
+    if !(w.omega_max_factor > 1.0 && w.omega_max_factor <= 10.0) {
+        return Err(ConfigError::invalid(
+            "waves.omega_max_factor",
+            format!("{} must be > 1 and <= 10", w.omega_max_factor),
+        ));
+    }
+    if let Some(ss) = w.sea_state {
+        let (lo, hi) = ss.bounds();
+        if lo > hi {
+            return Err(ConfigError::invalid(
+                "waves.sea_state",
+                format!("range [{lo}, {hi}] has lo > hi"),
+            ));
+        }
+        for v in [lo, hi] {
+            if sea_state_params(v).is_none() {
+                return Err(ConfigError::invalid(
+                    "waves.sea_state",
+                    format!("{v} is not a tabulated sea state (3, 4, 5 or 6)"),
+                ));
+            }
+        }
+        let d = WaveConfig::default();
+        if w.hs_m != d.hs_m || w.t0_s != d.t0_s {
+            return Err(ConfigError::invalid(
+                "waves.sea_state",
+                "is set together with waves.hs_m/waves.t0_s: set sea_state to null to give \
+                 Hs and T0 directly, or leave hs_m and t0_s at their defaults",
+            ));
+        }
+    }
+
+    let max_angle = f.max_angle_deg;
+    let o = &c.obstacles;
+    check_sampled("obstacles.mean_gap_s", &o.mean_gap_s, 0.0, 1e6, "s")?;
+    check_sampled("obstacles.duration_s", &o.duration_s, 1e-9, 600.0, "s")?;
+    if o.duration_s.min() <= 0.0 {
+        return Err(ConfigError::invalid("obstacles.duration_s", "must be > 0"));
+    }
+    check_sampled("obstacles.radius_m", &o.radius_m, 1e-3, 2.0, "m")?;
+    check_sampled(
+        "obstacles.bound_deg",
+        &o.bound_deg,
+        -max_angle + 1e-6,
+        max_angle - 1e-6,
+        "deg (strictly inside the mechanical limit)",
+    )?;
+    let min_warning = min_warning_s(c);
+    check_sampled("obstacles.warning_s", &o.warning_s, s.dt_s, 600.0, "s")?;
+    if c.constraint.mode == ConstraintMode::Project
+        && o.enabled
+        && o.warning_s.min() < min_warning - 1e-12
+    {
+        return Err(ConfigError::invalid(
+            "obstacles.warning_s",
+            format!(
+                "{} s is too short for the shield: in project mode the warning must be at least \
+                 {min_warning} s (full fin travel at the rate limit plus one control step)",
+                o.warning_s.min()
+            ),
+        ));
+    }
+    if o.fins.is_empty() {
+        return Err(ConfigError::invalid(
+            "obstacles.fins",
+            "must list at least one fin (0-3)",
+        ));
+    }
+    for (i, &fin) in o.fins.iter().enumerate() {
+        if fin > 3 {
+            return Err(ConfigError::invalid(
+                format!("obstacles.fins[{i}]"),
+                format!("{fin} is not a fin index (0 front port, 1 front starboard, 2 rear port, 3 rear starboard)"),
+            ));
+        }
+    }
+    if o.arrivals == Arrivals::Schedule {
+        let mut prev_end = f64::NEG_INFINITY;
+        for (i, e) in o.schedule.iter().enumerate() {
+            let p = |k: &str| format!("obstacles.schedule[{i}].{k}");
+            check_num(
+                &p("start_s"),
+                e.start_s,
+                0.0,
+                s.episode_s.max(0.0) + 1e6,
+                "s",
+            )?;
+            check_pos(&p("duration_s"), e.duration_s, 1e6, "s")?;
+            if e.fin > 3 {
+                return Err(ConfigError::invalid(
+                    p("fin"),
+                    format!("{} is not a fin index (0-3)", e.fin),
+                ));
+            }
+            check_num(&p("radius_m"), e.radius_m, 1e-3, 2.0, "m")?;
+            if let Some(b) = e.bound_deg {
+                check_num(
+                    &p("bound_deg"),
+                    b,
+                    -max_angle + 1e-6,
+                    max_angle - 1e-6,
+                    "deg",
+                )?;
+            }
+            if let Some(cen) = e.center_m {
+                for (k, v) in cen.iter().enumerate() {
+                    check_num(&format!("{}[{k}]", p("center_m")), *v, -100.0, 100.0, "m")?;
+                }
+                let geo = crate::geometry::FinGeometry::from_config(f);
+                if geo
+                    .allowed_interval(cen, e.radius_m, max_angle.to_radians())
+                    .is_none()
+                {
+                    return Err(ConfigError::invalid(
+                        p("center_m"),
+                        "no fin angle within the mechanical limit clears this obstacle",
+                    ));
+                }
+            }
+            let w_max = o.warning_s.max();
+            if e.start_s - w_max < -1e-9 {
+                return Err(ConfigError::invalid(
+                    p("start_s"),
+                    format!("{} s is earlier than the warning time ({w_max} s): the warning would start before t = 0", e.start_s),
+                ));
+            }
+            if e.start_s - w_max < prev_end {
+                return Err(ConfigError::invalid(
+                    p("start_s"),
+                    "encounters must be sorted and must not overlap (including the warning time)",
+                ));
+            }
+            prev_end = e.start_s + e.duration_s;
+        }
+    }
+
+    let u = &c.uncertainty;
+    check_sampled(
+        "uncertainty.amplitude_rad_s2",
+        &u.amplitude_rad_s2,
+        0.0,
+        1.0,
+        "rad/s²",
+    )?;
+    check_num(
+        "uncertainty.frequency_rad_s",
+        u.frequency_rad_s,
+        0.0,
+        100.0,
+        "rad/s",
+    )?;
+    check_num("uncertainty.hull_spread", u.hull_spread, 0.0, 0.5, "")?;
+
+    check_num("constraint.penalty", c.constraint.penalty, 0.0, 1e9, "")?;
+    let r = &c.reward;
+    check_pos("reward.roll_ref_rad", r.roll_ref_rad, 1.6, "rad")?;
+    check_num("reward.roll_weight", r.roll_weight, 0.0, 1e6, "")?;
+    check_num("reward.fin_rate_weight", r.fin_rate_weight, 0.0, 1e6, "")?;
+    check_num("reward.capsize_penalty", r.capsize_penalty, 0.0, 1e9, "")?;
+    check_pos(
+        "observation.encounter_horizon_s",
+        c.observation.encounter_horizon_s,
+        1e4,
+        "s",
+    )?;
+    Ok(())
+}
+
+/// The shortest warning time for which the `project` shield is guaranteed to close in
+/// time: full travel (2·max angle) at the rate limit, plus one control step, s.
+pub fn min_warning_s(c: &Config) -> f64 {
+    let travel = 2.0 * c.fins.max_angle_deg.to_radians() / c.fins.max_rate_deg_s.rad_per_s();
+    travel + c.sim.dt_s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn every_preset_validates_and_round_trips() {
+        for name in PRESETS {
+            let c = Config::preset(name).unwrap();
+            c.validate().unwrap();
+            let back = Config::from_value(&c.to_value()).unwrap();
+            assert_eq!(c, back, "{name} via JSON");
+            let back = Config::from_toml_str(&c.to_toml_string()).unwrap();
+            assert_eq!(c, back, "{name} via TOML");
+        }
+    }
+
+    #[test]
+    fn realistic_coefficients_are_paper_times_g() {
+        let r = Config::default();
+        let p = Config::preset("paper").unwrap();
+        assert!((r.ship.inertia_kg_m2 / p.ship.inertia_kg_m2 - G_STD).abs() < 1e-12);
+        let c1r = r.ship.c1_value(G_STD);
+        let c1p = p.ship.c1_value(G_STD);
+        assert!((c1r - 1.4573e6 * 1.15 * 9.81).abs() < 1e-3);
+        assert!((c1r / c1p - G_STD).abs() < 1e-12);
+        // Natural period 2π sqrt(I / C1) = 9.0 s in both readings.
+        for c in [&r, &p] {
+            let t =
+                2.0 * std::f64::consts::PI * (c.ship.inertia_kg_m2 / c.ship.c1_value(G_STD)).sqrt();
+            assert!((t - 9.0).abs() < 0.01, "{t}");
+        }
+    }
+
+    #[test]
+    fn overrides_merge_into_the_preset() {
+        let c =
+            Config::from_value(&json!({"preset": "paper", "ship": {"speed_kn": [9, 18]}})).unwrap();
+        assert_eq!(c.preset, "paper");
+        assert_eq!(c.ship.speed_kn, Sampled::Range(9.0, 18.0));
+        assert_eq!(c.fins.max_rate_deg_s, RateLimit::Unlimited);
+        assert_eq!(c.sim.dt_s, 0.01);
+    }
+
+    #[test]
+    fn unknown_keys_name_the_path() {
+        let e = Config::from_value(&json!({"waves": {"hs": 3.0}})).unwrap_err();
+        assert_eq!(e.field(), "waves.hs", "{e}");
+        assert!(e.to_string().contains("hs_m"), "{e}");
+        let e = Config::from_value(&json!({"wave": {}})).unwrap_err();
+        assert_eq!(e.field(), "wave", "{e}");
+    }
+
+    #[test]
+    fn wrong_types_name_the_path() {
+        let e = Config::from_value(&json!({"sim": {"dt_s": "fast"}})).unwrap_err();
+        assert_eq!(e.field(), "sim.dt_s", "{e}");
+        let e = Config::from_value(&json!({"ship": {"speed_kn": [1, 2, 3]}})).unwrap_err();
+        assert_eq!(e.field(), "ship.speed_kn", "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_field() {
+        let cases = [
+            (json!({"sim": {"dt_s": -0.1}}), "sim.dt_s"),
+            (json!({"sim": {"episode_s": 10.05}}), "sim.episode_s"),
+            (json!({"fins": {"max_angle_deg": 90}}), "fins.max_angle_deg"),
+            (json!({"ship": {"speed_kn": [18, 8]}}), "ship.speed_kn"),
+            (json!({"waves": {"components": 0}}), "waves.components"),
+            (json!({"waves": {"sea_state": 9}}), "waves.sea_state"),
+            (
+                json!({"waves": {"sea_state": 4, "hs_m": 2.0}}),
+                "waves.sea_state",
+            ),
+            (
+                json!({"obstacles": {"warning_s": 1.0}}),
+                "obstacles.warning_s",
+            ),
+            (json!({"obstacles": {"fins": [4]}}), "obstacles.fins[0]"),
+            (json!({"initial": {"roll_rad": 1.0}}), "initial.roll_rad"),
+            (
+                json!({"uncertainty": {"hull_spread": 0.9}}),
+                "uncertainty.hull_spread",
+            ),
+            (
+                json!({"obstacles": {"arrivals": "schedule", "schedule": [{"start_s": 2.0, "duration_s": 3.0}]}}),
+                "obstacles.schedule[0].start_s",
+            ),
+        ];
+        for (v, field) in cases {
+            let e = Config::from_value(&v).unwrap_err();
+            assert_eq!(e.field(), field, "{v}: {e}");
+        }
+    }
+
+    #[test]
+    fn warning_check_only_applies_to_the_shield() {
+        let v = json!({"obstacles": {"warning_s": 1.0}, "constraint": {"mode": "penalize"}});
+        Config::from_value(&v).unwrap();
+    }
+
+    #[test]
+    fn unknown_preset_lists_the_known_ones() {
+        let e = Config::from_value(&json!({"preset": "stormy"})).unwrap_err();
+        assert!(matches!(e, ConfigError::UnknownPreset { .. }));
+        assert!(e.to_string().contains("realistic"));
+    }
+
+    #[test]
+    fn toml_text_parses() {
+        let c = Config::from_toml_str(
+            "preset = \"ss4\"\n[ship]\nspeed_kn = [8, 18]\n[fins]\nmax_rate_deg_s = \"unlimited\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.waves.sea_state, Some(SampledInt::Fixed(4)));
+        assert_eq!(c.fins.max_rate_deg_s, RateLimit::Unlimited);
+        assert!(Config::from_toml_str("[ship\n").is_err());
+    }
+}

@@ -1,0 +1,157 @@
+//! Typed errors. Every variant names the field, argument or env it is about, so that a
+//! front end can turn it into a message a user can act on (`ValueError` / `TypeError` in
+//! Python).
+
+use thiserror::Error;
+
+/// A configuration could not be parsed, merged or validated.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum ConfigError {
+    /// The text is not valid TOML or JSON, or a value has the wrong type.
+    ///
+    /// `field` is the dotted path of the offending key (`"waves.hs_m"`), empty when the
+    /// error is about the document as a whole.
+    #[error("{}{message}", field_prefix(field))]
+    Parse {
+        /// Dotted path of the key, e.g. `"fins.max_rate_deg_s"`; empty for the whole document.
+        field: String,
+        /// What was wrong, as the parser said it.
+        message: String,
+    },
+    /// A key that the schema does not have.
+    #[error("unknown config key `{field}`{}", expected_suffix(expected))]
+    UnknownField {
+        /// Dotted path of the unknown key.
+        field: String,
+        /// Keys that are allowed at that place.
+        expected: Vec<String>,
+    },
+    /// A value outside its valid range, or inconsistent with another value.
+    #[error("{field}: {message}")]
+    Invalid {
+        /// Dotted path of the offending key, e.g. `"sim.dt_s"`.
+        field: String,
+        /// What is wrong and what is allowed.
+        message: String,
+    },
+    /// A preset name that does not exist.
+    #[error("unknown preset `{name}` (known presets: {})", known.join(", "))]
+    UnknownPreset {
+        /// The name that was asked for.
+        name: String,
+        /// The names that exist.
+        known: Vec<String>,
+    },
+    /// A configuration file could not be read.
+    #[error("cannot read config file `{path}`: {message}")]
+    Io {
+        /// The path that was asked for.
+        path: String,
+        /// The operating system's message.
+        message: String,
+    },
+}
+
+fn field_prefix(field: &str) -> String {
+    if field.is_empty() || field == "." {
+        String::new()
+    } else {
+        format!("{field}: ")
+    }
+}
+
+fn expected_suffix(expected: &[String]) -> String {
+    if expected.is_empty() {
+        String::new()
+    } else {
+        format!(" (expected one of: {})", expected.join(", "))
+    }
+}
+
+impl ConfigError {
+    /// Shorthand for [`ConfigError::Invalid`].
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        ConfigError::Invalid {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// The dotted path of the field the error is about (empty if none).
+    pub fn field(&self) -> &str {
+        match self {
+            ConfigError::Parse { field, .. }
+            | ConfigError::UnknownField { field, .. }
+            | ConfigError::Invalid { field, .. } => field,
+            ConfigError::UnknownPreset { .. } | ConfigError::Io { .. } => "",
+        }
+    }
+}
+
+/// An operation on a [`crate::BatchEnv`] was refused. Unless the variant says otherwise,
+/// the environment's state is exactly as it was before the call.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum EnvError {
+    /// The configuration was rejected.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// An argument has the wrong length.
+    #[error("{argument}: expected {expected} values, got {got}")]
+    Length {
+        /// Name of the argument (`"actions"`, `"seeds"`, `"mask"`, `"configs"`).
+        argument: &'static str,
+        /// The length that was expected.
+        expected: usize,
+        /// The length that was passed.
+        got: usize,
+    },
+    /// An action is NaN or infinite.
+    #[error("actions[{env}, {index}] is not finite ({value})")]
+    NonFiniteAction {
+        /// Env (row) of the bad action.
+        env: usize,
+        /// Component (column) of the bad action: 0 = front pair, 1 = rear pair.
+        index: usize,
+        /// The value that was passed.
+        value: f64,
+    },
+    /// `step` was called before the first `reset`.
+    #[error("step() called before reset(): call reset() first")]
+    NotReset,
+    /// In `AutoresetMode::Disabled`, an env that has ended was stepped again without a reset.
+    #[error(
+        "env {env} has ended (terminated or truncated) and autoreset is disabled: \
+         reset it with reset(mask) before stepping it again"
+    )]
+    EpisodeEnded {
+        /// The env that needs a reset.
+        env: usize,
+    },
+    /// A reset mask selects no env.
+    #[error("mask: selects no env (at least one entry must be true)")]
+    EmptyMask,
+    /// The envs of a batch differ in a field that must be shared (array shapes, spaces).
+    #[error(
+        "configs[{env}].{field} differs from configs[0].{field}: every env of a batch must share it"
+    )]
+    IncompatibleConfig {
+        /// Index of the first env that differs.
+        env: usize,
+        /// Dotted path of the field that must be shared.
+        field: &'static str,
+    },
+    /// The physics produced a non-finite state (this is a bug or an absurd configuration).
+    /// The env is marked as needing a reset; other envs completed the step.
+    #[error("env {env}: the state became non-finite at t = {time_s} s (roll = {roll_rad} rad)")]
+    NonFiniteState {
+        /// The env whose state blew up.
+        env: usize,
+        /// Simulation time of the failure, s.
+        time_s: f64,
+        /// The roll angle that was computed, rad.
+        roll_rad: f64,
+    },
+    /// A thread pool could not be created.
+    #[error("num_threads: cannot create a thread pool: {0}")]
+    ThreadPool(String),
+}

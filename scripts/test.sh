@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
-# Runs every test of finstab: formatting and lints, the Rust tests of the workspace, a
-# rebuild of the Python extension from this checkout, and the pytest suite.
+# Runs every test of finstab: formatting and lints, the Rust tests of the workspace, a short
+# safety soak, a rebuild of the Python extension from this checkout, and the pytest suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo test --workspace --quiet
+# Short smoke of the safety soak (the full run: --example soak with no arguments, 1e7 steps).
+cargo run --release --quiet -p finstab-core --example soak -- 200000 64
 python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
 python -m pytest -q

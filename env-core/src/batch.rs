@@ -36,7 +36,7 @@ use crate::config::{sea_state_params, Config, ConstraintMode, Spectrum, KNOT_M_S
 use crate::error::EnvError;
 use crate::geometry::own_angle;
 use crate::obstacles::{Encounter, ObstacleModel};
-use crate::waves::{SeaParams, WaveDraw};
+use crate::waves::{SeaParams, WaveComponent, WaveDraw};
 
 /// Envs per block (SIMD lanes of the integrator).
 pub const LANES: usize = 8;
@@ -439,6 +439,8 @@ struct Slot {
     encounter: Option<Encounter>,
     next_sched: usize,
     allowed: [(f64, f64); 2],
+    /// The episode's wave components (overwritten at every reset, never reallocated).
+    components: Vec<WaveComponent>,
     acc: Accum,
     ended: bool,
     // Outputs of the last call.
@@ -465,6 +467,7 @@ impl Slot {
             encounter: None,
             next_sched: 0,
             allowed: [(0.0, 0.0); 2],
+            components: Vec::new(),
             acc: Accum::default(),
             ended: false,
             reward: 0.0,
@@ -868,6 +871,12 @@ impl BatchEnv {
         self.slots[i].step
     }
 
+    /// The wave components of env `i`'s current episode: α_m(t) = Σ slope_amp·sin(ω_e t + phase)
+    /// (see [`crate::waves::slope_at`]).
+    pub fn wave_components(&self, i: usize) -> &[WaveComponent] {
+        &self.slots[i].components
+    }
+
     /// The current or next encounter of env `i`, if one has been drawn.
     pub fn encounter(&self, i: usize) -> Option<&Encounter> {
         self.slots[i].encounter.as_ref()
@@ -1175,15 +1184,24 @@ fn reset_lane(
         g: st.g,
     };
     let mut alpha = 0.0;
+    slot.components.resize(
+        k,
+        WaveComponent {
+            omega: 0.0,
+            omega_e: 0.0,
+            slope_amp: 0.0,
+            phase: 0.0,
+        },
+    );
     for i in 0..k {
         let u_f: f64 = rng.random();
         let u_p: f64 = rng.random();
-        let comp = draw.component(i, k, u_f, u_p);
-        let amp = if c.waves.spectrum == Spectrum::None {
-            0.0
-        } else {
-            comp.slope_amp
-        };
+        let mut comp = draw.component(i, k, u_f, u_p);
+        if c.waves.spectrum == Spectrum::None {
+            comp.slope_amp = 0.0;
+        }
+        slot.components[i] = comp;
+        let amp = comp.slope_amp;
         let (sp, cp) = comp.phase.sin_cos();
         let (sr, cr) = (comp.omega_e * 0.5 * h).sin_cos();
         w[i * L + l] = amp * cp;

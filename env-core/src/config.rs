@@ -126,7 +126,7 @@ pub struct ShipConfig {
     /// Quadratic roll damping B2, N·m·s²/rad². Default 0.790e6·g (`paper`: 0.790e6). Valid >= 0.
     pub b2: f64,
     /// Linear restoring coefficient C1, N·m/rad; `null` means D·g·h from `displacement_kg`
-    /// and `gm_m` (the default). `paper`: D·h = 1.6759e6 (as printed). Valid > 0. The wave
+    /// and `gm_m` (the default). `paper`: D·h = 1.675895e6 (as printed). Valid > 0. The wave
     /// moment is C1·α_m in both presets.
     pub c1: Option<f64>,
     /// Cubic restoring coefficient C2, N·m/rad³. Default 2.097e6·g (`paper`: 2.097e6).
@@ -135,18 +135,25 @@ pub struct ShipConfig {
     pub c3: f64,
 }
 
+/// The paper's hull coefficients as printed (kgf-based): I_x + ΔI_x, B1, B2, C2, C3.
+pub const PAPER_HULL: [f64; 5] = [3.4383e6, 0.636e6, 0.790e6, 2.097e6, 4.814e6];
+
+/// The paper's C1 = D·h as printed (D = 1.4573e6, h = 1.15 m).
+pub const PAPER_C1: f64 = 1.675_895e6;
+
 impl Default for ShipConfig {
     fn default() -> Self {
+        let [i, b1, b2, c2, c3] = PAPER_HULL;
         ShipConfig {
             speed_kn: Sampled::Fixed(12.0),
             displacement_kg: 1.4573e6,
             gm_m: 1.15,
-            inertia_kg_m2: 3.4383e6 * G_STD,
-            b1: 0.636e6 * G_STD,
-            b2: 0.790e6 * G_STD,
+            inertia_kg_m2: i * G_STD,
+            b1: b1 * G_STD,
+            b2: b2 * G_STD,
             c1: None,
-            c2: 2.097e6 * G_STD,
-            c3: 4.814e6 * G_STD,
+            c2: c2 * G_STD,
+            c3: c3 * G_STD,
         }
     }
 }
@@ -534,15 +541,15 @@ impl Config {
         match name {
             "realistic" => {}
             "paper" => {
-                let g = G_STD;
                 c.sim.dt_s = 0.01;
                 c.sim.substeps = 1;
-                c.ship.inertia_kg_m2 /= g;
-                c.ship.b1 /= g;
-                c.ship.b2 /= g;
-                c.ship.c1 = Some(c.ship.displacement_kg * c.ship.gm_m);
-                c.ship.c2 /= g;
-                c.ship.c3 /= g;
+                let [i, b1, b2, c2, c3] = PAPER_HULL;
+                c.ship.inertia_kg_m2 = i;
+                c.ship.b1 = b1;
+                c.ship.b2 = b2;
+                c.ship.c1 = Some(PAPER_C1);
+                c.ship.c2 = c2;
+                c.ship.c3 = c3;
                 c.fins.max_rate_deg_s = RateLimit::Unlimited;
                 c.obstacles.arrivals = Arrivals::Schedule;
                 c.obstacles.schedule = vec![EncounterSpec {

@@ -22,6 +22,21 @@
 //!
 //! Waves: [`waves`]. Obstacles, the safe interval and the shield: [`geometry`],
 //! [`obstacles`]. Batch engine, observation, reward, autoreset: [`batch`].
+//!
+//! ## Example
+//! ```
+//! use finstab_core::{AutoresetMode, BatchEnv, Config, Seeds, OBS_DIM};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let cfg = Config::from_toml_str("preset = \"ss6\"\n[ship]\nspeed_kn = [8, 18]\n")?;
+//! let mut env = BatchEnv::new(1024, &cfg, AutoresetMode::SameStep, 0)?; // 0 = all cores
+//! env.reset(Seeds::Base(42), None)?;
+//! let actions = vec![0.0; 1024 * 2];
+//! env.step(&actions)?;
+//! let obs: &[f32] = env.observations(); // 1024 × 11
+//! assert_eq!(obs.len(), 1024 * OBS_DIM);
+//! # Ok(())
+//! # }
+//! ```
 #![warn(missing_docs)]
 
 pub mod batch;

@@ -119,7 +119,8 @@ pub enum Seeds<'a> {
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct EpisodeStats {
     /// Roll reduction RR = 1 − σφ/σφ,passive over the episode (σ: standard deviation of the
-    /// roll at every step end). NaN if the passive twin did not move.
+    /// roll at every step end). If the passive twin did not move: 0 if the ship did not
+    /// either, −∞ otherwise. (No value is NaN, so that infos compare equal.)
     pub roll_reduction: f64,
     /// Root mean square of the roll, rad.
     pub roll_rms_rad: f64,
@@ -172,15 +173,15 @@ pub struct StepInfo {
     pub obstacle_active: bool,
     /// Whether an encounter is announced but not started.
     pub obstacle_warning: bool,
-    /// Radius of the announced or present obstacle, m (NaN if none).
+    /// Radius of the announced or present obstacle, m (0 if none).
     pub obstacle_radius_m: f64,
-    /// Its centre in its fin's frame, m (NaN if none).
+    /// Its centre in its fin's frame, m (zeros if none).
     pub obstacle_center_m: [f64; 3],
     /// Its fin (0 front port, 1 front starboard, 2 rear port, 3 rear starboard; -1 if none).
     pub obstacle_fin: i8,
-    /// That fin's own angle (leading edge up positive), rad (NaN if none).
+    /// That fin's own angle (leading edge up positive), rad (0 if none).
     pub obstacle_fin_angle_rad: f64,
-    /// Clearance between that fin and the obstacle now, m (NaN if none; negative =
+    /// Clearance between that fin and the obstacle now, m (+∞ if none; negative =
     /// penetration).
     pub clearance_m: f64,
     /// Statistics of the episode, present on the step that ends it.
@@ -202,11 +203,11 @@ impl Default for StepInfo {
             violation_m: 0.0,
             obstacle_active: false,
             obstacle_warning: false,
-            obstacle_radius_m: f64::NAN,
-            obstacle_center_m: [f64::NAN; 3],
+            obstacle_radius_m: 0.0,
+            obstacle_center_m: [0.0; 3],
             obstacle_fin: -1,
-            obstacle_fin_angle_rad: f64::NAN,
-            clearance_m: f64::NAN,
+            obstacle_fin_angle_rad: 0.0,
+            clearance_m: f64::INFINITY,
             episode: None,
         }
     }
@@ -1368,8 +1369,10 @@ fn post_lane(
         slot.info.episode = Some(EpisodeStats {
             roll_reduction: if sp > 0.0 {
                 1.0 - a.roll.std() / sp
+            } else if a.roll.std() == 0.0 {
+                0.0
             } else {
-                f64::NAN
+                f64::NEG_INFINITY
             },
             roll_rms_rad: a.roll.rms(),
             roll_std_rad: a.roll.std(),
@@ -1408,11 +1411,11 @@ fn finish_observation(
     let info = &mut slot.info;
     info.obstacle_active = false;
     info.obstacle_warning = false;
-    info.obstacle_radius_m = f64::NAN;
-    info.obstacle_center_m = [f64::NAN; 3];
+    info.obstacle_radius_m = 0.0;
+    info.obstacle_center_m = [0.0; 3];
     info.obstacle_fin = -1;
-    info.obstacle_fin_angle_rad = f64::NAN;
-    info.clearance_m = f64::NAN;
+    info.obstacle_fin_angle_rad = 0.0;
+    info.clearance_m = f64::INFINITY;
     let mut tte = st.horizon;
     if let Some(e) = &slot.encounter {
         let active = e.active_at(t);

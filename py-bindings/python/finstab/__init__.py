@@ -1,19 +1,42 @@
 """finstab: ship roll with active fin stabilisers, irregular waves and obstacle avoidance.
 
-The simulator is written in Rust (``finstab._core``); this package holds the thin Python
-adapters. See the README for the model, the configuration and the examples.
+The simulator is written in Rust (``finstab._core``); this package holds thin adapters:
+
+- :class:`FinStabEnv` — a ``gymnasium.Env``;
+- :class:`FinStabVectorEnv` — a ``gymnasium.vector.VectorEnv`` stepping every env in Rust;
+- ``finstab.sb3.FinStabVecEnv`` — a stable-baselines3 ``VecEnv`` (needs the ``sb3`` extra);
+- :func:`default_config`, :func:`load_config`, :func:`presets`, :func:`resolve_config`.
+
+Importing the package registers ``finstab/FinStab-v0`` (and ``finstab/FinStabPaper-v0``, the
+``paper`` preset) with Gymnasium, so ``gymnasium.make("finstab/FinStab-v0")`` and
+``gymnasium.make_vec(...)`` work, as does ``gymnasium.make("finstab:finstab/FinStab-v0")``
+without an import.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from typing import Any
 
+import gymnasium
+
 from finstab import _core
+from finstab._config import loads
+from finstab.env import DEFAULT_EPISODE_STEPS, FinStabEnv
+from finstab.vector import FinStabVectorEnv
 
 __version__: str = _core.__version__
 
-__all__ = ["__version__", "default_config", "load_config", "presets", "resolve_config"]
+__all__ = [
+    "FinStabEnv",
+    "FinStabVectorEnv",
+    "__version__",
+    "default_config",
+    "load_config",
+    "presets",
+    "resolve_config",
+]
 
 
 def presets() -> list[str]:
@@ -23,7 +46,7 @@ def presets() -> list[str]:
 
 def default_config(preset: str | None = None) -> dict[str, Any]:
     """The complete configuration of a preset (default ``"realistic"``) as a dict."""
-    return json.loads(_core.default_config_json(preset))
+    return loads(_core.default_config_json(preset))
 
 
 def resolve_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -32,9 +55,33 @@ def resolve_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
     The optional ``"preset"`` key names the preset the other keys override. Unknown keys and
     out-of-range values raise ``ValueError`` naming the field.
     """
-    return json.loads(_core.resolve_config_json(json.dumps(config or {})))
+    from finstab._config import _json_default
+
+    return loads(_core.resolve_config_json(json.dumps(config or {}, default=_json_default)))
 
 
-def load_config(path: str) -> dict[str, Any]:
+def load_config(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Reads a TOML or JSON configuration file and returns the complete configuration."""
-    return json.loads(_core.load_config_json(str(path)))
+    return loads(_core.load_config_json(os.fspath(path)))
+
+
+def _register() -> None:
+    if "finstab/FinStab-v0" in gymnasium.registry:
+        return
+    gymnasium.register(
+        id="finstab/FinStab-v0",
+        entry_point="finstab.env:FinStabEnv",
+        vector_entry_point="finstab.vector:FinStabVectorEnv",
+        max_episode_steps=DEFAULT_EPISODE_STEPS,
+    )
+    paper = default_config("paper")
+    gymnasium.register(
+        id="finstab/FinStabPaper-v0",
+        entry_point="finstab.env:FinStabEnv",
+        vector_entry_point="finstab.vector:FinStabVectorEnv",
+        max_episode_steps=round(paper["sim"]["episode_s"] / paper["sim"]["dt_s"]),
+        kwargs={"config": "paper"},
+    )
+
+
+_register()

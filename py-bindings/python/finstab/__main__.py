@@ -18,27 +18,32 @@ from finstab import _core
 
 
 def _run(preset: str, envs: int, seed: int, gain_s: float) -> dict[str, float]:
-    cfg = json.loads(_core.default_config_json(preset))
-    max_rad = np.deg2rad(cfg["fins"]["max_angle_deg"])
-    batch = _core.CoreBatch([json.dumps(cfg)] * envs, "next_step", 0)
-    obs = batch.reset(seed)
-    rr, rms, prms, viol = [], [], [], 0
+    from finstab import FinStabVectorEnv
+
+    env = FinStabVectorEnv(envs, preset, autoreset_mode="disabled")
+    max_rad = np.deg2rad(env.config()["fins"]["max_angle_deg"])
+    obs, _ = env.reset(seed=seed)
     done = np.zeros(envs, dtype=bool)
+    stats: dict[str, list[float]] = {"rr": [], "rms": [], "prms": [], "viol": []}
     while not done.all():
         a = np.clip(gain_s * obs[:, 1:2].astype(np.float64) / max_rad, -1.0, 1.0)
-        obs, _, term, trunc = batch.step(np.repeat(a, 2, axis=1))
-        for i in np.flatnonzero((term | trunc) & ~done):
-            s = batch.episode_stats(int(i))
-            rr.append(s["roll_reduction"])
-            rms.append(np.rad2deg(s["roll_rms_rad"]))
-            prms.append(np.rad2deg(s["passive_roll_rms_rad"]))
-            viol += s["violation_steps"]
-            done[i] = True
+        obs, _, term, trunc, info = env.step(np.repeat(a, 2, axis=1))
+        ended = term | trunc
+        for i in np.flatnonzero(ended & ~done):  # one episode per env
+            stats["rr"].append(info["roll_reduction"][i])
+            stats["rms"].append(np.rad2deg(info["roll_rms_rad"][i]))
+            stats["prms"].append(np.rad2deg(info["passive_roll_rms_rad"][i]))
+            stats["viol"].append(info["violation_steps"][i])
+        done |= ended
+        if ended.any() and not done.all():
+            # Restart the ended envs so that the batch can go on; their new episodes are
+            # not counted.
+            obs, _ = env.reset(options={"reset_mask": ended})
     return {
-        "rr": float(np.mean(rr)),
-        "rms_deg": float(np.mean(rms)),
-        "passive_rms_deg": float(np.mean(prms)),
-        "violations": viol,
+        "rr": float(np.mean(stats["rr"])),
+        "rms_deg": float(np.mean(stats["rms"])),
+        "passive_rms_deg": float(np.mean(stats["prms"])),
+        "violations": int(np.sum(stats["viol"])),
     }
 
 

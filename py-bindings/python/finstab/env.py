@@ -1,0 +1,189 @@
+"""The single-environment Gymnasium front end."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from finstab import _core
+from finstab._config import as_actions, loads, resolve
+
+#: Episode length in steps of the default (``realistic``) configuration; the registered
+#: ``finstab/FinStab-v0`` uses it as ``max_episode_steps``.
+DEFAULT_EPISODE_STEPS = 2000
+
+
+def _spaces(core: _core.CoreBatch) -> tuple[spaces.Box, spaces.Box]:
+    low, high = core.observation_bounds()
+    obs = spaces.Box(low=low, high=high, dtype=np.float32)
+    act = spaces.Box(low=-1.0, high=1.0, shape=(_core.ACT_DIM,), dtype=np.float32)
+    return obs, act
+
+
+def _check_render_mode(render_mode: str | None, modes: list[str]) -> None:
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(
+            f"render_mode: {render_mode!r} is not supported (supported: {modes or 'none yet'})"
+        )
+
+
+class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Ship roll with two pairs of active fin stabilisers, irregular waves and obstacles.
+
+    ## Description
+
+    A ship rolls under random irregular beam-to-quartering seas (the nonlinear roll equation
+    of the source paper, eq. (1)-(5), in SI units). Two pairs of fins (front and rear; port
+    and starboard of a pair move antisymmetrically) make a roll moment from their lift. Every
+    so often an obstacle comes close to one fin; the angles at which the fin would touch it are
+    forbidden. The agent commands the two pair angles to keep the roll small. By default the
+    environment's *shield* projects every command into the safe interval, closing it during
+    the warning time at no more than the fin rate limit, so that no action sequence can make a
+    fin touch an obstacle. A passive twin (the same hull without fins, under the same waves)
+    runs beside every episode, so every episode reports its roll reduction exactly.
+
+    The simulation runs in Rust (``finstab._core``); this class holds a handle to a one-env
+    batch.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: the commanded front and rear pair angles as a fraction of
+    the mechanical limit (``fins.max_angle_deg``, default 20°). A positive pair angle (the
+    starboard fin's leading edge up, the port fin's down) makes a roll moment towards port.
+    Values outside [-1, 1] are clipped and flagged in ``info["clipped"]``; NaN or infinite
+    values raise ``ValueError`` and change nothing.
+
+    ## Observation Space
+
+    ``Box(low, high, (11,), float32)``, SI units:
+
+    | index | name | unit | bounds |
+    |---|---|---|---|
+    | 0 | roll angle φ (positive: starboard down) | rad | [-π, π] |
+    | 1 | roll rate | rad/s | [-π, π] (clipped) |
+    | 2 | front pair angle | rad | [-max, max] |
+    | 3 | rear pair angle | rad | [-max, max] |
+    | 4, 5 | front pair's allowed interval [lo, hi] for the next command | rad | [-max, max] |
+    | 6, 7 | rear pair's allowed interval [lo, hi] | rad | [-max, max] |
+    | 8 | time to the announced encounter (horizon if none, 0 while on) | s | [0, horizon] |
+    | 9 | encounter active | 0/1 | [0, 1] |
+    | 10 | ship speed | m/s | [0, 20.58] |
+
+    max = ``fins.max_angle_deg`` in rad (0.349); horizon =
+    ``observation.encounter_horizon_s`` (10 s).
+
+    ## Rewards
+
+    r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint term − capsize penalty,
+    with φ_ref = 0.1 rad, w_roll = 1, w_rate = 0.01, capsize penalty 100 by default
+    (``reward.*``). The constraint term is 0 in ``project`` mode, ``penalty`` × penetration
+    depth (m) in ``penalize`` mode, and ``penalty`` once at contact in ``terminate`` mode.
+
+    ## Starting State
+
+    Roll ``initial.roll_rad`` (0.2 rad, the paper's) and roll rate
+    ``initial.roll_rate_rad_s`` (0), fins at 0; speed, sea (Hs, T0, heading), wave components
+    and obstacles drawn from the configuration (ranges are sampled uniformly per episode).
+
+    ## Episode End
+
+    Terminated when |φ| exceeds ``sim.capsize_deg`` (45°) or, in ``terminate`` mode, at the
+    first contact with an obstacle. Truncated after ``sim.episode_s / sim.dt_s`` steps (2000:
+    200 s at 0.1 s).
+
+    ## Info
+
+    Every step: ``time_s``, ``roll_rad``, ``roll_rate_rad_s``, ``passive_roll_rad``,
+    ``passive_roll_rate_rad_s``, ``wave_moment_nm``, ``fin_angle_rad`` (2),
+    ``fin_command_rad`` (2, after the shield), ``clipped`` (2), ``violation_m``,
+    ``obstacle_active``, ``obstacle_warning``, ``obstacle_radius_m``, ``obstacle_center_m``
+    (3, fin frame), ``obstacle_fin`` (0 front port, 1 front starboard, 2 rear port, 3 rear
+    starboard, -1 none), ``obstacle_fin_angle_rad``, ``clearance_m`` (+inf when no obstacle
+    is announced, with radius, centre and angle 0 and fin -1). At the end of an episode also ``roll_reduction`` (1 − σφ/σφ,passive),
+    ``roll_rms_rad``, ``roll_std_rad``, ``passive_roll_rms_rad``, ``passive_roll_std_rad``,
+    ``max_abs_roll_rad``, ``episode_length``, ``episode_return``, ``violation_steps``,
+    ``max_violation_m``, ``clipped_steps``, ``fin_travel_rad``.
+
+    ## Arguments
+
+    - ``config``: a preset name (``"realistic"``, ``"paper"``, ``"train"``, ``"ss3"`` …
+      ``"ss6"``), a path to a TOML or JSON file, a dict (its optional ``"preset"`` key names
+      the preset it overrides), or None (``realistic``). See ``docs/config.md``.
+    - ``**overrides``: any configuration key by its Rust field name, as ``key`` or
+      ``section_key`` (``speed_kn=15``, ``sea_state=6``, ``constraint_mode="penalize"``,
+      ``obstacles_enabled=False``); numbers or ``[lo, hi]`` ranges where the key is sampled.
+    - ``max_episode_steps``: if given, the episode length in steps (sets ``sim.episode_s``).
+    - ``render_mode``: None (rendering is not available yet).
+    - ``num_threads``: worker threads of the core (1 is right for a single env).
+
+    ``gymnasium.make("finstab/FinStab-v0")`` wraps it in ``TimeLimit(2000)``; with a
+    configuration of another episode length pass ``max_episode_steps`` to ``make`` too (or
+    use ``finstab/FinStabPaper-v0`` for the ``paper`` preset).
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 10}
+
+    def __init__(
+        self,
+        config: Any = None,
+        *,
+        render_mode: str | None = None,
+        max_episode_steps: int | None = None,
+        num_threads: int = 1,
+        **overrides: Any,
+    ) -> None:
+        _check_render_mode(render_mode, self.metadata["render_modes"])
+        texts = resolve(config, overrides, max_episode_steps)
+        self._core = _core.CoreBatch(texts, "disabled", num_threads)
+        self.observation_space, self.action_space = _spaces(self._core)
+        self.render_mode = render_mode
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The complete configuration of this env."""
+        return loads(self._core.config_json(0))
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Episode length (truncation), steps."""
+        return int(self._core.max_episode_steps)
+
+    def episode_params(self) -> dict[str, Any]:
+        """The quantities drawn for the current episode (speed, sea, initial state …)."""
+        return self._core.episode_params(0)
+
+    def encounter(self) -> dict[str, Any] | None:
+        """The current or next obstacle encounter, or None."""
+        return self._core.encounter(0)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Starts a new episode; ``seed`` restarts this env's random stream."""
+        if options:
+            raise ValueError(f"options: unknown keys {sorted(options)} (FinStabEnv takes none)")
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+                raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
+            seed = int(seed)
+        obs = self._core.reset(seed)
+        super().reset(seed=seed)
+        return obs[0], self._core.env_info(0)
+
+    def step(
+        self, action: Any
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Advances one control step (``sim.dt_s``)."""
+        a = as_actions(action, (_core.ACT_DIM,), "action")
+        return self._core.step_single(a)
+
+    def render(self) -> None:
+        """Rendering is not available yet (``render_mode`` must be None)."""
+        return None

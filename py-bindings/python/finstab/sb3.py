@@ -1,0 +1,238 @@
+"""A native stable-baselines3 ``VecEnv`` over the Rust batch core.
+
+It follows ``DummyVecEnv`` over :class:`finstab.FinStabEnv` exactly — same-step reset,
+``terminal_observation`` and ``TimeLimit.truncated`` in the infos, ``reset_infos``, seeds and
+options consumed by the next ``reset()`` — without a Python loop over envs.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+try:
+    from stable_baselines3.common.vec_env import VecEnv
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+except ImportError as e:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "finstab.sb3 needs stable-baselines3: pip install 'finstab[sb3]'"
+    ) from e
+
+from finstab import _core
+from finstab._config import as_actions, loads, resolve
+from finstab.env import _check_render_mode, _spaces
+
+_EPISODE_KEYS = (
+    "roll_reduction",
+    "roll_rms_rad",
+    "roll_std_rad",
+    "passive_roll_rms_rad",
+    "passive_roll_std_rad",
+    "max_abs_roll_rad",
+    "episode_length",
+    "episode_return",
+    "violation_steps",
+    "max_violation_m",
+    "clipped_steps",
+    "fin_travel_rad",
+)
+
+
+class _EnvView:
+    """What ``get_attr``/``set_attr``/``env_method`` see of one env of the batch."""
+
+    def __init__(self, owner: FinStabVecEnv, index: int) -> None:
+        self._owner = owner
+        self._index = index
+
+    @property
+    def render_mode(self) -> str | None:
+        return self._owner.render_mode
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return loads(self._owner._core.config_json(self._index))
+
+    @property
+    def observation_space(self) -> gym.Space[Any]:
+        return self._owner.observation_space
+
+    @property
+    def action_space(self) -> gym.Space[Any]:
+        return self._owner.action_space
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(self._owner._core.max_episode_steps)
+
+    def episode_params(self) -> dict[str, Any]:
+        return self._owner._core.episode_params(self._index)
+
+    def encounter(self) -> dict[str, Any] | None:
+        return self._owner._core.encounter(self._index)
+
+    def render(self) -> None:
+        return None
+
+
+class FinStabVecEnv(VecEnv):
+    """``num_envs`` finstab environments as a stable-baselines3 ``VecEnv``.
+
+    Args:
+        num_envs: number of envs.
+        config: as for :class:`finstab.FinStabEnv` (preset name, path, dict or None).
+        num_threads: worker threads of the core (0 = one per core).
+        max_episode_steps: if given, the episode length in steps.
+        env_configs: optional per-env override dicts (see ``FinStabVectorEnv``).
+        step_info: if True, every info also carries ``FinStabEnv``'s per-step signals
+            (``roll_rad``, ``fin_angle_rad`` …), exactly as ``DummyVecEnv`` would pass them
+            through; by default (False) infos hold only what SB3 uses — ``TimeLimit.truncated``
+            every step and, at an episode's end, ``terminal_observation`` and the episode
+            statistics (``roll_reduction``, ``roll_rms_rad`` …) — which is much faster.
+        render_mode: None (rendering is not available yet).
+        **overrides: configuration keys by name, as for ``FinStabEnv``.
+
+    Rewards are float32 and ``dones`` = terminated or truncated, as in ``DummyVecEnv``. It
+    works under ``VecNormalize`` (save/load included), ``VecMonitor`` and ``VecFrameStack``.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        *,
+        num_threads: int = 0,
+        max_episode_steps: int | None = None,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        step_info: bool = False,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs: {num_envs} must be >= 1")
+        _check_render_mode(render_mode, [])
+        texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
+        self._core = _core.CoreBatch(texts, "same_step", num_threads)
+        self._render_mode = render_mode
+        self._step_info = bool(step_info)
+        self._views = [_EnvView(self, i) for i in range(int(num_envs))]
+        self._extra_attrs: list[dict[str, Any]] = [{} for _ in range(int(num_envs))]
+        self._actions: np.ndarray | None = None
+        obs_space, act_space = _spaces(self._core)
+        super().__init__(int(num_envs), obs_space, act_space)
+        self._shape = (self.num_envs, _core.ACT_DIM)
+
+    # --- VecEnv API -------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        for i, opt in enumerate(self._options):
+            if opt:
+                raise ValueError(f"options of env {i}: unknown keys {sorted(opt)} (FinStabEnv takes none)")
+        seeds = list(self._seeds)
+        obs = self._core.reset(seeds if any(s is not None for s in seeds) else None)
+        self.reset_infos = [self._core.env_info(i) for i in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = as_actions(actions, self._shape)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        obs, rewards, terminated, truncated = self._core.step(self._actions)
+        self._actions = None
+        dones = terminated | truncated
+        time_limit = truncated & ~terminated
+        infos: list[dict[str, Any]]
+        if self._step_info:
+            infos = [self._core.env_info(i) for i in range(self.num_envs)]
+        else:
+            infos = [{} for _ in range(self.num_envs)]
+        for j in np.flatnonzero(~dones):
+            infos[j]["TimeLimit.truncated"] = False
+        for i in map(int, np.flatnonzero(dones)):
+            final = self._core.env_final(i)
+            assert final is not None, "same-step autoreset keeps the final step"
+            final_obs, final_info = final
+            if self._step_info:
+                info = final_info
+            else:
+                info = {k: final_info[k] for k in _EPISODE_KEYS}
+            info["TimeLimit.truncated"] = bool(time_limit[i])
+            info["terminal_observation"] = final_obs
+            infos[i] = info
+            self.reset_infos[i] = self._core.env_info(i)
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        """Nothing to release: the core is freed with the object."""
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        if self.render_mode != "rgb_array":
+            warnings.warn(
+                f"The render mode is {self.render_mode}, but this method assumes it is "
+                "`rgb_array` to obtain images."
+            )
+        return [None for _ in range(self.num_envs)]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if attr_name == "render_mode" and not hasattr(self, "_views"):
+            return [self._render_mode] * self.num_envs  # during VecEnv.__init__
+        out = []
+        for i in self._get_indices(indices):
+            if attr_name in self._extra_attrs[i]:
+                out.append(self._extra_attrs[i][attr_name])
+            else:
+                out.append(getattr(self._views[i], attr_name))
+        return out
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        for i in self._get_indices(indices):
+            self._extra_attrs[i][attr_name] = value
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        out = []
+        for i in self._get_indices(indices):
+            target = self._extra_attrs[i].get(method_name) or getattr(self._views[i], method_name)
+            out.append(target(*method_args, **method_kwargs))
+        return out
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        # The envs are not gymnasium.Env objects and carry no wrappers.
+        return [False for _ in self._get_indices(indices)]
+
+    def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, (int, np.integer)):
+            return [int(indices)]
+        return [int(i) for i in indices]
+
+    # --- extras -----------------------------------------------------------------------
+    @property
+    def render_mode(self) -> str | None:
+        return self._render_mode
+
+    @render_mode.setter
+    def render_mode(self, value: str | None) -> None:
+        self._render_mode = value
+
+    @property
+    def num_threads(self) -> int:
+        """Worker threads of the core."""
+        return int(self._core.num_threads)
+
+    @num_threads.setter
+    def num_threads(self, n: int) -> None:
+        self._core.num_threads = n

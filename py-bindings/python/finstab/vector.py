@@ -1,0 +1,176 @@
+"""The Gymnasium vector front end: every env of the batch stepped in Rust in one call."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from finstab import _core
+from finstab._config import as_actions, loads, resolve
+from finstab.env import _check_render_mode, _spaces
+
+_MODES = {
+    AutoresetMode.NEXT_STEP: "next_step",
+    AutoresetMode.SAME_STEP: "same_step",
+    AutoresetMode.DISABLED: "disabled",
+}
+
+
+def _parse_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    if isinstance(mode, AutoresetMode):
+        return mode
+    if isinstance(mode, str):
+        key = mode.lower().replace("_", "").replace("-", "")
+        for m in AutoresetMode:
+            if m.value.lower() == key:
+                return m
+    raise ValueError(
+        f"autoreset_mode: {mode!r} is not one of {[m.value for m in AutoresetMode]} "
+        "(or 'next_step', 'same_step', 'disabled')"
+    )
+
+
+class FinStabVectorEnv(VectorEnv):
+    """A batch of :class:`finstab.FinStabEnv` environments stepped together in Rust.
+
+    It behaves exactly like ``gymnasium.vector.SyncVectorEnv`` over ``FinStabEnv``s with the
+    same seeds (observations, rewards, terminations, truncations, final observations and
+    infos), only much faster: the loop over envs, the autoreset and the info arrays are in
+    Rust, the GIL is released while stepping and large batches use several threads.
+
+    Args:
+        num_envs: number of envs.
+        config: as for :class:`finstab.FinStabEnv` (preset name, path, dict or None).
+        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` (``final_obs`` and
+            ``final_info`` in the info) or ``DISABLED`` (reset ended envs with
+            ``reset(options={"reset_mask": mask})``); the enum or its string value.
+        num_threads: worker threads (0 = one per core). Results do not depend on it.
+        max_episode_steps: if given, the episode length in steps (``gymnasium.make_vec`` passes
+            the registered 2000).
+        env_configs: optional per-env overrides (a list of ``num_envs`` dicts or None), merged
+            over ``config`` and ``**overrides``: a different speed or sea per env. Keys that fix
+            array shapes (``sim.dt_s``, ``sim.substeps``, ``sim.episode_s``,
+            ``waves.components``, ``fins.max_angle_deg``, ``observation.encounter_horizon_s``)
+            must agree.
+        render_mode: None (rendering is not available yet).
+        **overrides: configuration keys by name, as for ``FinStabEnv``.
+
+    ``reset(seed=s)`` seeds env i with s + i (or pass a list of seeds), exactly like
+    ``SyncVectorEnv``. The info is Gymnasium's dict of arrays with ``_key`` masks, with the
+    keys of ``FinStabEnv``'s info.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        *,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        num_threads: int = 0,
+        max_episode_steps: int | None = None,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
+            raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs: {num_envs} must be >= 1")
+        mode = _parse_mode(autoreset_mode)
+        _check_render_mode(render_mode, [])
+        texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
+        self._core = _core.CoreBatch(texts, _MODES[mode], num_threads)
+        self.num_envs = int(num_envs)
+        self.autoreset_mode = mode
+        self.metadata = {"autoreset_mode": mode, "render_modes": [], "render_fps": 10}
+        self.render_mode = render_mode
+        self.single_observation_space, self.single_action_space = _spaces(self._core)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._shape = (self.num_envs, _core.ACT_DIM)
+
+    @property
+    def num_threads(self) -> int:
+        """Worker threads of the core."""
+        return int(self._core.num_threads)
+
+    @num_threads.setter
+    def num_threads(self, n: int) -> None:
+        self._core.num_threads = n
+
+    @property
+    def max_episode_steps(self) -> int:
+        """Episode length (truncation), steps."""
+        return int(self._core.max_episode_steps)
+
+    def config(self, index: int = 0) -> dict[str, Any]:
+        """The complete configuration of env ``index``."""
+        return loads(self._core.config_json(index))
+
+    def episode_params(self, index: int = 0) -> dict[str, Any]:
+        """The quantities drawn for env ``index``'s current episode."""
+        return self._core.episode_params(index)
+
+    def encounter(self, index: int = 0) -> dict[str, Any] | None:
+        """The current or next obstacle encounter of env ``index``, or None."""
+        return self._core.encounter(index)
+
+    def reset(
+        self,
+        *,
+        seed: int | list[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets all envs, or those in ``options["reset_mask"]``; env i gets ``seed + i``."""
+        mask = None
+        if options:
+            options = dict(options)
+            if "reset_mask" in options:
+                mask = options.pop("reset_mask")
+                if not isinstance(mask, np.ndarray):
+                    raise TypeError(
+                        f"`options['reset_mask']` must be a numpy array, got {type(mask)}"
+                    )
+                if mask.shape != (self.num_envs,):
+                    raise ValueError(
+                        f"`options['reset_mask']` must have shape `({self.num_envs},)`, got {mask.shape}"
+                    )
+                if mask.dtype != np.bool_:
+                    raise TypeError(
+                        f"`options['reset_mask']` must have `dtype=np.bool_`, got {mask.dtype}"
+                    )
+                if not mask.any():
+                    raise ValueError(
+                        "`options['reset_mask']` must contain a boolean array with at least one "
+                        f"True value, got reset_mask={mask}"
+                    )
+            if options:
+                raise ValueError(f"options: unknown keys {sorted(options)}")
+        if isinstance(seed, (list, tuple)) and len(seed) != self.num_envs:
+            raise ValueError(
+                f"If seeds are passed as a list the length must match num_envs={self.num_envs} "
+                f"but got length={len(seed)}."
+            )
+        obs = self._core.reset(seed, mask)
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            super().reset(seed=int(seed))
+        return obs, self._core.vector_info(mask)
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Steps every env; see the class docs for the autoreset modes."""
+        a = as_actions(actions, self._shape)
+        obs, rewards, terminated, truncated = self._core.step(a)
+        return obs, rewards, terminated, truncated, self._core.vector_info(None)
+
+    def render(self) -> None:
+        """Rendering is not available yet (``render_mode`` must be None)."""
+        return None
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Nothing to release: the core is freed with the object."""

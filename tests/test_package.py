@@ -47,9 +47,3 @@ def test_load_config_reads_toml_and_json(tmp_path) -> None:
         finstab.load_config(str(tmp_path / "missing.toml"))
 
 
-def test_main_job_runs(capsys) -> None:
-    from finstab.__main__ import main
-
-    assert main(["--envs", "4"]) == 0
-    out = capsys.readouterr().out
-    assert "passive twin" in out and "roll reduction" in out

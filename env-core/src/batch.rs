@@ -115,11 +115,13 @@ pub enum Seeds<'a> {
     PerEnv(&'a [Option<u64>]),
 }
 
-/// Statistics of a finished episode.
+/// Statistics of a finished episode. The roll statistics (RR, RMS, std, max) cover the step
+/// ends after `sim.warmup_s` (the decay of the initial roll), or the whole episode if it
+/// ended within the warm-up; the other fields cover the whole episode.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct EpisodeStats {
-    /// Roll reduction RR = 1 − σφ/σφ,passive over the episode (σ: standard deviation of the
-    /// roll at every step end). If the passive twin did not move: 0 if the ship did not
+    /// Roll reduction RR = 1 − σφ/σφ,passive (σ: standard deviation of the roll at the step
+    /// ends after the warm-up). If the passive twin did not move: 0 if the ship did not
     /// either, −∞ otherwise. (No value is NaN, so that infos compare equal.)
     pub roll_reduction: f64,
     /// Root mean square of the roll, rad.
@@ -417,9 +419,14 @@ impl Moments {
 
 #[derive(Clone, Copy, Debug, Default)]
 struct Accum {
+    /// After the warm-up.
     roll: Moments,
     passive: Moments,
     max_abs_roll: f64,
+    /// Over the whole episode (used if it ends within the warm-up).
+    all_roll: Moments,
+    all_passive: Moments,
+    all_max_abs_roll: f64,
     ret: f64,
     violation_steps: u64,
     max_violation: f64,
@@ -1333,9 +1340,14 @@ fn post_lane(
 
     // Statistics.
     let acc = &mut slot.acc;
-    acc.roll.push(roll);
-    acc.passive.push(proll);
-    acc.max_abs_roll = acc.max_abs_roll.max(roll.abs());
+    if t > c.sim.warmup_s {
+        acc.roll.push(roll);
+        acc.passive.push(proll);
+        acc.max_abs_roll = acc.max_abs_roll.max(roll.abs());
+    }
+    acc.all_roll.push(roll);
+    acc.all_passive.push(proll);
+    acc.all_max_abs_roll = acc.all_max_abs_roll.max(roll.abs());
     acc.ret += reward;
     if contact {
         acc.violation_steps += 1;
@@ -1365,20 +1377,25 @@ fn post_lane(
     finish_observation(st, b, l, slot, row, t);
     if terminated || truncated {
         let a = &slot.acc;
-        let sp = a.passive.std();
+        let (roll_m, passive_m, max_abs) = if a.roll.n > 0 {
+            (a.roll, a.passive, a.max_abs_roll)
+        } else {
+            (a.all_roll, a.all_passive, a.all_max_abs_roll)
+        };
+        let sp = passive_m.std();
         slot.info.episode = Some(EpisodeStats {
             roll_reduction: if sp > 0.0 {
-                1.0 - a.roll.std() / sp
-            } else if a.roll.std() == 0.0 {
+                1.0 - roll_m.std() / sp
+            } else if roll_m.std() == 0.0 {
                 0.0
             } else {
                 f64::NEG_INFINITY
             },
-            roll_rms_rad: a.roll.rms(),
-            roll_std_rad: a.roll.std(),
-            passive_roll_rms_rad: a.passive.rms(),
+            roll_rms_rad: roll_m.rms(),
+            roll_std_rad: roll_m.std(),
+            passive_roll_rms_rad: passive_m.rms(),
             passive_roll_std_rad: sp,
-            max_abs_roll_rad: a.max_abs_roll,
+            max_abs_roll_rad: max_abs,
             length: slot.step,
             episode_return: a.ret,
             violation_steps: a.violation_steps,

@@ -71,6 +71,11 @@ pub struct SimConfig {
     /// Gravitational acceleration, m/s² (wave numbers k = ω²/g, encounter frequency).
     /// Default 9.81. Valid [9, 10.5].
     pub gravity_m_s2: f64,
+    /// Warm-up excluded from the episode's roll statistics (roll reduction, RMS, std, max),
+    /// s: the decay of the initial roll is not the response to the sea. Statistics cover the
+    /// whole episode if it ends within the warm-up (shorter episodes, capsizes). Default 20.
+    /// Valid [0, 1e6].
+    pub warmup_s: f64,
 }
 
 impl Default for SimConfig {
@@ -81,6 +86,7 @@ impl Default for SimConfig {
             episode_s: 200.0,
             capsize_deg: 45.0,
             gravity_m_s2: G_STD,
+            warmup_s: 20.0,
         }
     }
 }
@@ -768,6 +774,7 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         ));
     }
     check_pos("sim.capsize_deg", s.capsize_deg, 90.0, "deg")?;
+    check_num("sim.warmup_s", s.warmup_s, 0.0, 1e6, "s")?;
     check_num("sim.gravity_m_s2", s.gravity_m_s2, 9.0, 10.5, "m/s²")?;
 
     let capsize = s.capsize_deg.to_radians();

@@ -389,3 +389,39 @@ fn observations_stay_inside_their_bounds() {
         }
     }
 }
+
+#[test]
+fn episode_statistics_skip_the_warm_up() {
+    let mut c = Config::default();
+    c.obstacles.enabled = false;
+    c.sim.episode_s = 60.0;
+    for warmup in [0.0, 20.0, 100.0] {
+        c.sim.warmup_s = warmup;
+        let mut env = BatchEnv::new(1, &c, AutoresetMode::Disabled, 1).unwrap();
+        env.reset(Seeds::Base(3), None).unwrap();
+        let (mut roll, mut passive) = (Vec::new(), Vec::new());
+        loop {
+            env.step(&[0.2, 0.2]).unwrap();
+            let i = env.info(0);
+            // Warm-up longer than the episode: everything counts.
+            if i.time_s > warmup || warmup >= c.sim.episode_s {
+                roll.push(i.roll_rad);
+                passive.push(i.passive_roll_rad);
+            }
+            if env.truncated(0) {
+                break;
+            }
+        }
+        let std = |x: &[f64]| {
+            let m = x.iter().sum::<f64>() / x.len() as f64;
+            (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
+        };
+        let e = env.info(0).episode.unwrap();
+        assert!((e.roll_std_rad - std(&roll)).abs() < 1e-12, "{warmup}");
+        assert!((e.passive_roll_std_rad - std(&passive)).abs() < 1e-12);
+        assert!((e.roll_reduction - (1.0 - std(&roll) / std(&passive))).abs() < 1e-12);
+        let rms = (roll.iter().map(|v| v * v).sum::<f64>() / roll.len() as f64).sqrt();
+        assert!((e.roll_rms_rad - rms).abs() < 1e-12);
+        assert_eq!(e.length, 600);
+    }
+}

@@ -9,6 +9,8 @@
 //! - The GIL is released while the batch steps.
 #![warn(missing_docs)]
 
+mod policy;
+
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use numpy::ndarray::{Array1, Array2};
@@ -79,6 +81,72 @@ fn load_config_json(path: &str) -> PyResult<String> {
 fn config_json_to_toml(text: &str) -> PyResult<String> {
     let c = Config::from_json_str(text).map_err(value_err)?;
     Ok(c.to_toml_string())
+}
+
+fn fin_geometry(config: &str) -> PyResult<(finstab_core::geometry::FinGeometry, f64)> {
+    let c = Config::from_json_str(config).map_err(value_err)?;
+    Ok((
+        finstab_core::geometry::FinGeometry::from_config(&c.fins),
+        c.fins.max_angle_deg.to_radians(),
+    ))
+}
+
+/// The exact safe interval (rad) of a fin's own angle for a sphere (`center` in the fin
+/// frame, m; `radius`, m) under a configuration's fin geometry and angle limit; None if no
+/// angle is safe.
+#[pyfunction]
+fn safe_interval(config: &str, center: [f64; 3], radius: f64) -> PyResult<Option<(f64, f64)>> {
+    let (g, max) = fin_geometry(config)?;
+    if !(radius.is_finite() && radius > 0.0) || center.iter().any(|x| !x.is_finite()) {
+        return Err(PyValueError::new_err(
+            "center/radius: must be finite, radius > 0",
+        ));
+    }
+    Ok(g.allowed_interval(center, radius, max))
+}
+
+/// The paper's closed form (15) for the same sphere, rad (None outside arcsin's domain).
+#[pyfunction]
+fn paper_closed_form(config: &str, center: [f64; 3], radius: f64) -> PyResult<Option<f64>> {
+    let (g, _) = fin_geometry(config)?;
+    let (a, alpha, d) = finstab_core::geometry::paper_closed_form_inputs(&g, center);
+    Ok(finstab_core::geometry::paper_closed_form_bound(
+        a, alpha, radius, d,
+    ))
+}
+
+/// The sphere centre (fin frame, m) that the fin first touches at own angle `contact_rad`
+/// (see `finstab_core::geometry::place_sphere`); `edge`: "leading" or "trailing".
+#[pyfunction]
+#[pyo3(signature = (config, contact_rad, radius, upper=true, edge="leading", y_frac=0.5, tilt=0.0))]
+fn place_sphere(
+    config: &str,
+    contact_rad: f64,
+    radius: f64,
+    upper: bool,
+    edge: &str,
+    y_frac: f64,
+    tilt: f64,
+) -> PyResult<[f64; 3]> {
+    let (g, _) = fin_geometry(config)?;
+    let e = match edge {
+        "leading" => finstab_core::geometry::Edge::Leading,
+        "trailing" => finstab_core::geometry::Edge::Trailing,
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "edge: {edge:?} is not 'leading' or 'trailing'"
+            )))
+        }
+    };
+    Ok(finstab_core::geometry::place_sphere(
+        &g,
+        upper,
+        e,
+        contact_rad,
+        radius,
+        y_frac,
+        tilt,
+    ))
 }
 
 fn parse_mode(mode: &str) -> PyResult<AutoresetMode> {
@@ -735,6 +803,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(resolve_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(load_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(config_json_to_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(safe_interval, m)?)?;
+    m.add_function(wrap_pyfunction!(paper_closed_form, m)?)?;
+    m.add_function(wrap_pyfunction!(place_sphere, m)?)?;
     m.add_class::<CoreBatch>()?;
+    m.add_class::<policy::CorePolicy>()?;
     Ok(())
 }

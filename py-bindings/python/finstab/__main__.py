@@ -1,79 +1,96 @@
-"""Command line: ``python -m finstab [simulate] [--preset NAME] [--envs N] [--seed S]``.
+"""Command line of finstab: ``python -m finstab {demo,reproduce} ...``.
 
-``simulate`` (the default) runs one episode per env of the preset in Rust, with the fins
-held at zero and with a simple roll-rate feedback (δ = k·φ̇, k = 2 s), and prints the roll
-statistics against the passive twin (the same hull without fins, under the same waves).
+- ``demo`` (the default): the reference controller (adaptive RBF sliding mode, cooperative
+  mode) against PID and passive fins in the default sea: a table of roll reduction, roll RMS
+  and violations over seeded episodes, and a PNG of one episode.
+- ``reproduce --out DIR [--quick]``: the paper's figures and tables regenerated on our model
+  (see ``finstab.paper``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from finstab import _core
+from finstab.baselines import make_policy
+
+DEMO_POLICIES = ("rbf-coop", "pid", "passive")
 
 
-def _run(preset: str, envs: int, seed: int, gain_s: float) -> dict[str, float]:
-    from finstab import FinStabVectorEnv
-
-    env = FinStabVectorEnv(envs, preset, autoreset_mode="disabled")
-    max_rad = np.deg2rad(env.config()["fins"]["max_angle_deg"])
-    obs, _ = env.reset(seed=seed)
-    done = np.zeros(envs, dtype=bool)
-    stats: dict[str, list[float]] = {"rr": [], "rms": [], "prms": [], "viol": []}
-    while not done.all():
-        a = np.clip(gain_s * obs[:, 1:2].astype(np.float64) / max_rad, -1.0, 1.0)
-        obs, _, term, trunc, info = env.step(np.repeat(a, 2, axis=1))
-        ended = term | trunc
-        for i in np.flatnonzero(ended & ~done):  # one episode per env
-            stats["rr"].append(info["roll_reduction"][i])
-            stats["rms"].append(np.rad2deg(info["roll_rms_rad"][i]))
-            stats["prms"].append(np.rad2deg(info["passive_roll_rms_rad"][i]))
-            stats["viol"].append(info["violation_steps"][i])
-        done |= ended
-        if ended.any() and not done.all():
-            # Restart the ended envs so that the batch can go on; their new episodes are
-            # not counted.
-            obs, _ = env.reset(options={"reset_mask": ended})
-    return {
-        "rr": float(np.mean(stats["rr"])),
-        "rms_deg": float(np.mean(stats["rms"])),
-        "passive_rms_deg": float(np.mean(stats["prms"])),
-        "violations": int(np.sum(stats["viol"])),
-    }
-
-
-def simulate(args: argparse.Namespace) -> int:
-    t = time.perf_counter()
-    fixed = _run(args.preset, args.envs, args.seed, 0.0)
-    fb = _run(args.preset, args.envs, args.seed, 2.0)
-    cfg = json.loads(_core.default_config_json(args.preset))
+def demo(args: argparse.Namespace) -> int:
+    t0 = time.perf_counter()
+    n = args.episodes
+    cfg = args.config
+    rows = []
+    for name in DEMO_POLICIES:
+        r = make_policy(name, n, cfg).evaluate(episodes=1, seed=args.seed)
+        rows.append(
+            (
+                name,
+                100 * r["roll_reduction"],
+                np.rad2deg(r["roll_rms_rad"]),
+                np.rad2deg(r["passive_roll_rms_rad"]),
+                np.rad2deg(r["max_abs_roll_rad"]),
+                int(r["violation_steps"].sum()),
+            )
+        )
     print(
-        f"finstab {_core.__version__}: preset '{args.preset}', {args.envs} episodes of "
-        f"{cfg['sim']['episode_s']:g} s, seeds {args.seed}..{args.seed + args.envs - 1}"
+        f"finstab {_core.__version__}: config '{cfg}', {n} episodes per policy, "
+        f"seeds {args.seed}..{args.seed + n - 1} (the same seas for every policy)"
     )
-    print(f"{'policy':<28}{'roll RMS (deg)':>16}{'roll reduction':>16}{'violations':>12}")
-    print(f"{'passive twin (no fins)':<28}{fixed['passive_rms_deg']:>16.2f}{'-':>16}{'-':>12}")
-    for name, r in (("fins held at zero", fixed), ("roll-rate feedback k=2 s", fb)):
-        print(f"{name:<28}{r['rms_deg']:>16.2f}{100 * r['rr']:>15.1f}%{r['violations']:>12d}")
-    print(f"({time.perf_counter() - t:.2f} s)")
+    print("roll statistics after the 20 s warm-up; roll reduction = 1 - std(roll) / std(roll of the passive twin)")
+    head = f"{'policy':<10}{'roll reduction':>20}{'roll RMS':>12}{'twin RMS':>12}{'max |roll|':>12}{'violations':>12}"
+    print(head)
+    print("-" * len(head))
+    for name, rr, rms, prms, mx, viol in rows:
+        print(
+            f"{name:<10}{rr.mean():>12.1f}% ± {rr.std():>4.1f}{rms.mean():>10.2f}°"
+            f"{prms.mean():>11.2f}°{mx.mean():>11.2f}°{viol:>12d}"
+        )
+    if args.png != "none":
+        try:
+            from finstab.plots import plot_episode
+
+            runs = {name: make_policy(name, 1, cfg).rollout(seed=args.seed) for name in DEMO_POLICIES}
+            path = plot_episode(runs, args.png, title=f"finstab demo: config '{cfg}', seed {args.seed}")
+            print(f"episode plot: {Path(path).resolve()}")
+        except ImportError as e:
+            print(f"(no plot: {e})")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    from finstab.paper import reproduce as run
+
+    r = run(args.out, quick=args.quick, seed=args.seed)
+    print((Path(args.out) / "summary.md").read_text())
+    print(f"written to {Path(args.out).resolve()} in {r['seconds']:.1f} s")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m finstab", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m finstab", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd")
-    s = sub.add_parser("simulate", help="short simulation printing roll statistics (default)")
-    for q in (p, s):
-        q.add_argument("--preset", default="realistic", help="configuration preset")
-        q.add_argument("--envs", type=int, default=32, help="number of episodes (envs)")
-        q.add_argument("--seed", type=int, default=0, help="seed of env 0")
+    d = sub.add_parser("demo", help="reference controller vs PID vs passive (default)")
+    for q in (p, d):
+        q.add_argument("--config", default="realistic", help="preset name or TOML/JSON file (default realistic)")
+        q.add_argument("--episodes", type=int, default=16, help="episodes per policy (default 16)")
+        q.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+        q.add_argument("--png", default="finstab_demo.png", help="episode plot to write, or 'none'")
+    r = sub.add_parser("reproduce", help="regenerate the paper's figures and tables")
+    r.add_argument("--out", default="paper_reproduction", help="output directory")
+    r.add_argument("--quick", action="store_true", help="a small subset (for CI)")
+    r.add_argument("--seed", type=int, default=0, help="sea seed (default 0)")
     args = p.parse_args(argv)
-    return simulate(args)
+    if args.cmd == "reproduce":
+        return reproduce(args)
+    return demo(args)
 
 
 if __name__ == "__main__":

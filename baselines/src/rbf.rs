@@ -1,0 +1,232 @@
+//! The source paper's adaptive RBF sliding-mode controller, (6)–(12) and (20)–(26).
+//!
+//! With e = φ_d − φ (φ_d = 0) and the nominal model ẍ = f0(x) + b0·u + f + d (5):
+//!
+//! - sliding surface s = ė + c·e (c > 0);
+//! - RBF network f̂ = Ŵᵀh(x), x = (e, ė), five Gaussian nodes
+//!   h_j = exp(−‖x − c_j‖² / (2 b²)) with centres c_j = (κ_j, κ_j), κ = −1, −0.5, 0, 0.5, 1,
+//!   width b = 1 (the paper's (20) prints the exponent without its minus sign; a Gaussian
+//!   kernel needs it), initial weights 0;
+//! - control (12) with the boundary layer (26):
+//!   u = (−f0 − f̂ + φ̈_d + c·ė + η·sat(s/Δ)) / b0;
+//! - adaptive law (24): Ŵ̇ = −s·h(x)/γ, integrated with one explicit Euler step per control
+//!   step.
+//!
+//! Substituting u into (7) gives ṡ = −(f − f̂) − d − η sat(s/Δ) (9), and with
+//! V = ½s² + ½γ W̃ᵀW̃ (22) the law (24) cancels the W̃ term of V̇ (23), leaving
+//! V̇ = −s(ε + d) − η|s| outside the boundary layer (25): s is driven into |s| ≤ Δ when
+//! η > |ε + d|, and Ŵ stays bounded. The signs above were checked against this derivation
+//! and the env's model (a positive pair angle makes a negative roll moment, so b0 < 0);
+//! `tests/lyapunov.rs` checks the argument numerically.
+//!
+//! Obstacle modes ([`crate::Mode`]): the command u goes to both pairs (`rbf`), or each pair is
+//! held in its allowed interval (`avoid`, (18)), or the other pair takes up the lost moment
+//! (`cooperative`, (27)).
+
+use finstab_core::batch::obs;
+use finstab_core::Config;
+
+use crate::nominal::Nominal;
+use crate::{distribute, row, write_action, Mode, Policy};
+
+/// Gains of the RBF sliding-mode controller.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RbfSmcGains {
+    /// Sliding-surface slope c, 1/s. Paper: 15.
+    pub c: f64,
+    /// Switching gain η, rad/s². Paper: 12.
+    pub eta: f64,
+    /// Boundary-layer thickness Δ of sat(s/Δ), rad/s. Paper: 1.2.
+    pub delta: f64,
+    /// Adaptation constant γ of (24) (rate 1/γ); `f64::INFINITY` switches adaptation off.
+    /// Paper: 0.40.
+    pub gamma: f64,
+    /// Width b of the Gaussian nodes. Paper: 1.0.
+    pub width: f64,
+}
+
+impl RbfSmcGains {
+    /// The paper's gains: c = 15, η = 12, Δ = 1.2, γ = 0.40, b = 1 (for the `paper` preset).
+    pub const PAPER: RbfSmcGains = RbfSmcGains {
+        c: 15.0,
+        eta: 12.0,
+        delta: 1.2,
+        gamma: 0.40,
+        width: 1.0,
+    };
+
+    /// Gains tuned for the `realistic` presets (20°/s rate limit) by the search of
+    /// `cargo run --release -p finstab-baselines --example tune` (README, "Reference
+    /// controllers"): 1536 sets of (c, η, Δ, γ) scored on 32 training episodes of the `train`
+    /// preset, the best five re-scored on 64 validation episodes, the best of those kept.
+    /// Adaptation is off (γ = ∞): every finite γ scored worse (the paper's γ = 0.4 winds up
+    /// under fin saturation and amplifies the roll).
+    pub const TUNED: RbfSmcGains = RbfSmcGains {
+        c: 2.0,
+        eta: 0.02,
+        delta: 0.02,
+        gamma: f64::INFINITY,
+        width: 1.0,
+    };
+
+    /// The default gains for a preset: paper gains for `paper`, tuned gains otherwise.
+    pub fn for_preset(preset: &str) -> RbfSmcGains {
+        if preset == "paper" {
+            RbfSmcGains::PAPER
+        } else {
+            RbfSmcGains::TUNED
+        }
+    }
+}
+
+/// RBF centres per input.
+pub const CENTRES: [f64; 5] = [-1.0, -0.5, 0.0, 0.5, 1.0];
+
+/// The controller's state of one env.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RbfState {
+    /// Adaptive weights Ŵ.
+    pub weights: [f64; 5],
+    /// Sliding variable s at the last step, rad/s.
+    pub s: f64,
+    /// Network output f̂ at the last step, rad/s².
+    pub f_hat: f64,
+    /// Unconstrained command u at the last step, rad.
+    pub u: f64,
+}
+
+/// The adaptive RBF sliding-mode controller over a batch.
+#[derive(Clone, Debug)]
+pub struct RbfSmc {
+    gains: RbfSmcGains,
+    mode: Mode,
+    nominal: Vec<Nominal>,
+    state: Vec<RbfState>,
+}
+
+impl RbfSmc {
+    /// One controller per env, each with its env's nominal model.
+    pub fn new(configs: &[Config], mode: Mode, gains: RbfSmcGains) -> Self {
+        RbfSmc {
+            gains,
+            mode,
+            nominal: configs.iter().map(Nominal::from_config).collect(),
+            state: vec![RbfState::default(); configs.len()],
+        }
+    }
+
+    /// The gains.
+    pub fn gains(&self) -> RbfSmcGains {
+        self.gains
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The state of env `i`.
+    pub fn state(&self, i: usize) -> &RbfState {
+        &self.state[i]
+    }
+
+    /// The Gaussian node outputs h(x) for x = (e, ė).
+    pub fn nodes(&self, e: f64, de: f64) -> [f64; 5] {
+        let k = 1.0 / (2.0 * self.gains.width * self.gains.width);
+        CENTRES.map(|c| (-((e - c) * (e - c) + (de - c) * (de - c)) * k).exp())
+    }
+
+    /// The pair command u (rad) of env `i` for roll `phi` (rad), roll rate `rate` (rad/s) and
+    /// speed `v` (m/s), updating its adaptive weights.
+    pub fn control(&mut self, i: usize, phi: f64, rate: f64, v: f64) -> f64 {
+        let g = self.gains;
+        let n = self.nominal[i];
+        let e = -phi;
+        let de = -rate;
+        let s = de + g.c * e;
+        let h = self.nodes(e, de);
+        let st = &mut self.state[i];
+        let f_hat: f64 = st.weights.iter().zip(&h).map(|(w, h)| w * h).sum();
+        let sat = (s / g.delta).clamp(-1.0, 1.0);
+        let u = (-n.f0(phi, rate, v) - f_hat + g.c * de + g.eta * sat) / n.b0(v);
+        if g.gamma.is_finite() {
+            let k = n.dt_s * s / g.gamma;
+            for (w, h) in st.weights.iter_mut().zip(&h) {
+                *w -= k * h;
+            }
+        }
+        st.s = s;
+        st.f_hat = f_hat;
+        st.u = u;
+        u
+    }
+}
+
+impl Policy for RbfSmc {
+    fn num_envs(&self) -> usize {
+        self.state.len()
+    }
+
+    fn reset_env(&mut self, i: usize) {
+        self.state[i] = RbfState::default();
+    }
+
+    fn act(&mut self, obs_all: &[f32], actions: &mut [f64]) {
+        for i in 0..self.state.len() {
+            let o = row(obs_all, i);
+            let phi = f64::from(o[obs::ROLL]);
+            let rate = f64::from(o[obs::ROLL_RATE]);
+            let v = f64::from(o[obs::SPEED]);
+            let u = self.control(i, phi, rate, v);
+            let max = self.nominal[i].max_angle_rad;
+            let pair = distribute(self.mode, u, o, max);
+            write_action(pair, max, &mut actions[2 * i..2 * i + 2]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nodes_are_gaussians_peaking_at_their_centres() {
+        let c = RbfSmc::new(&[Config::default()], Mode::Rbf, RbfSmcGains::PAPER);
+        let h = c.nodes(0.5, 0.5);
+        assert_eq!(h[3], 1.0);
+        assert!(h[2] < 1.0 && h[4] < 1.0 && (h[2] - h[4]).abs() < 1e-15);
+    }
+
+    #[test]
+    fn control_opposes_the_roll() {
+        // Positive roll (starboard down) needs a negative moment: a positive pair angle.
+        let mut c = RbfSmc::new(
+            &[Config::preset("paper").unwrap()],
+            Mode::Rbf,
+            RbfSmcGains::PAPER,
+        );
+        let v = 6.0;
+        assert!(c.control(0, 0.05, 0.0, v) > 0.0);
+        c.reset_env(0);
+        assert!(c.control(0, 0.0, 0.05, v) > 0.0);
+        c.reset_env(0);
+        assert!(c.control(0, -0.05, -0.05, v) < 0.0);
+    }
+
+    #[test]
+    fn adaptation_moves_against_s() {
+        let mut c = RbfSmc::new(&[Config::default()], Mode::Rbf, RbfSmcGains::PAPER);
+        c.control(0, 0.1, 0.0, 6.0); // e = −0.1, s = −1.5 < 0: Ŵ grows along h
+        assert!(c.state(0).weights.iter().all(|&w| w > 0.0));
+        let mut off = RbfSmc::new(
+            &[Config::default()],
+            Mode::Rbf,
+            RbfSmcGains {
+                gamma: f64::INFINITY,
+                ..RbfSmcGains::PAPER
+            },
+        );
+        off.control(0, 0.1, 0.0, 6.0);
+        assert_eq!(off.state(0).weights, [0.0; 5]);
+    }
+}

@@ -1,0 +1,200 @@
+//! Closed loops in Rust: a [`Policy`] drives a [`BatchEnv`] with no Python in between.
+//!
+//! The policy sees exactly what an agent sees (the float32 observation) and its actions are
+//! rounded to float32 (see [`crate::write_action`]), so a Python loop calling the same policy
+//! through `predict` reproduces these runs bit for bit.
+
+use finstab_core::{
+    AutoresetMode, BatchEnv, Config, EnvError, EpisodeParams, EpisodeStats, Seeds, ACT_DIM, OBS_DIM,
+};
+
+use crate::Policy;
+
+/// One finished episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    /// The env that ran it.
+    pub env: usize,
+    /// Its index among that env's episodes (0 = the first).
+    pub episode: usize,
+    /// Whether it ended by termination (capsize or contact) rather than truncation.
+    pub terminated: bool,
+    /// Its statistics.
+    pub stats: EpisodeStats,
+    /// The parameters drawn for it.
+    pub params: EpisodeParams,
+}
+
+/// Runs `episodes` episodes on every env (env i seeded `seed + i`, later episodes continuing
+/// its stream) and returns them in the order they finished, then by env.
+pub fn evaluate(
+    configs: &[Config],
+    policy: &mut dyn Policy,
+    episodes: usize,
+    seed: u64,
+    num_threads: usize,
+) -> Result<Vec<EpisodeRecord>, EnvError> {
+    let mut env = BatchEnv::with_configs(configs, AutoresetMode::SameStep, num_threads)?;
+    evaluate_env(&mut env, policy, episodes, seed)
+}
+
+/// [`evaluate`] on an existing batch (in `SameStep` mode).
+pub fn evaluate_env(
+    env: &mut BatchEnv,
+    policy: &mut dyn Policy,
+    episodes: usize,
+    seed: u64,
+) -> Result<Vec<EpisodeRecord>, EnvError> {
+    let n = env.num_envs();
+    check(policy, n)?;
+    env.reset(Seeds::Base(seed), None)?;
+    for i in 0..n {
+        policy.reset_env(i);
+    }
+    let mut params: Vec<EpisodeParams> = (0..n).map(|i| *env.episode_params(i)).collect();
+    let mut done = vec![0usize; n];
+    let mut out = Vec::with_capacity(n * episodes);
+    let mut actions = vec![0.0; n * ACT_DIM];
+    let mut obs = env.observations().to_vec();
+    while done.iter().any(|&d| d < episodes) {
+        policy.act(&obs, &mut actions);
+        env.step(&actions)?;
+        for i in 0..n {
+            if let Some((_, info)) = env.final_step(i) {
+                if done[i] < episodes {
+                    if let Some(stats) = info.episode {
+                        out.push(EpisodeRecord {
+                            env: i,
+                            episode: done[i],
+                            terminated: env.terminated(i),
+                            stats,
+                            params: params[i],
+                        });
+                    }
+                }
+                done[i] += 1;
+                params[i] = *env.episode_params(i);
+                policy.reset_env(i);
+            }
+        }
+        obs.copy_from_slice(env.observations());
+    }
+    Ok(out)
+}
+
+/// Per-step signals of one closed-loop run of `steps` steps (no autoreset: a run stops
+/// recording an env once its episode ends), row-major `[env][step]`.
+#[derive(Clone, Debug, Default)]
+pub struct Trajectory {
+    /// Number of envs.
+    pub num_envs: usize,
+    /// Number of steps recorded per env.
+    pub steps: usize,
+    /// Time at each step end, s.
+    pub time_s: Vec<f64>,
+    /// Roll, rad.
+    pub roll_rad: Vec<f64>,
+    /// Passive twin's roll, rad.
+    pub passive_roll_rad: Vec<f64>,
+    /// Actual pair angles [front, rear], rad.
+    pub fin_angle_rad: Vec<[f64; 2]>,
+    /// Commanded pair angles after the shield, rad.
+    pub fin_command_rad: Vec<[f64; 2]>,
+    /// Allowed intervals for the next command [front lo, front hi, rear lo, rear hi], rad.
+    pub allowed_rad: Vec<[f64; 4]>,
+    /// Wave moment, N·m.
+    pub wave_moment_nm: Vec<f64>,
+    /// Penetration depth, m.
+    pub violation_m: Vec<f64>,
+    /// Whether an obstacle is at its fin.
+    pub obstacle_active: Vec<bool>,
+    /// Whether the env's episode was still running at that step.
+    pub valid: Vec<bool>,
+}
+
+/// Runs every env for `steps` steps from a reset with `seed` (env i: `seed + i`) and records
+/// its signals. `on_step` is called after every step with the policy (to record controller
+/// state).
+pub fn rollout<P: Policy + ?Sized>(
+    configs: &[Config],
+    policy: &mut P,
+    steps: usize,
+    seed: u64,
+    num_threads: usize,
+    mut on_step: impl FnMut(usize, &P),
+) -> Result<Trajectory, EnvError> {
+    let n = configs.len();
+    check(policy, n)?;
+    let mut env = BatchEnv::with_configs(configs, AutoresetMode::Disabled, num_threads)?;
+    env.reset(Seeds::Base(seed), None)?;
+    for i in 0..n {
+        policy.reset_env(i);
+    }
+    let mut t = Trajectory {
+        num_envs: n,
+        steps,
+        ..Trajectory::default()
+    };
+    let len = n * steps;
+    t.time_s = vec![0.0; len];
+    t.roll_rad = vec![0.0; len];
+    t.passive_roll_rad = vec![0.0; len];
+    t.fin_angle_rad = vec![[0.0; 2]; len];
+    t.fin_command_rad = vec![[0.0; 2]; len];
+    t.allowed_rad = vec![[0.0; 4]; len];
+    t.wave_moment_nm = vec![0.0; len];
+    t.violation_m = vec![0.0; len];
+    t.obstacle_active = vec![false; len];
+    t.valid = vec![false; len];
+    let mut actions = vec![0.0; n * ACT_DIM];
+    let mut obs = env.observations().to_vec();
+    let mut running = vec![true; n];
+    for k in 0..steps {
+        if !running.iter().any(|&r| r) {
+            break;
+        }
+        policy.act(&obs, &mut actions);
+        // Ended envs are frozen: reset them silently (their records stay invalid).
+        let ended: Vec<bool> = (0..n).map(|i| env.needs_reset(i)).collect();
+        if ended.iter().any(|&e| e) {
+            env.reset(Seeds::Continue, Some(&ended))?;
+        }
+        env.step(&actions)?;
+        on_step(k, policy);
+        for (i, run) in running.iter_mut().enumerate() {
+            if !*run {
+                continue;
+            }
+            let j = i * steps + k;
+            let info = env.info(i);
+            let o = env.observation(i);
+            t.time_s[j] = info.time_s;
+            t.roll_rad[j] = info.roll_rad;
+            t.passive_roll_rad[j] = info.passive_roll_rad;
+            t.fin_angle_rad[j] = info.fin_angle_rad;
+            t.fin_command_rad[j] = info.fin_command_rad;
+            t.allowed_rad[j] = [o[4], o[5], o[6], o[7]].map(f64::from);
+            t.wave_moment_nm[j] = info.wave_moment_nm;
+            t.violation_m[j] = info.violation_m;
+            t.obstacle_active[j] = info.obstacle_active;
+            t.valid[j] = true;
+            if env.terminated(i) || env.truncated(i) {
+                *run = false;
+            }
+        }
+        obs.copy_from_slice(env.observations());
+    }
+    debug_assert_eq!(obs.len(), n * OBS_DIM);
+    Ok(t)
+}
+
+fn check<P: Policy + ?Sized>(policy: &P, n: usize) -> Result<(), EnvError> {
+    if policy.num_envs() != n {
+        return Err(EnvError::Length {
+            argument: "policy (num_envs)",
+            expected: n,
+            got: policy.num_envs(),
+        });
+    }
+    Ok(())
+}

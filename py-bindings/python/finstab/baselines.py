@@ -1,0 +1,210 @@
+"""The reference controllers, as batch policies with stable-baselines3's ``predict`` signature.
+
+- :class:`RbfSmcPolicy` — the source paper's adaptive RBF sliding-mode controller (its modes
+  ``"rbf"``, ``"avoid"`` and ``"cooperative"``), with the paper's gains or gains tuned for the
+  realistic presets;
+- :class:`PidPolicy` — a PID on the roll angle (the paper's comparison), tuned per preset;
+- :class:`PassivePolicy` — fins held at zero.
+
+All run in Rust (``finstab-baselines``). ``predict(observation, state=None,
+episode_start=None, deterministic=True) -> (actions, None)`` works with SB3's
+``evaluate_policy``; the controller state (adaptive weights, integrator) lives inside the
+policy and is reset for the envs whose ``episode_start`` is True. :meth:`evaluate` and
+:meth:`rollout` run whole closed loops in Rust, without Python in the loop, and give exactly
+the episodes a Python loop over ``FinStabVectorEnv`` + ``predict`` gives (same seeds).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from finstab import _core
+from finstab._config import resolve
+
+__all__ = ["PassivePolicy", "PidPolicy", "RbfSmcPolicy", "make_policy"]
+
+
+def _gains_json(gains: str | Mapping[str, float] | None) -> str | None:
+    if gains is None or isinstance(gains, str):
+        return gains
+    if not isinstance(gains, Mapping):
+        raise TypeError(f"gains: expected None, a name or a dict, got {type(gains).__name__}")
+    out: dict[str, float | None] = {}
+    for k, v in gains.items():
+        if v is None:
+            out[k] = None
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise TypeError(f"gains.{k}: expected a number, got {type(v).__name__}")
+        x = float(v)
+        if math.isnan(x):
+            raise ValueError(f"gains.{k}: nan is not a gain")
+        out[k] = None if math.isinf(x) else x
+    return json.dumps(out)
+
+
+class _Policy:
+    """Common machinery of the reference policies."""
+
+    _kind = ""
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: Any,
+        mode: str,
+        gains: str | Mapping[str, float] | None,
+        env_configs: Sequence[Mapping[str, Any] | None] | None,
+        overrides: dict[str, Any],
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs: expected an int >= 1, got {num_envs!r}")
+        self._texts = resolve(config, overrides, None, env_configs, int(num_envs))
+        self._core = _core.CorePolicy(self._kind, self._texts, mode, _gains_json(gains))
+        self.num_envs = int(num_envs)
+
+    @property
+    def gains(self) -> dict[str, Any]:
+        """The gains in use (and, for the RBF controller, its mode)."""
+        return self._core.gains()
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Forgets the controller state of every env (or those where ``mask`` is True)."""
+        self._core.reset(None if mask is None else np.asarray(mask, dtype=bool))
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """Actions for a batch of observations (shape ``(num_envs, 11)``, or ``(11,)`` for one
+        env), as float32 of shape ``(num_envs, 2)`` (``(2,)``). SB3's signature: ``state`` is
+        unused (the controller keeps its own) and the policy is deterministic."""
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        if single:
+            obs = obs[None, :]
+        starts = None
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+        actions = self._core.predict(np.ascontiguousarray(obs), starts)
+        return (actions[0] if single else actions), None
+
+    def evaluate(self, episodes: int = 1, seed: int = 0, num_threads: int = 0) -> dict[str, np.ndarray]:
+        """Runs ``episodes`` episodes per env in Rust (env i seeded ``seed + i``) on the
+        policy's configuration and returns per-episode arrays: ``roll_reduction``,
+        ``roll_rms_rad``, ``max_abs_roll_rad``, ``violation_steps``, ``max_violation_m``,
+        ``clipped_steps``, ``fin_travel_rad``, ``episode_return``, ``episode_length``,
+        ``terminated``, the drawn ``speed_kn``/``sea_state``/``hs_m``/``t0_s``/``heading_deg``,
+        and ``env``/``episode`` indices."""
+        return self._core.evaluate(episodes, seed, num_threads)
+
+    def rollout(self, steps: int | None = None, seed: int = 0, num_threads: int = 0) -> dict[str, np.ndarray]:
+        """One episode per env (env i seeded ``seed + i``), recorded step by step in Rust:
+        arrays of shape ``(num_envs, steps)`` (``fin_angle_rad`` and ``fin_command_rad``
+        ``(…, 2)``, ``allowed_rad`` ``(…, 4)``); ``valid`` is False after an env's episode
+        ended. ``steps`` defaults to the episode length."""
+        if steps is None:
+            sim = json.loads(self._texts[0])["sim"]
+            steps = round(sim["episode_s"] / sim["dt_s"])
+        return self._core.rollout(int(steps), seed, num_threads)
+
+
+class RbfSmcPolicy(_Policy):
+    """The source paper's adaptive RBF sliding-mode controller over ``num_envs`` envs.
+
+    Args:
+        num_envs: number of envs it serves.
+        config: the envs' configuration (as for :class:`finstab.FinStabEnv`): the controller
+            uses its nominal hull, fins and limits (not the per-episode hull spread).
+        mode: ``"cooperative"`` (mode 3, default), ``"avoid"`` (mode 2) or ``"rbf"`` (mode 1,
+            ignores obstacles).
+        gains: ``None`` (the preset's: ``"paper"`` for the ``paper`` preset, ``"tuned"``
+            otherwise), ``"paper"`` (c = 15, η = 12, Δ = 1.2, γ = 0.4), ``"tuned"``, or a dict
+            with any of ``c``, ``eta``, ``delta``, ``gamma`` (``inf`` or None: no adaptation),
+            ``width``.
+        env_configs, **overrides: as for :class:`finstab.FinStabVectorEnv`.
+    """
+
+    _kind = "rbf"
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        mode: str = "cooperative",
+        gains: str | Mapping[str, float] | None = None,
+        *,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__(num_envs, config, mode, gains, env_configs, overrides)
+
+    def controller_state(self) -> dict[str, np.ndarray]:
+        """Adaptive ``weights`` (num_envs, 5), sliding variable ``s``, network output
+        ``f_hat`` and unconstrained command ``u`` of the last step."""
+        return self._core.state()
+
+
+class PidPolicy(_Policy):
+    """A PID on the roll angle, δ = k_p φ + k_i ∫φ + k_d φ̇, held in the allowed intervals.
+
+    ``gains``: None / ``"tuned"`` (the preset's tuned gains), ``"paper"``, ``"realistic"``, or
+    a dict with any of ``kp``, ``ki``, ``kd``, ``i_limit``.
+    """
+
+    _kind = "pid"
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        gains: str | Mapping[str, float] | None = None,
+        *,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__(num_envs, config, "cooperative", gains, env_configs, overrides)
+
+
+class PassivePolicy(_Policy):
+    """Fins held at zero."""
+
+    _kind = "passive"
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        *,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__(num_envs, config, "cooperative", None, env_configs, overrides)
+
+
+#: Names of the built-in policies for the command line.
+POLICIES = ("rbf-coop", "rbf-avoid", "rbf", "pid", "passive")
+
+
+def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) -> _Policy:
+    """A built-in policy by its command-line name (``rbf-coop``, ``rbf-avoid``, ``rbf``,
+    ``pid``, ``passive``)."""
+    if name == "rbf-coop":
+        return RbfSmcPolicy(num_envs, config, "cooperative", **overrides)
+    if name == "rbf-avoid":
+        return RbfSmcPolicy(num_envs, config, "avoid", **overrides)
+    if name == "rbf":
+        return RbfSmcPolicy(num_envs, config, "rbf", **overrides)
+    if name == "pid":
+        return PidPolicy(num_envs, config, **overrides)
+    if name == "passive":
+        return PassivePolicy(num_envs, config, **overrides)
+    raise ValueError(f"policy: {name!r} is not one of {', '.join(POLICIES)}")

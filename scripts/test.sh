@@ -6,7 +6,9 @@ cd "$(dirname "$0")/.."
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo test --workspace --quiet
-# Short smoke of the safety soak (the full run: --example soak with no arguments, 1e7 steps).
+# Short smokes of the safety soak (full run: --example soak, 1e7 steps) and of the criterion
+# benchmark of the core (full run: cargo bench -p finstab-core).
 cargo run --release --quiet -p finstab-core --example soak -- 200000 64
+cargo bench --quiet -p finstab-core --bench step -- --test > /dev/null
 python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
 python -m pytest -q

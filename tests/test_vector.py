@@ -227,3 +227,38 @@ def test_thread_count_does_not_change_results() -> None:
             o = env.step(acts[k])[0]
         outs.append(o)
     assert np.array_equal(outs[0], outs[1]) and np.array_equal(outs[0], outs[2])
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_info_episode_keeps_exactly_the_episode_part(mode) -> None:
+    n, steps = 6, 200
+    cfg = busy_config()
+    full = FinStabVectorEnv(n, cfg, autoreset_mode=mode)
+    lean = FinStabVectorEnv(n, cfg, autoreset_mode=mode, info="episode")
+    full.reset(seed=3)
+    _, i0 = lean.reset(seed=3)
+    assert i0 == {}
+    episode_keys = {
+        "roll_reduction", "roll_rms_rad", "roll_std_rad", "passive_roll_rms_rad", "passive_roll_std_rad",
+        "max_abs_roll_rad", "episode_length", "episode_return", "violation_steps", "max_violation_m",
+        "clipped_steps", "fin_travel_rad",
+    }
+    keep = episode_keys | {f"_{k}" for k in episode_keys}
+    actions = action_sequence(n, steps, seed=5)
+    ends = 0
+    for k in range(steps):
+        a = full.step(actions[k])
+        b = lean.step(actions[k])
+        for x, y in zip(a[:4], b[:4]):
+            assert_array_identical(x, y)
+        want = {key: v for key, v in a[4].items() if key in keep}
+        if "final_info" in a[4]:
+            want["final_obs"] = a[4]["final_obs"]
+            want["_final_obs"] = a[4]["_final_obs"]
+            want["final_info"] = {key: v for key, v in a[4]["final_info"].items() if key in keep}
+            want["_final_info"] = a[4]["_final_info"]
+        assert_info_equal(b[4], want, f"step {k}")
+        ends += int((a[2] | a[3]).sum())
+    assert ends > n
+    with pytest.raises(ValueError, match="info"):
+        FinStabVectorEnv(1, info="some")

@@ -56,7 +56,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         env.step(&a)?;
         for i in 0..n {
             let info = match env.final_step(i) {
-                Some((_, f)) => f,
+                Some((_, f)) => *f,
                 None => env.info(i),
             };
             if info.violation_m > 0.0 {

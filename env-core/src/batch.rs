@@ -2,11 +2,18 @@
 //!
 //! # Layout
 //! The integrator state lives in [`LANES`]-wide blocks (struct of arrays inside a block, so
-//! the RK4 and the wave recursion vectorise across envs); everything per-env that is not on
-//! the hot path (RNG, obstacle state, statistics, outputs) lives in one slot per env. A
-//! batch of N envs has ⌈N/8⌉ blocks; unused lanes of the last block hold an inert state.
-//! Every env's arithmetic is independent of its lane, its block and the thread that runs
-//! it, so results are bit-identical for any batch size, batch split and thread count.
+//! the RK4 and the wave recursion vectorise across envs; see [`crate::kernel`]); batches of
+//! fewer than 8 envs use blocks of one env. Per env, the state touched at every step (shield
+//! interval, encounter, statistics, outputs) is kept apart from the state touched at resets
+//! (RNG, drawn parameters, final observation), and the info is computed on demand from the
+//! state. Unused lanes of the last block hold an inert state. Every env's arithmetic is
+//! independent of its lane, its block, the instruction set and the thread that runs it, so
+//! results are bit-identical for any batch size, batch split, SIMD level and thread count.
+//!
+//! # Threads
+//! From [`MIN_PARALLEL_ENVS`] envs on, with more than one thread, the batch is cut into one
+//! contiguous part per thread; the calling thread steps the first part and rayon workers the
+//! others.
 //!
 //! # One control step of one env
 //! 1. The action a ∈ [-1, 1]² (clipped if outside) becomes a pair-angle command a·max; in
@@ -30,17 +37,17 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 
 use crate::config::{sea_state_params, Config, ConstraintMode, Spectrum, KNOT_M_S};
 use crate::error::EnvError;
 use crate::geometry::own_angle;
+use crate::kernel::{fin_at, integrate, Block, Simd};
 use crate::obstacles::{Encounter, ObstacleModel};
 use crate::waves::{SeaParams, WaveComponent, WaveDraw};
 
-/// Envs per block (SIMD lanes of the integrator).
+/// Envs per block (SIMD lanes of the integrator) in batches of 8 envs or more; smaller
+/// batches use blocks of one env.
 pub const LANES: usize = 8;
-const L: usize = LANES;
 
 /// Length of one observation.
 pub const OBS_DIM: usize = 11;
@@ -262,6 +269,8 @@ struct EnvStatic {
     /// Nominal [I, B1, B2, C1, C2, C3].
     hull: [f64; 6],
     obstacles: ObstacleModel,
+    /// Whether the shield projects commands (`project` mode).
+    project: bool,
     horizon: f64,
     obs_low: [f32; OBS_DIM],
     obs_high: [f32; OBS_DIM],
@@ -300,6 +309,7 @@ impl EnvStatic {
                 cfg.ship.c3,
             ],
             obstacles: ObstacleModel::new(cfg),
+            project: cfg.constraint.mode == ConstraintMode::Project,
             horizon,
             obs_low,
             obs_high,
@@ -317,95 +327,46 @@ pub fn observation_bounds(cfg: &Config) -> ([f32; OBS_DIM], [f32; OBS_DIM]) {
     (low, high)
 }
 
-/// Hot integrator state of [`LANES`] envs.
-#[derive(Clone, Debug)]
-struct Block {
-    roll: [f64; L],
-    rate: [f64; L],
-    proll: [f64; L],
-    prate: [f64; L],
-    /// Actual pair angles at the start of the step (updated to its end).
-    fin: [[f64; L]; 2],
-    /// Pair angles at the start of the current step.
-    fin_prev: [[f64; L]; 2],
-    /// Commands of the current step.
-    cmd: [[f64; L]; 2],
-    /// α_m now.
-    alpha: [f64; L],
-    /// f now, and its phasor and rotation.
-    unc: [f64; L],
-    unc_re: [f64; L],
-    unc_im: [f64; L],
-    unc_rot_re: [f64; L],
-    unc_rot_im: [f64; L],
-    inv_i: [f64; L],
-    b1: [f64; L],
-    b2: [f64; L],
-    c1: [f64; L],
-    c2: [f64; L],
-    c3: [f64; L],
-    /// Pair moment per rad of effective angle, N·m/rad.
-    gain: [f64; L],
-    /// l_f / v, s.
-    lv: [f64; L],
-    stall: [f64; L],
-    rate_lim: [f64; L],
-    unlimited: [bool; L],
-}
-
-impl Block {
-    fn inert() -> Self {
-        Block {
-            roll: [0.0; L],
-            rate: [0.0; L],
-            proll: [0.0; L],
-            prate: [0.0; L],
-            fin: [[0.0; L]; 2],
-            fin_prev: [[0.0; L]; 2],
-            cmd: [[0.0; L]; 2],
-            alpha: [0.0; L],
-            unc: [0.0; L],
-            unc_re: [0.0; L],
-            unc_im: [0.0; L],
-            unc_rot_re: [1.0; L],
-            unc_rot_im: [0.0; L],
-            inv_i: [1.0; L],
-            b1: [0.0; L],
-            b2: [0.0; L],
-            c1: [1.0; L],
-            c2: [0.0; L],
-            c3: [0.0; L],
-            gain: [0.0; L],
-            lv: [0.0; L],
-            stall: [1.0; L],
-            rate_lim: [0.0; L],
-            unlimited: [false; L],
-        }
-    }
-}
-
-/// Running mean and variance (Welford).
+/// Running sums of a signal (the shifted-data algorithm: sums of x − x₀ with x₀ the first
+/// sample, so no cancellation for a large mean and no division per sample).
 #[derive(Clone, Copy, Debug, Default)]
 struct Moments {
     n: u64,
-    mean: f64,
-    m2: f64,
+    shift: f64,
+    sum: f64,
+    sum_d2: f64,
     sumsq: f64,
 }
 
 impl Moments {
+    #[inline]
     fn push(&mut self, x: f64) {
+        if self.n == 0 {
+            self.shift = x;
+        }
         self.n += 1;
-        let d = x - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (x - self.mean);
+        let d = x - self.shift;
+        self.sum += d;
+        self.sum_d2 += d * d;
         self.sumsq += x * x;
+    }
+    /// The samples pushed after the snapshot `pre` was taken.
+    fn since(&self, pre: &Moments) -> Moments {
+        Moments {
+            n: self.n - pre.n,
+            shift: self.shift,
+            sum: self.sum - pre.sum,
+            sum_d2: self.sum_d2 - pre.sum_d2,
+            sumsq: self.sumsq - pre.sumsq,
+        }
     }
     fn std(&self) -> f64 {
         if self.n == 0 {
             0.0
         } else {
-            (self.m2 / self.n as f64).max(0.0).sqrt()
+            let n = self.n as f64;
+            let m = self.sum / n;
+            (self.sum_d2 / n - m * m).max(0.0).sqrt()
         }
     }
     fn rms(&self) -> f64 {
@@ -417,15 +378,18 @@ impl Moments {
     }
 }
 
+/// Episode statistics being accumulated.
 #[derive(Clone, Copy, Debug, Default)]
 struct Accum {
-    /// After the warm-up.
+    /// Whole episode.
     roll: Moments,
     passive: Moments,
+    /// Snapshot at the end of the warm-up (empty until then).
+    pre_roll: Moments,
+    pre_passive: Moments,
+    warm_done: bool,
+    /// Largest |roll| after the warm-up, and over the whole episode.
     max_abs_roll: f64,
-    /// Over the whole episode (used if it ends within the warm-up).
-    all_roll: Moments,
-    all_passive: Moments,
     all_max_abs_roll: f64,
     ret: f64,
     violation_steps: u64,
@@ -434,56 +398,107 @@ struct Accum {
     travel: f64,
 }
 
-/// Everything per env that is not on the integrator's hot path.
+impl Accum {
+    fn stats(&self, length: u64) -> EpisodeStats {
+        let (roll_m, passive_m, max_abs) = if self.warm_done && self.roll.n > self.pre_roll.n {
+            (
+                self.roll.since(&self.pre_roll),
+                self.passive.since(&self.pre_passive),
+                self.max_abs_roll,
+            )
+        } else {
+            (self.roll, self.passive, self.all_max_abs_roll)
+        };
+        let sp = passive_m.std();
+        EpisodeStats {
+            roll_reduction: if sp > 0.0 {
+                1.0 - roll_m.std() / sp
+            } else if roll_m.std() == 0.0 {
+                0.0
+            } else {
+                f64::NEG_INFINITY
+            },
+            roll_rms_rad: roll_m.rms(),
+            roll_std_rad: roll_m.std(),
+            passive_roll_rms_rad: passive_m.rms(),
+            passive_roll_std_rad: sp,
+            max_abs_roll_rad: max_abs,
+            length,
+            episode_return: self.ret,
+            violation_steps: self.violation_steps,
+            max_violation_m: self.max_violation,
+            clipped_steps: self.clipped_steps,
+            fin_travel_rad: self.travel,
+        }
+    }
+}
+
+/// Per-env state touched at every step (kept small: the batch streams through it).
 #[derive(Clone, Debug)]
-struct Slot {
-    rng: ChaCha8Rng,
-    seeded: bool,
-    started: bool,
-    cfg: usize,
-    ep: EpisodeParams,
+struct Hot {
+    cfg: u32,
+    next_sched: u32,
     step: u64,
-    time_s: f64,
-    encounter: Option<Encounter>,
-    next_sched: usize,
-    allowed: [(f64, f64); 2],
-    /// The episode's wave components (overwritten at every reset, never reallocated).
-    components: Vec<WaveComponent>,
-    acc: Accum,
+    started: bool,
     ended: bool,
     // Outputs of the last call.
-    reward: f64,
+    was_reset: bool,
+    has_final: bool,
     terminated: bool,
     truncated: bool,
-    was_reset: bool,
-    info: StepInfo,
-    has_final: bool,
+    clipped: [bool; 2],
+    reward: f64,
+    violation: f64,
+    /// Commands after clipping and the shield, rad.
+    cmd: [f64; 2],
+    /// Shield interval of each pair for the next command, rad.
+    allowed: [(f64, f64); 2],
+    encounter: Option<Encounter>,
+    acc: Accum,
+}
+
+impl Hot {
+    fn new(cfg: usize) -> Self {
+        Hot {
+            cfg: cfg as u32,
+            next_sched: 0,
+            step: 0,
+            started: false,
+            ended: false,
+            was_reset: false,
+            has_final: false,
+            terminated: false,
+            truncated: false,
+            clipped: [false; 2],
+            reward: 0.0,
+            violation: 0.0,
+            cmd: [0.0; 2],
+            allowed: [(0.0, 0.0); 2],
+            encounter: None,
+            acc: Accum::default(),
+        }
+    }
+}
+
+/// Per-env state touched at resets and episode ends only.
+#[derive(Clone, Debug)]
+struct Cold {
+    rng: ChaCha8Rng,
+    seeded: bool,
+    ep: EpisodeParams,
+    /// The episode's wave components (overwritten at every reset, never reallocated).
+    components: Vec<WaveComponent>,
     final_obs: [f32; OBS_DIM],
     final_info: StepInfo,
 }
 
-impl Slot {
-    fn new(cfg: usize) -> Self {
-        Slot {
+impl Cold {
+    fn new() -> Self {
+        Cold {
             rng: ChaCha8Rng::seed_from_u64(0),
             seeded: false,
-            started: false,
-            cfg,
             ep: EpisodeParams::default(),
-            step: 0,
-            time_s: 0.0,
-            encounter: None,
-            next_sched: 0,
-            allowed: [(0.0, 0.0); 2],
             components: Vec::new(),
-            acc: Accum::default(),
-            ended: false,
-            reward: 0.0,
-            terminated: false,
-            truncated: false,
-            was_reset: false,
-            info: StepInfo::default(),
-            has_final: false,
             final_obs: [0.0; OBS_DIM],
             final_info: StepInfo::default(),
         }
@@ -494,20 +509,25 @@ impl Slot {
 pub struct BatchEnv {
     n: usize,
     statics: Vec<EnvStatic>,
-    blocks: Vec<Block>,
-    slots: Vec<Slot>,
-    waves: Vec<f64>,
+    engine: Engine,
+    hot: Vec<Hot>,
+    cold: Vec<Cold>,
     obs: Vec<f32>,
     mode: AutoresetMode,
     components: usize,
+    simd: Simd,
     threads: usize,
     pool: Option<rayon::ThreadPool>,
-    /// Blocks per parallel task.
-    chunk_blocks: usize,
-    /// Below this many blocks the batch is stepped on the calling thread.
-    min_parallel_blocks: usize,
+    /// One result per part of a parallel step (allocated with the pool, not per step).
+    parts: Vec<PartResult>,
+    /// Moving average of how late the workers start, in envs (see `step_lanes`).
+    lateness: f64,
     started: bool,
 }
+
+/// Below this many envs a batch is stepped on the calling thread (the hand-off to the
+/// worker threads costs more than it saves).
+pub const MIN_PARALLEL_ENVS: usize = 512;
 
 /// Everything a lane function needs that is shared by the batch.
 #[derive(Clone, Copy)]
@@ -515,6 +535,42 @@ struct Shared<'a> {
     statics: &'a [EnvStatic],
     mode: AutoresetMode,
     components: usize,
+    simd: Simd,
+}
+
+/// The integrator state, in blocks of `L` envs.
+struct Lanes<const L: usize> {
+    blocks: Vec<Block<L>>,
+    /// Wave phasors, per block: re, im, rotation re, rotation im (`components × L` each).
+    waves: Vec<f64>,
+}
+
+impl<const L: usize> Lanes<L> {
+    fn new(n: usize, components: usize) -> Self {
+        let nblocks = n.div_ceil(L);
+        let mut waves = vec![0.0; nblocks * 4 * components * L];
+        // Inert rotation (1 + 0i) everywhere.
+        for b in 0..nblocks {
+            let base = b * 4 * components * L;
+            for v in &mut waves[base + 2 * components * L..base + 3 * components * L] {
+                *v = 1.0;
+            }
+        }
+        Lanes {
+            blocks: vec![Block::inert(); nblocks],
+            waves,
+        }
+    }
+
+    fn lane(&self, i: usize) -> (&Block<L>, usize) {
+        (&self.blocks[i / L], i % L)
+    }
+}
+
+/// Blocks of one env for small batches (no wasted lanes), of [`LANES`] otherwise.
+enum Engine {
+    One(Lanes<1>),
+    Wide(Lanes<LANES>),
 }
 
 impl BatchEnv {
@@ -525,7 +581,6 @@ impl BatchEnv {
         mode: AutoresetMode,
         num_threads: usize,
     ) -> Result<Self, EnvError> {
-        let configs = vec![config.clone(); num_envs.max(1)];
         if num_envs == 0 {
             return Err(EnvError::Length {
                 argument: "num_envs",
@@ -533,6 +588,7 @@ impl BatchEnv {
                 got: 0,
             });
         }
+        let configs = vec![config.clone(); num_envs];
         BatchEnv::with_configs(&configs, mode, num_threads)
     }
 
@@ -579,43 +635,44 @@ impl BatchEnv {
                 return Err(EnvError::IncompatibleConfig { env: i, field });
             }
         }
-        // Share statics between identical configs.
+        // Share statics between identical configs (consecutive duplicates are the rule).
         let mut statics: Vec<EnvStatic> = Vec::new();
-        let mut slots = Vec::with_capacity(configs.len());
-        for c in configs {
-            let idx = match statics.iter().position(|s| &s.cfg == c) {
-                Some(i) => i,
-                None => {
-                    statics.push(EnvStatic::new(c));
-                    statics.len() - 1
+        let mut hot = Vec::with_capacity(configs.len());
+        for (k, c) in configs.iter().enumerate() {
+            let idx = if k > 0 && configs[k - 1] == *c {
+                hot.last().map_or(0, |h: &Hot| h.cfg as usize)
+            } else {
+                match statics.iter().position(|s| &s.cfg == c) {
+                    Some(i) => i,
+                    None => {
+                        statics.push(EnvStatic::new(c));
+                        statics.len() - 1
+                    }
                 }
             };
-            slots.push(Slot::new(idx));
+            hot.push(Hot::new(idx));
         }
         let n = configs.len();
-        let nblocks = n.div_ceil(L);
         let components = c0.waves.components as usize;
-        let mut waves = vec![0.0; nblocks * 4 * components * L];
-        // Inert rotation (1 + 0i) everywhere.
-        for b in 0..nblocks {
-            let base = b * 4 * components * L;
-            for v in &mut waves[base + 2 * components * L..base + 3 * components * L] {
-                *v = 1.0;
-            }
-        }
+        let engine = if n < LANES {
+            Engine::One(Lanes::new(n, components))
+        } else {
+            Engine::Wide(Lanes::new(n, components))
+        };
         let mut env = BatchEnv {
             n,
             statics,
-            blocks: vec![Block::inert(); nblocks],
-            slots,
-            waves,
+            engine,
+            hot,
+            cold: (0..n).map(|_| Cold::new()).collect(),
             obs: vec![0.0; n * OBS_DIM],
             mode,
             components,
+            simd: Simd::detect(),
             threads: 1,
             pool: None,
-            chunk_blocks: 1,
-            min_parallel_blocks: 8,
+            parts: Vec::new(),
+            lateness: 0.0,
             started: false,
         };
         env.set_num_threads(num_threads)?;
@@ -630,10 +687,11 @@ impl BatchEnv {
         } else {
             num_threads
         };
+        // The calling thread steps one part of the batch itself: the pool holds the others.
         self.pool = if threads > 1 {
             Some(
                 rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
+                    .num_threads(threads - 1)
                     .thread_name(|i| format!("finstab-{i}"))
                     .build()
                     .map_err(|e| EnvError::ThreadPool(e.to_string()))?,
@@ -642,8 +700,25 @@ impl BatchEnv {
             None
         };
         self.threads = threads;
-        let nblocks = self.blocks.len();
-        self.chunk_blocks = (nblocks / (threads * 4)).clamp(1, 64);
+        self.parts = vec![PartResult::default(); threads];
+        self.lateness = 0.0;
+        Ok(())
+    }
+
+    /// The kernel's instruction-set level (detected at construction).
+    pub fn simd(&self) -> Simd {
+        self.simd
+    }
+
+    /// Chooses the kernel's instruction-set level; it must be one of [`Simd::available`].
+    /// Results do not depend on it (tested).
+    pub fn set_simd(&mut self, simd: Simd) -> Result<(), EnvError> {
+        if !Simd::available().contains(&simd) {
+            return Err(EnvError::ThreadPool(format!(
+                "{simd:?} is not supported by this CPU"
+            )));
+        }
+        self.simd = simd;
         Ok(())
     }
 
@@ -662,9 +737,13 @@ impl BatchEnv {
         self.mode
     }
 
+    fn st(&self, i: usize) -> &EnvStatic {
+        &self.statics[self.hot[i].cfg as usize]
+    }
+
     /// The config of env `i`.
     pub fn config(&self, i: usize) -> &Config {
-        &self.statics[self.slots[i].cfg].cfg
+        &self.st(i).cfg
     }
 
     /// Observation-space bounds (shared by all envs).
@@ -675,6 +754,20 @@ impl BatchEnv {
     /// Episode length in steps (truncation).
     pub fn max_episode_steps(&self) -> u64 {
         self.statics[0].max_steps
+    }
+
+    fn shared(
+        statics: &[EnvStatic],
+        mode: AutoresetMode,
+        components: usize,
+        simd: Simd,
+    ) -> Shared<'_> {
+        Shared {
+            statics,
+            mode,
+            components,
+            simd,
+        }
     }
 
     /// Resets envs: all of them, or those selected by `mask`. Fails without any change if
@@ -710,12 +803,7 @@ impl BatchEnv {
             }
             _ => {}
         }
-        let sh = Shared {
-            statics: &self.statics,
-            mode: self.mode,
-            components: self.components,
-        };
-        let wlen = 4 * self.components * L;
+        let sh = Self::shared(&self.statics, self.mode, self.components, self.simd);
         for i in 0..n {
             if let Some(m) = mask {
                 if !m[i] {
@@ -727,23 +815,18 @@ impl BatchEnv {
                 Seeds::Base(b) => Some(b + i as u64),
                 Seeds::PerEnv(s) => s[i],
             };
-            let (bi, l) = (i / L, i % L);
-            let slot = &mut self.slots[i];
-            reset_lane(
-                &sh,
-                &mut self.blocks[bi],
-                &mut self.waves[bi * wlen..(bi + 1) * wlen],
-                l,
-                slot,
-                &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM],
-                seed,
-            );
-            slot.reward = 0.0;
-            slot.terminated = false;
-            slot.truncated = false;
-            slot.has_final = false;
+            let (hot, cold) = (&mut self.hot[i], &mut self.cold[i]);
+            let row = &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM];
+            match &mut self.engine {
+                Engine::One(lanes) => reset_in(&sh, lanes, i, hot, cold, row, seed),
+                Engine::Wide(lanes) => reset_in(&sh, lanes, i, hot, cold, row, seed),
+            }
+            hot.reward = 0.0;
+            hot.terminated = false;
+            hot.truncated = false;
+            hot.has_final = false;
         }
-        self.started = self.slots.iter().all(|s| s.started);
+        self.started = self.hot.iter().all(|s| s.started);
         Ok(())
     }
 
@@ -770,49 +853,23 @@ impl BatchEnv {
             return Err(EnvError::NotReset);
         }
         if self.mode == AutoresetMode::Disabled {
-            if let Some(i) = self.slots.iter().position(|s| s.ended) {
+            if let Some(i) = self.hot.iter().position(|s| s.ended) {
                 return Err(EnvError::EpisodeEnded { env: i });
             }
         }
-        let sh = Shared {
-            statics: &self.statics,
-            mode: self.mode,
-            components: self.components,
+        let sh = Self::shared(&self.statics, self.mode, self.components, self.simd);
+        let pool = if self.n >= MIN_PARALLEL_ENVS {
+            self.pool.as_ref()
+        } else {
+            None
         };
-        let wlen = 4 * self.components * L;
-        let nblocks = self.blocks.len();
-        let result = match &self.pool {
-            Some(pool) if nblocks >= self.min_parallel_blocks => {
-                let cb = self.chunk_blocks;
-                let blocks = &mut self.blocks;
-                let slots = &mut self.slots;
-                let waves = &mut self.waves;
-                let obs = &mut self.obs;
-                pool.install(|| {
-                    blocks
-                        .par_chunks_mut(cb)
-                        .zip(slots.par_chunks_mut(cb * L))
-                        .zip(waves.par_chunks_mut(cb * wlen))
-                        .zip(obs.par_chunks_mut(cb * L * OBS_DIM))
-                        .zip(actions.par_chunks(cb * L * ACT_DIM))
-                        .enumerate()
-                        .map(|(ci, ((((b, s), w), o), a))| {
-                            step_chunk(&sh, ci * cb * L, b, s, w, o, a)
-                        })
-                        .reduce(|| Ok(()), |x, y| x.and(y))
-                })
-            }
-            _ => step_chunk(
-                &sh,
-                0,
-                &mut self.blocks,
-                &mut self.slots,
-                &mut self.waves,
-                &mut self.obs,
-                actions,
-            ),
-        };
-        result
+        let (hot, cold, obs) = (&mut self.hot, &mut self.cold, &mut self.obs);
+        let parts = &mut self.parts[..];
+        let late = &mut self.lateness;
+        match &mut self.engine {
+            Engine::One(l) => step_lanes(&sh, l, hot, cold, obs, actions, pool, parts, late),
+            Engine::Wide(l) => step_lanes(&sh, l, hot, cold, obs, actions, pool, parts, late),
+        }
     }
 
     /// Observations of all envs, row-major `num_envs × OBS_DIM`.
@@ -827,75 +884,243 @@ impl BatchEnv {
 
     /// Reward of env `i` in the last step.
     pub fn reward(&self, i: usize) -> f64 {
-        self.slots[i].reward
+        self.hot[i].reward
     }
 
     /// Whether env `i` terminated in the last step.
     pub fn terminated(&self, i: usize) -> bool {
-        self.slots[i].terminated
+        self.hot[i].terminated
     }
 
     /// Whether env `i` was truncated in the last step.
     pub fn truncated(&self, i: usize) -> bool {
-        self.slots[i].truncated
+        self.hot[i].truncated
     }
 
     /// Whether env `i` was reset by the last call (by `reset`, or by an autoreset in `step`:
     /// its observation and info are then those of the new episode).
     pub fn was_reset(&self, i: usize) -> bool {
-        self.slots[i].was_reset
+        self.hot[i].was_reset
     }
 
-    /// Info of env `i` for the last call.
-    pub fn info(&self, i: usize) -> &StepInfo {
-        &self.slots[i].info
+    /// Info of env `i` for the last call (computed from the env's state on demand).
+    pub fn info(&self, i: usize) -> StepInfo {
+        let st = self.st(i);
+        match &self.engine {
+            Engine::One(lanes) => {
+                let (b, l) = lanes.lane(i);
+                compute_info(st, b, l, &self.hot[i])
+            }
+            Engine::Wide(lanes) => {
+                let (b, l) = lanes.lane(i);
+                compute_info(st, b, l, &self.hot[i])
+            }
+        }
     }
 
     /// `SameStep` mode: the final observation and info of env `i` if its episode ended in the
     /// last step.
     pub fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
-        let s = &self.slots[i];
-        s.has_final.then_some((&s.final_obs[..], &s.final_info))
+        let c = &self.cold[i];
+        self.hot[i]
+            .has_final
+            .then_some((&c.final_obs[..], &c.final_info))
     }
 
     /// Whether env `i` has ended and awaits a reset (`NextStep`: it will reset on the next
     /// step; `Disabled`: it must be reset by mask).
     pub fn needs_reset(&self, i: usize) -> bool {
-        self.slots[i].ended
+        self.hot[i].ended
     }
 
     /// The drawn parameters of env `i`'s current episode.
     pub fn episode_params(&self, i: usize) -> &EpisodeParams {
-        &self.slots[i].ep
+        &self.cold[i].ep
     }
 
     /// Time of env `i`, s.
     pub fn time_s(&self, i: usize) -> f64 {
-        self.slots[i].time_s
+        self.hot[i].step as f64 * self.st(i).dt
     }
 
     /// Steps of env `i`'s current episode.
     pub fn elapsed_steps(&self, i: usize) -> u64 {
-        self.slots[i].step
+        self.hot[i].step
     }
 
     /// The wave components of env `i`'s current episode: α_m(t) = Σ slope_amp·sin(ω_e t + phase)
     /// (see [`crate::waves::slope_at`]).
     pub fn wave_components(&self, i: usize) -> &[WaveComponent] {
-        &self.slots[i].components
+        &self.cold[i].components
     }
 
     /// The current or next encounter of env `i`, if one has been drawn.
     pub fn encounter(&self, i: usize) -> Option<&Encounter> {
-        self.slots[i].encounter.as_ref()
+        self.hot[i].encounter.as_ref()
     }
 }
 
-fn step_chunk(
+/// Resets env `i` of a block engine.
+fn reset_in<const L: usize>(
+    sh: &Shared<'_>,
+    lanes: &mut Lanes<L>,
+    i: usize,
+    hot: &mut Hot,
+    cold: &mut Cold,
+    row: &mut [f32],
+    seed: Option<u64>,
+) {
+    let wlen = 4 * sh.components * L;
+    let (bi, l) = (i / L, i % L);
+    reset_lane(
+        sh,
+        &mut lanes.blocks[bi],
+        &mut lanes.waves[bi * wlen..(bi + 1) * wlen],
+        l,
+        hot,
+        cold,
+        row,
+        seed,
+    );
+}
+
+/// Steps every env of a block engine. With a pool, the batch is cut into one contiguous part
+/// per thread: the calling thread steps the first part itself while the pool's workers step
+/// the others (one hand-off per worker and step; the caller is never idle). A worker that was
+/// asleep starts late (waking a thread costs tens of µs on a VM), so the caller's part is
+/// made larger by the workers' measured lateness, in envs (`lateness`, a moving average).
+/// The split only decides which thread computes which env: results do not depend on it.
+#[allow(clippy::too_many_arguments)]
+fn step_lanes<const L: usize>(
+    sh: &Shared<'_>,
+    lanes: &mut Lanes<L>,
+    hot: &mut [Hot],
+    cold: &mut [Cold],
+    obs: &mut [f32],
+    actions: &[f64],
+    pool: Option<&rayon::ThreadPool>,
+    parts: &mut [PartResult],
+    lateness: &mut f64,
+) -> Result<(), EnvError> {
+    let wlen = 4 * sh.components * L;
+    let Some(pool) = pool else {
+        return step_chunk(
+            sh,
+            0,
+            &mut lanes.blocks,
+            hot,
+            cold,
+            &mut lanes.waves,
+            obs,
+            actions,
+        );
+    };
+    let nblocks = lanes.blocks.len();
+    let t = parts.len().max(1);
+    // Blocks of the caller's part and of each worker's.
+    let shift = (*lateness / L as f64).round() as usize;
+    let caller = ((nblocks + (t - 1) * shift).div_ceil(t)).clamp(1, nblocks);
+    let worker = (nblocks - caller).div_ceil(t - 1).max(1);
+    for p in parts.iter_mut() {
+        *p = PartResult::default();
+    }
+    let t0 = std::time::Instant::now();
+    let mut caller_time = 0.0;
+    let mut caller_envs = 0usize;
+    pool.in_place_scope(|scope| {
+        let (mut b, mut h, mut c, mut w, mut o, mut a) = (
+            &mut lanes.blocks[..],
+            hot,
+            cold,
+            &mut lanes.waves[..],
+            obs,
+            actions,
+        );
+        let mut res = &mut parts[..];
+        let mut env0 = 0;
+        let mut mine = None;
+        while !b.is_empty() && !res.is_empty() {
+            let nb = if mine.is_none() { caller } else { worker }.min(b.len());
+            let ne = (nb * L).min(h.len());
+            let (b0, b1) = b.split_at_mut(nb);
+            let (h0, h1) = h.split_at_mut(ne);
+            let (c0, c1) = c.split_at_mut(ne);
+            let (w0, w1) = w.split_at_mut(nb * wlen);
+            let (o0, o1) = o.split_at_mut(ne * OBS_DIM);
+            let (a0, a1) = a.split_at(ne * ACT_DIM);
+            let (r0, r1) = res.split_first_mut().expect("non-empty");
+            if mine.is_none() {
+                mine = Some((env0, b0, h0, c0, w0, o0, a0, r0));
+            } else {
+                scope.spawn(move |_| {
+                    r0.start_s = t0.elapsed().as_secs_f64();
+                    r0.used = true;
+                    r0.result = step_chunk(sh, env0, b0, h0, c0, w0, o0, a0);
+                });
+            }
+            env0 += ne;
+            (b, h, c, w, o, a, res) = (b1, h1, c1, w1, o1, a1, r1);
+        }
+        if let Some((e, b, h, c, w, o, a, r)) = mine {
+            let s = std::time::Instant::now();
+            r.used = true;
+            r.result = step_chunk(sh, e, b, h, c, w, o, a);
+            caller_time = s.elapsed().as_secs_f64();
+            caller_envs = h.len();
+        }
+    });
+    // Update the lateness estimate (in envs of the caller's measured speed).
+    let late: Vec<f64> = parts
+        .iter()
+        .skip(1)
+        .filter(|p| p.used)
+        .map(|p| p.start_s)
+        .collect();
+    if !late.is_empty() && caller_envs > 0 && caller_time > 0.0 {
+        let per_env = caller_time / caller_envs as f64;
+        let mean = late.iter().sum::<f64>() / late.len() as f64;
+        let target = (mean / per_env).min(hot_len_cap(nblocks * L, t));
+        *lateness = 0.8 * *lateness + 0.2 * target;
+    }
+    // The first error in env order (the parts are in env order).
+    parts
+        .iter()
+        .find(|r| r.result.is_err())
+        .map_or(Ok(()), |r| r.result.clone())
+}
+
+/// The largest lateness worth compensating: the caller never takes more than all but one
+/// block per worker.
+fn hot_len_cap(n: usize, threads: usize) -> f64 {
+    (n as f64) * (threads as f64 - 1.0) / threads as f64
+}
+
+/// The outcome of one part of a parallel step.
+#[derive(Clone, Debug)]
+struct PartResult {
+    result: Result<(), EnvError>,
+    /// When the part started, s after the step began (the caller's is 0).
+    start_s: f64,
+    used: bool,
+}
+
+impl Default for PartResult {
+    fn default() -> Self {
+        PartResult {
+            result: Ok(()),
+            start_s: 0.0,
+            used: false,
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn step_chunk<const L: usize>(
     sh: &Shared<'_>,
     first_env: usize,
-    blocks: &mut [Block],
-    slots: &mut [Slot],
+    blocks: &mut [Block<L>],
+    hot: &mut [Hot],
+    cold: &mut [Cold],
     waves: &mut [f64],
     obs: &mut [f32],
     actions: &[f64],
@@ -906,46 +1131,48 @@ fn step_chunk(
     let dt = sh.statics[0].dt;
     for (bi, block) in blocks.iter_mut().enumerate() {
         let lo = bi * L;
-        let hi = (lo + L).min(slots.len());
-        let lane_slots = &mut slots[lo..hi];
+        let hi = (lo + L).min(hot.len());
+        let lane_hot = &mut hot[lo..hi];
         let w = &mut waves[bi * wlen..(bi + 1) * wlen];
         let mut pending = [false; L];
-        for (l, slot) in lane_slots.iter_mut().enumerate() {
-            slot.was_reset = false;
-            slot.has_final = false;
-            if slot.ended && sh.mode == AutoresetMode::NextStep {
+        for (l, h) in lane_hot.iter_mut().enumerate() {
+            h.was_reset = false;
+            h.has_final = false;
+            if h.ended && sh.mode == AutoresetMode::NextStep {
                 pending[l] = true;
                 continue;
             }
-            let st = &sh.statics[slot.cfg];
+            let st = &sh.statics[h.cfg as usize];
             let k = (lo + l) * ACT_DIM;
+            let project = st.project;
             for p in 0..2 {
                 let a = actions[k + p];
                 let ac = a.clamp(-1.0, 1.0);
                 let raw = ac * st.max_angle;
-                let cmd = if st.cfg.constraint.mode == ConstraintMode::Project {
-                    raw.clamp(slot.allowed[p].0, slot.allowed[p].1)
+                let cmd = if project {
+                    raw.clamp(h.allowed[p].0, h.allowed[p].1)
                 } else {
                     raw
                 };
                 block.cmd[p][l] = cmd;
-                slot.info.clipped[p] = ac != a || cmd != raw;
-                slot.info.fin_command_rad[p] = cmd;
+                h.clipped[p] = ac != a || cmd != raw;
+                h.cmd[p] = cmd;
             }
         }
         block.fin_prev = block.fin;
-        integrate(block, w, sh.components, substeps, dt);
-        for (l, slot) in lane_slots.iter_mut().enumerate() {
+        integrate(sh.simd, block, w, sh.components, substeps, dt);
+        for (l, h) in lane_hot.iter_mut().enumerate() {
             let env = first_env + lo + l;
+            let c = &mut cold[lo + l];
             let row = &mut obs[(lo + l) * OBS_DIM..(lo + l + 1) * OBS_DIM];
             if pending[l] {
-                reset_lane(sh, block, w, l, slot, row, None);
-                slot.reward = 0.0;
-                slot.terminated = false;
-                slot.truncated = false;
+                reset_lane(sh, block, w, l, h, c, row, None);
+                h.reward = 0.0;
+                h.terminated = false;
+                h.truncated = false;
                 continue;
             }
-            if let Err(e) = post_lane(sh, block, w, l, slot, row, env) {
+            if let Err(e) = post_lane(sh, block, w, l, h, c, row, env) {
                 if result.is_ok() {
                     result = Err(e);
                 }
@@ -955,173 +1182,33 @@ fn step_chunk(
     result
 }
 
-/// Fin angle of pair `p`, lane `l` at time `tau` into the step.
-#[inline(always)]
-fn fin_at(b: &Block, p: usize, l: usize, tau: f64) -> f64 {
-    let lim = if b.unlimited[l] {
-        f64::INFINITY
-    } else {
-        b.rate_lim[l] * tau
-    };
-    let d0 = b.fin_prev[p][l];
-    d0 + (b.cmd[p][l] - d0).max(-lim).min(lim)
-}
-
-/// Roll acceleration of the ship (with fins) or of the passive twin (`gain = 0`).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn accel(
-    x: f64,
-    v: f64,
-    alpha: f64,
-    f: f64,
-    df: f64,
-    dr: f64,
-    b: &Block,
-    l: usize,
-    with_fins: bool,
-) -> f64 {
-    let x2 = x * x;
-    let restoring = x * (b.c1[l] + x2 * (b.c2[l] + x2 * b.c3[l]));
-    let damping = v * (b.b1[l] + b.b2[l] * v.abs());
-    let mut m = -damping - restoring - b.c1[l] * alpha;
-    if with_fins {
-        let induced = v * b.lv[l];
-        let st = b.stall[l];
-        let ef = (df + induced).max(-st).min(st);
-        let er = (dr + induced).max(-st).min(st);
-        m -= b.gain[l] * (ef + er);
-    }
-    m * b.inv_i[l] + f
-}
-
-/// Rotates all wave phasors of a block by their half-substep rotation and returns the new
-/// α_m per lane.
-#[inline(always)]
-fn rotate_waves(w: &mut [f64], k: usize) -> [f64; L] {
-    let (re, rest) = w.split_at_mut(k * L);
-    let (im, rest) = rest.split_at_mut(k * L);
-    let (rr, ri) = rest.split_at(k * L);
-    let mut acc = [0.0; L];
-    for (((re, im), rr), ri) in re
-        .chunks_exact_mut(L)
-        .zip(im.chunks_exact_mut(L))
-        .zip(rr.chunks_exact(L))
-        .zip(ri.chunks_exact(L))
-    {
-        for l in 0..L {
-            let a = re[l];
-            let b = im[l];
-            let nr = a * rr[l] - b * ri[l];
-            let ni = a * ri[l] + b * rr[l];
-            re[l] = nr;
-            im[l] = ni;
-            acc[l] += ni;
-        }
-    }
-    acc
-}
-
-#[inline(always)]
-fn rotate_unc(b: &mut Block) -> [f64; L] {
-    let mut out = [0.0; L];
-    for (l, o) in out.iter_mut().enumerate() {
-        let a = b.unc_re[l];
-        let c = b.unc_im[l];
-        let nr = a * b.unc_rot_re[l] - c * b.unc_rot_im[l];
-        let ni = a * b.unc_rot_im[l] + c * b.unc_rot_re[l];
-        b.unc_re[l] = nr;
-        b.unc_im[l] = ni;
-        *o = ni;
-    }
-    out
-}
-
-/// RK4 over one control step for every lane of a block.
-fn integrate(b: &mut Block, w: &mut [f64], k: usize, substeps: u32, dt: f64) {
-    let n2 = 2 * substeps as usize;
-    let h = dt / substeps as f64;
-    let half = 0.5 * h;
-    let tau = |j: usize| {
-        if j == n2 {
-            dt
-        } else {
-            dt * j as f64 / n2 as f64
-        }
-    };
-    let mut a0 = b.alpha;
-    let mut f0 = b.unc;
-    for s in 0..substeps as usize {
-        let am = rotate_waves(w, k);
-        let fm = rotate_unc(b);
-        let ae = rotate_waves(w, k);
-        let fe = rotate_unc(b);
-        let (t0, tm, te) = (tau(2 * s), tau(2 * s + 1), tau(2 * s + 2));
-        for l in 0..L {
-            let d0 = [fin_at(b, 0, l, t0), fin_at(b, 1, l, t0)];
-            let dm = [fin_at(b, 0, l, tm), fin_at(b, 1, l, tm)];
-            let de = [fin_at(b, 0, l, te), fin_at(b, 1, l, te)];
-            // Ship with fins.
-            let (x, v) = (b.roll[l], b.rate[l]);
-            let k1x = v;
-            let k1v = accel(x, v, a0[l], f0[l], d0[0], d0[1], b, l, true);
-            let k2x = v + half * k1v;
-            let k2v = accel(x + half * k1x, k2x, am[l], fm[l], dm[0], dm[1], b, l, true);
-            let k3x = v + half * k2v;
-            let k3v = accel(x + half * k2x, k3x, am[l], fm[l], dm[0], dm[1], b, l, true);
-            let k4x = v + h * k3v;
-            let k4v = accel(x + h * k3x, k4x, ae[l], fe[l], de[0], de[1], b, l, true);
-            b.roll[l] = x + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
-            b.rate[l] = v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
-            // Passive twin.
-            let (x, v) = (b.proll[l], b.prate[l]);
-            let k1x = v;
-            let k1v = accel(x, v, a0[l], f0[l], 0.0, 0.0, b, l, false);
-            let k2x = v + half * k1v;
-            let k2v = accel(x + half * k1x, k2x, am[l], fm[l], 0.0, 0.0, b, l, false);
-            let k3x = v + half * k2v;
-            let k3v = accel(x + half * k2x, k3x, am[l], fm[l], 0.0, 0.0, b, l, false);
-            let k4x = v + h * k3v;
-            let k4v = accel(x + h * k3x, k4x, ae[l], fe[l], 0.0, 0.0, b, l, false);
-            b.proll[l] = x + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
-            b.prate[l] = v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v);
-        }
-        a0 = ae;
-        f0 = fe;
-    }
-    b.alpha = a0;
-    b.unc = f0;
-    for l in 0..L {
-        b.fin[0][l] = fin_at(b, 0, l, dt);
-        b.fin[1][l] = fin_at(b, 1, l, dt);
-    }
-}
-
 /// Draws a new episode for lane `l` and writes its first observation and info.
-fn reset_lane(
+#[allow(clippy::too_many_arguments)]
+fn reset_lane<const L: usize>(
     sh: &Shared<'_>,
-    b: &mut Block,
+    b: &mut Block<L>,
     w: &mut [f64],
     l: usize,
-    slot: &mut Slot,
+    hot: &mut Hot,
+    cold: &mut Cold,
     row: &mut [f32],
     seed: Option<u64>,
 ) {
     match seed {
         Some(s) => {
-            slot.rng = ChaCha8Rng::seed_from_u64(s);
-            slot.seeded = true;
+            cold.rng = ChaCha8Rng::seed_from_u64(s);
+            cold.seeded = true;
         }
-        None if !slot.seeded => {
-            slot.rng = ChaCha8Rng::try_from_rng(&mut rand::rngs::SysRng)
+        None if !cold.seeded => {
+            cold.rng = ChaCha8Rng::try_from_rng(&mut rand::rngs::SysRng)
                 .unwrap_or_else(|_| ChaCha8Rng::seed_from_u64(entropy_fallback()));
-            slot.seeded = true;
+            cold.seeded = true;
         }
         None => {}
     }
-    let st = &sh.statics[slot.cfg];
+    let st = &sh.statics[hot.cfg as usize];
     let c = &st.cfg;
-    let rng = &mut slot.rng;
+    let rng = &mut cold.rng;
 
     // Draw order is part of the reproducibility contract: keep it.
     let speed_kn = c.ship.speed_kn.sample(rng);
@@ -1145,7 +1232,7 @@ fn reset_lane(
         *f = 1.0 + spread * (2.0 * u - 1.0);
     }
     let speed = speed_kn * KNOT_M_S;
-    slot.ep = EpisodeParams {
+    cold.ep = EpisodeParams {
         speed_kn,
         speed_m_s: speed,
         sea_state: ss.unwrap_or(0),
@@ -1170,6 +1257,7 @@ fn reset_lane(
     b.c3[l] = hull[5];
     b.gain[l] = st.pair_coef * speed * speed;
     b.lv[l] = st.arm / speed;
+    b.speed[l] = speed;
     b.stall[l] = st.stall;
     b.unlimited[l] = st.rate.is_infinite();
     b.rate_lim[l] = if st.rate.is_finite() { st.rate } else { 0.0 };
@@ -1192,7 +1280,7 @@ fn reset_lane(
         g: st.g,
     };
     let mut alpha = 0.0;
-    slot.components.resize(
+    cold.components.resize(
         k,
         WaveComponent {
             omega: 0.0,
@@ -1208,7 +1296,7 @@ fn reset_lane(
         if c.waves.spectrum == Spectrum::None {
             comp.slope_amp = 0.0;
         }
-        slot.components[i] = comp;
+        cold.components[i] = comp;
         let amp = comp.slope_amp;
         let (sp, cp) = comp.phase.sin_cos();
         let (sr, cr) = (comp.omega_e * 0.5 * h).sin_cos();
@@ -1236,20 +1324,21 @@ fn reset_lane(
         b.fin_prev[p][l] = 0.0;
         b.cmd[p][l] = 0.0;
     }
-    slot.step = 0;
-    slot.time_s = 0.0;
-    slot.acc = Accum::default();
-    slot.ended = false;
-    slot.started = true;
-    slot.was_reset = true;
-    slot.next_sched = 0;
-    slot.encounter = None;
+    hot.step = 0;
+    hot.acc = Accum::default();
+    hot.ended = false;
+    hot.started = true;
+    hot.was_reset = true;
+    hot.next_sched = 0;
+    hot.encounter = None;
+    hot.clipped = [false; 2];
+    hot.cmd = [0.0; 2];
+    hot.violation = 0.0;
     if let Some((e, next)) = st.obstacles.next(rng, 0.0, 0) {
-        slot.encounter = Some(e);
-        slot.next_sched = next;
+        hot.encounter = Some(e);
+        hot.next_sched = next as u32;
     }
-    slot.info = StepInfo::default();
-    finish_observation(st, b, l, slot, row, 0.0);
+    finish_observation(st, b, l, hot, row, 0.0);
 }
 
 fn entropy_fallback() -> u64 {
@@ -1264,27 +1353,28 @@ fn entropy_fallback() -> u64 {
 }
 
 /// Book-keeping after the integration of one lane.
-fn post_lane(
+#[allow(clippy::too_many_arguments)]
+fn post_lane<const L: usize>(
     sh: &Shared<'_>,
-    b: &mut Block,
+    b: &mut Block<L>,
     w: &mut [f64],
     l: usize,
-    slot: &mut Slot,
+    hot: &mut Hot,
+    cold: &mut Cold,
     row: &mut [f32],
     env: usize,
 ) -> Result<(), EnvError> {
-    let st = &sh.statics[slot.cfg];
+    let st = &sh.statics[hot.cfg as usize];
     let c = &st.cfg;
-    let t_old = slot.time_s;
-    slot.step += 1;
-    let t = slot.step as f64 * st.dt;
-    slot.time_s = t;
+    let t_old = hot.step as f64 * st.dt;
+    hot.step += 1;
+    let t = hot.step as f64 * st.dt;
     let (roll, rate, proll, prate) = (b.roll[l], b.rate[l], b.proll[l], b.prate[l]);
     if !(roll.is_finite() && rate.is_finite() && proll.is_finite() && prate.is_finite()) {
-        slot.ended = true;
-        slot.terminated = true;
-        slot.truncated = false;
-        slot.reward = 0.0;
+        hot.ended = true;
+        hot.terminated = true;
+        hot.truncated = false;
+        hot.reward = 0.0;
         return Err(EnvError::NonFiniteState {
             env,
             time_s: t,
@@ -1294,31 +1384,35 @@ fn post_lane(
 
     // Violation at every substep end while the obstacle is at its fin.
     let mut violation: f64 = 0.0;
-    if let Some(e) = &slot.encounter {
-        let h = st.dt / st.substeps as f64;
-        let geo = st.obstacles.geometry();
-        for j in 1..=st.substeps {
-            let tau = if j == st.substeps {
-                st.dt
-            } else {
-                h * j as f64
-            };
-            if e.active_at(t_old + tau) {
-                let own = own_angle(fin_at(b, e.pair(), l, tau), e.starboard());
-                violation = violation.max(-geo.clearance(e.center_m, e.radius_m, own));
+    if let Some(e) = &hot.encounter {
+        if e.end_s > t_old && e.start_s <= t {
+            let h = st.dt / st.substeps as f64;
+            let geo = st.obstacles.geometry();
+            for j in 1..=st.substeps {
+                let tau = if j == st.substeps {
+                    st.dt
+                } else {
+                    h * j as f64
+                };
+                if e.active_at(t_old + tau) {
+                    let own = own_angle(fin_at(b, e.pair(), l, tau), e.starboard());
+                    violation = violation.max(-geo.clearance(e.center_m, e.radius_m, own));
+                }
             }
         }
     }
 
     // Reward.
     let r = &c.reward;
-    let mut reward = -r.roll_weight * (roll / r.roll_ref_rad).powi(2);
+    let q = roll / r.roll_ref_rad;
+    let mut reward = -r.roll_weight * (q * q);
     let mut travel = 0.0;
     let mut rate_term = 0.0;
     for p in 0..2 {
         let d = b.fin[p][l] - b.fin_prev[p][l];
         travel += d.abs();
-        rate_term += (d / st.max_angle).powi(2);
+        let dn = d / st.max_angle;
+        rate_term += dn * dn;
     }
     reward -= r.fin_rate_weight * rate_term;
     let capsized = roll.abs() > st.capsize_rad;
@@ -1336,109 +1430,135 @@ fn post_lane(
         reward -= r.capsize_penalty;
     }
     let terminated = capsized || (contact && c.constraint.mode == ConstraintMode::Terminate);
-    let truncated = !terminated && slot.step >= st.max_steps;
+    let truncated = !terminated && hot.step >= st.max_steps;
 
     // Statistics.
-    let acc = &mut slot.acc;
+    let acc = &mut hot.acc;
     if t > c.sim.warmup_s {
-        acc.roll.push(roll);
-        acc.passive.push(proll);
+        if !acc.warm_done {
+            acc.pre_roll = acc.roll;
+            acc.pre_passive = acc.passive;
+            acc.warm_done = true;
+        }
         acc.max_abs_roll = acc.max_abs_roll.max(roll.abs());
     }
-    acc.all_roll.push(roll);
-    acc.all_passive.push(proll);
+    acc.roll.push(roll);
+    acc.passive.push(proll);
     acc.all_max_abs_roll = acc.all_max_abs_roll.max(roll.abs());
     acc.ret += reward;
     if contact {
         acc.violation_steps += 1;
     }
     acc.max_violation = acc.max_violation.max(violation);
-    if slot.info.clipped[0] || slot.info.clipped[1] {
+    if hot.clipped[0] || hot.clipped[1] {
         acc.clipped_steps += 1;
     }
     acc.travel += travel;
 
     // Next encounter once the current one is over.
-    while let Some(e) = slot.encounter {
+    while let Some(e) = hot.encounter {
         if !e.over_at(t) {
             break;
         }
-        slot.encounter = None;
-        if let Some((ne, next)) = st.obstacles.next(&mut slot.rng, e.end_s, slot.next_sched) {
-            slot.encounter = Some(ne);
-            slot.next_sched = next;
+        hot.encounter = None;
+        if let Some((ne, next)) = st
+            .obstacles
+            .next(&mut cold.rng, e.end_s, hot.next_sched as usize)
+        {
+            hot.encounter = Some(ne);
+            hot.next_sched = next as u32;
         }
     }
 
-    slot.reward = reward;
-    slot.terminated = terminated;
-    slot.truncated = truncated;
-    slot.info.violation_m = violation;
-    finish_observation(st, b, l, slot, row, t);
+    hot.reward = reward;
+    hot.terminated = terminated;
+    hot.truncated = truncated;
+    hot.violation = violation;
+    finish_observation(st, b, l, hot, row, t);
     if terminated || truncated {
-        let a = &slot.acc;
-        let (roll_m, passive_m, max_abs) = if a.roll.n > 0 {
-            (a.roll, a.passive, a.max_abs_roll)
-        } else {
-            (a.all_roll, a.all_passive, a.all_max_abs_roll)
-        };
-        let sp = passive_m.std();
-        slot.info.episode = Some(EpisodeStats {
-            roll_reduction: if sp > 0.0 {
-                1.0 - roll_m.std() / sp
-            } else if roll_m.std() == 0.0 {
-                0.0
-            } else {
-                f64::NEG_INFINITY
-            },
-            roll_rms_rad: roll_m.rms(),
-            roll_std_rad: roll_m.std(),
-            passive_roll_rms_rad: passive_m.rms(),
-            passive_roll_std_rad: sp,
-            max_abs_roll_rad: max_abs,
-            length: slot.step,
-            episode_return: a.ret,
-            violation_steps: a.violation_steps,
-            max_violation_m: a.max_violation,
-            clipped_steps: a.clipped_steps,
-            fin_travel_rad: a.travel,
-        });
-        slot.ended = true;
+        hot.ended = true;
         if sh.mode == AutoresetMode::SameStep {
-            slot.final_obs.copy_from_slice(row);
-            slot.final_info = slot.info;
-            reset_lane(sh, b, w, l, slot, row, None);
-            slot.has_final = true;
+            cold.final_obs.copy_from_slice(row);
+            cold.final_info = compute_info(st, b, l, hot);
+            reset_lane(sh, b, w, l, hot, cold, row, None);
+            hot.has_final = true;
         }
     }
     Ok(())
 }
 
-/// Shield intervals, info and observation of lane `l` at time `t`.
-fn finish_observation(
+/// Shield intervals and observation of lane `l` at time `t`.
+fn finish_observation<const L: usize>(
     st: &EnvStatic,
-    b: &Block,
+    b: &Block<L>,
     l: usize,
-    slot: &mut Slot,
+    hot: &mut Hot,
     row: &mut [f32],
     t: f64,
 ) {
     let m = st.max_angle;
     let mut allowed = [(-m, m); 2];
-    let info = &mut slot.info;
-    info.obstacle_active = false;
-    info.obstacle_warning = false;
-    info.obstacle_radius_m = 0.0;
-    info.obstacle_center_m = [0.0; 3];
-    info.obstacle_fin = -1;
-    info.obstacle_fin_angle_rad = 0.0;
-    info.clearance_m = f64::INFINITY;
     let mut tte = st.horizon;
-    if let Some(e) = &slot.encounter {
+    let mut active = false;
+    if let Some(e) = &hot.encounter {
+        active = e.active_at(t);
+        if active || e.warning_at(t) {
+            allowed[e.pair()] = e.shield_interval(t, st.dt, st.rate, m);
+            tte = if active {
+                0.0
+            } else {
+                (e.start_s - t).clamp(0.0, st.horizon)
+            };
+        }
+    }
+    hot.allowed = allowed;
+    let vals = [
+        b.roll[l],
+        b.rate[l],
+        b.fin[0][l],
+        b.fin[1][l],
+        allowed[0].0,
+        allowed[0].1,
+        allowed[1].0,
+        allowed[1].1,
+        tte,
+        if active { 1.0 } else { 0.0 },
+        b.speed[l],
+    ];
+    for (i, (o, v)) in row.iter_mut().zip(vals).enumerate() {
+        let x = v as f32;
+        let lo = st.obs_low[i];
+        let hi = st.obs_high[i];
+        *o = if x < lo {
+            lo
+        } else if x > hi {
+            hi
+        } else {
+            x
+        };
+    }
+}
+
+/// The info of lane `l` from its state (see [`StepInfo`]).
+fn compute_info<const L: usize>(st: &EnvStatic, b: &Block<L>, l: usize, hot: &Hot) -> StepInfo {
+    let t = hot.step as f64 * st.dt;
+    let mut info = StepInfo {
+        time_s: t,
+        roll_rad: b.roll[l],
+        roll_rate_rad_s: b.rate[l],
+        passive_roll_rad: b.proll[l],
+        passive_roll_rate_rad_s: b.prate[l],
+        wave_moment_nm: -b.c1[l] * b.alpha[l],
+        fin_angle_rad: [b.fin[0][l], b.fin[1][l]],
+        fin_command_rad: hot.cmd,
+        clipped: hot.clipped,
+        violation_m: hot.violation,
+        ..StepInfo::default()
+    };
+    if let Some(e) = &hot.encounter {
         let active = e.active_at(t);
         let warning = e.warning_at(t);
         if active || warning {
-            allowed[e.pair()] = e.shield_interval(t, st.dt, st.rate, m);
             let own = own_angle(b.fin[e.pair()][l], e.starboard());
             info.obstacle_active = active;
             info.obstacle_warning = warning;
@@ -1450,41 +1570,10 @@ fn finish_observation(
                 .obstacles
                 .geometry()
                 .clearance(e.center_m, e.radius_m, own);
-            tte = if active {
-                0.0
-            } else {
-                (e.start_s - t).clamp(0.0, st.horizon)
-            };
         }
     }
-    slot.allowed = allowed;
-    info.time_s = t;
-    info.roll_rad = b.roll[l];
-    info.roll_rate_rad_s = b.rate[l];
-    info.passive_roll_rad = b.proll[l];
-    info.passive_roll_rate_rad_s = b.prate[l];
-    info.wave_moment_nm = -b.c1[l] * b.alpha[l];
-    info.fin_angle_rad = [b.fin[0][l], b.fin[1][l]];
-    if slot.step == 0 {
-        info.fin_command_rad = [0.0; 2];
-        info.clipped = [false; 2];
-        info.violation_m = 0.0;
+    if (hot.terminated || hot.truncated) && !hot.was_reset {
+        info.episode = Some(hot.acc.stats(hot.step));
     }
-    info.episode = None;
-    let vals = [
-        b.roll[l],
-        b.rate[l],
-        b.fin[0][l],
-        b.fin[1][l],
-        allowed[0].0,
-        allowed[0].1,
-        allowed[1].0,
-        allowed[1].1,
-        tte,
-        if info.obstacle_active { 1.0 } else { 0.0 },
-        slot.ep.speed_m_s,
-    ];
-    for (i, (o, v)) in row.iter_mut().zip(vals).enumerate() {
-        *o = (v as f32).clamp(st.obs_low[i], st.obs_high[i]);
-    }
+    info
 }

@@ -43,6 +43,7 @@ pub mod batch;
 pub mod config;
 pub mod error;
 pub mod geometry;
+pub mod kernel;
 pub mod obstacles;
 pub mod sampled;
 pub mod waves;
@@ -53,6 +54,7 @@ pub use batch::{
 };
 pub use config::{Config, PRESETS};
 pub use error::{ConfigError, EnvError};
+pub use kernel::Simd;
 pub use sampled::{RateLimit, Sampled, SampledInt};
 
 /// The crate version.

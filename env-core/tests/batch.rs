@@ -425,3 +425,22 @@ fn episode_statistics_skip_the_warm_up() {
         assert_eq!(e.length, 600);
     }
 }
+
+#[test]
+fn identical_for_every_instruction_set_level() {
+    // The kernel is compiled for baseline x86-64, AVX2 and AVX-512 and picked at run time;
+    // every level this CPU has must give the same bits.
+    let c = busy();
+    let levels = finstab_core::Simd::available();
+    let mut reference: Option<Vec<Snapshot>> = None;
+    for simd in levels {
+        let mut env = BatchEnv::new(20, &c, AutoresetMode::SameStep, 1).unwrap();
+        env.set_simd(simd).unwrap();
+        env.reset(Seeds::Base(31), None).unwrap();
+        let got = run(&mut env, 0, 300, 0..20);
+        match &reference {
+            None => reference = Some(got),
+            Some(r) => assert!(*r == got, "{simd:?} differs from the baseline kernel"),
+        }
+    }
+}

@@ -329,87 +329,104 @@ fn add_episode(d: &Bound<'_, PyDict>, e: &EpisodeStats) -> PyResult<()> {
 }
 
 /// Builds a Gymnasium vector info (dict of arrays with `_key` masks) from per-env infos;
-/// `rows[i]` is None for envs that contribute nothing.
+/// `rows[i]` is None for envs that contribute nothing (their entries are 0, as in
+/// Gymnasium). One pass over the envs fills every array.
 fn vector_info<'py>(
+    py: Python<'py>,
+    rows: &[Option<&StepInfo>],
+    into: &Bound<'py, PyDict>,
+    per_step: bool,
+) -> PyResult<()> {
+    if !rows.iter().any(Option::is_some) {
+        return Ok(());
+    }
+    if per_step {
+        per_step_info(py, rows, into)?;
+    }
+    episode_info(py, rows, into)
+}
+
+/// The per-step signals of [`vector_info`].
+fn per_step_info<'py>(
     py: Python<'py>,
     rows: &[Option<&StepInfo>],
     into: &Bound<'py, PyDict>,
 ) -> PyResult<()> {
     let n = rows.len();
-    let present: Vec<bool> = rows.iter().map(Option::is_some).collect();
-    if !present.iter().any(|&p| p) {
-        return Ok(());
-    }
-    let mask = || PyArray1::from_slice(py, &present);
-    let f = |get: &dyn Fn(&StepInfo) -> f64| -> Bound<'py, PyArray1<f64>> {
-        let v: Vec<f64> = rows.iter().map(|r| r.map_or(0.0, get)).collect();
-        v.into_pyarray(py)
-    };
-    let b = |get: &dyn Fn(&StepInfo) -> bool| -> Bound<'py, PyArray1<bool>> {
-        let v: Vec<bool> = rows.iter().map(|r| r.is_some_and(get)).collect();
-        v.into_pyarray(py)
-    };
-    let f2 = |get: &dyn Fn(&StepInfo) -> [f64; 2]| -> Bound<'py, PyArray2<f64>> {
-        let mut a = Array2::<f64>::zeros((n, 2));
-        for (i, r) in rows.iter().enumerate() {
-            if let Some(r) = r {
-                let v = get(r);
-                a[[i, 0]] = v[0];
-                a[[i, 1]] = v[1];
-            }
+    const F: usize = 11; // scalar float signals
+    let mut fl = vec![0.0f64; F * n];
+    let mut fin = Array2::<f64>::zeros((n, 2));
+    let mut cmd = Array2::<f64>::zeros((n, 2));
+    let mut clipped = Array2::<bool>::from_elem((n, 2), false);
+    let mut center = Array2::<f64>::zeros((n, 3));
+    let mut active = vec![false; n];
+    let mut warning = vec![false; n];
+    let mut ofin = vec![0i64; n];
+    let mut present = vec![false; n];
+    for (i, r) in rows.iter().enumerate() {
+        let Some(r) = r else { continue };
+        present[i] = true;
+        let v = [
+            r.time_s,
+            r.roll_rad,
+            r.roll_rate_rad_s,
+            r.passive_roll_rad,
+            r.passive_roll_rate_rad_s,
+            r.wave_moment_nm,
+            r.violation_m,
+            r.obstacle_radius_m,
+            r.obstacle_fin_angle_rad,
+            r.clearance_m,
+            0.0,
+        ];
+        for (k, x) in v.iter().enumerate() {
+            fl[k * n + i] = *x;
         }
-        a.into_pyarray(py)
-    };
+        for p in 0..2 {
+            fin[[i, p]] = r.fin_angle_rad[p];
+            cmd[[i, p]] = r.fin_command_rad[p];
+            clipped[[i, p]] = r.clipped[p];
+        }
+        for k in 0..3 {
+            center[[i, k]] = r.obstacle_center_m[k];
+        }
+        active[i] = r.obstacle_active;
+        warning[i] = r.obstacle_warning;
+        ofin[i] = i64::from(r.obstacle_fin);
+    }
+    let col = |k: usize| PyArray1::from_slice(py, &fl[k * n..(k + 1) * n]);
     macro_rules! put {
         ($k:expr, $v:expr) => {{
             into.set_item($k, $v)?;
-            into.set_item(concat!("_", $k), mask())?;
+            into.set_item(concat!("_", $k), PyArray1::from_slice(py, &present))?;
         }};
     }
-    put!("time_s", f(&|i| i.time_s));
-    put!("roll_rad", f(&|i| i.roll_rad));
-    put!("roll_rate_rad_s", f(&|i| i.roll_rate_rad_s));
-    put!("passive_roll_rad", f(&|i| i.passive_roll_rad));
-    put!("passive_roll_rate_rad_s", f(&|i| i.passive_roll_rate_rad_s));
-    put!("wave_moment_nm", f(&|i| i.wave_moment_nm));
-    put!("fin_angle_rad", f2(&|i| i.fin_angle_rad));
-    put!("fin_command_rad", f2(&|i| i.fin_command_rad));
-    {
-        let mut a = Array2::<bool>::from_elem((n, 2), false);
-        for (i, r) in rows.iter().enumerate() {
-            if let Some(r) = r {
-                a[[i, 0]] = r.clipped[0];
-                a[[i, 1]] = r.clipped[1];
-            }
-        }
-        put!("clipped", a.into_pyarray(py));
-    }
-    put!("violation_m", f(&|i| i.violation_m));
-    put!("obstacle_active", b(&|i| i.obstacle_active));
-    put!("obstacle_warning", b(&|i| i.obstacle_warning));
-    put!("obstacle_radius_m", f(&|i| i.obstacle_radius_m));
-    {
-        let mut a = Array2::<f64>::zeros((n, 3));
-        for (i, r) in rows.iter().enumerate() {
-            if let Some(r) = r {
-                for k in 0..3 {
-                    a[[i, k]] = r.obstacle_center_m[k];
-                }
-            }
-        }
-        put!("obstacle_center_m", a.into_pyarray(py));
-    }
-    {
-        let v: Vec<i64> = rows
-            .iter()
-            .map(|r| r.map_or(0, |r| i64::from(r.obstacle_fin)))
-            .collect();
-        put!("obstacle_fin", v.into_pyarray(py));
-    }
-    put!("obstacle_fin_angle_rad", f(&|i| i.obstacle_fin_angle_rad));
-    put!("clearance_m", f(&|i| i.clearance_m));
+    put!("time_s", col(0));
+    put!("roll_rad", col(1));
+    put!("roll_rate_rad_s", col(2));
+    put!("passive_roll_rad", col(3));
+    put!("passive_roll_rate_rad_s", col(4));
+    put!("wave_moment_nm", col(5));
+    put!("fin_angle_rad", fin.into_pyarray(py));
+    put!("fin_command_rad", cmd.into_pyarray(py));
+    put!("clipped", clipped.into_pyarray(py));
+    put!("violation_m", col(6));
+    put!("obstacle_active", PyArray1::from_vec(py, active));
+    put!("obstacle_warning", PyArray1::from_vec(py, warning));
+    put!("obstacle_radius_m", col(7));
+    put!("obstacle_center_m", center.into_pyarray(py));
+    put!("obstacle_fin", PyArray1::from_vec(py, ofin));
+    put!("obstacle_fin_angle_rad", col(8));
+    put!("clearance_m", col(9));
+    Ok(())
+}
 
-    // Episode statistics, for the envs whose row carries them.
+/// The episode statistics of [`vector_info`], for the envs whose row carries them.
+fn episode_info<'py>(
+    py: Python<'py>,
+    rows: &[Option<&StepInfo>],
+    into: &Bound<'py, PyDict>,
+) -> PyResult<()> {
     let ep: Vec<Option<&EpisodeStats>> = rows
         .iter()
         .map(|r| r.and_then(|r| r.episode.as_ref()))
@@ -589,9 +606,16 @@ impl CoreBatch {
         };
         self.run(py, move |env| env.step(&a))?;
         let obs = self.obs_array(py);
-        let r: Array1<f64> = (0..n).map(|i| self.env.reward(i)).collect();
-        let te: Array1<bool> = (0..n).map(|i| self.env.terminated(i)).collect();
-        let tr: Array1<bool> = (0..n).map(|i| self.env.truncated(i)).collect();
+        // One pass over the envs for the three outputs.
+        let mut r = vec![0.0f64; n];
+        let mut te = vec![false; n];
+        let mut tr = vec![false; n];
+        for i in 0..n {
+            r[i] = self.env.reward(i);
+            te[i] = self.env.terminated(i);
+            tr[i] = self.env.truncated(i);
+        }
+        let (r, te, tr) = (Array1::from(r), Array1::from(te), Array1::from(tr));
         Ok((
             obs,
             r.into_pyarray(py),
@@ -629,7 +653,7 @@ impl CoreBatch {
         let a = [view[0], view[1]];
         self.run(py, move |env| env.step(&a))?;
         let obs = PyArray1::from_slice(py, self.env.observation(0));
-        let info = step_info_dict(py, self.env.info(0))?;
+        let info = step_info_dict(py, &self.env.info(0))?;
         Ok((
             obs,
             self.env.reward(0),
@@ -658,7 +682,7 @@ impl CoreBatch {
     /// The info dict of env `index` for the last call (Python scalars and small arrays).
     fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         self.check_env_index(index)?;
-        step_info_dict(py, self.env.info(index))
+        step_info_dict(py, &self.env.info(index))
     }
 
     /// `SameStep` mode: `(final_obs (11,), final_info dict)` of env `index` if its episode
@@ -682,12 +706,14 @@ impl CoreBatch {
     /// The Gymnasium vector info of the last call: a dict of arrays with `_key` masks, for
     /// the envs selected by `mask` (all if None). In `same_step` mode it also holds
     /// `final_obs` (object array) and `final_info` (nested dict of arrays) for the envs whose
-    /// episode ended.
-    #[pyo3(signature = (mask=None))]
+    /// episode ended. `per_step=False` leaves out the per-step signals (only the episode
+    /// statistics, and the final observations).
+    #[pyo3(signature = (mask=None, per_step=true))]
     fn vector_info<'py>(
         &self,
         py: Python<'py>,
         mask: Option<PyReadonlyArray1<'py, bool>>,
+        per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let n = self.env.num_envs();
         let sel: Vec<bool> = match &mask {
@@ -720,14 +746,29 @@ impl CoreBatch {
             d.set_item("_final_obs", PyArray1::from_slice(py, &fmask))?;
             let fi = PyDict::new(py);
             let rows: Vec<Option<&StepInfo>> = finals.iter().map(|f| f.map(|(_, i)| i)).collect();
-            vector_info(py, &rows, &fi)?;
+            vector_info(py, &rows, &fi, per_step)?;
             d.set_item("final_info", fi)?;
             d.set_item("_final_info", PyArray1::from_slice(py, &fmask))?;
         }
-        let rows: Vec<Option<&StepInfo>> = (0..n)
-            .map(|i| if sel[i] { Some(self.env.info(i)) } else { None })
-            .collect();
-        vector_info(py, &rows, &d)?;
+        let owned: Vec<Option<StepInfo>> = if per_step {
+            (0..n)
+                .map(|i| if sel[i] { Some(self.env.info(i)) } else { None })
+                .collect()
+        } else {
+            // Only the envs whose episode just ended carry anything.
+            (0..n)
+                .map(|i| {
+                    let ended = self.env.terminated(i) || self.env.truncated(i);
+                    if sel[i] && ended && !self.env.was_reset(i) {
+                        Some(self.env.info(i))
+                    } else {
+                        None
+                    }
+                })
+                .collect()
+        };
+        let rows: Vec<Option<&StepInfo>> = owned.iter().map(Option::as_ref).collect();
+        vector_info(py, &rows, &d, per_step)?;
         Ok(d)
     }
 

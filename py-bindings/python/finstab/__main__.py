@@ -5,6 +5,8 @@
   and violations over seeded episodes, and a PNG of one episode.
 - ``reproduce --out DIR [--quick]``: the paper's figures and tables regenerated on our model
   (see ``finstab.paper``).
+- ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
+  (see ``finstab.bench``).
 """
 
 from __future__ import annotations
@@ -87,9 +89,16 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--out", default="paper_reproduction", help="output directory")
     r.add_argument("--quick", action="store_true", help="a small subset (for CI)")
     r.add_argument("--seed", type=int, default=0, help="sea seed (default 0)")
+    bq = sub.add_parser("bench", help="speed against Gymnasium, SB3 and EnvPool environments")
+    bq.add_argument("--quick", action="store_true", help="a short smoke (for CI)")
+    bq.add_argument("--json", default=None, help="also write the raw results to FILE ('-': stdout)")
     args = p.parse_args(argv)
     if args.cmd == "reproduce":
         return reproduce(args)
+    if args.cmd == "bench":
+        from finstab.bench import main as bench_main
+
+        return bench_main(args.quick, args.json)
     return demo(args)
 
 

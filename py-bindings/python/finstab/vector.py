@@ -57,6 +57,11 @@ class FinStabVectorEnv(VectorEnv):
             ``waves.components``, ``fins.max_angle_deg``, ``observation.encounter_horizon_s``)
             must agree.
         render_mode: None (rendering is not available yet).
+        info: ``"all"`` (default): every per-step signal of ``FinStabEnv``'s info, exactly as
+            ``SyncVectorEnv`` assembles them; ``"episode"``: only what ends an episode (the
+            episode statistics, and ``final_obs``/``final_info`` in ``SAME_STEP`` mode) —
+            building 17 arrays per step costs about as much as the physics, so training loops
+            that read only episode results should pass ``"episode"``.
         **overrides: configuration keys by name, as for ``FinStabEnv``.
 
     ``reset(seed=s)`` seeds env i with s + i (or pass a list of seeds), exactly like
@@ -74,8 +79,12 @@ class FinStabVectorEnv(VectorEnv):
         max_episode_steps: int | None = None,
         env_configs: Sequence[Mapping[str, Any] | None] | None = None,
         render_mode: str | None = None,
+        info: str = "all",
         **overrides: Any,
     ) -> None:
+        if info not in ("all", "episode"):
+            raise ValueError(f"info: {info!r} is not 'all' or 'episode'")
+        self._per_step = info == "all"
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
         if num_envs < 1:
@@ -158,7 +167,7 @@ class FinStabVectorEnv(VectorEnv):
         obs = self._core.reset(seed, mask)
         if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             super().reset(seed=int(seed))
-        return obs, self._core.vector_info(mask)
+        return obs, self._core.vector_info(mask, self._per_step)
 
     def step(
         self, actions: Any
@@ -166,7 +175,7 @@ class FinStabVectorEnv(VectorEnv):
         """Steps every env; see the class docs for the autoreset modes."""
         a = as_actions(actions, self._shape)
         obs, rewards, terminated, truncated = self._core.step(a)
-        return obs, rewards, terminated, truncated, self._core.vector_info(None)
+        return obs, rewards, terminated, truncated, self._core.vector_info(None, self._per_step)
 
     def render(self) -> None:
         """Rendering is not available yet (``render_mode`` must be None)."""

@@ -1,0 +1,426 @@
+//! The integrator's hot loop: RK4 over one control step for a block of `L` envs, with the
+//! wave and uncertainty phasors, written as array operations over the lanes so that the
+//! compiler vectorises them, and compiled three times (baseline x86-64, AVX2, AVX-512) with
+//! the widest one the CPU has picked at run time.
+//!
+//! Every lane's arithmetic is the same sequence of IEEE operations whatever `L` and the
+//! instruction set: no fused multiply-add (Rust never contracts), clamps as explicit
+//! compare-and-select (no `maxnum`, whose choice between ±0 is left to the back end), sums
+//! in a fixed order. So results are bit-identical across block sizes, SIMD levels and
+//! machines of the same architecture (tested).
+
+/// Instruction-set level of the kernel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    /// The baseline of the build target.
+    Baseline,
+    /// x86-64 with AVX2.
+    Avx2,
+    /// x86-64 with AVX-512F.
+    Avx512,
+}
+
+impl Simd {
+    /// The widest level this CPU supports.
+    pub fn detect() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Simd::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Simd::Avx2;
+            }
+        }
+        Simd::Baseline
+    }
+
+    /// Every level this CPU supports, narrowest first.
+    pub fn available() -> Vec<Simd> {
+        let mut v = vec![Simd::Baseline];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                v.push(Simd::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                v.push(Simd::Avx512);
+            }
+        }
+        v
+    }
+}
+
+/// Hot integrator state of `L` envs (struct of arrays).
+#[derive(Clone, Debug)]
+pub(crate) struct Block<const L: usize> {
+    pub roll: [f64; L],
+    pub rate: [f64; L],
+    pub proll: [f64; L],
+    pub prate: [f64; L],
+    /// Actual pair angles at the start of the step (updated to its end).
+    pub fin: [[f64; L]; 2],
+    /// Pair angles at the start of the current step.
+    pub fin_prev: [[f64; L]; 2],
+    /// Commands of the current step.
+    pub cmd: [[f64; L]; 2],
+    /// α_m now.
+    pub alpha: [f64; L],
+    /// f now, and its phasor and rotation.
+    pub unc: [f64; L],
+    pub unc_re: [f64; L],
+    pub unc_im: [f64; L],
+    pub unc_rot_re: [f64; L],
+    pub unc_rot_im: [f64; L],
+    pub inv_i: [f64; L],
+    pub b1: [f64; L],
+    pub b2: [f64; L],
+    pub c1: [f64; L],
+    pub c2: [f64; L],
+    pub c3: [f64; L],
+    /// Pair moment per rad of effective angle, N·m/rad.
+    pub gain: [f64; L],
+    /// l_f / v, s.
+    pub lv: [f64; L],
+    pub stall: [f64; L],
+    /// Ship speed, m/s (observation only).
+    pub speed: [f64; L],
+    /// Fin rate limit, rad/s (0 for unlimited lanes, whose `unlimited` is set).
+    pub rate_lim: [f64; L],
+    pub unlimited: [bool; L],
+}
+
+impl<const L: usize> Block<L> {
+    /// A block whose lanes hold a state that stays at rest (unused lanes).
+    pub fn inert() -> Self {
+        Block {
+            roll: [0.0; L],
+            rate: [0.0; L],
+            proll: [0.0; L],
+            prate: [0.0; L],
+            fin: [[0.0; L]; 2],
+            fin_prev: [[0.0; L]; 2],
+            cmd: [[0.0; L]; 2],
+            alpha: [0.0; L],
+            unc: [0.0; L],
+            unc_re: [0.0; L],
+            unc_im: [0.0; L],
+            unc_rot_re: [1.0; L],
+            unc_rot_im: [0.0; L],
+            inv_i: [1.0; L],
+            b1: [0.0; L],
+            b2: [0.0; L],
+            c1: [1.0; L],
+            c2: [0.0; L],
+            c3: [0.0; L],
+            gain: [0.0; L],
+            lv: [0.0; L],
+            stall: [1.0; L],
+            speed: [0.0; L],
+            rate_lim: [0.0; L],
+            unlimited: [false; L],
+        }
+    }
+}
+
+/// `x` clamped to `[lo, hi]` by comparisons (no `maxnum`: the same bits on every target).
+#[inline(always)]
+fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
+    let y = if x < lo { lo } else { x };
+    if y > hi {
+        hi
+    } else {
+        y
+    }
+}
+
+/// Fin angle of pair `p`, lane `l`, at time `tau` into the step: the rate-limited servo
+/// δ₀ + clamp(cmd − δ₀, −r τ, r τ) (the command at once without a rate limit).
+#[inline(always)]
+pub(crate) fn fin_at<const L: usize>(b: &Block<L>, p: usize, l: usize, tau: f64) -> f64 {
+    let lim = if b.unlimited[l] {
+        f64::INFINITY
+    } else {
+        b.rate_lim[l] * tau
+    };
+    let d0 = b.fin_prev[p][l];
+    d0 + clamp(b.cmd[p][l] - d0, -lim, lim)
+}
+
+/// Fin angles of both pairs, all lanes, at time `tau`.
+#[inline(always)]
+fn fins_at<const L: usize>(b: &Block<L>, tau: f64) -> [[f64; L]; 2] {
+    let mut out = [[0.0; L]; 2];
+    for (p, o) in out.iter_mut().enumerate() {
+        for (l, x) in o.iter_mut().enumerate() {
+            *x = fin_at(b, p, l, tau);
+        }
+    }
+    out
+}
+
+/// Roll acceleration of the ship with fins at pair angles `d`, every lane.
+#[inline(always)]
+fn accel_fins<const L: usize>(
+    b: &Block<L>,
+    x: &[f64; L],
+    v: &[f64; L],
+    alpha: &[f64; L],
+    f: &[f64; L],
+    d: &[[f64; L]; 2],
+) -> [f64; L] {
+    let mut out = [0.0; L];
+    for l in 0..L {
+        let (x, v) = (x[l], v[l]);
+        let x2 = x * x;
+        let restoring = x * (b.c1[l] + x2 * (b.c2[l] + x2 * b.c3[l]));
+        let damping = v * (b.b1[l] + b.b2[l] * v.abs());
+        let mut m = -damping - restoring - b.c1[l] * alpha[l];
+        let induced = v * b.lv[l];
+        let st = b.stall[l];
+        let ef = clamp(d[0][l] + induced, -st, st);
+        let er = clamp(d[1][l] + induced, -st, st);
+        m -= b.gain[l] * (ef + er);
+        out[l] = m * b.inv_i[l] + f[l];
+    }
+    out
+}
+
+/// Roll acceleration of the passive twin (no fins), every lane.
+#[inline(always)]
+fn accel_bare<const L: usize>(
+    b: &Block<L>,
+    x: &[f64; L],
+    v: &[f64; L],
+    alpha: &[f64; L],
+    f: &[f64; L],
+) -> [f64; L] {
+    let mut out = [0.0; L];
+    for l in 0..L {
+        let (x, v) = (x[l], v[l]);
+        let x2 = x * x;
+        let restoring = x * (b.c1[l] + x2 * (b.c2[l] + x2 * b.c3[l]));
+        let damping = v * (b.b1[l] + b.b2[l] * v.abs());
+        let m = -damping - restoring - b.c1[l] * alpha[l];
+        out[l] = m * b.inv_i[l] + f[l];
+    }
+    out
+}
+
+#[inline(always)]
+fn axpy<const L: usize>(y: &[f64; L], a: f64, x: &[f64; L]) -> [f64; L] {
+    let mut out = [0.0; L];
+    for l in 0..L {
+        out[l] = y[l] + a * x[l];
+    }
+    out
+}
+
+/// One RK4 step of size `h` for the state (x, v) with the accelerations at the three stage
+/// times given by `acc(stage, x, v)` (stage 0: start, 1: middle, 2: end).
+#[inline(always)]
+fn rk4<const L: usize>(
+    x: &mut [f64; L],
+    v: &mut [f64; L],
+    h: f64,
+    mut acc: impl FnMut(usize, &[f64; L], &[f64; L]) -> [f64; L],
+) {
+    let half = 0.5 * h;
+    let k1x = *v;
+    let k1v = acc(0, x, v);
+    let k2x = axpy(v, half, &k1v);
+    let k2v = acc(1, &axpy(x, half, &k1x), &k2x);
+    let k3x = axpy(v, half, &k2v);
+    let k3v = acc(1, &axpy(x, half, &k2x), &k3x);
+    let k4x = axpy(v, h, &k3v);
+    let k4v = acc(2, &axpy(x, h, &k3x), &k4x);
+    for l in 0..L {
+        x[l] += h / 6.0 * (k1x[l] + 2.0 * k2x[l] + 2.0 * k3x[l] + k4x[l]);
+        v[l] += h / 6.0 * (k1v[l] + 2.0 * k2v[l] + 2.0 * k3v[l] + k4v[l]);
+    }
+}
+
+/// Rotates every wave phasor of a block `M` times by its half-substep rotation, one pass
+/// over the components, and returns α_m after each rotation.
+#[inline(always)]
+fn rotate_waves<const L: usize, const M: usize>(w: &mut [f64], k: usize) -> [[f64; L]; M] {
+    let (re, rest) = w.split_at_mut(k * L);
+    let (im, rest) = rest.split_at_mut(k * L);
+    let (rr, ri) = rest.split_at(k * L);
+    let mut acc = [[0.0; L]; M];
+    for (((re, im), rr), ri) in re
+        .chunks_exact_mut(L)
+        .zip(im.chunks_exact_mut(L))
+        .zip(rr.chunks_exact(L))
+        .zip(ri.chunks_exact(L))
+    {
+        // Lanes innermost, so that each line is one vector operation.
+        let mut a = [0.0; L];
+        let mut b = [0.0; L];
+        a.copy_from_slice(re);
+        b.copy_from_slice(im);
+        for s in acc.iter_mut() {
+            for l in 0..L {
+                let nr = a[l] * rr[l] - b[l] * ri[l];
+                let ni = a[l] * ri[l] + b[l] * rr[l];
+                a[l] = nr;
+                b[l] = ni;
+                s[l] += ni;
+            }
+        }
+        re.copy_from_slice(&a);
+        im.copy_from_slice(&b);
+    }
+    acc
+}
+
+/// The uncertainty phasor rotated `M` times; f after each rotation.
+#[inline(always)]
+fn rotate_unc<const L: usize, const M: usize>(b: &mut Block<L>) -> [[f64; L]; M] {
+    let mut out = [[0.0; L]; M];
+    for l in 0..L {
+        let (mut a, mut c) = (b.unc_re[l], b.unc_im[l]);
+        for o in out.iter_mut() {
+            let nr = a * b.unc_rot_re[l] - c * b.unc_rot_im[l];
+            let ni = a * b.unc_rot_im[l] + c * b.unc_rot_re[l];
+            a = nr;
+            c = ni;
+            o[l] = ni;
+        }
+        b.unc_re[l] = a;
+        b.unc_im[l] = c;
+    }
+    out
+}
+
+/// One substep pair of half-step values of the sea and the uncertainty.
+#[inline(always)]
+fn half_steps<const L: usize>(
+    b: &mut Block<L>,
+    w: &mut [f64],
+    k: usize,
+    n: usize,
+) -> ([[f64; L]; 4], [[f64; L]; 4]) {
+    let mut a = [[0.0; L]; 4];
+    let mut f = [[0.0; L]; 4];
+    match n {
+        4 => {
+            a = rotate_waves::<L, 4>(w, k);
+            f = rotate_unc::<L, 4>(b);
+        }
+        _ => {
+            let a2 = rotate_waves::<L, 2>(w, k);
+            let f2 = rotate_unc::<L, 2>(b);
+            a[..2].copy_from_slice(&a2);
+            f[..2].copy_from_slice(&f2);
+        }
+    }
+    (a, f)
+}
+
+/// RK4 over one control step `dt` (`substeps` substeps) for every lane of a block, ship and
+/// passive twin; `w` holds the block's wave phasors (re, im, rot re, rot im; `k` components).
+#[inline(always)]
+fn integrate_impl<const L: usize>(
+    b: &mut Block<L>,
+    w: &mut [f64],
+    k: usize,
+    substeps: u32,
+    dt: f64,
+) {
+    let substeps = substeps as usize;
+    let n2 = 2 * substeps;
+    let h = dt / substeps as f64;
+    let tau = |j: usize| {
+        if j == n2 {
+            dt
+        } else {
+            dt * j as f64 / n2 as f64
+        }
+    };
+    let mut a_prev = b.alpha;
+    let mut f_prev = b.unc;
+    let (mut x, mut v) = (b.roll, b.rate);
+    let (mut px, mut pv) = (b.proll, b.prate);
+    let mut s = 0;
+    while s < substeps {
+        // Two substeps at a time share one pass over the wave components.
+        let pair = if substeps - s >= 2 { 2 } else { 1 };
+        let (alphas, fs) = half_steps(b, w, k, 2 * pair);
+        for q in 0..pair {
+            let am = alphas[2 * q];
+            let ae = alphas[2 * q + 1];
+            let fm = fs[2 * q];
+            let fe = fs[2 * q + 1];
+            let j = 2 * (s + q);
+            let d = [
+                fins_at(b, tau(j)),
+                fins_at(b, tau(j + 1)),
+                fins_at(b, tau(j + 2)),
+            ];
+            let al = [a_prev, am, ae];
+            let ff = [f_prev, fm, fe];
+            rk4(&mut x, &mut v, h, |st, xx, vv| {
+                accel_fins(b, xx, vv, &al[st], &ff[st], &d[st])
+            });
+            rk4(&mut px, &mut pv, h, |st, xx, vv| {
+                accel_bare(b, xx, vv, &al[st], &ff[st])
+            });
+            a_prev = ae;
+            f_prev = fe;
+        }
+        s += pair;
+    }
+    b.roll = x;
+    b.rate = v;
+    b.proll = px;
+    b.prate = pv;
+    b.alpha = a_prev;
+    b.unc = f_prev;
+    b.fin = fins_at(b, dt);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn integrate_avx2<const L: usize>(
+    b: &mut Block<L>,
+    w: &mut [f64],
+    k: usize,
+    substeps: u32,
+    dt: f64,
+) {
+    integrate_impl(b, w, k, substeps, dt)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn integrate_avx512<const L: usize>(
+    b: &mut Block<L>,
+    w: &mut [f64],
+    k: usize,
+    substeps: u32,
+    dt: f64,
+) {
+    integrate_impl(b, w, k, substeps, dt)
+}
+
+/// RK4 over one control step for a block, with the kernel compiled for `simd` (which must be
+/// supported by this CPU: pass [`Simd::detect`] or one of [`Simd::available`]).
+pub(crate) fn integrate<const L: usize>(
+    simd: Simd,
+    b: &mut Block<L>,
+    w: &mut [f64],
+    k: usize,
+    substeps: u32,
+    dt: f64,
+) {
+    match simd {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `simd` comes from `Simd::detect`/`available`, which checked the CPU.
+        Simd::Avx512 => unsafe { integrate_avx512(b, w, k, substeps, dt) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Simd::Avx2 => unsafe { integrate_avx2(b, w, k, substeps, dt) },
+        _ => integrate_impl(b, w, k, substeps, dt),
+    }
+}

@@ -1,0 +1,327 @@
+"""``python -m finstab bench``: env-steps/s of finstab's Python front ends against the
+environments a user would otherwise pick, measured in the same process.
+
+Method: for every (front end, batch size, thread count) the env is built, reset, stepped 20
+times as warm-up, then stepped in timed rounds of at least ``seconds`` each; the result is the
+median over ``repeats`` rounds, in env-steps per second (batch size × steps / time). Actions
+are constant (zero) so that the policy costs nothing; finstab runs with every physics
+feature on (the default preset: 64 wave components, passive twin, Poisson obstacles, the
+shield). Ratios are ours / comparator at the same batch size (and thread count where the
+comparator has threads). Memory: the resident-set growth while building and stepping each
+finstab env, and the process peak.
+
+Comparators: Gymnasium's numpy ``CartPoleVectorEnv`` (``make_vec("CartPole-v1",
+vectorization_mode="vector_entry_point")``), ``gymnasium.vector.SyncVectorEnv`` over
+``FinStabEnv``, SB3's ``DummyVecEnv`` over ``FinStabEnv``, and EnvPool's ``Pendulum-v1`` if
+``envpool`` is installed. The PPO measurement times one SB3 PPO cycle (a rollout of
+``n_steps`` × ``num_envs`` steps and one training phase) and the share of it spent inside the
+env's ``step``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+BATCHES = (1, 16, 256, 1024, 4096)
+THREADS = (1, 2)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _rate(step: Callable[[], Any], batch: int, seconds: float, repeats: int) -> float:
+    for _ in range(20):
+        step()
+    # Steps per round so that a round lasts about `seconds`.
+    t = time.perf_counter()
+    k = 0
+    while time.perf_counter() - t < seconds / 4:
+        step()
+        k += 1
+    per_round = max(1, int(4 * k))
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(per_round):
+            step()
+        rates.append(per_round * batch / (time.perf_counter() - t))
+    return statistics.median(rates)
+
+
+def _finstab_vector(n: int, threads: int, info: str) -> tuple[Callable[[], Any], float]:
+    from finstab import FinStabVectorEnv
+
+    before = _rss_mb()
+    env = FinStabVectorEnv(n, num_threads=threads, info=info)
+    env.reset(seed=0)
+    a = np.zeros((n, 2), np.float32)
+    env.step(a)
+    return (lambda: env.step(a)), _rss_mb() - before
+
+
+def _finstab_sb3(n: int, threads: int) -> tuple[Callable[[], Any], float]:
+    from finstab.sb3 import FinStabVecEnv
+
+    before = _rss_mb()
+    env = FinStabVecEnv(n, num_threads=threads)
+    env.reset()
+    a = np.zeros((n, 2), np.float32)
+    env.step(a)
+    return (lambda: env.step(a)), _rss_mb() - before
+
+
+def _finstab_single() -> Callable[[], Any]:
+    from finstab import FinStabEnv
+
+    env = FinStabEnv(episode_s=1e6)
+    env.reset(seed=0)
+    a = np.zeros(2, np.float32)
+    return lambda: env.step(a)
+
+
+def _cartpole(n: int) -> Callable[[], Any]:
+    import gymnasium as gym
+
+    env = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
+    env.reset(seed=0)
+    a = np.zeros(n, np.int64)
+    return lambda: env.step(a)
+
+
+def _sync(n: int) -> Callable[[], Any]:
+    from gymnasium.vector import SyncVectorEnv
+
+    from finstab import FinStabEnv
+
+    env = SyncVectorEnv([lambda: FinStabEnv() for _ in range(n)])
+    env.reset(seed=0)
+    a = np.zeros((n, 2), np.float32)
+    return lambda: env.step(a)
+
+
+def _dummy(n: int) -> Callable[[], Any]:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from finstab import FinStabEnv
+
+    env = DummyVecEnv([lambda: FinStabEnv() for _ in range(n)])
+    env.reset()
+    a = np.zeros((n, 2), np.float32)
+    return lambda: env.step(a)
+
+
+def _envpool(n: int, threads: int) -> Callable[[], Any] | None:
+    try:
+        import envpool
+    except ImportError:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = envpool.make("Pendulum-v1", env_type="gymnasium", num_envs=n, num_threads=threads, batch_size=n)
+    env.reset()
+    a = np.zeros((n, 1), np.float32)
+    return lambda: env.step(a)
+
+
+def ppo_cycle(num_envs: int = 16, n_steps: int = 256, cycles: int = 3) -> dict[str, float]:
+    """Times SB3 PPO cycles (rollout + train) on ``FinStabVecEnv`` and the env's share."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    class Timed(VecEnvWrapper):
+        def __init__(self, venv: Any) -> None:
+            super().__init__(venv)
+            self.seconds = 0.0
+
+        def reset(self) -> Any:
+            return self.venv.reset()
+
+        def step_async(self, actions: np.ndarray) -> None:
+            self._t = time.perf_counter()
+            self.venv.step_async(actions)
+
+        def step_wait(self) -> Any:
+            out = self.venv.step_wait()
+            self.seconds += time.perf_counter() - self._t
+            return out
+
+    timed = Timed(FinStabVecEnv(num_envs, "train"))
+    env = VecNormalize(timed)
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=min(1024, n_steps * num_envs), seed=0, verbose=0, device="cpu")
+    model.learn(total_timesteps=n_steps * num_envs)  # warm-up cycle
+    timed.seconds = 0.0
+    t = time.perf_counter()
+    model.learn(total_timesteps=cycles * n_steps * num_envs, reset_num_timesteps=False)
+    total = time.perf_counter() - t
+    return {
+        "num_envs": num_envs,
+        "n_steps": n_steps,
+        "cycles": cycles,
+        "cycle_s": total / cycles,
+        "env_s_per_cycle": timed.seconds / cycles,
+        "env_share": timed.seconds / total,
+    }
+
+
+def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str, Any]:
+    """All measurements; see the module docs."""
+    import numpy as np  # noqa: F401  (imported above; kept for clarity when run standalone)
+
+    batches = (1, 256) if quick else BATCHES
+    threads = (1,) if quick else THREADS
+    if quick:
+        seconds, repeats = 0.05, 3
+    rows: list[dict[str, Any]] = []
+
+    def add(name: str, n: int, th: int | None, fn: Callable[[], Any] | None, mem: float | None = None) -> None:
+        if fn is None:
+            return
+        rows.append({"env": name, "batch": n, "threads": th, "steps_per_s": _rate(fn, n, seconds, repeats), "memory_mb": mem})
+        print(f"  {name:<38} batch {n:>5} threads {th if th else '-':>2}: {rows[-1]['steps_per_s'] / 1e6:8.3f} M steps/s", file=sys.stderr)
+
+    for n in batches:
+        for th in threads:
+            fn, mem = _finstab_vector(n, th, "all")
+            add("FinStabVectorEnv (info=all)", n, th, fn, mem)
+            fn, mem = _finstab_vector(n, th, "episode")
+            add("FinStabVectorEnv (info=episode)", n, th, fn, mem)
+            fn, mem = _finstab_sb3(n, th)
+            add("finstab.sb3.FinStabVecEnv", n, th, fn, mem)
+            add("EnvPool Pendulum-v1", n, th, _envpool(n, th))
+        if n == 1:
+            add("FinStabEnv", 1, 1, _finstab_single())
+        add("Gymnasium CartPoleVectorEnv (numpy)", n, None, _cartpole(n))
+        if n <= (16 if quick else 256):
+            add("SyncVectorEnv[FinStabEnv]", n, None, _sync(n))
+            add("DummyVecEnv[FinStabEnv]", n, None, _dummy(n))
+    ppo = ppo_cycle(num_envs=4 if quick else 16, n_steps=64 if quick else 256, cycles=1 if quick else 3)
+    return {
+        "rows": rows,
+        "ppo": ppo,
+        "peak_memory_mb": _peak_mb(),
+        "machine": _machine(),
+        "quick": quick,
+    }
+
+
+def _machine() -> dict[str, Any]:
+    model = "?"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    from finstab import _core
+
+    return {"cpu": model, "cores": os.cpu_count(), "finstab": _core.__version__, "python": sys.version.split()[0]}
+
+
+def _get(rows: list[dict[str, Any]], env: str, n: int, th: int | None) -> float | None:
+    for r in rows:
+        if r["env"] == env and r["batch"] == n and (th is None or r["threads"] in (th, None)):
+            return float(r["steps_per_s"])
+    return None
+
+
+def report(res: dict[str, Any]) -> str:
+    """The markdown tables: rates, ratios, targets and the PPO share."""
+    rows = res["rows"]
+    batches = sorted({r["batch"] for r in rows})
+    threads = sorted({r["threads"] for r in rows if r["threads"]})
+    names = list(dict.fromkeys(r["env"] for r in rows))
+    m = res["machine"]
+    out = [f"Machine: {m['cpu']}, {m['cores']} cores; finstab {m['finstab']}, Python {m['python']}.", ""]
+    head = "| env | threads | " + " | ".join(f"{b}" for b in batches) + " |"
+    out += ["Env-steps/s (millions, median of repeats), by batch size:", "", head, "|" + "---|" * (len(batches) + 2)]
+    for name in names:
+        for th in ([None] if all(r["threads"] is None for r in rows if r["env"] == name) else threads):
+            cells = []
+            for b in batches:
+                v = next((r["steps_per_s"] for r in rows if r["env"] == name and r["batch"] == b and r["threads"] == th), None)
+                cells.append("—" if v is None else f"{v / 1e6:.3f}")
+            if any(c != "—" for c in cells):
+                out.append(f"| {name} | {th if th else '—'} | " + " | ".join(cells) + " |")
+    ours = "FinStabVectorEnv (info=all)"
+    fast = "FinStabVectorEnv (info=episode)"
+    out += ["", "Ratios (ours / comparator) at the same batch size, best thread count of each:", "",
+            "| batch | ours / CartPoleVectorEnv | ours (info=episode) / CartPoleVectorEnv | ours / SyncVectorEnv | sb3 / DummyVecEnv | ours / EnvPool Pendulum |",
+            "|---|---|---|---|---|---|"]
+
+    def best(env: str, b: int) -> float | None:
+        vals = [float(r["steps_per_s"]) for r in rows if r["env"] == env and r["batch"] == b]
+        return max(vals) if vals else None
+
+    def ratio(x: float | None, y: float | None) -> str:
+        return "—" if x is None or y is None else f"{x / y:.2f}×"
+
+    for b in batches:
+        out.append(
+            f"| {b} | {ratio(best(ours, b), best('Gymnasium CartPoleVectorEnv (numpy)', b))} | "
+            f"{ratio(best(fast, b), best('Gymnasium CartPoleVectorEnv (numpy)', b))} | "
+            f"{ratio(best(ours, b), best('SyncVectorEnv[FinStabEnv]', b))} | "
+            f"{ratio(best('finstab.sb3.FinStabVecEnv', b), best('DummyVecEnv[FinStabEnv]', b))} | "
+            f"{ratio(best(ours, b), best('EnvPool Pendulum-v1', b))} |"
+        )
+    out += ["", "Targets:", "", "| target | measured | met |", "|---|---|---|"]
+
+    def target(text: str, value: float | None, goal: float, fmt: str) -> None:
+        if value is None:
+            out.append(f"| {text} | not measured | — |")
+        else:
+            out.append(f"| {text} | {fmt.format(value)} | {'yes' if value >= goal else 'no'} |")
+
+    big = max(batches)
+    target(f"≥ 10 M env-steps/s, FinStabVectorEnv.step, {big} envs, 2 threads (info=all)", _get(rows, ours, big, 2), 10e6, "{:,.0f}")
+    target(f"… the same with info='episode'", _get(rows, fast, big, 2), 10e6, "{:,.0f}")
+    target("≥ 200 k env-steps/s, FinStabEnv.step", _get(rows, "FinStabEnv", 1, 1), 2e5, "{:,.0f}")
+    target("≥ 200 k env-steps/s, 1-env FinStabVectorEnv (info=all)", best(ours, 1), 2e5, "{:,.0f}")
+    target("… the same with info='episode'", best(fast, 1), 2e5, "{:,.0f}")
+    for b in batches:
+        if b <= 256:
+            r = (best(ours, b) or 0) / (best("Gymnasium CartPoleVectorEnv (numpy)", b) or float("inf"))
+            target(f"faster than CartPoleVectorEnv at {b} envs (info=all)", r, 1.0, "{:.2f}×")
+    cp = best("Gymnasium CartPoleVectorEnv (numpy)", big)
+    target(f"≥ 0.5× CartPoleVectorEnv at {big} envs (info=all)", None if cp is None else (best(ours, big) or 0) / cp, 0.5, "{:.2f}×")
+    ep = best("EnvPool Pendulum-v1", big)
+    target(f"≥ 30× EnvPool Pendulum at {big} envs (info=all)", None if ep is None else (best(ours, big) or 0) / ep, 30.0, "{:.1f}×")
+    one, two = _get(rows, ours, big, 1), _get(rows, ours, big, 2)
+    target(f"≥ 1.8× from 1 to 2 threads at {big} envs (info=all)", None if not one or not two else two / one, 1.8, "{:.2f}×")
+    p = res["ppo"]
+    out.append(f"| env share of an SB3 PPO cycle < 5 % | {100 * p['env_share']:.1f} % ({p['num_envs']} envs × {p['n_steps']} steps, cycle {p['cycle_s']:.2f} s) | {'yes' if p['env_share'] < 0.05 else 'no'} |")
+    out += ["", f"Peak memory of the benchmark process: {res['peak_memory_mb']:.0f} MB; finstab envs' resident-set growth: "
+            + ", ".join(f"{r['batch']} envs {r['memory_mb']:.1f} MB" for r in rows if r["env"] == ours and r["threads"] == threads[0] and r["memory_mb"] is not None)]
+    return "\n".join(out)
+
+
+def main(quick: bool, as_json: str | None) -> int:
+    res = run(quick=quick)
+    text = report(res)
+    print(text)
+    if as_json:
+        if as_json == "-":
+            print(json.dumps(res, indent=1))
+        else:
+            with open(as_json, "w") as f:
+                json.dump(res, f, indent=1)
+    return 0

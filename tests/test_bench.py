@@ -1,0 +1,20 @@
+"""A short smoke of the benchmark (the full run: ``python -m finstab bench``)."""
+
+from __future__ import annotations
+
+import pytest
+
+from finstab.bench import report, run
+
+
+@pytest.mark.slow
+def test_quick_benchmark_reports_rates_ratios_and_targets() -> None:
+    res = run(quick=True)
+    names = {r["env"] for r in res["rows"]}
+    assert {"FinStabVectorEnv (info=all)", "finstab.sb3.FinStabVecEnv", "Gymnasium CartPoleVectorEnv (numpy)",
+            "SyncVectorEnv[FinStabEnv]", "DummyVecEnv[FinStabEnv]", "FinStabEnv"} <= names
+    assert all(r["steps_per_s"] > 0 for r in res["rows"])
+    assert 0 < res["ppo"]["env_share"] < 1
+    text = report(res)
+    for heading in ("Env-steps/s", "Ratios", "Targets", "PPO cycle"):
+        assert heading in text

@@ -79,7 +79,8 @@ pub mod obs {
     pub const FIN_FRONT: usize = 2;
     /// Actual rear pair angle, rad, in [-max, max].
     pub const FIN_REAR: usize = 3;
-    /// Lower end of the front pair's allowed interval for the next command, rad.
+    /// Lower end of the front pair's allowed interval for the next command, rad (narrowed by
+    /// [`super::OBS_INTERVAL_MARGIN_RAD`] at an obstacle's end).
     pub const FRONT_LO: usize = 4;
     /// Upper end of the front pair's allowed interval, rad.
     pub const FRONT_HI: usize = 5;
@@ -95,6 +96,11 @@ pub mod obs {
     /// Ship speed, m/s, in [0, 40 kn].
     pub const SPEED: usize = 10;
 }
+
+/// How much the observed allowed interval is narrower than the shield's at the ends an
+/// obstacle sets, rad (1e-6 rad = 0.00006°: float32 rounding of the observation and of the
+/// action is ~1e-8 rad).
+pub const OBS_INTERVAL_MARGIN_RAD: f64 = 1e-6;
 
 /// Largest speed the observation space allows, m/s (40 kn, the config's limit).
 pub const MAX_SPEED_M_S: f64 = 40.0 * KNOT_M_S;
@@ -1512,15 +1518,38 @@ fn finish_observation<const L: usize>(
         }
     }
     hot.allowed = allowed;
+    // The observed interval is the shield's shrunk by OBS_INTERVAL_MARGIN_RAD at the ends an
+    // obstacle sets (the mechanical ends stay exact), so that a command read from the
+    // float32 observation and sent back as a float32 action is always inside the exact
+    // interval — what keeps an obstacle-aware policy clear without the shield.
+    let shrink = |(lo, hi): (f64, f64)| {
+        let lo = if lo > -m {
+            lo + OBS_INTERVAL_MARGIN_RAD
+        } else {
+            lo
+        };
+        let hi = if hi < m {
+            hi - OBS_INTERVAL_MARGIN_RAD
+        } else {
+            hi
+        };
+        if lo <= hi {
+            (lo, hi)
+        } else {
+            let mid = 0.5 * (lo + hi);
+            (mid, mid)
+        }
+    };
+    let seen = [shrink(allowed[0]), shrink(allowed[1])];
     let vals = [
         b.roll[l],
         b.rate[l],
         b.fin[0][l],
         b.fin[1][l],
-        allowed[0].0,
-        allowed[0].1,
-        allowed[1].0,
-        allowed[1].1,
+        seen[0].0,
+        seen[0].1,
+        seen[1].0,
+        seen[1].1,
         tte,
         if active { 1.0 } else { 0.0 },
         b.speed[l],

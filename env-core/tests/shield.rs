@@ -236,3 +236,41 @@ fn penalties_are_applied() {
         assert!(seen, "{mode:?}");
     }
 }
+
+#[test]
+fn commands_at_the_observed_bound_are_safe_without_the_shield() {
+    // An obstacle-aware policy reads the allowed interval from the float32 observation and
+    // commands its tighter end (as a float32 action). In `penalize` mode nothing projects the
+    // command, yet it never touches: the observed interval is narrowed by a margin that covers
+    // the float32 rounding.
+    let mut case = adversarial();
+    case.gap_s = 0.5;
+    for placement in [Placement::Upper, Placement::Lower] {
+        case.placement = placement;
+        let c = config(&case, ConstraintMode::Penalize);
+        let max = c.fins.max_angle_deg.to_radians();
+        let n = 16;
+        let mut env = BatchEnv::new(n, &c, AutoresetMode::NextStep, 1).unwrap();
+        env.reset(Seeds::Base(5), None).unwrap();
+        let mut a = vec![0.0; n * ACT_DIM];
+        let (mut active, mut worst) = (0, 0.0f64);
+        for _ in 0..6000 {
+            for i in 0..n {
+                let o = env.observation(i);
+                for p in 0..2 {
+                    let (lo, hi) = (o[4 + 2 * p] as f64, o[5 + 2 * p] as f64);
+                    let target = if hi.abs() < lo.abs() { hi } else { lo };
+                    a[i * 2 + p] = f64::from((target / max) as f32);
+                }
+            }
+            env.step(&a).unwrap();
+            for i in 0..n {
+                let info = env.info(i);
+                worst = worst.max(info.violation_m);
+                active += usize::from(info.obstacle_active);
+            }
+        }
+        assert!(active > 1000);
+        assert_eq!(worst, 0.0, "{placement:?}");
+    }
+}

@@ -7,6 +7,10 @@
   (see ``finstab.paper``).
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
   (see ``finstab.bench``).
+- ``train --algo {ppo,sac,td3} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
+  SB3 agent with the hyperparameters of ``finstab/data/hyperparams.yml`` (see ``finstab.rl``).
+- ``evaluate --policy NAME|PATH.zip [...] [--config PRESET] [--episodes N] [--out DIR]``: the
+  policies on the same held-out episodes, by sea state and speed, with and without obstacles.
 """
 
 from __future__ import annotations
@@ -92,7 +96,53 @@ def main(argv: list[str] | None = None) -> int:
     bq = sub.add_parser("bench", help="speed against Gymnasium, SB3 and EnvPool environments")
     bq.add_argument("--quick", action="store_true", help="a short smoke (for CI)")
     bq.add_argument("--json", default=None, help="also write the raw results to FILE ('-': stdout)")
+    t = sub.add_parser("train", help="train an SB3 agent")
+    t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
+    t.add_argument("--timesteps", type=int, default=None, help="default: the hyperparameter file's")
+    t.add_argument("--config", default="train", help="preset or file (default train)")
+    t.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
+    t.add_argument("--out", required=True, help="output directory")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--eval-episodes", type=int, default=16)
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--no-tensorboard", action="store_true")
+    t.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override entries of the hyperparameter file (values parsed as YAML)")
+    e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
+    e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
+                   help="rbf-coop, rbf-avoid, rbf, pid, passive or PATH.zip (several allowed)")
+    e.add_argument("--config", default="realistic", help="preset or file (default realistic)")
+    e.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
+    e.add_argument("--episodes", type=int, default=2, help="episodes per (sea state, speed, obstacles)")
+    e.add_argument("--seed", type=int, default=None, help="first evaluation seed")
+    e.add_argument("--out", default="evaluation", help="output directory")
     args = p.parse_args(argv)
+    if args.cmd == "train":
+        import yaml
+
+        from finstab.rl import train
+
+        over = {}
+        for kv in args.hyperparams:
+            if "=" not in kv:
+                p.error(f"--hyperparams: {kv!r} is not KEY=VALUE")
+            k, v = kv.split("=", 1)
+            over[k] = yaml.safe_load(v)
+        info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed, constraint=args.constraint,
+                     eval_episodes=args.eval_episodes, progress_bar=not args.no_progress,
+                     tensorboard=not args.no_tensorboard, overrides=over)
+        print(f"{args.algo}: {info['timesteps']} steps in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
+        if info["eval_mean_return"]:
+            print(f"held-out mean return: first {info['eval_mean_return'][0]:.1f}, last {info['eval_mean_return'][-1]:.1f}")
+        return 0
+    if args.cmd == "evaluate":
+        from finstab.rl import EVAL_SEED, evaluate, table
+
+        res = evaluate(args.policy, args.config, episodes=args.episodes,
+                       seed=EVAL_SEED if args.seed is None else args.seed, out=args.out, constraint=args.constraint)
+        print(table(res))
+        print(f"written to {Path(args.out).resolve()}")
+        return 0
     if args.cmd == "reproduce":
         return reproduce(args)
     if args.cmd == "bench":

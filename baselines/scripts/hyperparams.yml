@@ -1,0 +1,1 @@
+../../py-bindings/python/finstab/data/hyperparams.yml

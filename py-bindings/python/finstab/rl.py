@@ -1,0 +1,386 @@
+"""Training stable-baselines3 agents on finstab and evaluating them against the reference
+controllers (``python -m finstab train`` / ``evaluate``).
+
+- :func:`train`: SB3 (PPO, SAC or TD3) on :class:`finstab.sb3.FinStabVecEnv` with
+  ``VecNormalize`` (saved with the model), an evaluation on held-out seeds (the same episodes
+  at every evaluation) that keeps the best model, TensorBoard logs, SB3's progress bar and
+  checkpoints. Hyperparameters: ``finstab/data/hyperparams.yml`` (RL-Zoo style).
+- :func:`evaluate`: every policy (the built-in ones, run in Rust, or saved models) on the same
+  held-out episodes: sea states 3–6 × speeds 8–18 kn × obstacles off/on; a markdown table,
+  a CSV and a plot of the roll reduction by sea state.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from finstab import default_config
+
+SEA_STATES = (3, 4, 5, 6)
+SPEEDS_KN = (8.0, 10.0, 12.0, 14.0, 16.0, 18.0)
+#: Seeds of the evaluation episodes (env i of an evaluation batch gets EVAL_SEED + i); the
+#: training envs use the run's seed (default 0) + i, far from these.
+EVAL_SEED = 1_000_000
+ALGOS = ("ppo", "sac", "td3")
+
+
+def hyperparams(algo: str) -> dict[str, Any]:
+    """The hyperparameters of ``algo`` from ``finstab/data/hyperparams.yml``."""
+    import yaml
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
+    path = Path(__file__).with_name("data") / "hyperparams.yml"
+    data = yaml.safe_load(path.read_text())
+    return dict(data[algo])
+
+
+def _algo_class(algo: str) -> Any:
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+
+
+def _base_config(config: Any, constraint: str | None) -> dict[str, Any]:
+    from finstab._config import _base, loads
+
+    import finstab
+
+    base = finstab.resolve_config(_base(config))
+    if constraint is not None:
+        base["constraint"]["mode"] = constraint
+    return loads(json.dumps(base))
+
+
+class _HeldOutEval:
+    """An ``EvalCallback`` that re-seeds its env before every evaluation, so that each
+    evaluation runs the same held-out episodes (SB3's would continue the streams)."""
+
+    @staticmethod
+    def make(eval_env: Any, seed: int, **kwargs: Any) -> Any:
+        from stable_baselines3.common.callbacks import EvalCallback
+
+        class HeldOutEval(EvalCallback):
+            def _on_step(self) -> bool:
+                if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                    self.eval_env.seed(seed)
+                return bool(super()._on_step())
+
+        return HeldOutEval(eval_env, **kwargs)
+
+
+def train(
+    algo: str,
+    timesteps: int | None,
+    config: Any,
+    out: str | Path,
+    seed: int = 0,
+    constraint: str | None = None,
+    eval_episodes: int = 16,
+    evaluations: int = 20,
+    progress_bar: bool = True,
+    tensorboard: bool = True,
+    checkpoints: int = 5,
+    verbose: int = 0,
+    overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Trains ``algo`` and writes ``model.zip``, ``best_model.zip``, ``vecnormalize.pkl``,
+    ``run.json`` (settings, wall time, final evaluation), ``evaluations.npz``, ``tb/`` and
+    ``checkpoints/`` to ``out``. ``overrides`` replace entries of the hyperparameter file."""
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    hp = hyperparams(algo)
+    for k, v in (overrides or {}).items():
+        if k not in hp and k not in ("learning_starts", "train_freq", "gradient_steps", "n_steps", "batch_size"):
+            raise ValueError(f"hyperparams: {k!r} is not a hyperparameter of {algo} ({', '.join(hp)})")
+        hp[k] = v
+    n_envs = int(hp.pop("n_envs"))
+    total = int(timesteps if timesteps is not None else hp.pop("n_timesteps"))
+    hp.pop("n_timesteps", None)
+    normalize = bool(hp.pop("normalize", True))
+    noise_std = hp.pop("action_noise_std", None)
+    policy = hp.pop("policy")
+    if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
+        hp["policy_kwargs"] = eval(hp["policy_kwargs"], {"dict": dict})  # RL-Zoo convention
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = _base_config(config, constraint)
+    env: Any = FinStabVecEnv(n_envs, cfg)
+    env.seed(seed)
+    eval_env: Any = FinStabVecEnv(eval_episodes, cfg)
+    if normalize:
+        env = VecNormalize(env, gamma=hp.get("gamma", 0.99))
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
+    if noise_std is not None:
+        hp["action_noise"] = NormalActionNoise(np.zeros(2), float(noise_std) * np.ones(2))
+    if "learning_starts" in hp:
+        hp["learning_starts"] = min(int(hp["learning_starts"]), max(0, total // 4))
+    cls = _algo_class(algo)
+    model = cls(
+        policy,
+        env,
+        seed=seed,
+        verbose=verbose,
+        device="cpu",
+        tensorboard_log=str(out / "tb") if tensorboard else None,
+        **hp,
+    )
+    per_eval = max(1, total // max(1, evaluations) // n_envs)
+    callbacks = [
+        _HeldOutEval.make(
+            eval_env,
+            EVAL_SEED,
+            n_eval_episodes=eval_episodes,
+            eval_freq=per_eval,
+            best_model_save_path=str(out),
+            log_path=str(out),
+            deterministic=True,
+            verbose=0,
+        )
+    ]
+    if checkpoints > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(1, total // checkpoints // n_envs),
+                save_path=str(out / "checkpoints"),
+                name_prefix=algo,
+                save_vecnormalize=normalize,
+            )
+        )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=progress_bar, tb_log_name=algo)
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    if normalize:
+        env.save(str(out / "vecnormalize.pkl"))
+    ev = np.load(out / "evaluations.npz") if (out / "evaluations.npz").exists() else None
+    info = {
+        "algo": algo,
+        "timesteps": int(model.num_timesteps),
+        "wall_s": wall,
+        "seed": seed,
+        "n_envs": n_envs,
+        "config": cfg,
+        "hyperparams": {k: (repr(v) if not isinstance(v, (int, float, str, bool)) else v) for k, v in hp.items()},
+        "normalize": normalize,
+        "eval_timesteps": [] if ev is None else ev["timesteps"].tolist(),
+        "eval_mean_return": [] if ev is None else ev["results"].mean(axis=1).tolist(),
+    }
+    (out / "run.json").write_text(json.dumps(info, indent=1))
+    return info
+
+
+def load_model(path: str | Path) -> tuple[Any, Any, dict[str, Any]]:
+    """A saved model (``model.zip`` or ``best_model.zip``), its ``VecNormalize`` statistics
+    (``vecnormalize.pkl`` beside it, or None) and its ``run.json``."""
+    path = Path(path)
+    run_file = path.with_name("run.json")
+    run = json.loads(run_file.read_text()) if run_file.exists() else {}
+    algo = run.get("algo")
+    classes = [algo] if algo else list(ALGOS)
+    last: Exception | None = None
+    for a in classes:
+        try:
+            model = _algo_class(a).load(path, device="cpu")
+            break
+        except Exception as e:  # noqa: BLE001 - try the next class
+            last = e
+    else:
+        raise ValueError(f"policy: cannot load {path} as a PPO, SAC or TD3 model ({last})")
+    vn = path.with_name("vecnormalize.pkl")
+    return model, (vn if vn.exists() else None), run
+
+
+def conditions(obstacles: Sequence[bool] = (False, True)) -> list[tuple[int, float, bool]]:
+    """The evaluation grid: (sea state, speed in kn, obstacles on)."""
+    return [(ss, kn, ob) for ob in obstacles for ss in SEA_STATES for kn in SPEEDS_KN]
+
+
+def _env_configs(grid: list[tuple[int, float, bool]], episodes: int) -> list[dict[str, Any]]:
+    return [
+        {"waves": {"sea_state": ss, "hs_m": 3.3, "t0_s": 9.7}, "ship": {"speed_kn": kn}, "obstacles": {"enabled": ob}}
+        for (ss, kn, ob) in grid
+        for _ in range(episodes)
+    ]
+
+
+def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
+    """One episode per env (env i seeded ``seed + i``): per-episode statistics."""
+    from finstab.baselines import POLICIES, make_policy
+
+    n = len(env_cfgs)
+    if name in POLICIES:
+        r = make_policy(name, n, base, env_configs=env_cfgs).evaluate(episodes=1, seed=seed)
+        order = np.argsort(r["env"], kind="stable")
+        return {k: v[order] for k, v in r.items()}
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    model, vn, _ = load_model(name)
+    env: Any = FinStabVecEnv(n, base, env_configs=env_cfgs)
+    if vn is not None:
+        env = VecNormalize.load(str(vn), env)
+        env.training = False
+        env.norm_reward = False
+    env.seed(seed)
+    obs = env.reset()
+    done = np.zeros(n, bool)
+    keys = ("roll_reduction", "roll_rms_rad", "max_abs_roll_rad", "violation_steps", "clipped_steps", "fin_travel_rad", "episode_length")
+    out: dict[str, np.ndarray] = {k: np.zeros(n) for k in keys}
+    while not done.all():
+        actions, _ = model.predict(obs, deterministic=True)
+        obs, _, dones, infos = env.step(actions)
+        for i in np.flatnonzero(dones & ~done):
+            for k in keys:
+                out[k][i] = infos[i][k]
+        done |= dones
+    return out
+
+
+def evaluate(
+    policies: Sequence[str],
+    config: Any = "realistic",
+    episodes: int = 2,
+    seed: int = EVAL_SEED,
+    out: str | Path | None = None,
+    constraint: str | None = None,
+    obstacles: Sequence[bool] = (False, True),
+) -> dict[str, Any]:
+    """Evaluates every policy on the same episodes: ``episodes`` per (sea state, speed,
+    obstacles) condition. Writes ``evaluation.md``, ``evaluation.csv`` and
+    ``evaluation_rr_by_sea_state.png`` to ``out`` if given; returns the per-condition rows."""
+    base = _base_config(config, constraint)
+    grid = conditions(obstacles)
+    cfgs = _env_configs(grid, episodes)
+    dt = base["sim"]["dt_s"]
+    rate = base["fins"]["max_rate_deg_s"]
+    rows = []
+    for name in policies:
+        r = _run_policy(name, base, cfgs, seed)
+        label = name if not name.endswith(".zip") else Path(name).parent.name + "/" + Path(name).name
+        for c, (ss, kn, ob) in enumerate(grid):
+            sl = slice(c * episodes, (c + 1) * episodes)
+            length_s = r["episode_length"][sl] * dt
+            travel_deg_s = np.rad2deg(r["fin_travel_rad"][sl]) / (2 * length_s)  # per pair
+            rows.append(
+                {
+                    "policy": label,
+                    "sea_state": ss,
+                    "speed_kn": kn,
+                    "obstacles": ob,
+                    "episodes": episodes,
+                    "rr": r["roll_reduction"][sl].tolist(),
+                    "roll_rms_deg": float(np.mean(np.rad2deg(r["roll_rms_rad"][sl]))),
+                    "max_roll_deg": float(np.max(np.rad2deg(r["max_abs_roll_rad"][sl]))),
+                    "fin_travel_deg_s": float(np.mean(travel_deg_s)),
+                    "rate_use": float(np.mean(travel_deg_s / rate)) if isinstance(rate, (int, float)) else float("nan"),
+                    "violation_steps": int(np.sum(r["violation_steps"][sl])),
+                    "clipped_steps": int(np.sum(r["clipped_steps"][sl])),
+                }
+            )
+    res = {"rows": rows, "config": base, "episodes": episodes, "seed": seed}
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        _write(res, out)
+    return res
+
+
+def _group(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
+    groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["policy"], r["obstacles"], r[key]), []).append(r)
+    out = []
+    for (policy, ob, k), rs in groups.items():
+        rr = np.concatenate([r["rr"] for r in rs])
+        out.append(
+            {
+                "policy": policy,
+                "obstacles": ob,
+                key: k,
+                "rr_mean": float(rr.mean()),
+                "rr_std": float(rr.std()),
+                "roll_rms_deg": float(np.mean([r["roll_rms_deg"] for r in rs])),
+                "max_roll_deg": float(np.max([r["max_roll_deg"] for r in rs])),
+                "fin_travel_deg_s": float(np.mean([r["fin_travel_deg_s"] for r in rs])),
+                "rate_use": float(np.mean([r["rate_use"] for r in rs])),
+                "violation_steps": int(np.sum([r["violation_steps"] for r in rs])),
+                "clipped_steps": int(np.sum([r["clipped_steps"] for r in rs])),
+                "episodes": int(len(rr)),
+            }
+        )
+    return out
+
+
+def table(res: dict[str, Any]) -> str:
+    """The markdown tables of an evaluation (by sea state and by speed)."""
+    L = []
+    mode = res["config"]["constraint"]["mode"]
+    L.append(f"Constraint mode `{mode}`; {res['episodes']} episodes per (sea state, speed, obstacles) condition, "
+             f"seeds {res['seed']}…; roll statistics after the {res['config']['sim']['warmup_s']:g} s warm-up.")
+    for key, title, fmt in (("sea_state", "sea state", "{}"), ("speed_kn", "speed (kn)", "{:g}")):
+        L += ["", f"By {title}:", "",
+              f"| policy | obstacles | {title} | roll reduction | roll RMS | max roll | fin travel (°/s) | rate use | violations | clipped |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+        for g in _group(res["rows"], key):
+            L.append(
+                f"| {g['policy']} | {'on' if g['obstacles'] else 'off'} | {fmt.format(g[key])} | "
+                f"{100 * g['rr_mean']:.1f} ± {100 * g['rr_std']:.1f} % | {g['roll_rms_deg']:.2f}° | {g['max_roll_deg']:.1f}° | "
+                f"{g['fin_travel_deg_s']:.1f} | {g['rate_use']:.2f} | {g['violation_steps']} | {g['clipped_steps']} |"
+            )
+    return "\n".join(L)
+
+
+def summary(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per policy and obstacle setting, over every condition."""
+    groups: dict[tuple[str, bool], list[dict[str, Any]]] = {}
+    for r in res["rows"]:
+        groups.setdefault((r["policy"], r["obstacles"]), []).append(r)
+    out = []
+    for (p, ob), rs in groups.items():
+        rr = np.concatenate([r["rr"] for r in rs])
+        out.append({"policy": p, "obstacles": ob, "rr_mean": float(rr.mean()), "rr_std": float(rr.std()),
+                    "roll_rms_deg": float(np.mean([r["roll_rms_deg"] for r in rs])),
+                    "max_roll_deg": float(np.max([r["max_roll_deg"] for r in rs])),
+                    "fin_travel_deg_s": float(np.mean([r["fin_travel_deg_s"] for r in rs])),
+                    "violation_steps": int(np.sum([r["violation_steps"] for r in rs])),
+                    "clipped_steps": int(np.sum([r["clipped_steps"] for r in rs]))})
+    return out
+
+
+def _write(res: dict[str, Any], out: Path) -> None:
+    (out / "evaluation.md").write_text(table(res) + "\n")
+    with open(out / "evaluation.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["policy", "sea_state", "speed_kn", "obstacles", "episodes", "rr_mean", "rr_std", "roll_rms_deg",
+                    "max_roll_deg", "fin_travel_deg_s", "rate_use", "violation_steps", "clipped_steps"])
+        for r in res["rows"]:
+            w.writerow([r["policy"], r["sea_state"], r["speed_kn"], r["obstacles"], r["episodes"], f"{np.mean(r['rr']):.5f}",
+                        f"{np.std(r['rr']):.5f}", f"{r['roll_rms_deg']:.4f}", f"{r['max_roll_deg']:.3f}",
+                        f"{r['fin_travel_deg_s']:.3f}", f"{r['rate_use']:.4f}", r["violation_steps"], r["clipped_steps"]])
+    try:
+        from finstab.plots import grid_figure
+    except ImportError:  # pragma: no cover
+        return
+    panels = []
+    for ob in sorted({r["obstacles"] for r in res["rows"]}):
+        lines = []
+        for g_policy in dict.fromkeys(r["policy"] for r in res["rows"]):
+            gs = [g for g in _group(res["rows"], "sea_state") if g["policy"] == g_policy and g["obstacles"] == ob]
+            gs.sort(key=lambda g: g["sea_state"])
+            lines.append((np.array([g["sea_state"] for g in gs]), np.array([100 * g["rr_mean"] for g in gs]), g_policy, "-o"))
+        panels.append({"title": f"obstacles {'on' if ob else 'off'}", "lines": lines})
+    grid_figure(panels, out / "evaluation_rr_by_sea_state.png", "Roll reduction by sea state (mean over speeds 8–18 kn)",
+                "roll reduction (%)", xlabel="sea state")

@@ -1,0 +1,99 @@
+"""Training through the CLI (a CI-sized run of every algorithm), evaluation of every
+built-in policy and of a trained model, determinism of the evaluation, and a short PPO run
+that learns."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from finstab.__main__ import main  # noqa: E402
+from finstab.rl import evaluate  # noqa: E402
+
+SHORT = 'preset = "train"\n[sim]\nepisode_s = 20.0\nwarmup_s = 5.0\n'
+
+
+@pytest.fixture(scope="module")
+def short_config(tmp_path_factory) -> str:
+    p = tmp_path_factory.mktemp("cfg") / "short.toml"
+    p.write_text(SHORT)
+    return str(p)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
+    out = tmp_path / algo
+    hp = ["n_envs=4"] + (["n_steps=256", "batch_size=256"] if algo == "ppo" else ["learning_starts=200", "buffer_size=5000"])
+    assert main(["train", "--algo", algo, "--timesteps", "2048", "--config", short_config, "--out", str(out),
+                 "--no-progress", "--eval-episodes", "2", "--hyperparams", *hp]) == 0
+    for f in ("model.zip", "best_model.zip", "vecnormalize.pkl", "run.json", "evaluations.npz"):
+        assert (out / f).exists(), f
+    assert any((out / "tb").iterdir()), "tensorboard logs"
+    assert any((out / "checkpoints").iterdir()), "checkpoints"
+    run = json.loads((out / "run.json").read_text())
+    assert run["algo"] == algo and run["timesteps"] >= 2048 and run["wall_s"] > 0
+    assert len(run["eval_mean_return"]) >= 1
+    # The saved model evaluates through the CLI, beside the built-in policies.
+    ev = tmp_path / "eval"
+    assert main(["evaluate", "--policy", str(out / "model.zip"), "passive", "--config", short_config,
+                 "--episodes", "1", "--out", str(ev)]) == 0
+    assert (ev / "evaluation.md").read_text().count("|") > 50
+
+
+def test_train_rejects_unknown_hyperparameters(tmp_path) -> None:
+    from finstab.rl import train
+
+    with pytest.raises(ValueError, match="hyperparams"):
+        train("ppo", 10, "realistic", tmp_path, overrides={"learning_rat": 1e-3})
+    with pytest.raises(ValueError, match="algo"):
+        train("dqn", 10, "realistic", tmp_path)
+
+
+@pytest.mark.slow
+def test_evaluate_every_builtin_policy_deterministically(short_config, tmp_path) -> None:
+    names = ["rbf-coop", "rbf-avoid", "rbf", "pid", "passive"]
+    a = evaluate(names, short_config, episodes=2, out=tmp_path)
+    b = evaluate(names, short_config, episodes=2)
+    assert a["rows"] == b["rows"], "the same numbers twice"
+    assert len(a["rows"]) == len(names) * 4 * 6 * 2
+    for f in ("evaluation.md", "evaluation.csv", "evaluation_rr_by_sea_state.png"):
+        assert (tmp_path / f).stat().st_size > 100, f
+    rows = a["rows"]
+    assert all(r["violation_steps"] == 0 for r in rows), "project mode: the shield"
+    mean = {p: np.mean([np.mean(r["rr"]) for r in rows if r["policy"] == p]) for p in names}
+    assert mean["rbf-coop"] > mean["passive"] and mean["pid"] > mean["passive"]
+    # Without the shield, mode 1 ignores obstacles and touches some.
+    pen = evaluate(["rbf", "rbf-coop"], short_config, episodes=1, constraint="penalize", obstacles=(True,))
+    touched = {p: sum(r["violation_steps"] for r in pen["rows"] if r["policy"] == p) for p in ("rbf", "rbf-coop")}
+    assert touched["rbf-coop"] == 0
+
+
+@pytest.mark.slow
+def test_short_ppo_run_improves_on_its_untrained_start() -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    cfg = {"sim": {"episode_s": 30.0, "warmup_s": 0.0}, "obstacles": {"enabled": False}, "initial": {"roll_rad": [-0.2, 0.2]}}
+    env = VecNormalize(FinStabVecEnv(16, cfg), gamma=0.98)
+    ev = VecNormalize(FinStabVecEnv(8, cfg), training=False, norm_reward=False)
+    model = PPO("MlpPolicy", env, n_steps=128, batch_size=512, gamma=0.98, learning_rate=1e-3, seed=0, device="cpu",
+                policy_kwargs=dict(log_std_init=-1.0, net_arch=dict(pi=[64, 64], vf=[64, 64])))
+
+    def score() -> float:
+        ev.obs_rms = env.obs_rms
+        ev.seed(123)
+        return float(evaluate_policy(model, ev, n_eval_episodes=8, deterministic=True)[0])
+
+    before = score()
+    model.learn(49152)
+    after = score()
+    assert after > before + 0.15 * abs(before), f"{before} -> {after}"

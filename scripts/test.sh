@@ -5,6 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
+cargo clippy -p finstab-core --no-default-features --all-targets --quiet -- -D warnings  # the core without the renderer
 cargo test --workspace --quiet
 # Short smokes of the safety soak (full run: --example soak, 1e7 steps) and of the criterion
 # benchmark of the core (full run: cargo bench -p finstab-core).

@@ -35,6 +35,13 @@ def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
     for f in ("model.zip", "best_model.zip", "vecnormalize.pkl", "run.json", "evaluations.npz"):
         assert (out / f).exists(), f
     assert any((out / "tb").iterdir()), "tensorboard logs"
+    # The training env is monitored: SB3 logs the episode returns (rollout/ep_rew_mean).
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = next((out / "tb").iterdir())
+    ea = EventAccumulator(str(run_dir))
+    ea.Reload()
+    assert "rollout/ep_rew_mean" in ea.Tags()["scalars"], ea.Tags()["scalars"]
     assert any((out / "checkpoints").iterdir()), "checkpoints"
     run = json.loads((out / "run.json").read_text())
     assert run["algo"] == algo and run["timesteps"] >= 2048 and run["wall_s"] > 0
@@ -44,6 +51,7 @@ def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
     assert main(["evaluate", "--policy", str(out / "model.zip"), "passive", "--config", short_config,
                  "--episodes", "1", "--out", str(ev)]) == 0
     assert (ev / "evaluation.md").read_text().count("|") > 50
+    assert (ev / "evaluation_episode.png").stat().st_size > 10_000, "the episode plot of every policy"
 
 
 def test_train_rejects_unknown_hyperparameters(tmp_path) -> None:
@@ -62,7 +70,7 @@ def test_evaluate_every_builtin_policy_deterministically(short_config, tmp_path)
     b = evaluate(names, short_config, episodes=2)
     assert a["rows"] == b["rows"], "the same numbers twice"
     assert len(a["rows"]) == len(names) * 4 * 6 * 2
-    for f in ("evaluation.md", "evaluation.csv", "evaluation_rr_by_sea_state.png"):
+    for f in ("evaluation.md", "evaluation.csv", "evaluation_rr_by_sea_state.png", "evaluation_episode.png"):
         assert (tmp_path / f).stat().st_size > 100, f
     rows = a["rows"]
     assert all(r["violation_steps"] == 0 for r in rows), "project mode: the shield"

@@ -108,6 +108,8 @@ pub struct Trajectory {
     pub violation_m: Vec<f64>,
     /// Whether an obstacle is at its fin.
     pub obstacle_active: Vec<bool>,
+    /// Whether an encounter was announced but not yet at its fin.
+    pub obstacle_warning: Vec<bool>,
     /// Whether the env's episode was still running at that step.
     pub valid: Vec<bool>,
 }
@@ -145,6 +147,7 @@ pub fn rollout<P: Policy + ?Sized>(
     t.wave_moment_nm = vec![0.0; len];
     t.violation_m = vec![0.0; len];
     t.obstacle_active = vec![false; len];
+    t.obstacle_warning = vec![false; len];
     t.valid = vec![false; len];
     let mut actions = vec![0.0; n * ACT_DIM];
     let mut obs = env.observations().to_vec();
@@ -177,6 +180,7 @@ pub fn rollout<P: Policy + ?Sized>(
             t.wave_moment_nm[j] = info.wave_moment_nm;
             t.violation_m[j] = info.violation_m;
             t.obstacle_active[j] = info.obstacle_active;
+            t.obstacle_warning[j] = info.obstacle_warning;
             t.valid[j] = true;
             if env.terminated(i) || env.truncated(i) {
                 *run = false;

@@ -960,6 +960,24 @@ impl BatchEnv {
         &self.cold[i].components
     }
 
+    /// The allowed pair-angle intervals [front, rear] the shield enforces on env `i`'s next
+    /// command, rad (exact; the observation reports them narrowed by
+    /// [`OBS_INTERVAL_MARGIN_RAD`] at obstacle-set ends).
+    pub fn allowed_intervals(&self, i: usize) -> [(f64, f64); 2] {
+        self.hot[i].allowed
+    }
+
+    /// Whether env `i` has been reset at least once.
+    pub fn env_started(&self, i: usize) -> bool {
+        self.hot[i].started
+    }
+
+    /// Worker threads of the batch's pool (the calling thread excluded), if any.
+    #[cfg(feature = "render")]
+    pub(crate) fn pool(&self) -> Option<&rayon::ThreadPool> {
+        self.pool.as_ref()
+    }
+
     /// The current or next encounter of env `i`, if one has been drawn.
     pub fn encounter(&self, i: usize) -> Option<&Encounter> {
         self.hot[i].encounter.as_ref()

@@ -151,6 +151,27 @@ pub enum EnvError {
         /// The roll angle that was computed, rad.
         roll_rad: f64,
     },
+    /// An argument has a value outside its valid range.
+    #[error("{argument}: {message}")]
+    InvalidArgument {
+        /// Name of the argument (`"width"`, `"height"`).
+        argument: &'static str,
+        /// What is wrong and what is allowed.
+        message: String,
+    },
+    /// An env index is out of range.
+    #[error("{argument}: env index {index} is out of range for {num_envs} envs")]
+    IndexOutOfRange {
+        /// Name of the argument (`"indices"`).
+        argument: &'static str,
+        /// The index that was passed.
+        index: usize,
+        /// Number of envs of the batch.
+        num_envs: usize,
+    },
+    /// `render` was called before the first `reset`.
+    #[error("render() called before reset(): call reset() first")]
+    RenderBeforeReset,
     /// A thread pool could not be created.
     #[error("num_threads: cannot create a thread pool: {0}")]
     ThreadPool(String),

@@ -21,7 +21,8 @@
 //! = printed × g, the default; `paper` = as printed, with the SI fin moment).
 //!
 //! Waves: [`waves`]. Obstacles, the safe interval and the shield: [`geometry`],
-//! [`obstacles`]. Batch engine, observation, reward, autoreset: [`batch`].
+//! [`obstacles`]. Batch engine, observation, reward, autoreset: [`batch`]. Frames
+//! (`rgb_array`, feature `render`): `render`.
 //!
 //! ## Example
 //! ```
@@ -45,6 +46,8 @@ pub mod error;
 pub mod geometry;
 pub mod kernel;
 pub mod obstacles;
+#[cfg(feature = "render")]
+pub mod render;
 pub mod sampled;
 pub mod waves;
 

@@ -13,8 +13,8 @@ mod policy;
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
-use numpy::ndarray::{Array1, Array2};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::ndarray::{Array1, Array2, Array4};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -231,6 +231,8 @@ fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
 struct CoreBatch {
     env: BatchEnv,
     poisoned: Option<String>,
+    /// Renderers kept between `render` calls (one per thread).
+    renderers: Vec<finstab_core::render::Renderer>,
 }
 
 impl CoreBatch {
@@ -501,6 +503,7 @@ impl CoreBatch {
         Ok(CoreBatch {
             env,
             poisoned: None,
+            renderers: Vec::new(),
         })
     }
 
@@ -772,6 +775,48 @@ impl CoreBatch {
         Ok(d)
     }
 
+    /// RGB frames of the envs `indices` (all if None): uint8 array (k, height, width, 3);
+    /// `width`/`height` in px (None: 600 × 400). Drawn with the GIL released, on the
+    /// batch's threads when there are several.
+    #[pyo3(signature = (indices=None, width=None, height=None))]
+    fn render<'py>(
+        &mut self,
+        py: Python<'py>,
+        indices: Option<Vec<usize>>,
+        width: Option<u32>,
+        height: Option<u32>,
+    ) -> PyResult<Bound<'py, PyArray4<u8>>> {
+        let width = width.unwrap_or(finstab_core::render::DEFAULT_WIDTH_PX);
+        let height = height.unwrap_or(finstab_core::render::DEFAULT_HEIGHT_PX);
+        let idx: Vec<usize> = indices.unwrap_or_else(|| (0..self.env.num_envs()).collect());
+        let k = idx.len();
+        let cache = &mut self.renderers;
+        let data = {
+            let env = &self.env;
+            if let Some(p) = &self.poisoned {
+                return Err(PyRuntimeError::new_err(format!(
+                    "this batch is unusable after an internal error ({p}); create a new one"
+                )));
+            }
+            py.detach(|| {
+                catch_unwind(AssertUnwindSafe(|| {
+                    env.render_with(&idx, width, height, cache)
+                }))
+            })
+            .map_err(|p| {
+                cache.clear();
+                PyRuntimeError::new_err(format!(
+                    "internal error in the finstab renderer: {}",
+                    panic_message(p)
+                ))
+            })?
+            .map_err(env_err)?
+        };
+        let a = Array4::from_shape_vec((k, height as usize, width as usize, 3), data)
+            .map_err(|e| PyRuntimeError::new_err(format!("render: {e}")))?;
+        Ok(a.into_pyarray(py))
+    }
+
     /// The parameters drawn for env `index`'s current episode, as a dict.
     fn episode_params<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         self.check_env_index(index)?;
@@ -839,6 +884,14 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", finstab_core::VERSION)?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("ACT_DIM", ACT_DIM)?;
+    {
+        use finstab_core::render as r;
+        m.add("RENDER_WIDTH_PX", r::DEFAULT_WIDTH_PX)?;
+        m.add("RENDER_HEIGHT_PX", r::DEFAULT_HEIGHT_PX)?;
+        m.add("RENDER_MIN_WIDTH_PX", r::MIN_WIDTH_PX)?;
+        m.add("RENDER_MIN_HEIGHT_PX", r::MIN_HEIGHT_PX)?;
+        m.add("RENDER_MAX_SIZE_PX", r::MAX_SIZE_PX)?;
+    }
     m.add_function(wrap_pyfunction!(presets, m)?)?;
     m.add_function(wrap_pyfunction!(default_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_config_json, m)?)?;

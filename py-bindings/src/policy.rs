@@ -465,6 +465,10 @@ impl CorePolicy {
             "obstacle_active",
             b2(traj.obstacle_active).map_err(value_err)?,
         )?;
+        d.set_item(
+            "obstacle_warning",
+            b2(traj.obstacle_warning).map_err(value_err)?,
+        )?;
         d.set_item("valid", b2(traj.valid).map_err(value_err)?)?;
         if matches!(self.kind, Kind::Rbf(_)) {
             d.set_item("s", a2(s_trace).map_err(value_err)?)?;

@@ -11,6 +11,10 @@
   SB3 agent with the hyperparameters of ``finstab/data/hyperparams.yml`` (see ``finstab.rl``).
 - ``evaluate --policy NAME|PATH.zip [...] [--config PRESET] [--episodes N] [--out DIR]``: the
   policies on the same held-out episodes, by sea state and speed, with and without obstacles.
+- ``plot --policy NAME|PATH.zip [...] [--config PRESET] [--seed S] --out FILE.png [--frames]``:
+  one episode as time series (roll against the passive twin, fin angles with their allowed
+  band, wave moment, obstacle windows); ``--frames`` also writes rgb_array frames of the
+  first policy at the first obstacle warning, the first encounter and the largest roll.
 """
 
 from __future__ import annotations
@@ -71,6 +75,37 @@ def demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def plot(args: argparse.Namespace) -> int:
+    from finstab.episode import moments, policy_label, record, save_png
+    from finstab.plots import plot_episode
+    from finstab.rl import _base_config
+
+    cfg = _base_config(args.config, args.constraint)
+    runs = {}
+    for k, name in enumerate(args.policy):
+        label = policy_label(name)
+        runs[label if label not in runs else f"{label} ({k + 1})"] = record(name, cfg, seed=args.seed)
+    window = tuple(args.window) if args.window else None
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    title = f"finstab: config '{args.config}', mode {cfg['constraint']['mode']}, seed {args.seed}"
+    path = plot_episode(runs, out, title=title, window=window)
+    print(f"episode plot: {path.resolve()}")
+    for label, r in runs.items():
+        v = r["valid"][0]
+        roll = r["roll_rad"][0][v]
+        print(f"  {label}: {int(v.sum())} steps, roll RMS {np.rad2deg(np.sqrt(np.mean(roll ** 2))):.2f}°, "
+              f"max |roll| {np.rad2deg(np.max(np.abs(roll))):.2f}°, violation steps {int(np.sum(r['violation_m'][0][v] > 0))}")
+    if args.frames:
+        first = args.policy[0]
+        when = moments(next(iter(runs.values())), cfg["sim"]["warmup_s"])
+        rec = record(first, cfg, seed=args.seed, frame_steps=list(when.values()))
+        for name, k in when.items():
+            f = save_png(rec["frames"][k], out.with_name(f"{out.stem}_{name}.png"))
+            print(f"frame at t = {rec['time_s'][0][k]:.1f} s ({name}): {f.resolve()}")
+    return 0
+
+
 def reproduce(args: argparse.Namespace) -> int:
     from finstab.paper import reproduce as run
 
@@ -116,7 +151,18 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--episodes", type=int, default=2, help="episodes per (sea state, speed, obstacles)")
     e.add_argument("--seed", type=int, default=None, help="first evaluation seed")
     e.add_argument("--out", default="evaluation", help="output directory")
+    pl = sub.add_parser("plot", help="one episode as time series (PNG)")
+    pl.add_argument("--policy", nargs="+", default=["rbf-coop"],
+                    help="rbf-coop, rbf-avoid, rbf, pid, passive or PATH.zip (several allowed; the first one's fins are drawn)")
+    pl.add_argument("--config", default="realistic", help="preset or file (default realistic)")
+    pl.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
+    pl.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    pl.add_argument("--out", default="finstab_episode.png", help="PNG to write")
+    pl.add_argument("--window", nargs=2, type=float, default=None, metavar=("T0", "T1"), help="time window, s")
+    pl.add_argument("--frames", action="store_true", help="also write rgb_array frames beside the plot")
     args = p.parse_args(argv)
+    if args.cmd == "plot":
+        return plot(args)
     if args.cmd == "train":
         import yaml
 

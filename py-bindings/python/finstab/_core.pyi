@@ -9,6 +9,11 @@ __all__ = [
     "__version__",
     "OBS_DIM",
     "ACT_DIM",
+    "RENDER_WIDTH_PX",
+    "RENDER_HEIGHT_PX",
+    "RENDER_MIN_WIDTH_PX",
+    "RENDER_MIN_HEIGHT_PX",
+    "RENDER_MAX_SIZE_PX",
     "presets",
     "default_config_json",
     "resolve_config_json",
@@ -24,6 +29,11 @@ __all__ = [
 __version__: str
 OBS_DIM: int
 ACT_DIM: int
+RENDER_WIDTH_PX: int
+RENDER_HEIGHT_PX: int
+RENDER_MIN_WIDTH_PX: int
+RENDER_MIN_HEIGHT_PX: int
+RENDER_MAX_SIZE_PX: int
 
 def presets() -> list[str]: ...
 def default_config_json(preset: str | None = None) -> str: ...
@@ -88,6 +98,9 @@ class CoreBatch:
     def vector_info(
         self, mask: npt.NDArray[np.bool_] | None = None, per_step: bool = True
     ) -> dict[str, Any]: ...
+    def render(
+        self, indices: list[int] | None = None, width: int | None = None, height: int | None = None
+    ) -> npt.NDArray[np.uint8]: ...
     def episode_params(self, index: int) -> dict[str, Any]: ...
     def encounter(self, index: int) -> dict[str, Any] | None: ...
     def _panic_for_tests(self) -> None: ...

@@ -16,6 +16,10 @@ vectorization_mode="vector_entry_point")``), ``gymnasium.vector.SyncVectorEnv`` 
 ``envpool`` is installed. The PPO measurement times one SB3 PPO cycle (a rollout of
 ``n_steps`` × ``num_envs`` steps and one training phase) and the share of it spent inside the
 env's ``step``.
+
+Rendering: frames/s of ``FinStabEnv.render()`` and of ``FinStabVectorEnv.render_frames()``
+(batches of 8 and 64 on 1 and 2 threads) at 600 × 400, and, when moviepy is installed, the
+rate at which it encodes those frames to MP4 (what ``RecordVideo`` adds on top).
 """
 
 from __future__ import annotations
@@ -181,6 +185,47 @@ def ppo_cycle(num_envs: int = 16, n_steps: int = 256, cycles: int = 3) -> dict[s
     }
 
 
+def render_rates(quick: bool = False, seconds: float = 0.5, repeats: int = 3) -> dict[str, Any]:
+    """Frames/s of the rgb_array renderer (600 × 400): one env, batches on 1 and 2 threads,
+    and — when moviepy is installed — the MP4 encoding that recording adds."""
+    from finstab import _core
+    from finstab.env import FinStabEnv
+    from finstab.vector import FinStabVectorEnv
+
+    if quick:
+        seconds, repeats = 0.05, 1
+    out: dict[str, Any] = {"width": _core.RENDER_WIDTH_PX, "height": _core.RENDER_HEIGHT_PX, "rows": []}
+    env = FinStabEnv(render_mode="rgb_array", episode_s=1e6)
+    env.reset(seed=0)
+    for _ in range(20):
+        env.step(np.array([0.3, -0.3], np.float32))
+    out["rows"].append({"what": "FinStabEnv.render()", "frames": 1, "threads": 1,
+                        "frames_per_s": _rate(env.render, 1, seconds, repeats)})
+    out["step_per_s"] = _rate(lambda: env.step(np.array([0.3, -0.3], np.float32)), 1, seconds, repeats)
+    for n in ((8,) if quick else (8, 64)):
+        for th in ((1,) if quick else (1, 2)):
+            v = FinStabVectorEnv(n, render_mode="rgb_array", num_threads=th, info="episode")
+            v.reset(seed=0)
+            out["rows"].append({"what": "FinStabVectorEnv.render_frames()", "frames": n, "threads": th,
+                                "frames_per_s": _rate(v.render_frames, n, seconds, repeats)})
+    try:
+        import tempfile
+
+        from moviepy.video.io.ImageSequenceClip import ImageSequenceClip
+
+        frames = []
+        for k in range(20 if quick else 100):
+            env.step(np.array([np.sin(0.1 * k), 0.0], np.float32))
+            frames.append(env.render())
+        with tempfile.TemporaryDirectory() as d:
+            t = time.perf_counter()
+            ImageSequenceClip(frames, fps=10).write_videofile(f"{d}/x.mp4", logger=None)
+            out["encode_frames_per_s"] = len(frames) / (time.perf_counter() - t)
+    except ImportError:
+        out["encode_frames_per_s"] = None
+    return out
+
+
 def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str, Any]:
     """All measurements; see the module docs."""
     import numpy as np  # noqa: F401  (imported above; kept for clarity when run standalone)
@@ -213,9 +258,11 @@ def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str
             add("SyncVectorEnv[FinStabEnv]", n, None, _sync(n))
             add("DummyVecEnv[FinStabEnv]", n, None, _dummy(n))
     ppo = ppo_cycle(num_envs=4 if quick else 16, n_steps=64 if quick else 256, cycles=1 if quick else 3)
+    render = render_rates(quick)
     return {
         "rows": rows,
         "ppo": ppo,
+        "render": render,
         "peak_memory_mb": _peak_mb(),
         "machine": _machine(),
         "quick": quick,
@@ -309,6 +356,19 @@ def report(res: dict[str, Any]) -> str:
     target(f"≥ 1.8× from 1 to 2 threads at {big} envs (info=all)", None if not one or not two else two / one, 1.8, "{:.2f}×")
     p = res["ppo"]
     out.append(f"| env share of an SB3 PPO cycle < 5 % | {100 * p['env_share']:.1f} % ({p['num_envs']} envs × {p['n_steps']} steps, cycle {p['cycle_s']:.2f} s) | {'yes' if p['env_share'] < 0.05 else 'no'} |")
+    rd = res.get("render")
+    if rd:
+        out += ["", f"Rendering ({rd['width']} × {rd['height']} rgb_array frames):", "",
+                "| what | frames per call | threads | frames/s |", "|---|---|---|---|"]
+        for r in rd["rows"]:
+            out.append(f"| {r['what']} | {r['frames']} | {r['threads']} | {r['frames_per_s']:,.0f} |")
+        single = rd["rows"][0]["frames_per_s"]
+        line = (f"A frame costs {rd['step_per_s'] / single:.0f} FinStabEnv steps "
+                f"({1e3 / single:.2f} ms vs {1e6 / rd['step_per_s']:.1f} µs per step)")
+        if rd.get("encode_frames_per_s"):
+            line += (f"; moviepy encodes {rd['encode_frames_per_s']:,.0f} frames/s, so recording a video is "
+                     f"{single / rd['encode_frames_per_s']:.1f}× more encoding than drawing")
+        out += ["", line + "."]
     out += ["", f"Peak memory of the benchmark process: {res['peak_memory_mb']:.0f} MB; finstab envs' resident-set growth: "
             + ", ".join(f"{r['batch']} envs {r['memory_mb']:.1f} MB" for r in rows if r["env"] == ours and r["threads"] == threads[0] and r["memory_mb"] is not None)]
     return "\n".join(out)

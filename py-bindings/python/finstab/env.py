@@ -23,11 +23,42 @@ def _spaces(core: _core.CoreBatch) -> tuple[spaces.Box, spaces.Box]:
     return obs, act
 
 
+#: The render modes of every front end. ``"human"`` is not offered: it needs a display
+#: server; wrap an ``rgb_array`` env in ``gymnasium.wrappers.HumanRendering`` (pygame) to
+#: watch it in a window.
+RENDER_MODES = ["rgb_array"]
+
+
 def _check_render_mode(render_mode: str | None, modes: list[str]) -> None:
     if render_mode is not None and render_mode not in modes:
-        raise ValueError(
-            f"render_mode: {render_mode!r} is not supported (supported: {modes or 'none yet'})"
+        hint = (
+            " ('human' needs a display: use render_mode='rgb_array' with "
+            "gymnasium.wrappers.HumanRendering, which gymnasium.make(..., "
+            "render_mode='human') applies by itself)"
+            if render_mode == "human"
+            else ""
         )
+        raise ValueError(
+            f"render_mode: {render_mode!r} is not supported (supported: {modes}){hint}"
+        )
+
+
+def _check_render_size(width: Any, height: Any) -> tuple[int, int]:
+    for name, v, lo in (
+        ("render_width_px", width, _core.RENDER_MIN_WIDTH_PX),
+        ("render_height_px", height, _core.RENDER_MIN_HEIGHT_PX),
+    ):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise TypeError(f"{name}: expected an int, got {type(v).__name__}")
+        if not lo <= v <= _core.RENDER_MAX_SIZE_PX:
+            raise ValueError(f"{name}: {v} px is outside [{lo}, {_core.RENDER_MAX_SIZE_PX}]")
+    return int(width), int(height)
+
+
+def _render_fps(dt_s: float) -> int | float:
+    """Frames per second of real time: one frame per control step."""
+    fps = 1.0 / dt_s
+    return int(round(fps)) if abs(fps - round(fps)) < 1e-9 else fps
 
 
 class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -116,7 +147,18 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
       ``section_key`` (``speed_kn=15``, ``sea_state=6``, ``constraint_mode="penalize"``,
       ``obstacles_enabled=False``); numbers or ``[lo, hi]`` ranges where the key is sampled.
     - ``max_episode_steps``: if given, the episode length in steps (sets ``sim.episode_s``).
-    - ``render_mode``: None (rendering is not available yet).
+    - ``render_mode``: None or ``"rgb_array"``: :meth:`render` returns the frame (uint8,
+      (``render_height_px``, ``render_width_px``, 3)) of the current state, drawn in Rust —
+      the hull cross-section rolled by φ on the wave surface with the passive twin's outline,
+      both fin pairs at their angles, the obstacle when one is announced (orange) or at its
+      fin (red), a side view of every fin with its allowed interval as a sector, and a text
+      overlay (t, φ, speed, sea, mode). ``"human"`` is not offered (it would need a
+      display); wrap the env in ``gymnasium.wrappers.HumanRendering`` to watch it.
+      ``metadata["render_fps"]`` is one frame per control step (10 by default), so
+      ``gymnasium.wrappers.RecordVideo`` plays in real time (it needs ``moviepy``:
+      ``pip install 'finstab[video]'``).
+    - ``render_width_px``, ``render_height_px``: frame size, px (default 600 × 400; width
+      480–4096, height 320–4096).
     - ``num_threads``: worker threads of the core (1 is right for a single env).
 
     ``gymnasium.make("finstab/FinStab-v0")`` wraps it in ``TimeLimit(2000)``; with a
@@ -128,7 +170,7 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
     - v0: initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": [], "render_fps": 10}
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
     def __init__(
         self,
@@ -137,13 +179,18 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
         num_threads: int = 1,
+        render_width_px: int = _core.RENDER_WIDTH_PX,
+        render_height_px: int = _core.RENDER_HEIGHT_PX,
         **overrides: Any,
     ) -> None:
         _check_render_mode(render_mode, self.metadata["render_modes"])
+        self._render_size = _check_render_size(render_width_px, render_height_px)
         texts = resolve(config, overrides, max_episode_steps)
         self._core = _core.CoreBatch(texts, "disabled", num_threads)
         self.observation_space, self.action_space = _spaces(self._core)
         self.render_mode = render_mode
+        dt = loads(self._core.config_json(0))["sim"]["dt_s"]
+        self.metadata = {"render_modes": list(RENDER_MODES), "render_fps": _render_fps(dt)}
 
     @property
     def config(self) -> dict[str, Any]:
@@ -184,6 +231,17 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
         a = as_actions(action, (_core.ACT_DIM,), "action")
         return self._core.step_single(a)
 
-    def render(self) -> None:
-        """Rendering is not available yet (``render_mode`` must be None)."""
-        return None
+    def render(self) -> np.ndarray | None:
+        """The frame of the current state (``render_mode="rgb_array"``): uint8 array
+        (height, width, 3). With ``render_mode=None`` it warns and returns None, like
+        Gymnasium's own envs."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "You can specify the render_mode at initialization, "
+                f'e.g. gym.make("finstab/FinStab-v0", render_mode="rgb_array")'
+            )
+            return None
+        w, h = self._render_size
+        frame: np.ndarray = self._core.render([0], w, h)[0]
+        return frame

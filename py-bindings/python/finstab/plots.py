@@ -24,11 +24,12 @@ def _plt() -> Any:
     return plt
 
 
-def _shade_encounters(ax: Any, t: np.ndarray, active: np.ndarray) -> None:
-    """Shades the intervals where an obstacle is at a fin."""
+def _shade_encounters(ax: Any, t: np.ndarray, active: np.ndarray, color: str = "tab:red", alpha: float = 0.12) -> None:
+    """Shades the intervals where ``active`` is True (an obstacle at a fin, or announced)."""
     on = np.flatnonzero(np.diff(np.r_[0, active.astype(int), 0]))
+    dt = t[1] - t[0] if len(t) > 1 else 0.0
     for a, b in zip(on[::2], on[1::2]):
-        ax.axvspan(t[a] - (t[1] - t[0]), t[b - 1], color="tab:red", alpha=0.12, lw=0)
+        ax.axvspan(t[a] - dt, t[b - 1], color=color, alpha=alpha, lw=0)
 
 
 def plot_episode(
@@ -38,9 +39,10 @@ def plot_episode(
     title: str = "",
     window: tuple[float, float] | None = None,
 ) -> Path:
-    """One episode under several policies (``runs``: name -> rollout dict): roll against the
-    passive twin, the fin angles of the first policy with its allowed band, the wave moment,
-    and the obstacle windows shaded. Returns the path written."""
+    """One episode under several policies (``runs``: name -> rollout dict, or the record of
+    :func:`finstab.episode.record`): roll against the passive twin, the fin angles of the
+    first policy with its allowed band, the wave moment, and the obstacle windows shaded
+    (announced: orange; at the fin: red). Returns the path written."""
     plt = _plt()
     first = next(iter(runs.values()))
     valid = first["valid"][env]
@@ -62,9 +64,9 @@ def plot_episode(
     fins = np.rad2deg(first["fin_angle_rad"][env][valid])
     allowed = np.rad2deg(first["allowed_rad"][env][valid])
     ax.fill_between(t[sel], allowed[sel, 0], allowed[sel, 1], color="tab:blue", alpha=0.12, step="post", label="front allowed")
-    ax.fill_between(t[sel], allowed[sel, 2], allowed[sel, 3], color="tab:orange", alpha=0.12, step="post", label="rear allowed")
+    ax.fill_between(t[sel], allowed[sel, 2], allowed[sel, 3], color="tab:purple", alpha=0.12, step="post", label="rear allowed")
     ax.plot(t[sel], fins[sel, 0], color="tab:blue", lw=0.9, label="front pair")
-    ax.plot(t[sel], fins[sel, 1], color="tab:orange", lw=0.9, label="rear pair")
+    ax.plot(t[sel], fins[sel, 1], color="tab:purple", lw=0.9, label="rear pair")
     ax.set_ylabel(f"fin angle (deg)\n{name0}")
     ax.legend(loc="upper right", fontsize=8, ncol=4)
     ax.grid(alpha=0.3)
@@ -74,8 +76,11 @@ def plot_episode(
     ax.set_xlabel("time (s)")
     ax.grid(alpha=0.3)
     active = first["obstacle_active"][env][valid][sel]
-    if active.any():
-        for a in axes:
+    warning = first["obstacle_warning"][env][valid][sel] if "obstacle_warning" in first else np.zeros_like(active)
+    for a in axes:
+        if warning.any():
+            _shade_encounters(a, t[sel], warning, "tab:orange", 0.10)
+        if active.any():
             _shade_encounters(a, t[sel], active)
     if title:
         fig.suptitle(title)

@@ -96,7 +96,7 @@ def train(
     ``checkpoints/`` to ``out``. ``overrides`` replace entries of the hyperparameter file."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from finstab.sb3 import FinStabVecEnv
 
@@ -116,9 +116,10 @@ def train(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = _base_config(config, constraint)
-    env: Any = FinStabVecEnv(n_envs, cfg)
+    # VecMonitor: the episode returns SB3 logs (rollout/ep_rew_mean) and evaluates with.
+    env: Any = VecMonitor(FinStabVecEnv(n_envs, cfg))
     env.seed(seed)
-    eval_env: Any = FinStabVecEnv(eval_episodes, cfg)
+    eval_env: Any = VecMonitor(FinStabVecEnv(eval_episodes, cfg))
     if normalize:
         env = VecNormalize(env, gamma=hp.get("gamma", 0.99))
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
@@ -295,7 +296,31 @@ def evaluate(
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         _write(res, out)
+        _plot_one(policies, base, grid, cfgs, episodes, seed, out / "evaluation_episode.png")
     return res
+
+
+def _plot_one(policies: Sequence[str], base: dict[str, Any], grid: list[tuple[int, float, bool]],
+              cfgs: list[dict[str, Any]], episodes: int, seed: int, path: Path) -> None:
+    """Plots the first evaluated episode of sea state 5 at 12 kn (with obstacles if they
+    were evaluated) under every policy, with the plotting code of ``plot``."""
+    try:
+        from finstab.plots import plot_episode
+    except ImportError:  # pragma: no cover
+        return
+    from finstab._config import _deep_merge
+    from finstab.episode import policy_label, record
+
+    pick = [c for c, g in enumerate(grid) if g[:2] == (5, 12.0)]
+    if not pick:
+        return
+    c = pick[-1]  # obstacles on come after off in the grid
+    j = c * episodes
+    cfg = _deep_merge(base, cfgs[j])
+    runs = {policy_label(name): record(name, cfg, seed=seed + j) for name in policies}
+    ss, kn, ob = grid[c]
+    plot_episode(runs, path, title=f"evaluation episode: sea state {ss}, {kn:g} kn, obstacles {'on' if ob else 'off'}, "
+                 f"seed {seed + j}", window=(0.0, 100.0))
 
 
 def _group(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:

@@ -24,7 +24,7 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
 
 from finstab import _core
 from finstab._config import as_actions, loads, resolve
-from finstab.env import _check_render_mode, _spaces
+from finstab.env import RENDER_MODES, _check_render_mode, _check_render_size, _render_fps, _spaces
 
 _EPISODE_KEYS = (
     "roll_reduction",
@@ -75,8 +75,16 @@ class _EnvView:
     def encounter(self) -> dict[str, Any] | None:
         return self._owner._core.encounter(self._index)
 
-    def render(self) -> None:
-        return None
+    @property
+    def metadata(self) -> dict[str, Any]:
+        return self._owner.metadata
+
+    def render(self) -> np.ndarray | None:
+        if self._owner.render_mode != "rgb_array":
+            return None
+        w, h = self._owner._render_size
+        frame: np.ndarray = self._owner._core.render([self._index], w, h)[0]
+        return frame
 
 
 class FinStabVecEnv(VecEnv):
@@ -93,7 +101,11 @@ class FinStabVecEnv(VecEnv):
             through; by default (False) infos hold only what SB3 uses — ``TimeLimit.truncated``
             every step and, at an episode's end, ``terminal_observation`` and the episode
             statistics (``roll_reduction``, ``roll_rms_rad`` …) — which is much faster.
-        render_mode: None (rendering is not available yet).
+        render_mode: None or ``"rgb_array"``: :meth:`get_images` returns one frame per env
+            (see :class:`finstab.FinStabEnv`), so ``render()`` tiles them and
+            ``VecVideoRecorder`` records them (``metadata["render_fps"]``: one frame per
+            control step).
+        render_width_px, render_height_px: frame size, px (default 600 × 400).
         **overrides: configuration keys by name, as for ``FinStabEnv``.
 
     Rewards are float32 and ``dones`` = terminated or truncated, as in ``DummyVecEnv``. It
@@ -110,13 +122,16 @@ class FinStabVecEnv(VecEnv):
         env_configs: Sequence[Mapping[str, Any] | None] | None = None,
         step_info: bool = False,
         render_mode: str | None = None,
+        render_width_px: int = _core.RENDER_WIDTH_PX,
+        render_height_px: int = _core.RENDER_HEIGHT_PX,
         **overrides: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
             raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
         if num_envs < 1:
             raise ValueError(f"num_envs: {num_envs} must be >= 1")
-        _check_render_mode(render_mode, [])
+        _check_render_mode(render_mode, RENDER_MODES)
+        self._render_size = _check_render_size(render_width_px, render_height_px)
         texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
         self._core = _core.CoreBatch(texts, "same_step", num_threads)
         self._render_mode = render_mode
@@ -126,6 +141,10 @@ class FinStabVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         obs_space, act_space = _spaces(self._core)
         super().__init__(int(num_envs), obs_space, act_space)
+        dt = loads(self._core.config_json(0))["sim"]["dt_s"]
+        # SB3 annotates metadata as dict[str, list[str]]; render_fps is a number (as in
+        # Gymnasium), which VecVideoRecorder reads.
+        self.metadata["render_fps"] = _render_fps(dt)  # type: ignore[assignment]
         self._shape = (self.num_envs, _core.ACT_DIM)
 
     # --- VecEnv API -------------------------------------------------------------------
@@ -180,7 +199,9 @@ class FinStabVecEnv(VecEnv):
                 f"The render mode is {self.render_mode}, but this method assumes it is "
                 "`rgb_array` to obtain images."
             )
-        return [None for _ in range(self.num_envs)]
+            return [None for _ in range(self.num_envs)]
+        w, h = self._render_size
+        return list(self._core.render(None, w, h))
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name == "render_mode" and not hasattr(self, "_views"):

@@ -11,7 +11,7 @@ from gymnasium.vector.utils import batch_space
 
 from finstab import _core
 from finstab._config import as_actions, loads, resolve
-from finstab.env import _check_render_mode, _spaces
+from finstab.env import RENDER_MODES, _check_render_mode, _check_render_size, _render_fps, _spaces
 
 _MODES = {
     AutoresetMode.NEXT_STEP: "next_step",
@@ -32,6 +32,16 @@ def _parse_mode(mode: AutoresetMode | str) -> AutoresetMode:
         f"autoreset_mode: {mode!r} is not one of {[m.value for m in AutoresetMode]} "
         "(or 'next_step', 'same_step', 'disabled')"
     )
+
+
+def _indices(indices: Any, n: int) -> list[int]:
+    seq = indices.tolist() if isinstance(indices, np.ndarray) else list(indices)
+    for i in seq:
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise TypeError(f"indices: expected ints, got {type(i).__name__}")
+        if not 0 <= i < n:
+            raise ValueError(f"indices: env index {i} is out of range for {n} envs")
+    return [int(i) for i in seq]
 
 
 class FinStabVectorEnv(VectorEnv):
@@ -56,7 +66,11 @@ class FinStabVectorEnv(VectorEnv):
             array shapes (``sim.dt_s``, ``sim.substeps``, ``sim.episode_s``,
             ``waves.components``, ``fins.max_angle_deg``, ``observation.encounter_horizon_s``)
             must agree.
-        render_mode: None (rendering is not available yet).
+        render_mode: None or ``"rgb_array"`` (see :class:`finstab.FinStabEnv`): :meth:`render`
+            returns one frame per env as ``SyncVectorEnv`` does (a tuple);
+            :meth:`render_frames` returns chosen envs' frames as one array. Frames are drawn
+            in Rust with the GIL released, on the batch's threads.
+        render_width_px, render_height_px: frame size, px (default 600 × 400).
         info: ``"all"`` (default): every per-step signal of ``FinStabEnv``'s info, exactly as
             ``SyncVectorEnv`` assembles them; ``"episode"``: only what ends an episode (the
             episode statistics, and ``final_obs``/``final_info`` in ``SAME_STEP`` mode) —
@@ -80,6 +94,8 @@ class FinStabVectorEnv(VectorEnv):
         env_configs: Sequence[Mapping[str, Any] | None] | None = None,
         render_mode: str | None = None,
         info: str = "all",
+        render_width_px: int = _core.RENDER_WIDTH_PX,
+        render_height_px: int = _core.RENDER_HEIGHT_PX,
         **overrides: Any,
     ) -> None:
         if info not in ("all", "episode"):
@@ -90,12 +106,18 @@ class FinStabVectorEnv(VectorEnv):
         if num_envs < 1:
             raise ValueError(f"num_envs: {num_envs} must be >= 1")
         mode = _parse_mode(autoreset_mode)
-        _check_render_mode(render_mode, [])
+        _check_render_mode(render_mode, RENDER_MODES)
+        self._render_size = _check_render_size(render_width_px, render_height_px)
         texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
         self._core = _core.CoreBatch(texts, _MODES[mode], num_threads)
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
-        self.metadata = {"autoreset_mode": mode, "render_modes": [], "render_fps": 10}
+        dt = loads(self._core.config_json(0))["sim"]["dt_s"]
+        self.metadata = {
+            "autoreset_mode": mode,
+            "render_modes": list(RENDER_MODES),
+            "render_fps": _render_fps(dt),
+        }
         self.render_mode = render_mode
         self.single_observation_space, self.single_action_space = _spaces(self._core)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -177,9 +199,27 @@ class FinStabVectorEnv(VectorEnv):
         obs, rewards, terminated, truncated = self._core.step(a)
         return obs, rewards, terminated, truncated, self._core.vector_info(None, self._per_step)
 
-    def render(self) -> None:
-        """Rendering is not available yet (``render_mode`` must be None)."""
-        return None
+    def render(self) -> tuple[np.ndarray | None, ...]:  # type: ignore[override]
+        """One frame per env, as ``SyncVectorEnv.render`` returns them: a tuple of uint8
+        arrays (height, width, 3) with ``render_mode="rgb_array"``; a warning and a tuple
+        of None otherwise."""
+        if self.render_mode is None:
+            import gymnasium as gym
+
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                "You can specify the render_mode at initialization, "
+                'e.g. FinStabVectorEnv(render_mode="rgb_array")'
+            )
+            return tuple(None for _ in range(self.num_envs))
+        return tuple(self.render_frames())
+
+    def render_frames(self, indices: Sequence[int] | None = None) -> np.ndarray:
+        """Frames of the envs ``indices`` (all if None; any order): uint8 array
+        (len(indices), height, width, 3). Works whatever the ``render_mode``."""
+        w, h = self._render_size
+        idx = None if indices is None else _indices(indices, self.num_envs)
+        return self._core.render(idx, w, h)
 
     def close_extras(self, **kwargs: Any) -> None:
         """Nothing to release: the core is freed with the object."""

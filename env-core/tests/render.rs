@@ -63,12 +63,21 @@ fn frames_have_the_right_shape_and_are_identical_for_identical_states() {
     assert_eq!(r.render(&env.frame_state(1)), frames[len..2 * len]);
     // Kept renderers draw the same bytes, whatever they drew before.
     let mut cache = Vec::new();
-    assert_eq!(env.render_with(&[0, 1, 2, 0], W, H, &mut cache).unwrap(), frames);
+    assert_eq!(
+        env.render_with(&[0, 1, 2, 0], W, H, &mut cache).unwrap(),
+        frames
+    );
     assert!(!cache.is_empty());
     let _ = env.render_with(&[2], 480, 320, &mut cache).unwrap();
-    assert!(cache.iter().all(|r| r.width() == 480), "renderers of another size are replaced");
+    assert!(
+        cache.iter().all(|r| r.width() == 480),
+        "renderers of another size are replaced"
+    );
     let _ = env.render_with(&[2, 1], W, H, &mut cache).unwrap();
-    assert_eq!(env.render_with(&[0, 1, 2, 0], W, H, &mut cache).unwrap(), frames);
+    assert_eq!(
+        env.render_with(&[0, 1, 2, 0], W, H, &mut cache).unwrap(),
+        frames
+    );
     // The same seed replays the same frames, for any thread count.
     let mut env2 = BatchEnv::new(3, &busy(), AutoresetMode::SameStep, 2).unwrap();
     env2.reset(Seeds::Base(7), None).unwrap();

@@ -52,6 +52,37 @@ def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
                  "--episodes", "1", "--out", str(ev)]) == 0
     assert (ev / "evaluation.md").read_text().count("|") > 50
     assert (ev / "evaluation_episode.png").stat().st_size > 10_000, "the episode plot of every policy"
+    # Learning curves, with the references' return on the held-out episodes of the callback.
+    png = tmp_path / "curves.png"
+    assert main(["curves", str(out), "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_learning_curve_references_are_the_callbacks_episodes(short_config, tmp_path) -> None:
+    """The reference lines of `curves` are the returns the training's evaluation callback
+    would measure for the built-in policies: SB3's evaluate_policy on the same env, seeds and
+    episodes (the callback re-seeds with EVAL_SEED before each evaluation)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from finstab.baselines import make_policy
+    from finstab.rl import EVAL_SEED, _base_config, reference_returns
+    from finstab.sb3 import FinStabVecEnv
+
+    cfg = _base_config(short_config, None)
+    refs = reference_returns(cfg, 3)
+    for name, value in refs.items():
+        env = VecMonitor(FinStabVecEnv(3, cfg))
+        env.seed(EVAL_SEED)
+        rets, _ = evaluate_policy(make_policy(name, 3, cfg), env, n_eval_episodes=3, deterministic=True,
+                                  return_episode_rewards=True)
+        assert np.mean(rets) == pytest.approx(value, rel=1e-6), name
+    assert refs["rbf-coop"] > refs["passive"]
+    with pytest.raises(ValueError, match="run_dirs"):
+        from finstab.rl import learning_curves
+
+        learning_curves([tmp_path], tmp_path / "x.png")
 
 
 def test_train_rejects_unknown_hyperparameters(tmp_path) -> None:
@@ -105,3 +136,20 @@ def test_short_ppo_run_improves_on_its_untrained_start() -> None:
     model.learn(49152)
     after = score()
     assert after > before + 0.15 * abs(before), f"{before} -> {after}"
+
+
+def test_feedback_fit_recovers_the_pid_gains_and_the_rbf_gain_schedule() -> None:
+    """An independent check of the fit: the PID is k_p = 0, k_d = 16 s exactly (its tuned
+    gains); the RBF controller inverts the fin model, b0 ∝ U², so its rate gain falls with
+    speed; every fit reports what it needs."""
+    from finstab.rl import feedback_fit, feedback_table
+
+    pid = feedback_fit("pid", speeds_kn=(8.0, 18.0), sea_states=(5,))
+    for r in pid:
+        assert r["kd_s"] == pytest.approx(16.0, rel=1e-6) and abs(r["kp"]) < 1e-6 and r["r2"] > 0.999999
+        assert r["pair_correlation"] == pytest.approx(1.0)
+    assert pid[0]["saturated"] > pid[1]["saturated"], "lift grows with U²: less saturation at 18 kn"
+    rbf = feedback_fit("rbf-coop", speeds_kn=(8.0, 18.0), sea_states=(4, 5))
+    assert rbf[1]["kd_s"] < 0.8 * rbf[0]["kd_s"], rbf
+    text = feedback_table({"pid": pid, "rbf-coop": rbf})
+    assert "| 8 | 16.0, +0.00, 1.00" in text and text.count("\n") == 5

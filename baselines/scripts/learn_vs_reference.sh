@@ -2,21 +2,27 @@
 # Regenerates the README's "Learning against the reference": trains PPO and SAC with the
 # hyperparameters of hyperparams.yml on the `train` preset in both constraint modes, then
 # evaluates them beside rbf-coop, PID and passive on the held-out grid of the `realistic`
-# preset, and plots an episode. Not part of CI (about 3 hours on a 2-core machine, most of it
-# SAC's gradient steps).
+# preset, plots the learning curves against the reference controllers and an episode. Not part
+# of CI (on a 2-core machine: PPO 3 min per mode; SAC about an hour per mode, the two modes in
+# parallel, one torch thread each).
 #
 #   baselines/scripts/learn_vs_reference.sh [OUT_DIR]    (default: runs/)
 set -euo pipefail
 out="${1:-runs}"
 mkdir -p "$out"
 cd "$out"
-for mode in project penalize; do
-  for algo in ppo sac; do
-    [ -f "${algo}_${mode}/model.zip" ] && continue  # resume: keep finished runs
-    python -m finstab train --algo "$algo" --config train --constraint "$mode" --out "${algo}_${mode}" \
-      --no-progress > "${algo}_${mode}.log" 2>&1
-  done
-done
+run() {  # algo mode [torch threads]; keeps finished runs (resume after an interruption)
+  [ -f "$1_$2/model.zip" ] && return 0
+  rm -rf "$1_$2"
+  OMP_NUM_THREADS="${3:-$(nproc)}" python -m finstab train --algo "$1" --config train --constraint "$2" --out "$1_$2" \
+    --no-progress > "$1_$2.log" 2>&1
+}
+for mode in project penalize; do run ppo "$mode"; done
+run sac project 1 & p1=$!
+run sac penalize 1 & p2=$!
+wait "$p1"; wait "$p2"
+python -m finstab curves ppo_project sac_project ppo_penalize sac_penalize --out learning_curves.png \
+  | tee curves.log
 python -m finstab evaluate --policy rbf-coop pid passive ppo_project/model.zip sac_project/model.zip \
   --config realistic --episodes 2 --out eval_project | tee eval_project.log
 python -m finstab evaluate --policy rbf-coop pid passive ppo_penalize/model.zip sac_penalize/model.zip \

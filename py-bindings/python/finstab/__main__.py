@@ -1,4 +1,4 @@
-"""Command line of finstab: ``python -m finstab {demo,reproduce} ...``.
+"""Command line of finstab: ``python -m finstab {demo,reproduce,bench,train,evaluate,plot,curves} ...``.
 
 - ``demo`` (the default): the reference controller (adaptive RBF sliding mode, cooperative
   mode) against PID and passive fins in the default sea: a table of roll reduction, roll RMS
@@ -15,6 +15,8 @@
   one episode as time series (roll against the passive twin, fin angles with their allowed
   band, wave moment, obstacle windows); ``--frames`` also writes rgb_array frames of the
   first policy at the first obstacle warning, the first encounter and the largest roll.
+- ``curves RUN_DIR [...] --out FILE.png``: the held-out evaluation return of ``train`` runs
+  against environment steps, with the reference controllers' return on the same episodes.
 """
 
 from __future__ import annotations
@@ -160,7 +162,21 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("--out", default="finstab_episode.png", help="PNG to write")
     pl.add_argument("--window", nargs=2, type=float, default=None, metavar=("T0", "T1"), help="time window, s")
     pl.add_argument("--frames", action="store_true", help="also write rgb_array frames beside the plot")
+    lc = sub.add_parser("curves", help="learning curves of train runs against the reference controllers (PNG)")
+    lc.add_argument("runs", nargs="+", help="output directories of `train`")
+    lc.add_argument("--out", default="learning_curves.png", help="PNG to write")
     args = p.parse_args(argv)
+    if args.cmd == "curves":
+        from finstab.rl import learning_curves
+
+        res = learning_curves(args.runs, args.out)
+        for k, r in res["runs"].items():
+            print(f"{k}: {r['timesteps']} steps in {r['wall_s']:.0f} s; held-out return {r['mean_return'][0]:.1f} -> "
+                  f"{r['mean_return'][-1]:.1f} (best {max(r['mean_return']):.1f})")
+        for mode, refs in res["references"].items():
+            print(f"{mode}: " + ", ".join(f"{n} {v:.1f}" for n, v in refs.items()))
+        print(f"written {Path(args.out).resolve()}")
+        return 0
     if args.cmd == "plot":
         return plot(args)
     if args.cmd == "train":

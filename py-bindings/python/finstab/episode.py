@@ -26,13 +26,15 @@ def policy_label(name: str) -> str:
     return name if p.suffix != ".zip" else f"{p.parent.name}/{p.name}"
 
 
-def predictor(name: str, config: Any) -> Predict:
-    """A function from a (1, 11) float32 observation to a (1, 2) action for policy ``name``
-    (a reference-policy name or an SB3 model path) on ``config``."""
+def predictor(name: str, config: Any, num_envs: int = 1) -> Predict:
+    """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
+    policy ``name`` (a reference-policy name or an SB3 model path, with its ``VecNormalize``
+    statistics if saved beside it) on ``config``. Reference policies keep per-env state:
+    feed it the observations of one episode per env, in order."""
     from finstab.baselines import POLICIES, make_policy
 
     if name in POLICIES:
-        pol = make_policy(name, 1, config)
+        pol = make_policy(name, num_envs, config)
         return lambda obs: np.asarray(pol.predict(obs)[0])
     if not name.endswith(".zip"):
         raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES)} nor a model .zip")
@@ -45,7 +47,7 @@ def predictor(name: str, config: Any) -> Predict:
 
     from finstab.sb3 import FinStabVecEnv
 
-    vn = VecNormalize.load(str(vn_path), FinStabVecEnv(1, config))
+    vn = VecNormalize.load(str(vn_path), FinStabVecEnv(num_envs, config))
     vn.training = False
     return lambda obs: np.asarray(model.predict(vn.normalize_obs(obs), deterministic=True)[0])
 

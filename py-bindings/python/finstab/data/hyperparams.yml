@@ -12,8 +12,14 @@
 # - PPO: 16 envs × 512 steps = 8192 samples per update, batch 512, 10 epochs; log_std_init
 #   -1 (initial action std 0.37: the fins saturate at |a| = 1, so a unit std would mostly
 #   explore the limits); a 64-64 network (the task is low-dimensional).
-# - SAC and TD3: one gradient step per environment step over 4 envs, a 300k buffer (150 episodes),
-#   10k random steps first; gamma as PPO. TD3 with Gaussian action noise 0.1.
+# - SAC: 16 envs, 4 gradient steps per vector step (one per 4 env steps), batch 256, a 1M
+#   buffer (the whole run), 10k random steps first, 1M steps; gamma as PPO. A first run with
+#   one gradient step per env step (4 envs, 300k buffer) gained little per env step over PPO
+#   (held-out return -973 at 180k steps, PPO about -900 at 200k) and ran at ~100 steps/s,
+#   so convergence (PPO needed ~1M steps) would have taken hours; a quarter of the gradient
+#   steps gives ~4x the env steps per second (one torch thread per run).
+# - TD3: one gradient step per env step over 4 envs, a 300k buffer, 10k random steps, Gaussian
+#   action noise 0.1 (smoke-tested only; not yet tuned or run to convergence).
 # The README ("Learning against the reference") gives the runs made with these values.
 ppo:
   n_envs: 16
@@ -32,17 +38,17 @@ ppo:
   policy_kwargs: "dict(log_std_init=-1.0, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
 
 sac:
-  n_envs: 4
-  n_timesteps: 300000
+  n_envs: 16
+  n_timesteps: 1000000
   policy: MlpPolicy
   learning_rate: 3.0e-4
-  buffer_size: 300000
+  buffer_size: 1000000
   batch_size: 256
   learning_starts: 10000
   gamma: 0.98
   tau: 0.005
   train_freq: 1
-  gradient_steps: -1
+  gradient_steps: 4
   normalize: true
   policy_kwargs: "dict(net_arch=[256, 256])"
 

@@ -101,11 +101,21 @@ def test_evaluate_every_builtin_policy_deterministically(short_config, tmp_path)
     b = evaluate(names, short_config, episodes=2)
     assert a["rows"] == b["rows"], "the same numbers twice"
     assert len(a["rows"]) == len(names) * 4 * 6 * 2
-    for f in ("evaluation.md", "evaluation.csv", "evaluation_rr_by_sea_state.png", "evaluation_episode.png"):
+    for f in ("evaluation.md", "summary.md", "evaluation.csv", "evaluation.json", "evaluation_rr_by_sea_state.png",
+              "evaluation_episode.png", "feedback_fit.md"):
         assert (tmp_path / f).stat().st_size > 100, f
+    saved = json.loads((tmp_path / "evaluation.json").read_text())
+    assert saved["rows"] == json.loads(json.dumps(a["rows"])) and len(saved["summary"]) == len(names) * 2
     rows = a["rows"]
     assert all(r["violation_steps"] == 0 for r in rows), "project mode: the shield"
     mean = {p: np.mean([np.mean(r["rr"]) for r in rows if r["policy"] == p]) for p in names}
+    # The paired comparison: a policy minus itself would be 0; passive is worse in every episode.
+    text = (tmp_path / "summary.md").read_text()
+    diff = {p: np.concatenate([r["rr"] for r in rows if r["policy"] == p and r["obstacles"]]) for p in names}
+    d = 100 * (diff["pid"] - diff["rbf-coop"])
+    assert f"| pid | on | {d.mean():+.1f} ± {d.std():.1f} | {(d > 0).sum()} / 48 |" in text, text
+    assert "| passive | off | " in text and "| 0 / 48 |" in text
+    assert "| rbf-coop | on | " not in text.split("episode by episode")[1], "no self-comparison"
     assert mean["rbf-coop"] > mean["passive"] and mean["pid"] > mean["passive"]
     # Without the shield, mode 1 ignores obstacles and touches some.
     pen = evaluate(["rbf", "rbf-coop"], short_config, episodes=1, constraint="penalize", obstacles=(True,))

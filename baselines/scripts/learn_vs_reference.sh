@@ -30,5 +30,5 @@ python -m finstab evaluate --policy rbf-coop pid passive ppo_penalize/model.zip 
   --out eval_penalize | tee eval_penalize.log
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
-python -m finstab plot --policy ppo_penalize/model.zip rbf-coop --config realistic --constraint penalize \
-  --seed 1000000 --window 0 100 --out plot_ppo_penalize.png
+python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \
+  --constraint penalize --seed 1000003 --window 150 180 --out plot_penalize.png

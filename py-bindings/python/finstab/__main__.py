@@ -198,11 +198,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"held-out mean return: first {info['eval_mean_return'][0]:.1f}, last {info['eval_mean_return'][-1]:.1f}")
         return 0
     if args.cmd == "evaluate":
-        from finstab.rl import EVAL_SEED, evaluate, table
+        from finstab.rl import EVAL_SEED, comparison, evaluate, table
 
         res = evaluate(args.policy, args.config, episodes=args.episodes,
                        seed=EVAL_SEED if args.seed is None else args.seed, out=args.out, constraint=args.constraint)
         print(table(res))
+        print()
+        print(comparison(res))
         print(f"written to {Path(args.out).resolve()}")
         return 0
     if args.cmd == "reproduce":

@@ -265,7 +265,9 @@ def evaluate(
     obstacles: Sequence[bool] = (False, True),
 ) -> dict[str, Any]:
     """Evaluates every policy on the same episodes: ``episodes`` per (sea state, speed,
-    obstacles) condition. Writes ``evaluation.md``, ``evaluation.csv``,
+    obstacles) condition. Writes ``evaluation.md``, ``summary.md`` (:func:`comparison`),
+    ``evaluation.csv``, ``evaluation.json``
+    (the rows with every episode's roll reduction, the configuration and :func:`summary`),
     ``evaluation_rr_by_sea_state.png``, ``evaluation_episode.png`` and ``feedback_fit.md``
     (:func:`feedback_fit` of every policy but passive) to ``out`` if given; returns the
     per-condition rows."""
@@ -396,6 +398,8 @@ def summary(res: dict[str, Any]) -> list[dict[str, Any]]:
 
 def _write(res: dict[str, Any], out: Path) -> None:
     (out / "evaluation.md").write_text(table(res) + "\n")
+    (out / "evaluation.json").write_text(json.dumps({**res, "summary": summary(res)}, indent=1))
+    (out / "summary.md").write_text(comparison(res) + "\n")
     with open(out / "evaluation.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy", "sea_state", "speed_kn", "obstacles", "episodes", "rr_mean", "rr_std", "roll_rms_deg",
@@ -531,4 +535,38 @@ def feedback_table(fits: dict[str, list[dict[str, Any]]]) -> str:
             r = fits[n][j]
             cells.append(f"{r['kd_s']:.1f}, {round(r['kp'], 2) + 0.0:+.2f}, {r['r2']:.2f}, {100 * r['saturated']:.0f} %")
         L.append(f"| {row['speed_kn']:g} | " + " | ".join(cells) + " |")
+    return "\n".join(L)
+
+
+def comparison(res: dict[str, Any], reference: str = "rbf-coop") -> str:
+    """Markdown: per policy and obstacle setting the overall statistics, the roll reduction
+    by sea state and by speed, and each policy's roll reduction minus ``reference``'s, paired
+    episode by episode (the same seas), if ``reference`` was evaluated."""
+    L = ["| policy | obstacles | roll reduction | roll RMS | max roll | fin travel (°/s per pair) | violation steps | "
+         "clipped commands |", "|---|---|---|---|---|---|---|---|"]
+    for g in summary(res):
+        L.append(f"| {g['policy']} | {'on' if g['obstacles'] else 'off'} | {100 * g['rr_mean']:.1f} ± "
+                 f"{100 * g['rr_std']:.1f} % | {g['roll_rms_deg']:.2f}° | {g['max_roll_deg']:.1f}° | "
+                 f"{g['fin_travel_deg_s']:.1f} | {g['violation_steps']} | {g['clipped_steps']} |")
+    policies = list(dict.fromkeys(r["policy"] for r in res["rows"]))
+    for key, title, fmt in (("sea_state", "sea state", "SS{}"), ("speed_kn", "speed", "{:g} kn")):
+        values = list(dict.fromkeys(r[key] for r in res["rows"]))
+        per: dict[tuple[str, Any], list[float]] = {}
+        for r in res["rows"]:
+            per.setdefault((r["policy"], r[key]), []).extend(r["rr"])
+        L += ["", f"Roll reduction by {title} (obstacles off and on):", "",
+              "| policy | " + " | ".join(fmt.format(v) for v in values) + " |", "|---|" + "---|" * len(values)]
+        for p in policies:
+            L.append(f"| {p} | " + " | ".join(f"{100 * np.mean(per[(p, v)]):.1f} %" for v in values) + " |")
+    eps: dict[tuple[str, bool], list[float]] = {}
+    for r in res["rows"]:
+        eps.setdefault((r["policy"], r["obstacles"]), []).extend(r["rr"])
+    if reference in policies and len(policies) > 1:
+        L += ["", f"Roll reduction minus {reference}'s, episode by episode:", "",
+              "| policy | obstacles | difference (points) | episodes better |", "|---|---|---|---|"]
+        for (p, ob), v in eps.items():
+            if p == reference:
+                continue
+            d = 100 * (np.array(v) - np.array(eps[(reference, ob)]))
+            L.append(f"| {p} | {'on' if ob else 'off'} | {d.mean():+.1f} ± {d.std():.1f} | {(d > 0).sum()} / {len(d)} |")
     return "\n".join(L)

@@ -17,7 +17,9 @@
 #   one gradient step per env step (4 envs, 300k buffer) gained little per env step over PPO
 #   (held-out return -973 at 180k steps, PPO about -900 at 200k) and ran at ~100 steps/s,
 #   so convergence (PPO needed ~1M steps) would have taken hours; a quarter of the gradient
-#   steps gives ~4x the env steps per second (one torch thread per run).
+#   steps per env step gave 234 env steps/s per run (two runs side by side, one torch thread
+#   each) and about the same return per env step. After 1M steps (71 min) SAC is still
+#   improving: see the README.
 # - TD3: one gradient step per env step over 4 envs, a 300k buffer, 10k random steps, Gaussian
 #   action noise 0.1 (smoke-tested only; not yet tuned or run to convergence).
 # The README ("Learning against the reference") gives the runs made with these values.

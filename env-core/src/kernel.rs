@@ -159,6 +159,16 @@ fn fins_at<const L: usize>(b: &Block<L>, tau: f64) -> [[f64; L]; 2] {
     out
 }
 
+/// The hull's own roll moment of lane `l`, N·m: damping, restoring and the wave moment
+/// −C1·α_m, shared by the ship and its passive twin.
+#[inline(always)]
+fn hull_moment<const L: usize>(b: &Block<L>, l: usize, x: f64, v: f64, alpha: f64) -> f64 {
+    let x2 = x * x;
+    let restoring = x * (b.c1[l] + x2 * (b.c2[l] + x2 * b.c3[l]));
+    let damping = v * (b.b1[l] + b.b2[l] * v.abs());
+    -damping - restoring - b.c1[l] * alpha
+}
+
 /// Roll acceleration of the ship with fins at pair angles `d`, every lane.
 #[inline(always)]
 fn accel_fins<const L: usize>(
@@ -172,10 +182,7 @@ fn accel_fins<const L: usize>(
     let mut out = [0.0; L];
     for l in 0..L {
         let (x, v) = (x[l], v[l]);
-        let x2 = x * x;
-        let restoring = x * (b.c1[l] + x2 * (b.c2[l] + x2 * b.c3[l]));
-        let damping = v * (b.b1[l] + b.b2[l] * v.abs());
-        let mut m = -damping - restoring - b.c1[l] * alpha[l];
+        let mut m = hull_moment(b, l, x, v, alpha[l]);
         let induced = v * b.lv[l];
         let st = b.stall[l];
         let ef = clamp(d[0][l] + induced, -st, st);
@@ -197,11 +204,7 @@ fn accel_bare<const L: usize>(
 ) -> [f64; L] {
     let mut out = [0.0; L];
     for l in 0..L {
-        let (x, v) = (x[l], v[l]);
-        let x2 = x * x;
-        let restoring = x * (b.c1[l] + x2 * (b.c2[l] + x2 * b.c3[l]));
-        let damping = v * (b.b1[l] + b.b2[l] * v.abs());
-        let m = -damping - restoring - b.c1[l] * alpha[l];
+        let m = hull_moment(b, l, x[l], v[l], alpha[l]);
         out[l] = m * b.inv_i[l] + f[l];
     }
     out

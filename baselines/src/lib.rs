@@ -80,6 +80,15 @@ impl Mode {
             _ => None,
         }
     }
+
+    /// The name [`Mode::parse`] reads: `"rbf"`, `"avoid"` or `"cooperative"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Rbf => "rbf",
+            Mode::Avoid => "avoid",
+            Mode::Cooperative => "cooperative",
+        }
+    }
 }
 
 /// Pair angles (rad) for a desired common pair angle `u` (rad) under a mode, given one
@@ -127,6 +136,13 @@ mod tests {
         o[obs::REAR_LO] = rear.0;
         o[obs::REAR_HI] = rear.1;
         o
+    }
+
+    #[test]
+    fn mode_names_round_trip() {
+        for m in [Mode::Rbf, Mode::Avoid, Mode::Cooperative] {
+            assert_eq!(Mode::parse(m.name()), Some(m));
+        }
     }
 
     #[test]

@@ -209,14 +209,7 @@ impl CorePolicy {
                 d.set_item("delta", g.delta)?;
                 d.set_item("gamma", g.gamma)?;
                 d.set_item("width", g.width)?;
-                d.set_item(
-                    "mode",
-                    match p.mode() {
-                        Mode::Rbf => "rbf",
-                        Mode::Avoid => "avoid",
-                        Mode::Cooperative => "cooperative",
-                    },
-                )?;
+                d.set_item("mode", p.mode().name())?;
             }
             Kind::Pid(p) => {
                 let g = p.gains();

@@ -476,16 +476,11 @@ impl Renderer {
         }
 
         // Ship.
-        let hull_px: Vec<_> = hull
-            .outline
-            .iter()
-            .map(|&p| lay.body(s.roll_rad, p))
-            .collect();
-        let house_px: Vec<_> = hull
-            .house
-            .iter()
-            .map(|&p| lay.body(s.roll_rad, p))
-            .collect();
+        let to_px = |pts: &[(f64, f64)], roll_rad: f64| -> Vec<_> {
+            pts.iter().map(|&p| lay.body(roll_rad, p)).collect()
+        };
+        let hull_px = to_px(&hull.outline, s.roll_rad);
+        let house_px = to_px(&hull.house, s.roll_rad);
         if let Some(p) = polygon(&house_px) {
             pm.fill_path(
                 &p,
@@ -521,12 +516,7 @@ impl Renderer {
             stroke(pm, &p, [16, 60, 110], 1.0, 1.5, None);
         }
         // The passive twin: dashed outline.
-        let ghost: Vec<_> = hull
-            .outline
-            .iter()
-            .map(|&p| lay.body(s.passive_roll_rad, p))
-            .collect();
-        if let Some(p) = polygon(&ghost) {
+        if let Some(p) = polygon(&to_px(&hull.outline, s.passive_roll_rad)) {
             stroke(pm, &p, [70, 70, 70], 0.75, 1.2, Some(5.0));
         }
         // Roll axis.

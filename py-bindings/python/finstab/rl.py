@@ -225,23 +225,18 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
         r = make_policy(name, n, base, env_configs=env_cfgs).evaluate(episodes=1, seed=seed)
         order = np.argsort(r["env"], kind="stable")
         return {k: v[order] for k, v in r.items()}
-    from stable_baselines3.common.vec_env import VecNormalize
-
+    from finstab.episode import predictor
     from finstab.sb3 import FinStabVecEnv
 
-    model, vn, _ = load_model(name)
-    env: Any = FinStabVecEnv(n, base, env_configs=env_cfgs)
-    if vn is not None:
-        env = VecNormalize.load(str(vn), env)
-        env.training = False
-        env.norm_reward = False
+    predict = predictor(name, base, num_envs=n)  # the model, behind its VecNormalize statistics
+    env = FinStabVecEnv(n, base, env_configs=env_cfgs)
     env.seed(seed)
     obs = env.reset()
     done = np.zeros(n, bool)
     keys = ("roll_reduction", "roll_rms_rad", "max_abs_roll_rad", "violation_steps", "clipped_steps", "fin_travel_rad", "episode_length")
     out: dict[str, np.ndarray] = {k: np.zeros(n) for k in keys}
     while not done.all():
-        actions, _ = model.predict(obs, deterministic=True)
+        actions = predict(obs)
         obs, _, dones, infos = env.step(actions)
         for i in np.flatnonzero(dones & ~done):
             for k in keys:
@@ -334,18 +329,19 @@ def _plot_one(policies: Sequence[str], base: dict[str, Any], grid: list[tuple[in
                  f"seed {seed + j}", window=(0.0, 100.0))
 
 
-def _group(rows: list[dict[str, Any]], key: str) -> list[dict[str, Any]]:
+def _group(rows: list[dict[str, Any]], key: str | None) -> list[dict[str, Any]]:
+    """The rows' statistics per policy, obstacle setting and (unless None) ``key``."""
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault((r["policy"], r["obstacles"], r[key]), []).append(r)
+        groups.setdefault((r["policy"], r["obstacles"]) + ((r[key],) if key else ()), []).append(r)
     out = []
-    for (policy, ob, k), rs in groups.items():
+    for (policy, ob, *k), rs in groups.items():
         rr = np.concatenate([r["rr"] for r in rs])
         out.append(
             {
                 "policy": policy,
                 "obstacles": ob,
-                key: k,
+                **({key: k[0]} if key else {}),
                 "rr_mean": float(rr.mean()),
                 "rr_std": float(rr.std()),
                 "roll_rms_deg": float(np.mean([r["roll_rms_deg"] for r in rs])),
@@ -381,19 +377,7 @@ def table(res: dict[str, Any]) -> str:
 
 def summary(res: dict[str, Any]) -> list[dict[str, Any]]:
     """Per policy and obstacle setting, over every condition."""
-    groups: dict[tuple[str, bool], list[dict[str, Any]]] = {}
-    for r in res["rows"]:
-        groups.setdefault((r["policy"], r["obstacles"]), []).append(r)
-    out = []
-    for (p, ob), rs in groups.items():
-        rr = np.concatenate([r["rr"] for r in rs])
-        out.append({"policy": p, "obstacles": ob, "rr_mean": float(rr.mean()), "rr_std": float(rr.std()),
-                    "roll_rms_deg": float(np.mean([r["roll_rms_deg"] for r in rs])),
-                    "max_roll_deg": float(np.max([r["max_roll_deg"] for r in rs])),
-                    "fin_travel_deg_s": float(np.mean([r["fin_travel_deg_s"] for r in rs])),
-                    "violation_steps": int(np.sum([r["violation_steps"] for r in rs])),
-                    "clipped_steps": int(np.sum([r["clipped_steps"] for r in rs]))})
-    return out
+    return _group(res["rows"], None)
 
 
 def _write(res: dict[str, Any], out: Path) -> None:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from finstab import default_config
+from finstab.episode import policy_label, predictor, record
 
 SEA_STATES = (3, 4, 5, 6)
 SPEEDS_KN = (8.0, 10.0, 12.0, 14.0, 16.0, 18.0)
@@ -225,7 +225,6 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
         r = make_policy(name, n, base, env_configs=env_cfgs).evaluate(episodes=1, seed=seed)
         order = np.argsort(r["env"], kind="stable")
         return {k: v[order] for k, v in r.items()}
-    from finstab.episode import predictor
     from finstab.sb3 import FinStabVecEnv
 
     predict = predictor(name, base, num_envs=n)  # the model, behind its VecNormalize statistics
@@ -243,11 +242,6 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
                 out[k][i] = infos[i][k]
         done |= dones
     return out
-
-
-def _label(name: str) -> str:
-    """A policy's name in tables: ``DIR/model.zip`` for a model path."""
-    return name if not name.endswith(".zip") else Path(name).parent.name + "/" + Path(name).name
 
 
 def evaluate(
@@ -274,7 +268,7 @@ def evaluate(
     rows = []
     for name in policies:
         r = _run_policy(name, base, cfgs, seed)
-        label = _label(name)
+        label = policy_label(name)
         for c, (ss, kn, ob) in enumerate(grid):
             sl = slice(c * episodes, (c + 1) * episodes)
             length_s = r["episode_length"][sl] * dt
@@ -301,7 +295,7 @@ def evaluate(
         out.mkdir(parents=True, exist_ok=True)
         _write(res, out)
         _plot_one(policies, base, grid, cfgs, episodes, seed, out / "evaluation_episode.png")
-        fits = {_label(name): feedback_fit(name, base, seed=seed) for name in policies if name != "passive"}
+        fits = {policy_label(name): feedback_fit(name, base, seed=seed) for name in policies if name != "passive"}
         (out / "feedback_fit.md").write_text(feedback_table(fits) + "\n")
     return res
 
@@ -315,7 +309,6 @@ def _plot_one(policies: Sequence[str], base: dict[str, Any], grid: list[tuple[in
     except ImportError:  # pragma: no cover
         return
     from finstab._config import _deep_merge
-    from finstab.episode import policy_label, record
 
     pick = [c for c, g in enumerate(grid) if g[:2] == (5, 12.0)]
     if not pick:
@@ -463,7 +456,6 @@ def feedback_fit(policy: str, config: Any = "realistic", speeds_kn: Sequence[flo
     ``kd_s`` (rad per rad/s, i.e. s), ``r2`` (of the fit), ``saturated`` (fraction of steps
     with |action| ≥ 0.999), ``mean_abs_action`` and ``pair_correlation`` (front vs rear
     command, all steps). The PID of ``finstab.baselines`` is k_p = 0, k_d = 16 s exactly."""
-    from finstab.episode import predictor
     from finstab.vector import FinStabVectorEnv
 
     base = _base_config(config, None)

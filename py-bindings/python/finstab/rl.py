@@ -230,7 +230,7 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
     predict = predictor(name, base, num_envs=n)  # the model, behind its VecNormalize statistics
     env = FinStabVecEnv(n, base, env_configs=env_cfgs)
     env.seed(seed)
-    obs = env.reset()
+    obs: Any = env.reset()  # VecEnvObs: step() returns the wider type
     done = np.zeros(n, bool)
     keys = ("roll_reduction", "roll_rms_rad", "max_abs_roll_rad", "violation_steps", "clipped_steps", "fin_travel_rad", "episode_length")
     out: dict[str, np.ndarray] = {k: np.zeros(n) for k in keys}

@@ -18,7 +18,7 @@ pub mod pid;
 pub mod rbf;
 pub mod runner;
 
-use finstab_core::batch::obs;
+use finstab_core::obs;
 use finstab_core::OBS_DIM;
 
 /// A stateful batch policy over `num_envs` envs.

@@ -1,7 +1,10 @@
 //! The nominal roll model a controller knows: the state-space form (4)–(5),
 //! ẍ = f0(x) + b0·u + f + d, from an env's configuration (its nominal hull, without the
-//! per-episode spread) and the ship speed it observes.
+//! per-episode spread, [`finstab_core::ship`]: the same coefficients the env integrates) and
+//! the ship speed it observes.
 
+use finstab_core::fins::NUM_FINS;
+use finstab_core::ship::{fin_moment_coef, Hull};
 use finstab_core::Config;
 
 /// Nominal hull and fin coefficients of one env.
@@ -34,14 +37,15 @@ impl Nominal {
     /// From a validated configuration.
     pub fn from_config(c: &Config) -> Self {
         let f = &c.fins;
+        let hull = Hull::from_config(c);
         Nominal {
-            inv_i: 1.0 / c.ship.inertia_kg_m2,
-            b1: c.ship.b1,
-            b2: c.ship.b2,
-            c1: c.ship.c1_value(c.sim.gravity_m_s2),
-            c2: c.ship.c2,
-            c3: c.ship.c3,
-            fins4: 4.0 * 0.5 * f.water_density_kg_m3 * f.area_m2 * f.lift_slope_per_rad * f.arm_m,
+            inv_i: 1.0 / hull.inertia_kg_m2,
+            b1: hull.b1,
+            b2: hull.b2,
+            c1: hull.c1,
+            c2: hull.c2,
+            c3: hull.c3,
+            fins4: NUM_FINS as f64 * fin_moment_coef(f),
             arm_m: f.arm_m,
             dt_s: c.sim.dt_s,
             max_angle_rad: f.max_angle_deg.to_radians(),

@@ -3,7 +3,7 @@
 //! positive gains oppose the roll), the integral clamped to ±`i_limit` (anti-windup), the
 //! command held in each pair's allowed interval (like the `avoid` mode).
 
-use finstab_core::batch::obs;
+use finstab_core::obs;
 use finstab_core::Config;
 
 use crate::{distribute, row, write_action, Mode, Policy};

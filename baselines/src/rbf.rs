@@ -23,7 +23,7 @@
 //! held in its allowed interval (`avoid`, (18)), or the other pair takes up the lost moment
 //! (`cooperative`, (27)).
 
-use finstab_core::batch::obs;
+use finstab_core::obs;
 use finstab_core::Config;
 
 use crate::nominal::Nominal;

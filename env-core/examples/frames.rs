@@ -9,7 +9,7 @@
 use std::io::Write;
 
 use finstab_core::render::{Renderer, DEFAULT_HEIGHT_PX, DEFAULT_WIDTH_PX};
-use finstab_core::{batch::obs, AutoresetMode, BatchEnv, Config, Seeds, ACT_DIM, OBS_DIM};
+use finstab_core::{obs, AutoresetMode, BatchEnv, Config, Seeds, ACT_DIM, OBS_DIM};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -4,7 +4,7 @@
 //!
 //! Fins are driven by a simple roll-rate feedback (δ = +k φ̇, k = 2 s: a positive pair angle makes a negative roll moment) so that the table
 //! shows both the passive twin and an actively stabilised ship.
-use finstab_core::{batch::obs, AutoresetMode, BatchEnv, Config, Seeds, ACT_DIM, OBS_DIM};
+use finstab_core::{obs, AutoresetMode, BatchEnv, Config, Seeds, ACT_DIM, OBS_DIM};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -12,8 +12,8 @@
 //! point (x, z) going to (x cos θ + z sin θ, −x sin θ + z cos θ).
 //!
 //! The frame is mirrored for port and starboard fins (y always points outboard), so the same
-//! geometry serves all four fins; [`own_to_pair_interval`] maps a fin's own safe interval to
-//! its pair's angle.
+//! geometry serves all four fins; [`crate::fins::own_to_pair_interval`] maps a fin's own
+//! safe interval to its pair's angle.
 //!
 //! # Safe interval
 //! The clearance `c(θ) = dist(P, cuboid(θ)) − R` is Lipschitz in θ with constant
@@ -23,6 +23,9 @@
 //! in it), and tight to ~1e-10 rad.
 
 use crate::config::FinConfig;
+/// The own/pair angle mapping, which lives in [`crate::fins`] (re-exported here, where it
+/// used to be).
+pub use crate::fins::{own_angle, own_to_pair_interval};
 
 /// Clearance margin kept inside every safe interval, m: the shield keeps the fin at least
 /// this far from the sphere, so rounding can never turn a boundary angle into contact.
@@ -261,26 +264,6 @@ pub fn place_sphere(
     [cx + r * mx, y, cz + r * mz]
 }
 
-/// Maps a fin's own safe interval to the pair angle. The pair angle is the starboard fin's
-/// own angle; the port fin moves antisymmetrically (own angle = −pair angle). `starboard`
-/// says which fin of the pair the interval belongs to.
-pub fn own_to_pair_interval(own: (f64, f64), starboard: bool) -> (f64, f64) {
-    if starboard {
-        own
-    } else {
-        (-own.1, -own.0)
-    }
-}
-
-/// The own angle of a fin for a given pair angle (see [`own_to_pair_interval`]).
-pub fn own_angle(pair_angle: f64, starboard: bool) -> f64 {
-    if starboard {
-        pair_angle
-    } else {
-        -pair_angle
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -347,12 +330,5 @@ mod tests {
     fn obstacle_at_the_stock_leaves_nothing() {
         let g = geo();
         assert_eq!(g.allowed_interval([0.0, 0.5, 0.0], 0.3, 0.35), None);
-    }
-
-    #[test]
-    fn pair_mapping_mirrors_port() {
-        assert_eq!(own_to_pair_interval((-0.3, 0.1), true), (-0.3, 0.1));
-        assert_eq!(own_to_pair_interval((-0.3, 0.1), false), (-0.1, 0.3));
-        assert_eq!(own_angle(0.2, false), -0.2);
     }
 }

@@ -5,9 +5,13 @@
 //!
 //! Every lane's arithmetic is the same sequence of IEEE operations whatever `L` and the
 //! instruction set: no fused multiply-add (Rust never contracts), clamps as explicit
-//! compare-and-select (no `maxnum`, whose choice between ±0 is left to the back end), sums
+//! compare-and-select (no `maxnum`, whose choice between ±0 is left to the back end; see
+//! [`crate::fins`]' servo and stall), sums
 //! in a fixed order. So results are bit-identical across block sizes, SIMD levels and
 //! machines of the same architecture (tested).
+
+use crate::fins::{servo, stalled};
+use crate::waves::bank_planes;
 
 /// Instruction-set level of the kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -123,28 +127,16 @@ impl<const L: usize> Block<L> {
     }
 }
 
-/// `x` clamped to `[lo, hi]` by comparisons (no `maxnum`: the same bits on every target).
-#[inline(always)]
-fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
-    let y = if x < lo { lo } else { x };
-    if y > hi {
-        hi
-    } else {
-        y
-    }
-}
-
 /// Fin angle of pair `p`, lane `l`, at time `tau` into the step: the rate-limited servo
-/// δ₀ + clamp(cmd − δ₀, −r τ, r τ) (the command at once without a rate limit).
+/// of [`crate::fins`] (the command at once without a rate limit).
 #[inline(always)]
 pub(crate) fn fin_at<const L: usize>(b: &Block<L>, p: usize, l: usize, tau: f64) -> f64 {
-    let lim = if b.unlimited[l] {
+    let travel = if b.unlimited[l] {
         f64::INFINITY
     } else {
         b.rate_lim[l] * tau
     };
-    let d0 = b.fin_prev[p][l];
-    d0 + clamp(b.cmd[p][l] - d0, -lim, lim)
+    servo(b.fin_prev[p][l], b.cmd[p][l], travel)
 }
 
 /// Fin angles of both pairs, all lanes, at time `tau`.
@@ -185,8 +177,8 @@ fn accel_fins<const L: usize>(
         let mut m = hull_moment(b, l, x, v, alpha[l]);
         let induced = v * b.lv[l];
         let st = b.stall[l];
-        let ef = clamp(d[0][l] + induced, -st, st);
-        let er = clamp(d[1][l] + induced, -st, st);
+        let ef = stalled(d[0][l] + induced, st);
+        let er = stalled(d[1][l] + induced, st);
         m -= b.gain[l] * (ef + er);
         out[l] = m * b.inv_i[l] + f[l];
     }
@@ -247,9 +239,7 @@ fn rk4<const L: usize>(
 /// over the components, and returns α_m after each rotation.
 #[inline(always)]
 fn rotate_waves<const L: usize, const M: usize>(w: &mut [f64], k: usize) -> [[f64; L]; M] {
-    let (re, rest) = w.split_at_mut(k * L);
-    let (im, rest) = rest.split_at_mut(k * L);
-    let (rr, ri) = rest.split_at(k * L);
+    let (re, im, rr, ri) = bank_planes(w, k, L);
     let mut acc = [[0.0; L]; M];
     for (((re, im), rr), ri) in re
         .chunks_exact_mut(L)

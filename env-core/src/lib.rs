@@ -20,9 +20,28 @@
 //! Units: see [`config`] for the two readings of the paper's hull coefficients (`realistic`
 //! = printed × g, the default; `paper` = as printed, with the SI fin moment).
 //!
-//! Waves: [`waves`]. Obstacles, the safe interval and the shield: [`geometry`],
-//! [`obstacles`]. Batch engine, observation, reward, autoreset: [`batch`]. Frames
-//! (`rgb_array`, feature `render`): `render`.
+//! ## Where each concept lives
+//! | concept | module |
+//! |---|---|
+//! | configuration: schema, defaults, presets, validation | [`config`], [`sampled`] |
+//! | typed errors | [`error`] |
+//! | hull and fin coefficients (shared with the controllers' nominal model) | [`ship`] |
+//! | fin numbering, own/pair angles, servo (rate limit), stall | [`fins`] |
+//! | wave spectra, the draw of a sea, the phasor bank | [`waves`] |
+//! | the integrator: blocks of lanes, RK4, SIMD dispatch | [`kernel`] |
+//! | fin cuboid, exact safe interval, sphere placement, the paper's closed form | [`geometry`] |
+//! | encounters: arrivals, spheres, contact | [`obstacles`] |
+//! | the shield: the allowed interval over time, projection, observed interval | [`shield`] |
+//! | one env's MDP: reset and step of a lane | [`mod@env`] |
+//! | seeding and the quantities drawn per episode | [`env::episode`] |
+//! | reward, termination, truncation | [`env::reward`] |
+//! | observation layout and bounds | [`env::observation`] |
+//! | episode statistics (roll reduction …) | [`env::stats`] |
+//! | the info and the field lists every encoder uses | [`env::info`] |
+//! | the batch: API, autoreset, seeds | [`engine`] |
+//! | blocks of lanes, one pass over a chunk of envs | [`engine::lanes`] |
+//! | splitting a step over threads | [`engine::threads`] |
+//! | `rgb_array` frames (feature `render`) | `render` |
 //!
 //! ## Example
 //! ```
@@ -40,25 +59,44 @@
 //! ```
 #![warn(missing_docs)]
 
-pub mod batch;
 pub mod config;
+pub mod engine;
+pub mod env;
 pub mod error;
+pub mod fins;
 pub mod geometry;
 pub mod kernel;
 pub mod obstacles;
 #[cfg(feature = "render")]
 pub mod render;
 pub mod sampled;
+pub mod shield;
+pub mod ship;
 pub mod waves;
 
-pub use batch::{
-    observation_bounds, AutoresetMode, BatchEnv, EpisodeParams, EpisodeStats, Seeds, StepInfo,
-    ACT_DIM, LANES, OBS_DIM, OBS_NAMES,
-};
 pub use config::{Config, PRESETS};
+pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_THREADS, MIN_PARALLEL_ENVS};
+pub use env::episode::EpisodeParams;
+pub use env::info::{FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo};
+pub use env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
+pub use env::stats::EpisodeStats;
+pub use env::ACT_DIM;
 pub use error::{ConfigError, EnvError};
 pub use kernel::Simd;
 pub use sampled::{RateLimit, Sampled, SampledInt};
+pub use shield::OBS_INTERVAL_MARGIN_RAD;
+
+/// The names of the batch module before the split into [`engine`] and [`mod@env`], kept so that
+/// code written against them still builds.
+pub mod batch {
+    pub use crate::engine::{AutoresetMode, BatchEnv, Seeds, LANES, MIN_PARALLEL_ENVS};
+    pub use crate::env::episode::EpisodeParams;
+    pub use crate::env::info::StepInfo;
+    pub use crate::env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
+    pub use crate::env::stats::EpisodeStats;
+    pub use crate::env::ACT_DIM;
+    pub use crate::shield::OBS_INTERVAL_MARGIN_RAD;
+}
 
 /// The crate version.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -1,5 +1,5 @@
-//! Obstacle encounters: when they happen, on which fin, the sphere, and the safe interval
-//! they impose; and the shield's allowed interval over time.
+//! Obstacle encounters: when they happen, on which fin, the sphere, the safe interval they
+//! impose, and the contact they can make.
 //!
 //! An encounter has a warning start t_w, a start t_s = t_w + warning and an end
 //! t_e = t_s + duration. The obstacle is physically at the fin (contact possible) for
@@ -17,23 +17,17 @@
 //! [`place_sphere`]). The centre is then placed so that the exact safe interval of the
 //! fin's own angle is `[-max, b]` (upper) or `[-b, max]` (lower).
 //!
-//! # Shield interval
-//! For the pair whose fin has an encounter with own safe interval mapped to the pair angle
-//! [lo, hi], the interval a command issued at time t is projected into is
-//! - `[lo - r·τ, hi + r·τ] ∩ [-max, max]` with τ = max(0, t_s − t − dt) during the warning,
-//! - `[lo, hi]` while the obstacle is there (t ∈ [t_s − dt, t_e)),
-//! - `[-max, max]` otherwise,
-//!
-//! where r is the fin rate limit. The bound moves by exactly r·dt per step, which the
-//! rate-limited fin can always follow; hence when the encounter starts the fin is inside
-//! [lo, hi] whatever the commands were (given a warning ≥ 2·max/r + dt, checked by the
-//! config validation).
+//! # The shield
+//! The interval an encounter imposes on its pair's commands over time, and the projection:
+//! [`crate::shield`]. Contact (penetration of the sphere into its fin) is measured at every
+//! substep end while the obstacle is at its fin (`ObstacleModel::penetration`).
 
 use rand::{Rng, RngExt};
 use rand_distr::{Distribution, Exp1};
 
 use crate::config::{Arrivals, Config, EncounterSpec, ObstacleConfig, Placement};
-use crate::geometry::{own_to_pair_interval, place_sphere, Edge, FinGeometry};
+use crate::fins::{is_starboard, own_angle, own_to_pair_interval, pair_of};
+use crate::geometry::{place_sphere, Edge, FinGeometry};
 
 /// One encounter of an obstacle with a fin.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -59,12 +53,12 @@ pub struct Encounter {
 impl Encounter {
     /// The pair of the fin: 0 front, 1 rear.
     pub fn pair(&self) -> usize {
-        usize::from(self.fin / 2)
+        pair_of(self.fin)
     }
 
     /// Whether the fin is a starboard fin.
     pub fn starboard(&self) -> bool {
-        self.fin % 2 == 1
+        is_starboard(self.fin)
     }
 
     /// Whether the obstacle is at the fin at time `t` (s).
@@ -80,26 +74,6 @@ impl Encounter {
     /// Whether the encounter is over at time `t` (s).
     pub fn over_at(&self, t: f64) -> bool {
         t >= self.end_s
-    }
-
-    /// The shield's interval for the pair angle of a command issued at time `t` (s) with
-    /// control step `dt_s`, rate limit `rate` (rad/s, may be infinite) and mechanical
-    /// limit `max` (rad). See the module docs.
-    pub fn shield_interval(&self, t: f64, dt_s: f64, rate: f64, max: f64) -> (f64, f64) {
-        if t < self.warn_s || t >= self.end_s {
-            return (-max, max);
-        }
-        let (lo, hi) = self.pair_interval;
-        let tau = self.start_s - t - dt_s;
-        // Times are multiples of dt computed in floating point: treat a remainder below
-        // 1e-9·dt as zero (closing a hair early, never late).
-        if tau <= 1e-9 * dt_s {
-            return (lo, hi);
-        }
-        if rate.is_infinite() {
-            return (-max, max);
-        }
-        ((lo - rate * tau).max(-max), (hi + rate * tau).min(max))
     }
 }
 
@@ -124,6 +98,53 @@ impl ObstacleModel {
     /// The fin geometry.
     pub fn geometry(&self) -> &FinGeometry {
         &self.geo
+    }
+
+    /// The largest penetration (m, 0 if none) of encounter `e`'s sphere into its fin at the
+    /// substep ends of the control step [`t_start_s`, `t_end_s`] (s) of length `dt_s` in
+    /// `substeps` substeps at which the obstacle is at the fin, where `pair_angle_at(τ)` is
+    /// the fin's pair angle τ into the step (rad).
+    pub(crate) fn penetration(
+        &self,
+        e: &Encounter,
+        (t_start_s, t_end_s): (f64, f64),
+        dt_s: f64,
+        substeps: u32,
+        pair_angle_at: impl Fn(f64) -> f64,
+    ) -> f64 {
+        let mut depth: f64 = 0.0;
+        if e.end_s > t_start_s && e.start_s <= t_end_s {
+            let h = dt_s / substeps as f64;
+            for j in 1..=substeps {
+                let tau = if j == substeps { dt_s } else { h * j as f64 };
+                if e.active_at(t_start_s + tau) {
+                    let own = own_angle(pair_angle_at(tau), e.starboard());
+                    depth = depth.max(-self.geo.clearance(e.center_m, e.radius_m, own));
+                }
+            }
+        }
+        depth
+    }
+
+    /// Replaces `current` by the next encounter once it is over at time `t_s` (drawing it
+    /// from `rng`; `next_index` is the schedule position, see [`ObstacleModel::next`]).
+    pub(crate) fn advance<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        current: &mut Option<Encounter>,
+        next_index: &mut u32,
+        t_s: f64,
+    ) {
+        while let Some(e) = *current {
+            if !e.over_at(t_s) {
+                break;
+            }
+            *current = None;
+            if let Some((ne, next)) = self.next(rng, e.end_s, *next_index as usize) {
+                *current = Some(ne);
+                *next_index = next as u32;
+            }
+        }
     }
 
     /// The first encounter of an episode, or the one after `prev` (whose index in the
@@ -199,7 +220,7 @@ impl ObstacleModel {
                     radius_m: spec.radius_m,
                     center_m: center,
                     own_interval: own,
-                    pair_interval: own_to_pair_interval(own, spec.fin % 2 == 1),
+                    pair_interval: own_to_pair_interval(own, is_starboard(spec.fin)),
                 }
             }
             None => {
@@ -286,7 +307,7 @@ impl ObstacleModel {
             radius_m: radius,
             center_m: center,
             own_interval: own,
-            pair_interval: own_to_pair_interval(own, fin % 2 == 1),
+            pair_interval: own_to_pair_interval(own, is_starboard(fin)),
         }
     }
 }
@@ -318,29 +339,5 @@ mod tests {
             t = e.end_s;
         }
         assert!(lo_b < 0.0 && hi_b > 6.5, "{lo_b} {hi_b}");
-    }
-
-    #[test]
-    fn shield_interval_closes_at_the_rate_limit() {
-        let e = Encounter {
-            fin: 1,
-            warn_s: 10.0,
-            start_s: 15.0,
-            end_s: 20.0,
-            radius_m: 0.2,
-            center_m: [0.0; 3],
-            own_interval: (-0.35, 0.05),
-            pair_interval: (-0.35, 0.05),
-        };
-        let (dt, r, m) = (0.1, 20f64.to_radians(), 20f64.to_radians());
-        assert_eq!(e.shield_interval(9.9, dt, r, m), (-m, m));
-        assert_eq!(e.shield_interval(10.0, dt, r, m), (-m, m));
-        let (_, hi) = e.shield_interval(14.5, dt, r, m);
-        assert!((hi - (0.05 + r * 0.4)).abs() < 1e-12, "{hi}");
-        assert_eq!(e.shield_interval(14.0, dt, r, m).1, m);
-        assert_eq!(e.shield_interval(14.9, dt, r, m), (-0.35, 0.05));
-        assert_eq!(e.shield_interval(19.9, dt, r, m), (-0.35, 0.05));
-        assert_eq!(e.shield_interval(20.0, dt, r, m), (-m, m));
-        assert_eq!(e.shield_interval(14.0, dt, f64::INFINITY, m), (-m, m));
     }
 }

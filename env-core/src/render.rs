@@ -40,9 +40,10 @@ use tiny_skia::{
     StrokeDash, Transform,
 };
 
-use crate::batch::BatchEnv;
 use crate::config::ConstraintMode;
+use crate::engine::BatchEnv;
 use crate::error::EnvError;
+use crate::fins;
 
 /// Default frame width, px.
 pub const DEFAULT_WIDTH_PX: u32 = 600;
@@ -149,20 +150,12 @@ pub struct FrameState {
 
 /// A fin's own angle from its pair angle (the port fin moves antisymmetrically).
 fn own(pair: f64, fin: usize) -> f64 {
-    if fin % 2 == 1 {
-        pair
-    } else {
-        -pair
-    }
+    fins::own_angle(pair, fins::is_starboard(fin as u8))
 }
 
 /// A fin's own allowed interval from its pair's.
-fn own_interval((lo, hi): (f64, f64), fin: usize) -> (f64, f64) {
-    if fin % 2 == 1 {
-        (lo, hi)
-    } else {
-        (-hi, -lo)
-    }
+fn own_interval(pair: (f64, f64), fin: usize) -> (f64, f64) {
+    fins::own_to_pair_interval(pair, fins::is_starboard(fin as u8))
 }
 
 fn color(rgb: [u8; 3], alpha: f32) -> Color {

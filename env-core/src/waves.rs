@@ -11,6 +11,17 @@
 //! The slope spectrum is therefore S_α(ω) = (ω⁴/g²) S(ω) (times r² sin² β), and the
 //! variance of α_m is Σ (a_i k_i)²/2 ≈ ∫ S_α dω over the band.
 //!
+//! # The phasor bank
+//! The engine advances α_m without a trigonometric function per step: each component is a
+//! phasor z_i = a_i k_i r sin β · e^{i(ω_e,i t + ε_i)}, whose imaginary part is the
+//! component's slope, rotated by e^{i ω_e,i h/2} every half substep (h = dt / substeps, the
+//! RK4 stage times). The phasors of a block of `L` envs ([`crate::kernel`]) live in one
+//! slice of `bank_len` values: four planes of `components × L` values (real part,
+//! imaginary part, rotation's real part, rotation's imaginary part), component-major and
+//! lanes innermost (index `i·L + l` in a plane), so that one line of the recursion is one
+//! vector operation over the lanes. `init_bank` makes every lane inert (zero phasor,
+//! rotation 1); `draw_into_bank` draws an episode's components into one lane.
+//!
 //! [`omega_min_factor`]: crate::config::WaveConfig::omega_min_factor
 //! [`omega_max_factor`]: crate::config::WaveConfig::omega_max_factor
 
@@ -137,6 +148,83 @@ pub fn slope_at(components: &[WaveComponent], t: f64) -> f64 {
         .iter()
         .map(|c| c.slope_amp * (c.omega_e * t + c.phase).sin())
         .sum()
+}
+
+/// Length of the phasor bank of a block of `lanes` envs with `components` components.
+pub(crate) fn bank_len(components: usize, lanes: usize) -> usize {
+    4 * components * lanes
+}
+
+/// Makes every lane of a bank inert: zero phasors, rotation 1 + 0i.
+pub(crate) fn init_bank(bank: &mut [f64], components: usize, lanes: usize) {
+    let plane = components * lanes;
+    bank.fill(0.0);
+    for v in &mut bank[2 * plane..3 * plane] {
+        *v = 1.0;
+    }
+}
+
+/// The four planes of a bank: (re, im) mutable, (rotation re, rotation im).
+#[inline(always)]
+pub(crate) fn bank_planes(
+    bank: &mut [f64],
+    components: usize,
+    lanes: usize,
+) -> (&mut [f64], &mut [f64], &[f64], &[f64]) {
+    let plane = components * lanes;
+    let (re, rest) = bank.split_at_mut(plane);
+    let (im, rest) = rest.split_at_mut(plane);
+    let (rr, ri) = rest.split_at(plane);
+    (re, im, rr, ri)
+}
+
+/// One lane of a block's phasor bank.
+pub(crate) struct BankLane<'a> {
+    /// The block's bank ([`bank_len`] values).
+    pub bank: &'a mut [f64],
+    /// Lanes of the block.
+    pub lanes: usize,
+    /// The lane.
+    pub lane: usize,
+}
+
+/// Draws the `components.len()` components of one episode's sea (two uniform draws per
+/// component from `rng`, in component order: position in its bin, phase), with zero
+/// amplitudes when `calm` (the `none` spectrum, which keeps the stream aligned), and writes
+/// them into a lane of a bank as phasors rotating by half a substep `substep_s` (s).
+/// Returns α_m at t = 0, rad.
+pub(crate) fn draw_into_bank<R: rand::Rng + ?Sized>(
+    draw: &WaveDraw,
+    calm: bool,
+    rng: &mut R,
+    components: &mut [WaveComponent],
+    to: BankLane<'_>,
+    substep_s: f64,
+) -> f64 {
+    use rand::RngExt;
+    let k = components.len();
+    let BankLane { bank, lanes, lane } = to;
+    let plane = k * lanes;
+    let mut alpha = 0.0;
+    for (i, slot) in components.iter_mut().enumerate() {
+        let u_f: f64 = rng.random();
+        let u_p: f64 = rng.random();
+        let mut comp = draw.component(i, k, u_f, u_p);
+        if calm {
+            comp.slope_amp = 0.0;
+        }
+        *slot = comp;
+        let amp = comp.slope_amp;
+        let (sp, cp) = comp.phase.sin_cos();
+        let (sr, cr) = (comp.omega_e * 0.5 * substep_s).sin_cos();
+        let at = i * lanes + lane;
+        bank[at] = amp * cp;
+        bank[plane + at] = amp * sp;
+        bank[2 * plane + at] = cr;
+        bank[3 * plane + at] = sr;
+        alpha += amp * sp;
+    }
+    alpha
 }
 
 #[cfg(test)]

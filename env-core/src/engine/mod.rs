@@ -1,0 +1,519 @@
+//! The batch engine: N environments stepped together ([`BatchEnv`]).
+//!
+//! # Layout
+//! The integrator state lives in [`LANES`]-wide blocks (struct of arrays inside a block, so
+//! the RK4 and the wave recursion vectorise across envs; see [`crate::kernel`]); batches of
+//! fewer than 8 envs use blocks of one env ([`lanes`]). Per env, the state touched at every
+//! step is kept apart from the state touched at resets ([`crate::env`]), and the info is
+//! computed on demand from the state. Unused lanes of the last block hold an inert state.
+//! Every env's arithmetic is independent of its lane, its block, the instruction set and the
+//! thread that runs it, so results are bit-identical for any batch size, batch split, SIMD
+//! level and thread count.
+//!
+//! # Threads
+//! See [`threads`]: from [`MIN_PARALLEL_ENVS`] envs on the batch is cut into one part per
+//! thread, the calling thread stepping the first.
+//!
+//! # Autoreset
+//! [`AutoresetMode`] follows Gymnasium ≥ 1.1: `NextStep` resets an ended env on the next
+//! call to `step` (ignoring its action and returning reward 0, not terminated, not
+//! truncated); `SameStep` resets it within the step that ended it, keeping the final
+//! observation and info; `Disabled` never resets by itself (stepping an ended env is an
+//! error; reset it with a mask).
+//!
+//! # Seeds
+//! [`Seeds::Base`] gives env i the seed `base + i`, as Gymnasium's vector envs do, so a
+//! batch equals single envs seeded `base + i` (see [`crate::env::episode`] for the streams).
+
+pub mod lanes;
+pub mod threads;
+
+use crate::config::Config;
+use crate::env::episode::EpisodeParams;
+use crate::env::info::StepInfo;
+use crate::env::observation::OBS_DIM;
+use crate::env::{Cold, Consts, Hot, ACT_DIM};
+use crate::error::EnvError;
+use crate::kernel::Simd;
+use crate::obstacles::Encounter;
+use crate::waves::WaveComponent;
+
+use lanes::{Chunk, Engine, Lanes, Shared};
+use threads::Threads;
+pub use threads::{MAX_THREADS, MIN_PARALLEL_ENVS};
+
+/// Envs per block (SIMD lanes of the integrator) in batches of 8 envs or more; smaller
+/// batches use blocks of one env.
+pub const LANES: usize = 8;
+
+/// When ended environments are reset (Gymnasium's `AutoresetMode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AutoresetMode {
+    /// Reset on the step after the one that ended the episode (Gymnasium's default).
+    NextStep,
+    /// Reset in the step that ended the episode; the final observation and info are kept.
+    SameStep,
+    /// Never reset automatically; use [`BatchEnv::reset`] with a mask.
+    Disabled,
+}
+
+impl AutoresetMode {
+    /// Every mode, in Gymnasium's order.
+    pub const ALL: [AutoresetMode; 3] = [
+        AutoresetMode::NextStep,
+        AutoresetMode::SameStep,
+        AutoresetMode::Disabled,
+    ];
+
+    /// The mode's name: `"next_step"`, `"same_step"` or `"disabled"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AutoresetMode::NextStep => "next_step",
+            AutoresetMode::SameStep => "same_step",
+            AutoresetMode::Disabled => "disabled",
+        }
+    }
+
+    /// Parses a mode's name, ignoring case, `_`, `-` and spaces (so Gymnasium's enum values
+    /// `"NextStep"`, `"SameStep"`, `"Disabled"` are read too).
+    pub fn parse(text: &str) -> Result<AutoresetMode, EnvError> {
+        let key: String = text
+            .chars()
+            .filter(|c| !matches!(c, '_' | '-' | ' '))
+            .flat_map(char::to_lowercase)
+            .collect();
+        AutoresetMode::ALL
+            .into_iter()
+            .find(|m| m.name().replace('_', "") == key)
+            .ok_or_else(|| EnvError::InvalidArgument {
+                argument: "autoreset_mode",
+                message: format!(
+                    "unknown mode {text:?} (expected 'next_step', 'same_step' or 'disabled')"
+                ),
+            })
+    }
+}
+
+/// Seeds for [`BatchEnv::reset`].
+#[derive(Clone, Copy, Debug)]
+pub enum Seeds<'a> {
+    /// No new seed: every env continues its own stream (an env that was never seeded is
+    /// seeded from the operating system's entropy).
+    Continue,
+    /// Env i gets seed `base + i` (as Gymnasium's vector envs do).
+    Base(u64),
+    /// One optional seed per env.
+    PerEnv(&'a [Option<u64>]),
+}
+
+/// N environments in one batch (see the module docs).
+pub struct BatchEnv {
+    n: usize,
+    /// The distinct configs' constants (consecutive duplicates share one).
+    consts: Vec<Consts>,
+    engine: Engine,
+    hot: Vec<Hot>,
+    cold: Vec<Cold>,
+    obs: Vec<f32>,
+    mode: AutoresetMode,
+    components: usize,
+    simd: Simd,
+    threads: Threads,
+    started: bool,
+}
+
+impl BatchEnv {
+    /// `num_envs` envs sharing one validated config.
+    pub fn new(
+        num_envs: usize,
+        config: &Config,
+        mode: AutoresetMode,
+        num_threads: usize,
+    ) -> Result<Self, EnvError> {
+        if num_envs == 0 {
+            return Err(EnvError::Length {
+                argument: "num_envs",
+                expected: 1,
+                got: 0,
+            });
+        }
+        let configs = vec![config.clone(); num_envs];
+        BatchEnv::with_configs(&configs, mode, num_threads)
+    }
+
+    /// One env per config. The configs may differ in everything but the fields that fix
+    /// array shapes and spaces: `sim.dt_s`, `sim.substeps`, `sim.episode_s`,
+    /// `waves.components`, `fins.max_angle_deg`, `observation.encounter_horizon_s`.
+    ///
+    /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
+    /// [`MAX_THREADS`].
+    pub fn with_configs(
+        configs: &[Config],
+        mode: AutoresetMode,
+        num_threads: usize,
+    ) -> Result<Self, EnvError> {
+        if configs.is_empty() {
+            return Err(EnvError::Length {
+                argument: "configs",
+                expected: 1,
+                got: 0,
+            });
+        }
+        for c in configs {
+            c.validate()?;
+        }
+        let c0 = &configs[0];
+        for (i, c) in configs.iter().enumerate().skip(1) {
+            let checks: [(&'static str, bool); 6] = [
+                ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
+                ("sim.substeps", c.sim.substeps == c0.sim.substeps),
+                ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
+                (
+                    "waves.components",
+                    c.waves.components == c0.waves.components,
+                ),
+                (
+                    "fins.max_angle_deg",
+                    c.fins.max_angle_deg == c0.fins.max_angle_deg,
+                ),
+                (
+                    "observation.encounter_horizon_s",
+                    c.observation.encounter_horizon_s == c0.observation.encounter_horizon_s,
+                ),
+            ];
+            if let Some((field, _)) = checks.iter().find(|(_, ok)| !ok) {
+                return Err(EnvError::IncompatibleConfig { env: i, field });
+            }
+        }
+        let threads = Threads::new(num_threads)?;
+        // Share constants between identical configs (consecutive duplicates are the rule).
+        let mut consts: Vec<Consts> = Vec::new();
+        let mut hot = Vec::with_capacity(configs.len());
+        for (k, c) in configs.iter().enumerate() {
+            let idx = if k > 0 && configs[k - 1] == *c {
+                hot.last().map_or(0, |h: &Hot| h.consts_index as usize)
+            } else {
+                match consts.iter().position(|s| &s.cfg == c) {
+                    Some(i) => i,
+                    None => {
+                        consts.push(Consts::new(c));
+                        consts.len() - 1
+                    }
+                }
+            };
+            hot.push(Hot::new(idx));
+        }
+        let n = configs.len();
+        let components = c0.waves.components as usize;
+        let engine = if n < LANES {
+            Engine::One(Lanes::new(n, components))
+        } else {
+            Engine::Wide(Lanes::new(n, components))
+        };
+        Ok(BatchEnv {
+            n,
+            consts,
+            engine,
+            hot,
+            cold: (0..n).map(|_| Cold::new()).collect(),
+            obs: vec![0.0; n * OBS_DIM],
+            mode,
+            components,
+            simd: Simd::detect(),
+            threads,
+            started: false,
+        })
+    }
+
+    /// Sets the number of threads (0 = one per core, 1 = the calling thread only; at most
+    /// [`MAX_THREADS`]). Results do not depend on it. On an error nothing changes.
+    pub fn set_num_threads(&mut self, num_threads: usize) -> Result<(), EnvError> {
+        self.threads = Threads::new(num_threads)?;
+        Ok(())
+    }
+
+    /// The kernel's instruction-set level (detected at construction).
+    pub fn simd(&self) -> Simd {
+        self.simd
+    }
+
+    /// Chooses the kernel's instruction-set level; it must be one of [`Simd::available`].
+    /// Results do not depend on it (tested).
+    pub fn set_simd(&mut self, simd: Simd) -> Result<(), EnvError> {
+        if !Simd::available().contains(&simd) {
+            return Err(EnvError::InvalidArgument {
+                argument: "simd",
+                message: format!("{simd:?} is not supported by this CPU"),
+            });
+        }
+        self.simd = simd;
+        Ok(())
+    }
+
+    /// Number of threads (the calling thread included).
+    pub fn num_threads(&self) -> usize {
+        self.threads.count()
+    }
+
+    /// Number of envs.
+    pub fn num_envs(&self) -> usize {
+        self.n
+    }
+
+    /// The autoreset mode.
+    pub fn autoreset_mode(&self) -> AutoresetMode {
+        self.mode
+    }
+
+    fn consts_of(&self, i: usize) -> &Consts {
+        &self.consts[self.hot[i].consts_index as usize]
+    }
+
+    /// The config of env `i`.
+    pub fn config(&self, i: usize) -> &Config {
+        &self.consts_of(i).cfg
+    }
+
+    /// Observation-space bounds (shared by all envs).
+    pub fn observation_bounds(&self) -> ([f32; OBS_DIM], [f32; OBS_DIM]) {
+        (self.consts[0].obs_low, self.consts[0].obs_high)
+    }
+
+    /// Episode length in steps (truncation).
+    pub fn max_episode_steps(&self) -> u64 {
+        self.consts[0].max_steps
+    }
+
+    /// Resets envs: all of them, or those selected by `mask`. Fails without any change if
+    /// an argument is malformed.
+    pub fn reset(&mut self, seeds: Seeds<'_>, mask: Option<&[bool]>) -> Result<(), EnvError> {
+        let n = self.n;
+        if let Some(m) = mask {
+            if m.len() != n {
+                return Err(EnvError::Length {
+                    argument: "mask",
+                    expected: n,
+                    got: m.len(),
+                });
+            }
+            if !m.iter().any(|&b| b) {
+                return Err(EnvError::EmptyMask);
+            }
+        }
+        match seeds {
+            Seeds::PerEnv(s) if s.len() != n => {
+                return Err(EnvError::Length {
+                    argument: "seeds",
+                    expected: n,
+                    got: s.len(),
+                })
+            }
+            Seeds::Base(b) if b.checked_add(n as u64 - 1).is_none() => {
+                return Err(EnvError::Length {
+                    argument: "seed (seed + num_envs - 1 overflows 64 bits)",
+                    expected: n,
+                    got: n,
+                })
+            }
+            _ => {}
+        }
+        let sh = Shared {
+            consts: &self.consts,
+            mode: self.mode,
+            components: self.components,
+            simd: self.simd,
+        };
+        for i in 0..n {
+            if let Some(m) = mask {
+                if !m[i] {
+                    continue;
+                }
+            }
+            let seed = match seeds {
+                Seeds::Continue => None,
+                Seeds::Base(b) => Some(b + i as u64),
+                Seeds::PerEnv(s) => s[i],
+            };
+            let (hot, cold) = (&mut self.hot[i], &mut self.cold[i]);
+            let row = &mut self.obs[i * OBS_DIM..(i + 1) * OBS_DIM];
+            match &mut self.engine {
+                Engine::One(lanes) => lanes.reset(&sh, i, hot, cold, row, seed),
+                Engine::Wide(lanes) => lanes.reset(&sh, i, hot, cold, row, seed),
+            }
+            hot.reward = 0.0;
+            hot.terminated = false;
+            hot.truncated = false;
+            hot.has_final = false;
+        }
+        self.started = self.hot.iter().all(|s| s.started);
+        Ok(())
+    }
+
+    /// Steps every env with `actions` (row-major, `num_envs × 2`, each in [-1, 1]; values
+    /// outside are clipped and flagged). Fails without any change if the actions are
+    /// malformed or non-finite, if an env was never reset, or (`Disabled` mode) if an ended
+    /// env is stepped.
+    pub fn step(&mut self, actions: &[f64]) -> Result<(), EnvError> {
+        if actions.len() != self.n * ACT_DIM {
+            return Err(EnvError::Length {
+                argument: "actions",
+                expected: self.n * ACT_DIM,
+                got: actions.len(),
+            });
+        }
+        if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction {
+                env: k / ACT_DIM,
+                index: k % ACT_DIM,
+                value: actions[k],
+            });
+        }
+        if !self.started {
+            return Err(EnvError::NotReset);
+        }
+        if self.mode == AutoresetMode::Disabled {
+            if let Some(i) = self.hot.iter().position(|s| s.ended) {
+                return Err(EnvError::EpisodeEnded { env: i });
+            }
+        }
+        let sh = Shared {
+            consts: &self.consts,
+            mode: self.mode,
+            components: self.components,
+            simd: self.simd,
+        };
+        let (hot, cold, obs) = (&mut self.hot[..], &mut self.cold[..], &mut self.obs[..]);
+        let threads = &mut self.threads;
+        match &mut self.engine {
+            Engine::One(l) => threads.step(
+                &sh,
+                Chunk {
+                    first_env: 0,
+                    blocks: &mut l.blocks,
+                    banks: &mut l.banks,
+                    hot,
+                    cold,
+                    obs,
+                    actions,
+                },
+            ),
+            Engine::Wide(l) => threads.step(
+                &sh,
+                Chunk {
+                    first_env: 0,
+                    blocks: &mut l.blocks,
+                    banks: &mut l.banks,
+                    hot,
+                    cold,
+                    obs,
+                    actions,
+                },
+            ),
+        }
+    }
+
+    /// Observations of all envs, row-major `num_envs × OBS_DIM`.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+
+    /// Observation of env `i`.
+    pub fn observation(&self, i: usize) -> &[f32] {
+        &self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]
+    }
+
+    /// Reward of env `i` in the last step.
+    pub fn reward(&self, i: usize) -> f64 {
+        self.hot[i].reward
+    }
+
+    /// Whether env `i` terminated in the last step.
+    pub fn terminated(&self, i: usize) -> bool {
+        self.hot[i].terminated
+    }
+
+    /// Whether env `i` was truncated in the last step.
+    pub fn truncated(&self, i: usize) -> bool {
+        self.hot[i].truncated
+    }
+
+    /// Whether env `i` was reset by the last call (by `reset`, or by an autoreset in `step`:
+    /// its observation and info are then those of the new episode).
+    pub fn was_reset(&self, i: usize) -> bool {
+        self.hot[i].was_reset
+    }
+
+    /// Info of env `i` for the last call (computed from the env's state on demand).
+    pub fn info(&self, i: usize) -> StepInfo {
+        let k = self.consts_of(i);
+        match &self.engine {
+            Engine::One(lanes) => {
+                let (b, l) = lanes.lane(i);
+                crate::env::info::compute(k, b, l, &self.hot[i])
+            }
+            Engine::Wide(lanes) => {
+                let (b, l) = lanes.lane(i);
+                crate::env::info::compute(k, b, l, &self.hot[i])
+            }
+        }
+    }
+
+    /// `SameStep` mode: the final observation and info of env `i` if its episode ended in the
+    /// last step.
+    pub fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
+        let c = &self.cold[i];
+        self.hot[i]
+            .has_final
+            .then_some((&c.final_obs[..], &c.final_info))
+    }
+
+    /// Whether env `i` has ended and awaits a reset (`NextStep`: it will reset on the next
+    /// step; `Disabled`: it must be reset by mask).
+    pub fn needs_reset(&self, i: usize) -> bool {
+        self.hot[i].ended
+    }
+
+    /// The drawn parameters of env `i`'s current episode.
+    pub fn episode_params(&self, i: usize) -> &EpisodeParams {
+        &self.cold[i].params
+    }
+
+    /// Time of env `i`, s.
+    pub fn time_s(&self, i: usize) -> f64 {
+        self.hot[i].step as f64 * self.consts_of(i).dt
+    }
+
+    /// Steps of env `i`'s current episode.
+    pub fn elapsed_steps(&self, i: usize) -> u64 {
+        self.hot[i].step
+    }
+
+    /// The wave components of env `i`'s current episode: α_m(t) = Σ slope_amp·sin(ω_e t + phase)
+    /// (see [`crate::waves::slope_at`]).
+    pub fn wave_components(&self, i: usize) -> &[WaveComponent] {
+        &self.cold[i].components
+    }
+
+    /// The allowed pair-angle intervals [front, rear] the shield enforces on env `i`'s next
+    /// command, rad (exact; the observation reports them narrowed by
+    /// [`crate::shield::OBS_INTERVAL_MARGIN_RAD`] at obstacle-set ends).
+    pub fn allowed_intervals(&self, i: usize) -> [(f64, f64); 2] {
+        self.hot[i].allowed
+    }
+
+    /// Whether env `i` has been reset at least once.
+    pub fn env_started(&self, i: usize) -> bool {
+        self.hot[i].started
+    }
+
+    /// Worker threads of the batch's pool (the calling thread excluded), if any.
+    #[cfg(feature = "render")]
+    pub(crate) fn pool(&self) -> Option<&rayon::ThreadPool> {
+        self.threads.pool()
+    }
+
+    /// The current or next encounter of env `i`, if one has been drawn.
+    pub fn encounter(&self, i: usize) -> Option<&Encounter> {
+        self.hot[i].encounter.as_ref()
+    }
+}

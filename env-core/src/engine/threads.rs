@@ -1,0 +1,180 @@
+//! Splitting a step over threads.
+//!
+//! From [`MIN_PARALLEL_ENVS`] envs on, with more than one thread, the batch is cut into one
+//! contiguous part per thread: the calling thread steps the first part itself while the
+//! pool's workers step the others (one hand-off per worker and step; the caller is never
+//! idle). A worker that was asleep starts late (waking a thread costs tens of µs on a VM), so
+//! the caller's part is made larger by the workers' measured lateness, in envs (a moving
+//! average). The split only decides which thread computes which env: results do not depend
+//! on it.
+
+use crate::error::EnvError;
+
+use super::lanes::{Chunk, Shared};
+
+/// Below this many envs a batch is stepped on the calling thread (the hand-off to the
+/// worker threads costs more than it saves).
+pub const MIN_PARALLEL_ENVS: usize = 512;
+
+/// Most threads a batch may use (the calling thread included): more than any machine this
+/// runs on has cores, few enough that a typo cannot spawn thousands of threads.
+pub const MAX_THREADS: usize = 1024;
+
+/// The outcome of one part of a parallel step.
+#[derive(Clone, Debug)]
+struct PartResult {
+    result: Result<(), EnvError>,
+    /// When the part started, s after the step began (the caller's is 0).
+    start_s: f64,
+    used: bool,
+}
+
+impl Default for PartResult {
+    fn default() -> Self {
+        PartResult {
+            result: Ok(()),
+            start_s: 0.0,
+            used: false,
+        }
+    }
+}
+
+/// The batch's threads: the calling thread and a pool of `count − 1` workers.
+pub(crate) struct Threads {
+    count: usize,
+    pool: Option<rayon::ThreadPool>,
+    /// One result per part of a parallel step (allocated with the pool, not per step).
+    parts: Vec<PartResult>,
+    /// Moving average of how late the workers start, in envs.
+    lateness_envs: f64,
+}
+
+impl Threads {
+    /// `num_threads` threads (0 = one per core), at most [`MAX_THREADS`].
+    pub fn new(num_threads: usize) -> Result<Self, EnvError> {
+        if num_threads > MAX_THREADS {
+            return Err(EnvError::InvalidArgument {
+                argument: "num_threads",
+                message: format!(
+                    "{num_threads} is more than {MAX_THREADS} (0 = one per core, 1 = the \
+                     calling thread only)"
+                ),
+            });
+        }
+        let count = if num_threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            num_threads
+        };
+        // The calling thread steps one part of the batch itself: the pool holds the others.
+        let pool = if count > 1 {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(count - 1)
+                    .thread_name(|i| format!("finstab-{i}"))
+                    .build()
+                    .map_err(|e| EnvError::ThreadPool(e.to_string()))?,
+            )
+        } else {
+            None
+        };
+        Ok(Threads {
+            count,
+            pool,
+            parts: vec![PartResult::default(); count],
+            lateness_envs: 0.0,
+        })
+    }
+
+    /// Number of threads, the calling thread included.
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// The worker pool, if any (the renderer draws on it).
+    #[cfg(feature = "render")]
+    pub fn pool(&self) -> Option<&rayon::ThreadPool> {
+        self.pool.as_ref()
+    }
+
+    /// Steps a whole batch (`chunk`), in parallel when it has at least
+    /// [`MIN_PARALLEL_ENVS`] envs and there are workers.
+    pub fn step<const L: usize>(
+        &mut self,
+        sh: &Shared<'_>,
+        chunk: Chunk<'_, L>,
+    ) -> Result<(), EnvError> {
+        let num_envs = chunk.hot.len();
+        let pool = match &self.pool {
+            Some(p) if num_envs >= MIN_PARALLEL_ENVS => p,
+            _ => return chunk.step(sh),
+        };
+        let nblocks = chunk.blocks.len();
+        let t = self.parts.len().max(1);
+        // Blocks of the caller's part and of each worker's.
+        let shift = (self.lateness_envs / L as f64).round() as usize;
+        let caller = ((nblocks + (t - 1) * shift).div_ceil(t)).clamp(1, nblocks);
+        let worker = (nblocks - caller).div_ceil(t - 1).max(1);
+        for p in self.parts.iter_mut() {
+            *p = PartResult::default();
+        }
+        let t0 = std::time::Instant::now();
+        let mut caller_time = 0.0;
+        let mut caller_envs = 0usize;
+        let parts = &mut self.parts[..];
+        pool.in_place_scope(|scope| {
+            let mut rest = chunk;
+            let mut res = &mut parts[..];
+            let mut mine = None;
+            while !rest.blocks.is_empty() && !res.is_empty() {
+                let nb = if mine.is_none() { caller } else { worker };
+                let (part, tail) = rest.split_blocks(nb, sh);
+                let Some((r0, r1)) = res.split_first_mut() else {
+                    break;
+                };
+                if mine.is_none() {
+                    mine = Some((part, r0));
+                } else {
+                    scope.spawn(move |_| {
+                        r0.start_s = t0.elapsed().as_secs_f64();
+                        r0.used = true;
+                        r0.result = part.step(sh);
+                    });
+                }
+                (rest, res) = (tail, r1);
+            }
+            if let Some((part, r)) = mine {
+                let s = std::time::Instant::now();
+                caller_envs = part.hot.len();
+                r.used = true;
+                r.result = part.step(sh);
+                caller_time = s.elapsed().as_secs_f64();
+            }
+        });
+        // Update the lateness estimate (in envs of the caller's measured speed).
+        let late: Vec<f64> = self
+            .parts
+            .iter()
+            .skip(1)
+            .filter(|p| p.used)
+            .map(|p| p.start_s)
+            .collect();
+        if !late.is_empty() && caller_envs > 0 && caller_time > 0.0 {
+            let per_env = caller_time / caller_envs as f64;
+            let mean = late.iter().sum::<f64>() / late.len() as f64;
+            let target = (mean / per_env).min(max_lateness_envs(nblocks * L, t));
+            self.lateness_envs = 0.8 * self.lateness_envs + 0.2 * target;
+        }
+        // The first error in env order (the parts are in env order).
+        self.parts
+            .iter()
+            .find(|r| r.result.is_err())
+            .map_or(Ok(()), |r| r.result.clone())
+    }
+}
+
+/// The largest lateness worth compensating, envs: the caller never takes more than all but
+/// one block per worker of the `n` envs.
+fn max_lateness_envs(n: usize, threads: usize) -> f64 {
+    (n as f64) * (threads as f64 - 1.0) / threads as f64
+}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from finstab.bench import report, run
+from finstab.experiments.bench import report, run
 
 
 @pytest.mark.slow

@@ -67,10 +67,11 @@ def test_learning_curve_references_are_the_callbacks_episodes(short_config, tmp_
     from stable_baselines3.common.vec_env import VecMonitor
 
     from finstab.baselines import make_policy
-    from finstab.rl import EVAL_SEED, _base_config, reference_returns
+    from finstab._config import base_config
+    from finstab.rl import EVAL_SEED, reference_returns
     from finstab.sb3 import FinStabVecEnv
 
-    cfg = _base_config(short_config, None)
+    cfg = base_config(short_config, None)
     refs = reference_returns(cfg, 3)
     for name, value in refs.items():
         env = VecMonitor(FinStabVecEnv(3, cfg))

@@ -32,3 +32,35 @@ def test_package_type_checks() -> None:
         text=True,
     )
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _typed_dict_keys(name: str) -> list[str]:
+    """The keys of a TypedDict of ``_core.pyi`` (with those of its bases), in order."""
+    import ast
+
+    tree = ast.parse((PKG / "finstab" / "_core.pyi").read_text())
+    classes = {c.name: c for c in tree.body if isinstance(c, ast.ClassDef)}
+    c = classes[name]
+    keys: list[str] = []
+    for base in c.bases:
+        if isinstance(base, ast.Name) and base.id in classes:
+            keys += _typed_dict_keys(base.id)
+    keys += [a.target.id for a in c.body if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name)]
+    return keys
+
+
+def test_typed_records_match_the_cores_field_lists() -> None:
+    from finstab import FinStabEnv, _core
+
+    assert _typed_dict_keys("EpisodeStats") == list(_core.EPISODE_KEYS)
+    assert _typed_dict_keys("StepInfo") == list(_core.INFO_KEYS) + list(_core.EPISODE_KEYS)
+    assert _typed_dict_keys("EpisodeParams") == list(_core.EPISODE_PARAM_KEYS)
+    env = FinStabEnv(episode_s=1.0, obstacles_enabled=True, mean_gap_s=0.0)
+    _, info = env.reset(seed=0)
+    assert list(info) == list(_core.INFO_KEYS)
+    assert list(env.episode_params()) == list(_core.EPISODE_PARAM_KEYS)
+    enc = env.encounter()
+    assert enc is not None and list(enc) == _typed_dict_keys("Encounter")
+    for _ in range(10):
+        *_, info = env.step(env.action_space.sample())
+    assert list(info) == list(_core.INFO_KEYS) + list(_core.EPISODE_KEYS)

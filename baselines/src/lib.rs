@@ -10,13 +10,19 @@
 //! - [`Passive`]: fins held at zero;
 //!
 //! and a closed-loop [`runner`] that steps a [`finstab_core::BatchEnv`] under a policy without
-//! Python in the loop (evaluation, sweeps, trajectories for the paper's figures).
+//! Python in the loop (evaluation, sweeps, trajectories for the paper's figures). Gain sets,
+//! their keys and valid ranges: [`gains`]; the controllers by name: [`catalog`].
 #![warn(missing_docs)]
 
+pub mod catalog;
+pub mod gains;
 pub mod nominal;
 pub mod pid;
 pub mod rbf;
 pub mod runner;
+
+pub use catalog::{AnyPolicy, Kind};
+pub use gains::{GainRequest, Gains, GainsError};
 
 use finstab_core::obs;
 use finstab_core::OBS_DIM;
@@ -71,7 +77,7 @@ pub enum Mode {
 }
 
 impl Mode {
-    /// Parses `"rbf"`, `"avoid"` or `"cooperative"`.
+    /// Parses `"rbf"`, `"avoid"` or `"cooperative"` (or `"coop"`).
     pub fn parse(s: &str) -> Option<Mode> {
         match s {
             "rbf" => Some(Mode::Rbf),

@@ -27,7 +27,7 @@ impl PidGains {
     /// k_d over a grid with k_p ≥ 0 on the `train` preset. Neither the proportional nor the
     /// integral term helped (k_p = k_i = 0 won): with fins this weak the best linear law is
     /// pure roll-rate feedback, saturating most of the time.
-    pub const REALISTIC: PidGains = PidGains {
+    pub const TUNED_REALISTIC: PidGains = PidGains {
         kp: 0.0,
         ki: 0.0,
         kd: 16.0,
@@ -36,8 +36,9 @@ impl PidGains {
 
     /// Gains for the `paper` preset (no rate limit), tuned the same way on that preset
     /// (`... --example tune -- pid paper`); the search ends in the grid's corner (more gain is
-    /// always better without a rate limit and with fins this strong).
-    pub const PAPER: PidGains = PidGains {
+    /// always better without a rate limit and with fins this strong). The paper prints no PID
+    /// gains: these are ours, for its preset.
+    pub const TUNED_PAPER: PidGains = PidGains {
         kp: 16.0,
         ki: 0.0,
         kd: 64.0,
@@ -47,9 +48,9 @@ impl PidGains {
     /// The gains for a preset.
     pub fn for_preset(preset: &str) -> PidGains {
         if preset == "paper" {
-            PidGains::PAPER
+            PidGains::TUNED_PAPER
         } else {
-            PidGains::REALISTIC
+            PidGains::TUNED_REALISTIC
         }
     }
 }

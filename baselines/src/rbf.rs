@@ -145,19 +145,19 @@ impl RbfSmc {
         let de = -rate;
         let s = de + g.c * e;
         let h = self.nodes(e, de);
-        let st = &mut self.state[i];
-        let f_hat: f64 = st.weights.iter().zip(&h).map(|(w, h)| w * h).sum();
+        let state = &mut self.state[i];
+        let f_hat: f64 = state.weights.iter().zip(&h).map(|(w, h)| w * h).sum();
         let sat = (s / g.delta).clamp(-1.0, 1.0);
         let u = (-n.f0(phi, rate, v) - f_hat + g.c * de + g.eta * sat) / n.b0(v);
         if g.gamma.is_finite() {
             let k = n.dt_s * s / g.gamma;
-            for (w, h) in st.weights.iter_mut().zip(&h) {
+            for (w, h) in state.weights.iter_mut().zip(&h) {
                 *w -= k * h;
             }
         }
-        st.s = s;
-        st.f_hat = f_hat;
-        st.u = u;
+        state.s = s;
+        state.f_hat = f_hat;
+        state.u = u;
         u
     }
 }

@@ -5,7 +5,8 @@
 //! through `predict` reproduces these runs bit for bit.
 
 use finstab_core::{
-    AutoresetMode, BatchEnv, Config, EnvError, EpisodeParams, EpisodeStats, Seeds, ACT_DIM, OBS_DIM,
+    obs, AutoresetMode, BatchEnv, Config, EnvError, EpisodeParams, EpisodeStats, Seeds, ACT_DIM,
+    OBS_DIM,
 };
 
 use crate::Policy;
@@ -176,7 +177,8 @@ pub fn rollout<P: Policy + ?Sized>(
             t.passive_roll_rad[j] = info.passive_roll_rad;
             t.fin_angle_rad[j] = info.fin_angle_rad;
             t.fin_command_rad[j] = info.fin_command_rad;
-            t.allowed_rad[j] = [o[4], o[5], o[6], o[7]].map(f64::from);
+            t.allowed_rad[j] =
+                [obs::FRONT_LO, obs::FRONT_HI, obs::REAR_LO, obs::REAR_HI].map(|k| f64::from(o[k]));
             t.wave_moment_nm[j] = info.wave_moment_nm;
             t.violation_m[j] = info.violation_m;
             t.obstacle_active[j] = info.obstacle_active;

@@ -29,7 +29,9 @@ fn realistic_sea_state_5_rbf_beats_pid_beats_passive() {
     let rbf = mean_rr(&c, n, |cf| {
         Box::new(RbfSmc::new(cf, Mode::Cooperative, RbfSmcGains::TUNED))
     });
-    let pid = mean_rr(&c, n, |cf| Box::new(Pid::new(cf, PidGains::REALISTIC)));
+    let pid = mean_rr(&c, n, |cf| {
+        Box::new(Pid::new(cf, PidGains::TUNED_REALISTIC))
+    });
     let passive = mean_rr(&c, n, |cf| Box::new(Passive::new(cf.len())));
     eprintln!(
         "SS5 12 kn: rbf {:.3} pid {:.3} passive {:.3}",
@@ -59,7 +61,7 @@ fn paper_preset_rbf_above_90_percent_and_pid_below_it() {
             Box::new(RbfSmc::new(cf, Mode::Cooperative, RbfSmcGains::PAPER))
         }));
         let pid = mean(&mean_rr(&c, n, |cf| {
-            Box::new(Pid::new(cf, PidGains::PAPER))
+            Box::new(Pid::new(cf, PidGains::TUNED_PAPER))
         }));
         eprintln!("paper {kn} kn: rbf {rbf:.4} pid {pid:.4}");
         assert!(rbf > 0.90, "{kn} kn: {rbf}");
@@ -98,7 +100,7 @@ fn calm_sea_decay_settles_faster_under_rbf_than_pid() {
         &mut RbfSmc::new(cf, Mode::Cooperative, RbfSmcGains::PAPER),
         band,
     );
-    let pid = settling_time(&c, &mut Pid::new(cf, PidGains::PAPER), band);
+    let pid = settling_time(&c, &mut Pid::new(cf, PidGains::TUNED_PAPER), band);
     let passive = settling_time(&c, &mut Passive::new(1), band);
     eprintln!("paper: 2 % settling rbf {rbf:.2} s, pid {pid:.2} s, passive {passive:.2} s");
     assert!(rbf < pid, "rbf {rbf} s, pid {pid} s");

@@ -176,9 +176,9 @@ fn accel_fins<const L: usize>(
         let (x, v) = (x[l], v[l]);
         let mut m = hull_moment(b, l, x, v, alpha[l]);
         let induced = v * b.lv[l];
-        let st = b.stall[l];
-        let ef = stalled(d[0][l] + induced, st);
-        let er = stalled(d[1][l] + induced, st);
+        let stall = b.stall[l];
+        let ef = stalled(d[0][l] + induced, stall);
+        let er = stalled(d[1][l] + induced, stall);
         m -= b.gain[l] * (ef + er);
         out[l] = m * b.inv_i[l] + f[l];
     }
@@ -353,11 +353,11 @@ fn integrate_impl<const L: usize>(
             ];
             let al = [a_prev, am, ae];
             let ff = [f_prev, fm, fe];
-            rk4(&mut x, &mut v, h, |st, xx, vv| {
-                accel_fins(b, xx, vv, &al[st], &ff[st], &d[st])
+            rk4(&mut x, &mut v, h, |stage, xx, vv| {
+                accel_fins(b, xx, vv, &al[stage], &ff[stage], &d[stage])
             });
-            rk4(&mut px, &mut pv, h, |st, xx, vv| {
-                accel_bare(b, xx, vv, &al[st], &ff[st])
+            rk4(&mut px, &mut pv, h, |stage, xx, vv| {
+                accel_bare(b, xx, vv, &al[stage], &ff[stage])
             });
             a_prev = ae;
             f_prev = fe;

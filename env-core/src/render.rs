@@ -650,14 +650,14 @@ fn draw_obstacle(pm: &mut Pixmap, c: (f32, f32), r: f32, o: &ObstacleView) {
 }
 
 fn stroke(pm: &mut Pixmap, p: &Path, rgb: [u8; 3], alpha: f32, width: f32, dash: Option<f32>) {
-    let st = Stroke {
+    let stroke = Stroke {
         width,
         line_cap: LineCap::Butt,
         line_join: LineJoin::Round,
         dash: dash.and_then(|d| StrokeDash::new(vec![d, d], 0.0)),
         ..Stroke::default()
     };
-    pm.stroke_path(p, &paint(rgb, alpha), &st, Transform::identity(), None);
+    pm.stroke_path(p, &paint(rgb, alpha), &stroke, Transform::identity(), None);
 }
 
 /// The surface line across the whole width, px.

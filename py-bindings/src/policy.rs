@@ -1,188 +1,102 @@
-//! The reference controllers and the Rust closed-loop runner, for Python.
+//! `CorePolicy`: the reference controllers of `finstab-baselines` and their Rust closed
+//! loops, for Python.
 
-use std::panic::{catch_unwind, AssertUnwindSafe};
-
-use numpy::ndarray::{Array1, Array2};
+use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
-use serde_json::Value;
+use pyo3::types::{PyBool, PyDict};
 
-use finstab_baselines::pid::{Pid, PidGains};
-use finstab_baselines::rbf::{RbfSmc, RbfSmcGains};
+use finstab_baselines::catalog::{AnyPolicy, Kind};
 use finstab_baselines::runner::{self, Trajectory};
-use finstab_baselines::{Mode, Passive, Policy};
+use finstab_baselines::{GainRequest, Mode};
 use finstab_core::{Config, ACT_DIM, OBS_DIM};
 
-use crate::{env_err, panic_message, value_err};
+use crate::config::parse_configs;
+use crate::guard::{env_err, gains_err, Guard};
+use crate::info::{params_schema, stats_schema, Columns};
 
-enum Kind {
-    Rbf(RbfSmc),
-    Pid(Pid),
-    Passive(Passive),
-}
-
-impl Kind {
-    fn policy(&mut self) -> &mut dyn Policy {
-        match self {
-            Kind::Rbf(p) => p,
-            Kind::Pid(p) => p,
-            Kind::Passive(p) => p,
-        }
+/// The gains argument: None, a set's name, or a dict of overrides (None or ±inf = inf).
+fn gain_request(gains: Option<&Bound<'_, PyAny>>) -> PyResult<GainRequest> {
+    let Some(g) = gains.filter(|g| !g.is_none()) else {
+        return Ok(GainRequest::Preset);
+    };
+    if let Ok(name) = g.extract::<String>() {
+        return Ok(GainRequest::Named(name));
     }
-}
-
-fn gain(v: &Value, key: &str, default: f64) -> PyResult<f64> {
-    match v.get(key) {
-        None => Ok(default),
-        Some(Value::Null) => Ok(f64::INFINITY),
-        Some(x) => x.as_f64().ok_or_else(|| {
-            PyValueError::new_err(format!("gains.{key}: expected a number, got {x}"))
-        }),
-    }
-}
-
-fn check_keys(v: &Value, allowed: &[&str]) -> PyResult<()> {
-    if let Some(m) = v.as_object() {
-        for k in m.keys() {
-            if !allowed.contains(&k.as_str()) {
-                return Err(PyValueError::new_err(format!(
-                    "gains: unknown key {k:?} (expected {})",
-                    allowed.join(", ")
-                )));
-            }
-        }
-        Ok(())
-    } else {
-        Err(PyValueError::new_err(
-            "gains: expected a dict, 'paper' or 'tuned'",
-        ))
-    }
-}
-
-fn rbf_gains(spec: Option<&str>, preset: &str) -> PyResult<RbfSmcGains> {
-    match spec {
-        None => Ok(RbfSmcGains::for_preset(preset)),
-        Some("paper") => Ok(RbfSmcGains::PAPER),
-        Some("tuned") => Ok(RbfSmcGains::TUNED),
-        Some(text) => {
-            let v: Value = serde_json::from_str(text).map_err(|_| {
-                PyValueError::new_err(format!(
-                    "gains: unknown gain set {text:?} (expected 'paper', 'tuned' or a dict)"
+    let Ok(d) = g.cast::<PyDict>() else {
+        return Err(PyTypeError::new_err(format!(
+            "gains: expected None, a gain set's name or a dict, got {}",
+            g.get_type().name()?
+        )));
+    };
+    let mut over = Vec::with_capacity(d.len());
+    for (k, v) in d.iter() {
+        let key: String = k
+            .extract()
+            .map_err(|_| PyTypeError::new_err("gains: keys must be strings"))?;
+        let type_name = v.get_type().name()?.to_string();
+        let value = if v.is_none() {
+            f64::INFINITY
+        } else if v.is_instance_of::<PyBool>() || type_name == "bool_" {
+            return Err(PyTypeError::new_err(format!(
+                "gains.{key}: expected a number or None, got {type_name}"
+            )));
+        } else {
+            let x: f64 = v.extract().map_err(|_| {
+                PyTypeError::new_err(format!(
+                    "gains.{key}: expected a number or None, got {type_name}"
                 ))
             })?;
-            check_keys(&v, &["c", "eta", "delta", "gamma", "width"])?;
-            let base = RbfSmcGains::for_preset(preset);
-            let g = RbfSmcGains {
-                c: gain(&v, "c", base.c)?,
-                eta: gain(&v, "eta", base.eta)?,
-                delta: gain(&v, "delta", base.delta)?,
-                gamma: gain(&v, "gamma", base.gamma)?,
-                width: gain(&v, "width", base.width)?,
-            };
-            for (k, x, ok) in [
-                ("c", g.c, g.c.is_finite() && g.c > 0.0),
-                ("eta", g.eta, g.eta.is_finite() && g.eta >= 0.0),
-                ("delta", g.delta, g.delta.is_finite() && g.delta > 0.0),
-                ("gamma", g.gamma, g.gamma > 0.0),
-                ("width", g.width, g.width.is_finite() && g.width > 0.0),
-            ] {
-                if !ok {
-                    return Err(PyValueError::new_err(format!(
-                        "gains.{k}: {x} is out of range"
-                    )));
-                }
+            if x.is_infinite() {
+                f64::INFINITY
+            } else {
+                x
             }
-            Ok(g)
-        }
+        };
+        over.push((key, value));
     }
-}
-
-fn pid_gains(spec: Option<&str>, preset: &str) -> PyResult<PidGains> {
-    match spec {
-        None | Some("tuned") => Ok(PidGains::for_preset(preset)),
-        Some("paper") => Ok(PidGains::PAPER),
-        Some("realistic") => Ok(PidGains::REALISTIC),
-        Some(text) => {
-            let v: Value = serde_json::from_str(text)
-                .map_err(|_| PyValueError::new_err(format!("gains: unknown gain set {text:?}")))?;
-            check_keys(&v, &["kp", "ki", "kd", "i_limit"])?;
-            let base = PidGains::for_preset(preset);
-            let g = PidGains {
-                kp: gain(&v, "kp", base.kp)?,
-                ki: gain(&v, "ki", base.ki)?,
-                kd: gain(&v, "kd", base.kd)?,
-                i_limit: gain(&v, "i_limit", base.i_limit)?,
-            };
-            for (k, x) in [
-                ("kp", g.kp),
-                ("ki", g.ki),
-                ("kd", g.kd),
-                ("i_limit", g.i_limit),
-            ] {
-                if !x.is_finite() {
-                    return Err(PyValueError::new_err(format!(
-                        "gains.{k}: {x} is not finite"
-                    )));
-                }
-            }
-            Ok(g)
-        }
-    }
+    Ok(GainRequest::Overrides(over))
 }
 
 /// A reference controller over a batch of envs (finstab-baselines).
 #[pyclass(module = "finstab._core")]
 pub struct CorePolicy {
-    kind: Kind,
+    policy: AnyPolicy,
     configs: Vec<Config>,
-    name: &'static str,
+    guard: Guard,
 }
 
 #[pymethods]
 impl CorePolicy {
     /// `kind`: "rbf", "pid" or "passive"; `configs`: one JSON config per env (the nominal
     /// model and limits the controller knows); `mode` (rbf): "rbf", "avoid" or
-    /// "cooperative"; `gains`: None (the preset's), "paper", "tuned", or a JSON dict.
+    /// "cooperative"; `gains`: None (the preset's), a set's name, or a dict of overrides.
     #[new]
     #[pyo3(signature = (kind, configs, mode="cooperative", gains=None))]
-    fn new(kind: &str, configs: Vec<String>, mode: &str, gains: Option<&str>) -> PyResult<Self> {
-        if configs.is_empty() {
-            return Err(PyValueError::new_err("num_envs: must be at least 1"));
-        }
-        let cfgs = configs
-            .iter()
-            .map(|t| Config::from_json_str(t).map_err(value_err))
-            .collect::<PyResult<Vec<_>>>()?;
-        let preset = cfgs[0].preset.clone();
-        let (k, name) = match kind {
-            "rbf" => {
-                let m = Mode::parse(mode).ok_or_else(|| {
-                    PyValueError::new_err(format!(
-                        "mode: {mode:?} is not one of 'rbf', 'avoid', 'cooperative'"
-                    ))
-                })?;
-                (
-                    Kind::Rbf(RbfSmc::new(&cfgs, m, rbf_gains(gains, &preset)?)),
-                    "rbf",
-                )
-            }
-            "pid" => (
-                Kind::Pid(Pid::new(&cfgs, pid_gains(gains, &preset)?)),
-                "pid",
-            ),
-            "passive" => (Kind::Passive(Passive::new(cfgs.len())), "passive"),
-            _ => {
-                return Err(PyValueError::new_err(format!(
-                    "kind: {kind:?} is not one of 'rbf', 'pid', 'passive'"
-                )))
-            }
-        };
+    fn new(
+        kind: &str,
+        configs: Vec<String>,
+        mode: &str,
+        gains: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let k = Kind::parse(kind).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "kind: {kind:?} is not one of 'rbf', 'pid', 'passive'"
+            ))
+        })?;
+        let m = Mode::parse(mode).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "mode: {mode:?} is not one of 'rbf', 'avoid', 'cooperative'"
+            ))
+        })?;
+        let request = gain_request(gains)?;
+        let cfgs = parse_configs(&configs)?;
+        let policy = AnyPolicy::new(k, &cfgs, m, &request).map_err(gains_err)?;
         Ok(CorePolicy {
-            kind: k,
+            policy,
             configs: cfgs,
-            name,
+            guard: Guard::default(),
         })
     }
 
@@ -195,30 +109,17 @@ impl CorePolicy {
     /// "rbf", "pid" or "passive".
     #[getter]
     fn kind(&self) -> &'static str {
-        self.name
+        self.policy.kind().name()
     }
 
     /// The gains as a dict (empty for passive); the RBF's also carries its mode.
     fn gains<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
-        match &self.kind {
-            Kind::Rbf(p) => {
-                let g = p.gains();
-                d.set_item("c", g.c)?;
-                d.set_item("eta", g.eta)?;
-                d.set_item("delta", g.delta)?;
-                d.set_item("gamma", g.gamma)?;
-                d.set_item("width", g.width)?;
-                d.set_item("mode", p.mode().name())?;
-            }
-            Kind::Pid(p) => {
-                let g = p.gains();
-                d.set_item("kp", g.kp)?;
-                d.set_item("ki", g.ki)?;
-                d.set_item("kd", g.kd)?;
-                d.set_item("i_limit", g.i_limit)?;
-            }
-            Kind::Passive(_) => {}
+        for (k, v) in self.policy.gains() {
+            d.set_item(k, v)?;
+        }
+        if let AnyPolicy::Rbf(p) = &self.policy {
+            d.set_item("mode", p.mode().name())?;
         }
         Ok(d)
     }
@@ -226,6 +127,7 @@ impl CorePolicy {
     /// Forgets the controller state of every env, or of those in `mask`.
     #[pyo3(signature = (mask=None))]
     fn reset(&mut self, mask: Option<PyReadonlyArray1<'_, bool>>) -> PyResult<()> {
+        self.guard.check()?;
         let n = self.configs.len();
         let m: Vec<bool> = match mask {
             Some(m) => m.as_array().iter().copied().collect(),
@@ -237,7 +139,7 @@ impl CorePolicy {
                 m.len()
             )));
         }
-        let p = self.kind.policy();
+        let p = self.policy.policy();
         for (i, r) in m.iter().enumerate() {
             if *r {
                 p.reset_env(i);
@@ -281,55 +183,60 @@ impl CorePolicy {
                 )));
             }
         }
-        let mut a = vec![0.0f64; n * ACT_DIM];
-        let p = self.kind.policy();
-        catch_unwind(AssertUnwindSafe(|| {
-            if let Some(s) = &starts {
-                for (i, r) in s.iter().enumerate() {
-                    if *r {
-                        p.reset_env(i);
+        let p = &mut self.policy;
+        let a = self.guard.call(
+            py,
+            "controller",
+            |e: PyErr| e,
+            move || {
+                let p = p.policy();
+                if let Some(s) = &starts {
+                    for (i, r) in s.iter().enumerate() {
+                        if *r {
+                            p.reset_env(i);
+                        }
                     }
                 }
-            }
-            p.act(&o, &mut a);
-        }))
-        .map_err(|e| PyRuntimeError::new_err(format!("internal error: {}", panic_message(e))))?;
+                let mut a = vec![0.0f64; n * ACT_DIM];
+                p.act(&o, &mut a);
+                Ok(a)
+            },
+        )?;
         let out: Vec<f32> = a.iter().map(|x| *x as f32).collect();
-        let arr = Array2::from_shape_vec((n, ACT_DIM), out).map_err(value_err)?;
+        let arr = Array2::from_shape_vec((n, ACT_DIM), out)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
         Ok(arr.into_pyarray(py))
     }
 
-    /// Controller state: RBF `weights` (n, 5), `s`, `f_hat`, `u` (n,); PID `integral` (n,).
+    /// Controller state: RBF `weights` (n, 5), `s`, `f_hat`, `u` (n,); PID and passive none.
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
         let n = self.configs.len();
-        match &self.kind {
-            Kind::Rbf(p) => {
-                let mut w = Array2::<f64>::zeros((n, 5));
-                let mut s = Array1::<f64>::zeros(n);
-                let mut f = Array1::<f64>::zeros(n);
-                let mut u = Array1::<f64>::zeros(n);
-                for i in 0..n {
-                    let st = p.state(i);
-                    for j in 0..5 {
-                        w[[i, j]] = st.weights[j];
-                    }
-                    s[i] = st.s;
-                    f[i] = st.f_hat;
-                    u[i] = st.u;
+        if let AnyPolicy::Rbf(p) = &self.policy {
+            let mut w = Array2::<f64>::zeros((n, 5));
+            let mut s = Array1::<f64>::zeros(n);
+            let mut f = Array1::<f64>::zeros(n);
+            let mut u = Array1::<f64>::zeros(n);
+            for i in 0..n {
+                let st = p.state(i);
+                for j in 0..5 {
+                    w[[i, j]] = st.weights[j];
                 }
-                d.set_item("weights", w.into_pyarray(py))?;
-                d.set_item("s", s.into_pyarray(py))?;
-                d.set_item("f_hat", f.into_pyarray(py))?;
-                d.set_item("u", u.into_pyarray(py))?;
+                s[i] = st.s;
+                f[i] = st.f_hat;
+                u[i] = st.u;
             }
-            Kind::Pid(_) | Kind::Passive(_) => {}
+            d.set_item("weights", w.into_pyarray(py))?;
+            d.set_item("s", s.into_pyarray(py))?;
+            d.set_item("f_hat", f.into_pyarray(py))?;
+            d.set_item("u", u.into_pyarray(py))?;
         }
         Ok(d)
     }
 
     /// Runs `episodes` episodes per env in Rust (env i seeded `seed + i`) on the policy's
-    /// configs and returns per-episode arrays.
+    /// configs and returns per-episode arrays: `env`, `episode`, `terminated`, every
+    /// episode statistic and every drawn episode parameter.
     #[pyo3(signature = (episodes=1, seed=0, num_threads=0))]
     fn evaluate<'py>(
         &mut self,
@@ -341,44 +248,26 @@ impl CorePolicy {
         if episodes == 0 {
             return Err(PyValueError::new_err("episodes: must be at least 1"));
         }
-        let cfgs = self.configs.clone();
-        let p = self.kind.policy();
-        let res = py
-            .detach(|| {
-                catch_unwind(AssertUnwindSafe(|| {
-                    runner::evaluate(&cfgs, p, episodes, seed, num_threads)
-                }))
-            })
-            .map_err(|e| PyRuntimeError::new_err(format!("internal error: {}", panic_message(e))))?
-            .map_err(env_err)?;
+        let cfgs = &self.configs;
+        let p = &mut self.policy;
+        let res = self.guard.call(py, "controller", env_err, move || {
+            runner::evaluate(cfgs, p.policy(), episodes, seed, num_threads)
+        })?;
         let d = PyDict::new(py);
-        macro_rules! col {
-            ($name:expr, $t:ty, $f:expr) => {{
-                let v: Vec<$t> = res.iter().map($f).collect();
-                d.set_item($name, PyArray1::from_vec(py, v))?;
-            }};
+        let env: Vec<i64> = res.iter().map(|e| e.env as i64).collect();
+        let episode: Vec<i64> = res.iter().map(|e| e.episode as i64).collect();
+        let terminated: Vec<bool> = res.iter().map(|e| e.terminated).collect();
+        d.set_item("env", PyArray1::from_vec(py, env))?;
+        d.set_item("episode", PyArray1::from_vec(py, episode))?;
+        d.set_item("terminated", PyArray1::from_vec(py, terminated))?;
+        let mut stats = Columns::new(stats_schema(), res.len());
+        let mut params = Columns::new(params_schema(), res.len());
+        for (i, e) in res.iter().enumerate() {
+            stats.fill(i, &e.stats);
+            params.fill(i, &e.params);
         }
-        col!("env", i64, |e| e.env as i64);
-        col!("episode", i64, |e| e.episode as i64);
-        col!("terminated", bool, |e| e.terminated);
-        col!("roll_reduction", f64, |e| e.stats.roll_reduction);
-        col!("roll_rms_rad", f64, |e| e.stats.roll_rms_rad);
-        col!("roll_std_rad", f64, |e| e.stats.roll_std_rad);
-        col!("passive_roll_rms_rad", f64, |e| e
-            .stats
-            .passive_roll_rms_rad);
-        col!("max_abs_roll_rad", f64, |e| e.stats.max_abs_roll_rad);
-        col!("episode_length", i64, |e| e.stats.length as i64);
-        col!("episode_return", f64, |e| e.stats.episode_return);
-        col!("violation_steps", i64, |e| e.stats.violation_steps as i64);
-        col!("max_violation_m", f64, |e| e.stats.max_violation_m);
-        col!("clipped_steps", i64, |e| e.stats.clipped_steps as i64);
-        col!("fin_travel_rad", f64, |e| e.stats.fin_travel_rad);
-        col!("speed_kn", f64, |e| e.params.speed_kn);
-        col!("sea_state", i64, |e| e.params.sea_state);
-        col!("hs_m", f64, |e| e.params.hs_m);
-        col!("t0_s", f64, |e| e.params.t0_s);
-        col!("heading_deg", f64, |e| e.params.heading_deg);
+        stats.put(&d, None)?;
+        params.put(&d, None)?;
         Ok(d)
     }
 
@@ -393,16 +282,16 @@ impl CorePolicy {
         seed: u64,
         num_threads: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let cfgs = self.configs.clone();
+        let cfgs = &self.configs;
         let n = cfgs.len();
-        let mut s_trace = vec![0.0; n * steps];
-        let mut w_trace = vec![0.0; n * steps];
-        let kind = &mut self.kind;
-        let traj: Trajectory = py
-            .detach(|| {
-                catch_unwind(AssertUnwindSafe(|| match kind {
-                    Kind::Rbf(p) => {
-                        runner::rollout(&cfgs, p, steps, seed, num_threads, |k, pol| {
+        let policy = &mut self.policy;
+        let (traj, s_trace, w_trace): (Trajectory, Vec<f64>, Vec<f64>) =
+            self.guard.call(py, "controller", env_err, move || {
+                let mut s_trace = vec![0.0; n * steps];
+                let mut w_trace = vec![0.0; n * steps];
+                let traj = match policy {
+                    AnyPolicy::Rbf(p) => {
+                        runner::rollout(cfgs, p, steps, seed, num_threads, |k, pol| {
                             for i in 0..n {
                                 let st = pol.state(i);
                                 s_trace[i * steps + k] = st.s;
@@ -411,61 +300,51 @@ impl CorePolicy {
                             }
                         })
                     }
-                    Kind::Pid(p) => runner::rollout(&cfgs, p, steps, seed, num_threads, |_, _| {}),
-                    Kind::Passive(p) => {
-                        runner::rollout(&cfgs, p, steps, seed, num_threads, |_, _| {})
+                    AnyPolicy::Pid(p) => {
+                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
                     }
-                }))
-            })
-            .map_err(|e| PyRuntimeError::new_err(format!("internal error: {}", panic_message(e))))?
-            .map_err(env_err)?;
+                    AnyPolicy::Passive(p) => {
+                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
+                    }
+                }?;
+                Ok((traj, s_trace, w_trace))
+            })?;
         let d = PyDict::new(py);
         let shape = (n, steps);
+        let bad = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());
         let a2 = |v: Vec<f64>| Array2::from_shape_vec(shape, v).map(|a| a.into_pyarray(py));
-        d.set_item("time_s", a2(traj.time_s).map_err(value_err)?)?;
-        d.set_item("roll_rad", a2(traj.roll_rad).map_err(value_err)?)?;
-        d.set_item(
-            "passive_roll_rad",
-            a2(traj.passive_roll_rad).map_err(value_err)?,
-        )?;
-        d.set_item(
-            "wave_moment_nm",
-            a2(traj.wave_moment_nm).map_err(value_err)?,
-        )?;
-        d.set_item("violation_m", a2(traj.violation_m).map_err(value_err)?)?;
+        d.set_item("time_s", a2(traj.time_s).map_err(bad)?)?;
+        d.set_item("roll_rad", a2(traj.roll_rad).map_err(bad)?)?;
+        d.set_item("passive_roll_rad", a2(traj.passive_roll_rad).map_err(bad)?)?;
+        d.set_item("wave_moment_nm", a2(traj.wave_moment_nm).map_err(bad)?)?;
+        d.set_item("violation_m", a2(traj.violation_m).map_err(bad)?)?;
         let flat2 = |v: &[[f64; 2]]| v.iter().flat_map(|x| *x).collect::<Vec<f64>>();
         let flat4 = |v: &[[f64; 4]]| v.iter().flat_map(|x| *x).collect::<Vec<f64>>();
         d.set_item(
             "fin_angle_rad",
-            numpy::ndarray::Array3::from_shape_vec((n, steps, 2), flat2(&traj.fin_angle_rad))
-                .map_err(value_err)?
+            Array3::from_shape_vec((n, steps, 2), flat2(&traj.fin_angle_rad))
+                .map_err(bad)?
                 .into_pyarray(py),
         )?;
         d.set_item(
             "fin_command_rad",
-            numpy::ndarray::Array3::from_shape_vec((n, steps, 2), flat2(&traj.fin_command_rad))
-                .map_err(value_err)?
+            Array3::from_shape_vec((n, steps, 2), flat2(&traj.fin_command_rad))
+                .map_err(bad)?
                 .into_pyarray(py),
         )?;
         d.set_item(
             "allowed_rad",
-            numpy::ndarray::Array3::from_shape_vec((n, steps, 4), flat4(&traj.allowed_rad))
-                .map_err(value_err)?
+            Array3::from_shape_vec((n, steps, 4), flat4(&traj.allowed_rad))
+                .map_err(bad)?
                 .into_pyarray(py),
         )?;
         let b2 = |v: Vec<bool>| Array2::from_shape_vec(shape, v).map(|a| a.into_pyarray(py));
-        d.set_item(
-            "obstacle_active",
-            b2(traj.obstacle_active).map_err(value_err)?,
-        )?;
-        d.set_item(
-            "obstacle_warning",
-            b2(traj.obstacle_warning).map_err(value_err)?,
-        )?;
-        d.set_item("valid", b2(traj.valid).map_err(value_err)?)?;
-        if matches!(self.kind, Kind::Rbf(_)) {
-            d.set_item("s", a2(s_trace).map_err(value_err)?)?;
-            d.set_item("weights_norm", a2(w_trace).map_err(value_err)?)?;
+        d.set_item("obstacle_active", b2(traj.obstacle_active).map_err(bad)?)?;
+        d.set_item("obstacle_warning", b2(traj.obstacle_warning).map_err(bad)?)?;
+        d.set_item("valid", b2(traj.valid).map_err(bad)?)?;
+        if matches!(self.policy, AnyPolicy::Rbf(_)) {
+            d.set_item("s", a2(s_trace).map_err(bad)?)?;
+            d.set_item("weights_norm", a2(w_trace).map_err(bad)?)?;
         }
         Ok(d)
     }

@@ -15,14 +15,13 @@ without an import.
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Any
 
 import gymnasium
 
 from finstab import _core
-from finstab._config import loads
+from finstab._config import dumps, loads
 from finstab.env import DEFAULT_EPISODE_STEPS, FinStabEnv
 from finstab.vector import FinStabVectorEnv
 
@@ -55,9 +54,7 @@ def resolve_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
     The optional ``"preset"`` key names the preset the other keys override. Unknown keys and
     out-of-range values raise ``ValueError`` naming the field.
     """
-    from finstab._config import _json_default
-
-    return loads(_core.resolve_config_json(json.dumps(config or {}, default=_json_default)))
+    return loads(_core.resolve_config_json(dumps(config or {})))
 
 
 def load_config(path: str | os.PathLike[str]) -> dict[str, Any]:

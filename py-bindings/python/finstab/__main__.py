@@ -4,9 +4,9 @@
   mode) against PID and passive fins in the default sea: a table of roll reduction, roll RMS
   and violations over seeded episodes, and a PNG of one episode.
 - ``reproduce --out DIR [--quick]``: the paper's figures and tables regenerated on our model
-  (see ``finstab.paper``).
+  (see ``finstab.experiments.paper``).
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
-  (see ``finstab.bench``).
+  (see ``finstab.experiments.bench``).
 - ``train --algo {ppo,sac,td3} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
   SB3 agent with the hyperparameters of ``finstab/data/hyperparams.yml`` (see ``finstab.rl``).
 - ``evaluate --policy NAME|PATH.zip [...] [--config PRESET] [--episodes N] [--out DIR]``: the
@@ -55,7 +55,10 @@ def demo(args: argparse.Namespace) -> int:
         f"finstab {_core.__version__}: config '{cfg}', {n} episodes per policy, "
         f"seeds {args.seed}..{args.seed + n - 1} (the same seas for every policy)"
     )
-    print("roll statistics after the 20 s warm-up; roll reduction = 1 - std(roll) / std(roll of the passive twin)")
+    from finstab._config import base_config
+
+    warmup = base_config(cfg)["sim"]["warmup_s"]
+    print(f"roll statistics after the {warmup:g} s warm-up; roll reduction = 1 - std(roll) / std(roll of the passive twin)")
     head = f"{'policy':<10}{'roll reduction':>20}{'roll RMS':>12}{'twin RMS':>12}{'max |roll|':>12}{'violations':>12}"
     print(head)
     print("-" * len(head))
@@ -78,11 +81,12 @@ def demo(args: argparse.Namespace) -> int:
 
 
 def plot(args: argparse.Namespace) -> int:
-    from finstab.episode import moments, policy_label, record, save_png
+    from finstab._config import base_config
+    from finstab.episode import moments, record, save_png
     from finstab.plots import plot_episode
-    from finstab.rl import _base_config
+    from finstab.policies import policy_label
 
-    cfg = _base_config(args.config, args.constraint)
+    cfg = base_config(args.config, args.constraint)
     runs = {}
     for k, name in enumerate(args.policy):
         label = policy_label(name)
@@ -109,7 +113,7 @@ def plot(args: argparse.Namespace) -> int:
 
 
 def reproduce(args: argparse.Namespace) -> int:
-    from finstab.paper import reproduce as run
+    from finstab.experiments.paper import reproduce as run
 
     r = run(args.out, quick=args.quick, seed=args.seed)
     print((Path(args.out) / "summary.md").read_text())
@@ -210,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "reproduce":
         return reproduce(args)
     if args.cmd == "bench":
-        from finstab.bench import main as bench_main
+        from finstab.experiments.bench import main as bench_main
 
         return bench_main(args.quick, args.json)
     return demo(args)

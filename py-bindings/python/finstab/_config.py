@@ -41,16 +41,6 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"config: value {o!r} of type {type(o).__name__} is not a number, string, list or dict")
 
 
-def _deep_merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in over.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
-            out[k] = _deep_merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def _base(config: Any) -> dict[str, Any]:
     """The user's config as a (partial) dict."""
     if config is None:
@@ -93,17 +83,15 @@ def resolve(
     num_envs: int = 1,
 ) -> list[str]:
     """Complete, validated JSON configurations, one per env."""
-    merged = _deep_merge(_base(config), overrides_to_dict(overrides))
-    text = _core.resolve_config_json(json.dumps(merged, default=_json_default))
-    full = loads(text)
+    layers = [dumps(_base(config)), dumps(overrides_to_dict(overrides))]
+    text = _core.resolve_config_layers_json(layers)
     if max_episode_steps is not None:
         if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)):
             raise TypeError(f"max_episode_steps: expected an int, got {type(max_episode_steps).__name__}")
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps: {max_episode_steps} must be >= 1")
-        full["sim"]["episode_s"] = int(max_episode_steps) * full["sim"]["dt_s"]
-        text = _core.resolve_config_json(json.dumps(full))
-        full = loads(text)
+        dt = loads(text)["sim"]["dt_s"]
+        text = _core.resolve_config_layers_json([text, dumps({"sim": {"episode_s": int(max_episode_steps) * dt}})])
     if env_configs is None:
         return [text] * num_envs
     if len(env_configs) != num_envs:
@@ -116,12 +104,21 @@ def resolve(
         if not isinstance(extra, Mapping):
             raise TypeError(f"env_configs[{i}]: expected a dict or None, got {type(extra).__name__}")
         try:
-            out.append(
-                _core.resolve_config_json(json.dumps(_deep_merge(full, extra), default=_json_default))
-            )
+            out.append(_core.resolve_config_layers_json([text, dumps(extra)]))
         except ValueError as e:
             raise ValueError(f"env_configs[{i}]: {e}") from None
     return out
+
+
+def resolve_layers(*layers: Mapping[str, Any]) -> dict[str, Any]:
+    """Configuration layers (dicts, each deep-merged over the ones before it, in Rust) as one
+    complete, validated configuration."""
+    return loads(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
+
+
+def dumps(config: Mapping[str, Any]) -> str:
+    """A (partial) configuration as JSON text (numpy scalars and arrays as numbers and lists)."""
+    return json.dumps(config, default=_json_default)
 
 
 def as_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
@@ -138,3 +135,12 @@ def as_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> n
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
     return arr
+
+
+def base_config(config: Any, constraint: str | None = None) -> dict[str, Any]:
+    """The complete configuration of ``config`` (a preset name, a path, a dict or None), with
+    ``constraint.mode`` replaced by ``constraint`` if given (validated)."""
+    layers: list[Mapping[str, Any]] = [_base(config)]
+    if constraint is not None:
+        layers.append({"constraint": {"mode": constraint}})
+    return resolve_layers(*layers)

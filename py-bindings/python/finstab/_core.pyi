@@ -1,6 +1,6 @@
 """Type stubs of the compiled core (checked against the module by ``mypy.stubtest``)."""
 
-from typing import Any, final
+from typing import Any, TypedDict, final, type_check_only
 
 import numpy as np
 import numpy.typing as npt
@@ -14,7 +14,16 @@ __all__ = [
     "RENDER_MIN_WIDTH_PX",
     "RENDER_MIN_HEIGHT_PX",
     "RENDER_MAX_SIZE_PX",
+    "OBS_NAMES",
+    "INFO_KEYS",
+    "EPISODE_KEYS",
+    "EPISODE_PARAM_KEYS",
+    "AUTORESET_MODES",
+    "POLICY_CATALOG",
+    "MAX_THREADS",
     "presets",
+    "parse_autoreset_mode",
+    "resolve_config_layers_json",
     "default_config_json",
     "resolve_config_json",
     "load_config_json",
@@ -34,8 +43,106 @@ RENDER_HEIGHT_PX: int
 RENDER_MIN_WIDTH_PX: int
 RENDER_MIN_HEIGHT_PX: int
 RENDER_MAX_SIZE_PX: int
+OBS_NAMES: list[str]
+INFO_KEYS: list[str]
+EPISODE_KEYS: list[str]
+EPISODE_PARAM_KEYS: list[str]
+AUTORESET_MODES: list[str]
+POLICY_CATALOG: list[tuple[str, str, str]]
+MAX_THREADS: int
+
+# The records the core returns, typed (stub-only: at runtime they are plain dicts; the tests
+# check their keys against INFO_KEYS, EPISODE_KEYS and EPISODE_PARAM_KEYS).
+
+@type_check_only
+class EpisodeStats(TypedDict):
+    """Statistics of a finished episode (roll statistics after ``sim.warmup_s``)."""
+
+    roll_reduction: float
+    roll_rms_rad: float
+    roll_std_rad: float
+    passive_roll_rms_rad: float
+    passive_roll_std_rad: float
+    max_abs_roll_rad: float
+    episode_length: int
+    episode_return: float
+    violation_steps: int
+    max_violation_m: float
+    clipped_steps: int
+    fin_travel_rad: float
+
+@type_check_only
+class _StepInfoRequired(TypedDict):
+    time_s: float
+    roll_rad: float
+    roll_rate_rad_s: float
+    passive_roll_rad: float
+    passive_roll_rate_rad_s: float
+    wave_moment_nm: float
+    fin_angle_rad: npt.NDArray[np.float64]
+    fin_command_rad: npt.NDArray[np.float64]
+    clipped: npt.NDArray[np.bool_]
+    violation_m: float
+    obstacle_active: bool
+    obstacle_warning: bool
+    obstacle_radius_m: float
+    obstacle_center_m: npt.NDArray[np.float64]
+    obstacle_fin: int
+    obstacle_fin_angle_rad: float
+    clearance_m: float
+
+@type_check_only
+class StepInfo(_StepInfoRequired, total=False):
+    """One env's info: the per-step signals, and the episode statistics on the step that
+    ends an episode."""
+
+    roll_reduction: float
+    roll_rms_rad: float
+    roll_std_rad: float
+    passive_roll_rms_rad: float
+    passive_roll_std_rad: float
+    max_abs_roll_rad: float
+    episode_length: int
+    episode_return: float
+    violation_steps: int
+    max_violation_m: float
+    clipped_steps: int
+    fin_travel_rad: float
+
+@type_check_only
+class EpisodeParams(TypedDict):
+    """The quantities drawn at the start of an episode."""
+
+    speed_kn: float
+    speed_m_s: float
+    sea_state: int | None
+    hs_m: float
+    t0_s: float
+    heading_deg: float
+    slope_factor: float
+    jonswap_gamma: float
+    initial_roll_rad: float
+    initial_roll_rate_rad_s: float
+    uncertainty_amplitude_rad_s2: float
+    hull_factors: npt.NDArray[np.float64]
+
+@type_check_only
+class Encounter(TypedDict):
+    """An obstacle encounter: its fin (0 front port … 3 rear starboard), times (s), sphere
+    (m, fin frame) and safe intervals (rad)."""
+
+    fin: int
+    warn_s: float
+    start_s: float
+    end_s: float
+    radius_m: float
+    center_m: npt.NDArray[np.float64]
+    own_interval_rad: tuple[float, float]
+    pair_interval_rad: tuple[float, float]
 
 def presets() -> list[str]: ...
+def parse_autoreset_mode(mode: str) -> str: ...
+def resolve_config_layers_json(layers: list[str]) -> str: ...
 def default_config_json(preset: str | None = None) -> str: ...
 def resolve_config_json(text: str) -> str: ...
 def load_config_json(path: str) -> str: ...
@@ -90,31 +197,35 @@ class CoreBatch:
     ]: ...
     def step_single(
         self, action: npt.NDArray[np.float64]
-    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]: ...
+    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, StepInfo]: ...
     def was_reset(self) -> npt.NDArray[np.bool_]: ...
     def needs_reset(self) -> npt.NDArray[np.bool_]: ...
-    def env_info(self, index: int) -> dict[str, Any]: ...
-    def env_final(self, index: int) -> tuple[npt.NDArray[np.float32], dict[str, Any]] | None: ...
+    def env_info(self, index: int) -> StepInfo: ...
+    def env_final(self, index: int) -> tuple[npt.NDArray[np.float32], StepInfo] | None: ...
     def vector_info(
         self, mask: npt.NDArray[np.bool_] | None = None, per_step: bool = True
     ) -> dict[str, Any]: ...
     def render(
         self, indices: list[int] | None = None, width: int | None = None, height: int | None = None
     ) -> npt.NDArray[np.uint8]: ...
-    def episode_params(self, index: int) -> dict[str, Any]: ...
-    def encounter(self, index: int) -> dict[str, Any] | None: ...
+    def episode_params(self, index: int) -> EpisodeParams: ...
+    def encounter(self, index: int) -> Encounter | None: ...
     def _panic_for_tests(self) -> None: ...
 
 @final
 class CorePolicy:
     def __new__(
-        cls, kind: str, configs: list[str], mode: str = "cooperative", gains: str | None = None
+        cls,
+        kind: str,
+        configs: list[str],
+        mode: str = "cooperative",
+        gains: str | dict[str, float | None] | None = None,
     ) -> CorePolicy: ...
     @property
     def num_envs(self) -> int: ...
     @property
     def kind(self) -> str: ...
-    def gains(self) -> dict[str, Any]: ...
+    def gains(self) -> dict[str, float | str]: ...
     def reset(self, mask: npt.NDArray[np.bool_] | None = None) -> None: ...
     def predict(
         self, obs: npt.NDArray[np.float32], episode_start: npt.NDArray[np.bool_] | None = None

@@ -17,7 +17,6 @@ the episodes a Python loop over ``FinStabVectorEnv`` + ``predict`` gives (same s
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -25,27 +24,9 @@ import numpy as np
 
 from finstab import _core
 from finstab._config import resolve
+from finstab._frontend import check_num_envs
 
 __all__ = ["PassivePolicy", "PidPolicy", "RbfSmcPolicy", "make_policy"]
-
-
-def _gains_json(gains: str | Mapping[str, float] | None) -> str | None:
-    if gains is None or isinstance(gains, str):
-        return gains
-    if not isinstance(gains, Mapping):
-        raise TypeError(f"gains: expected None, a name or a dict, got {type(gains).__name__}")
-    out: dict[str, float | None] = {}
-    for k, v in gains.items():
-        if v is None:
-            out[k] = None
-            continue
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise TypeError(f"gains.{k}: expected a number, got {type(v).__name__}")
-        x = float(v)
-        if math.isnan(x):
-            raise ValueError(f"gains.{k}: nan is not a gain")
-        out[k] = None if math.isinf(x) else x
-    return json.dumps(out)
 
 
 class _Policy:
@@ -58,14 +39,13 @@ class _Policy:
         num_envs: int,
         config: Any,
         mode: str,
-        gains: str | Mapping[str, float] | None,
+        gains: str | Mapping[str, float | None] | None,
         env_configs: Sequence[Mapping[str, Any] | None] | None,
         overrides: dict[str, Any],
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs: expected an int >= 1, got {num_envs!r}")
+        num_envs = check_num_envs(num_envs)
         self._texts = resolve(config, overrides, None, env_configs, int(num_envs))
-        self._core = _core.CorePolicy(self._kind, self._texts, mode, _gains_json(gains))
+        self._core = _core.CorePolicy(self._kind, self._texts, mode, gains if gains is None or isinstance(gains, str) else dict(gains))
         self.num_envs = int(num_envs)
 
     @property
@@ -140,7 +120,7 @@ class RbfSmcPolicy(_Policy):
         num_envs: int = 1,
         config: Any = None,
         mode: str = "cooperative",
-        gains: str | Mapping[str, float] | None = None,
+        gains: str | Mapping[str, float | None] | None = None,
         *,
         env_configs: Sequence[Mapping[str, Any] | None] | None = None,
         **overrides: Any,
@@ -166,7 +146,7 @@ class PidPolicy(_Policy):
         self,
         num_envs: int = 1,
         config: Any = None,
-        gains: str | Mapping[str, float] | None = None,
+        gains: str | Mapping[str, float | None] | None = None,
         *,
         env_configs: Sequence[Mapping[str, Any] | None] | None = None,
         **overrides: Any,
@@ -190,21 +170,18 @@ class PassivePolicy(_Policy):
         super().__init__(num_envs, config, "cooperative", None, env_configs, overrides)
 
 
-#: Names of the built-in policies for the command line.
-POLICIES = ("rbf-coop", "rbf-avoid", "rbf", "pid", "passive")
-
+#: Names of the built-in policies for the command line (``finstab-baselines``' catalog).
+POLICIES: tuple[str, ...] = tuple(name for name, _, _ in _core.POLICY_CATALOG)
 
 def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) -> _Policy:
     """A built-in policy by its command-line name (``rbf-coop``, ``rbf-avoid``, ``rbf``,
     ``pid``, ``passive``)."""
-    if name == "rbf-coop":
-        return RbfSmcPolicy(num_envs, config, "cooperative", **overrides)
-    if name == "rbf-avoid":
-        return RbfSmcPolicy(num_envs, config, "avoid", **overrides)
-    if name == "rbf":
-        return RbfSmcPolicy(num_envs, config, "rbf", **overrides)
-    if name == "pid":
-        return PidPolicy(num_envs, config, **overrides)
-    if name == "passive":
-        return PassivePolicy(num_envs, config, **overrides)
+    for n, kind, mode in _core.POLICY_CATALOG:
+        if n == name:
+            if kind == "rbf":
+                return RbfSmcPolicy(num_envs, config, mode, **overrides)
+            if kind == "pid":
+                return PidPolicy(num_envs, config, **overrides)
+            return PassivePolicy(num_envs, config, **overrides)
     raise ValueError(f"policy: {name!r} is not one of {', '.join(POLICIES)}")
+

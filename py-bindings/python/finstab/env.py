@@ -2,64 +2,25 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
-
 from finstab import _core
+
+if TYPE_CHECKING:
+    from finstab._core import Encounter, EpisodeParams
 from finstab._config import as_actions, loads, resolve
+from finstab._frontend import (
+    DEFAULT_EPISODE_STEPS,
+    RENDER_MODES,
+    check_render_mode,
+    check_render_size,
+    render_fps,
+    spaces,
+)
 
-#: Episode length in steps of the default (``realistic``) configuration; the registered
-#: ``finstab/FinStab-v0`` uses it as ``max_episode_steps``.
-DEFAULT_EPISODE_STEPS = 2000
-
-
-def _spaces(core: _core.CoreBatch) -> tuple[spaces.Box, spaces.Box]:
-    low, high = core.observation_bounds()
-    obs = spaces.Box(low=low, high=high, dtype=np.float32)
-    act = spaces.Box(low=-1.0, high=1.0, shape=(_core.ACT_DIM,), dtype=np.float32)
-    return obs, act
-
-
-#: The render modes of every front end. ``"human"`` is not offered: it needs a display
-#: server; wrap an ``rgb_array`` env in ``gymnasium.wrappers.HumanRendering`` (pygame) to
-#: watch it in a window.
-RENDER_MODES = ["rgb_array"]
-
-
-def _check_render_mode(render_mode: str | None, modes: list[str]) -> None:
-    if render_mode is not None and render_mode not in modes:
-        hint = (
-            " ('human' needs a display: use render_mode='rgb_array' with "
-            "gymnasium.wrappers.HumanRendering, which gymnasium.make(..., "
-            "render_mode='human') applies by itself)"
-            if render_mode == "human"
-            else ""
-        )
-        raise ValueError(
-            f"render_mode: {render_mode!r} is not supported (supported: {modes}){hint}"
-        )
-
-
-def _check_render_size(width: Any, height: Any) -> tuple[int, int]:
-    for name, v, lo in (
-        ("render_width_px", width, _core.RENDER_MIN_WIDTH_PX),
-        ("render_height_px", height, _core.RENDER_MIN_HEIGHT_PX),
-    ):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-            raise TypeError(f"{name}: expected an int, got {type(v).__name__}")
-        if not lo <= v <= _core.RENDER_MAX_SIZE_PX:
-            raise ValueError(f"{name}: {v} px is outside [{lo}, {_core.RENDER_MAX_SIZE_PX}]")
-    return int(width), int(height)
-
-
-def _render_fps(dt_s: float) -> int | float:
-    """Frames per second of real time: one frame per control step."""
-    fps = 1.0 / dt_s
-    return int(round(fps)) if abs(fps - round(fps)) < 1e-9 else fps
-
+__all__ = ["DEFAULT_EPISODE_STEPS", "FinStabEnv"]
 
 class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
     """Ship roll with two pairs of active fin stabilisers, irregular waves and obstacles.
@@ -183,14 +144,14 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
         render_height_px: int = _core.RENDER_HEIGHT_PX,
         **overrides: Any,
     ) -> None:
-        _check_render_mode(render_mode, self.metadata["render_modes"])
-        self._render_size = _check_render_size(render_width_px, render_height_px)
+        check_render_mode(render_mode, self.metadata["render_modes"])
+        self._render_size = check_render_size(render_width_px, render_height_px)
         texts = resolve(config, overrides, max_episode_steps)
         self._core = _core.CoreBatch(texts, "disabled", num_threads)
-        self.observation_space, self.action_space = _spaces(self._core)
+        self.observation_space, self.action_space = spaces(self._core)
         self.render_mode = render_mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]
-        self.metadata = {"render_modes": list(RENDER_MODES), "render_fps": _render_fps(dt)}
+        self.metadata = {"render_modes": list(RENDER_MODES), "render_fps": render_fps(dt)}
 
     @property
     def config(self) -> dict[str, Any]:
@@ -202,11 +163,11 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
         """Episode length (truncation), steps."""
         return int(self._core.max_episode_steps)
 
-    def episode_params(self) -> dict[str, Any]:
+    def episode_params(self) -> EpisodeParams:
         """The quantities drawn for the current episode (speed, sea, initial state …)."""
         return self._core.episode_params(0)
 
-    def encounter(self) -> dict[str, Any] | None:
+    def encounter(self) -> Encounter | None:
         """The current or next obstacle encounter, or None."""
         return self._core.encounter(0)
 
@@ -222,14 +183,15 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
             seed = int(seed)
         obs = self._core.reset(seed)
         super().reset(seed=seed)
-        return obs[0], self._core.env_info(0)
+        return obs[0], cast(dict[str, Any], self._core.env_info(0))
 
     def step(
         self, action: Any
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advances one control step (``sim.dt_s``)."""
         a = as_actions(action, (_core.ACT_DIM,), "action")
-        return self._core.step_single(a)
+        obs, reward, terminated, truncated, info = self._core.step_single(a)
+        return obs, reward, terminated, truncated, cast(dict[str, Any], info)
 
     def render(self) -> np.ndarray | None:
         """The frame of the current state (``render_mode="rgb_array"``): uint8 array

@@ -9,48 +9,17 @@ either.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from finstab import _core
+from finstab._frontend import ALLOWED
+from finstab.policies import Predict, policy_label, predictor
 
-Predict = Callable[[np.ndarray], np.ndarray]
-
-
-def policy_label(name: str) -> str:
-    """A short label: the name, or ``dir/file.zip`` for a model."""
-    p = Path(name)
-    return name if p.suffix != ".zip" else f"{p.parent.name}/{p.name}"
-
-
-def predictor(name: str, config: Any, num_envs: int = 1) -> Predict:
-    """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
-    policy ``name`` (a reference-policy name or an SB3 model path, with its ``VecNormalize``
-    statistics if saved beside it) on ``config``. Reference policies keep per-env state:
-    feed it the observations of one episode per env, in order."""
-    from finstab.baselines import POLICIES, make_policy
-
-    if name in POLICIES:
-        pol = make_policy(name, num_envs, config)
-        return lambda obs: np.asarray(pol.predict(obs)[0])
-    if not name.endswith(".zip"):
-        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES)} nor a model .zip")
-    from finstab.rl import load_model
-
-    model, vn_path, _ = load_model(name)
-    if vn_path is None:
-        return lambda obs: np.asarray(model.predict(obs, deterministic=True)[0])
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from finstab.sb3 import FinStabVecEnv
-
-    vn = VecNormalize.load(str(vn_path), FinStabVecEnv(num_envs, config))
-    vn.training = False
-    return lambda obs: np.asarray(model.predict(vn.normalize_obs(obs), deterministic=True)[0])
-
+__all__ = ["moments", "policy_label", "predictor", "record", "save_png"]
 
 _KEYS_1 = ("time_s", "roll_rad", "passive_roll_rad", "wave_moment_nm", "violation_m")
 _KEYS_B = ("obstacle_active", "obstacle_warning")
@@ -94,7 +63,7 @@ def record(
             rec[key][0, k] = info[key][0]
         rec["fin_angle_rad"][0, k] = info["fin_angle_rad"][0]
         rec["fin_command_rad"][0, k] = info["fin_command_rad"][0]
-        rec["allowed_rad"][0, k] = obs[0, 4:8]
+        rec["allowed_rad"][0, k] = obs[0, ALLOWED]
         rec["valid"][0, k] = True
         if k in want:
             frames[k] = env.render_frames([0])[0]
@@ -104,9 +73,14 @@ def record(
     return rec
 
 
-def moments(rec: dict[str, Any], warmup_s: float = 20.0) -> dict[str, int]:
+def moments(rec: dict[str, Any], warmup_s: float | None = None) -> dict[str, int]:
     """Steps worth a picture: the middle of the first obstacle warning, a moment into the
-    first encounter, and the largest roll after ``warmup_s`` (those that exist)."""
+    first encounter, and the largest roll after ``warmup_s`` (s; default: the default
+    configuration's ``sim.warmup_s``) (those that exist)."""
+    if warmup_s is None:
+        from finstab import default_config
+
+        warmup_s = float(default_config()["sim"]["warmup_s"])
     v = rec["valid"][0]
     out: dict[str, int] = {}
     for name, key in (("warning", "obstacle_warning"), ("encounter", "obstacle_active")):
@@ -124,9 +98,9 @@ def moments(rec: dict[str, Any], warmup_s: float = 20.0) -> dict[str, int]:
 
 def save_png(frame: np.ndarray, path: str | Path) -> Path:
     """Writes an (H, W, 3) uint8 frame as PNG (matplotlib)."""
-    from finstab.plots import _plt
+    from finstab.plots import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     path = Path(path)
     plt.imsave(path, frame)
     return path

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
     try:
         import matplotlib
 
@@ -43,7 +43,7 @@ def plot_episode(
     :func:`finstab.episode.record`): roll against the passive twin, the fin angles of the
     first policy with its allowed band, the wave moment, and the obstacle windows shaded
     (announced: orange; at the fin: red). Returns the path written."""
-    plt = _plt()
+    plt = pyplot()
     first = next(iter(runs.values()))
     valid = first["valid"][env]
     t = first["time_s"][env][valid]
@@ -100,7 +100,7 @@ def grid_figure(
 ) -> Path:
     """A grid of line panels. Each panel: ``{"title", "lines": [(x, y, label, style)],
     "hlines": [(y, label, style)], "spans": [(a, b)], "xlim": (a, b) | None}``."""
-    plt = _plt()
+    plt = pyplot()
     n = len(panels)
     nrows = int(np.ceil(n / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(6 * ncols, 3.2 * nrows), squeeze=False, constrained_layout=True)

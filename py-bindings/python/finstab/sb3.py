@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -23,23 +23,14 @@ except ImportError as e:  # pragma: no cover - exercised only without the extra
     ) from e
 
 from finstab import _core
-from finstab._config import as_actions, loads, resolve
-from finstab.env import RENDER_MODES, _check_render_mode, _check_render_size, _render_fps, _spaces
 
-_EPISODE_KEYS = (
-    "roll_reduction",
-    "roll_rms_rad",
-    "roll_std_rad",
-    "passive_roll_rms_rad",
-    "passive_roll_std_rad",
-    "max_abs_roll_rad",
-    "episode_length",
-    "episode_return",
-    "violation_steps",
-    "max_violation_m",
-    "clipped_steps",
-    "fin_travel_rad",
-)
+if TYPE_CHECKING:
+    from finstab._core import Encounter, EpisodeParams
+from finstab._config import as_actions, loads, resolve
+from finstab._frontend import RENDER_MODES, check_num_envs, check_render_mode, check_render_size, render_fps, spaces
+
+#: The episode statistics an info carries at an episode's end (the core's list).
+_EPISODE_KEYS: tuple[str, ...] = tuple(_core.EPISODE_KEYS)
 
 
 class _EnvView:
@@ -69,10 +60,10 @@ class _EnvView:
     def max_episode_steps(self) -> int:
         return int(self._owner._core.max_episode_steps)
 
-    def episode_params(self) -> dict[str, Any]:
+    def episode_params(self) -> EpisodeParams:
         return self._owner._core.episode_params(self._index)
 
-    def encounter(self) -> dict[str, Any] | None:
+    def encounter(self) -> Encounter | None:
         return self._owner._core.encounter(self._index)
 
     @property
@@ -126,12 +117,9 @@ class FinStabVecEnv(VecEnv):
         render_height_px: int = _core.RENDER_HEIGHT_PX,
         **overrides: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
-            raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs: {num_envs} must be >= 1")
-        _check_render_mode(render_mode, RENDER_MODES)
-        self._render_size = _check_render_size(render_width_px, render_height_px)
+        num_envs = check_num_envs(num_envs)
+        check_render_mode(render_mode, RENDER_MODES)
+        self._render_size = check_render_size(render_width_px, render_height_px)
         texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
         self._core = _core.CoreBatch(texts, "same_step", num_threads)
         self._render_mode = render_mode
@@ -139,12 +127,12 @@ class FinStabVecEnv(VecEnv):
         self._views = [_EnvView(self, i) for i in range(int(num_envs))]
         self._extra_attrs: list[dict[str, Any]] = [{} for _ in range(int(num_envs))]
         self._actions: np.ndarray | None = None
-        obs_space, act_space = _spaces(self._core)
+        obs_space, act_space = spaces(self._core)
         super().__init__(int(num_envs), obs_space, act_space)
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]
         # SB3 annotates metadata as dict[str, list[str]]; render_fps is a number (as in
         # Gymnasium), which VecVideoRecorder reads.
-        self.metadata["render_fps"] = _render_fps(dt)  # type: ignore[assignment]
+        self.metadata["render_fps"] = render_fps(dt)  # type: ignore[assignment]
         self._shape = (self.num_envs, _core.ACT_DIM)
 
     # --- VecEnv API -------------------------------------------------------------------
@@ -154,7 +142,7 @@ class FinStabVecEnv(VecEnv):
                 raise ValueError(f"options of env {i}: unknown keys {sorted(opt)} (FinStabEnv takes none)")
         seeds = list(self._seeds)
         obs = self._core.reset(seeds if any(s is not None for s in seeds) else None)
-        self.reset_infos = [self._core.env_info(i) for i in range(self.num_envs)]
+        self.reset_infos = [cast(dict[str, Any], self._core.env_info(i)) for i in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -171,15 +159,16 @@ class FinStabVecEnv(VecEnv):
         time_limit = truncated & ~terminated
         infos: list[dict[str, Any]]
         if self._step_info:
-            infos = [self._core.env_info(i) for i in range(self.num_envs)]
+            infos = [cast(dict[str, Any], self._core.env_info(i)) for i in range(self.num_envs)]
         else:
             infos = [{} for _ in range(self.num_envs)]
         for j in np.flatnonzero(~dones):
             infos[j]["TimeLimit.truncated"] = False
         for i in map(int, np.flatnonzero(dones)):
-            final = self._core.env_final(i)
-            assert final is not None, "same-step autoreset keeps the final step"
-            final_obs, final_info = final
+            found = self._core.env_final(i)
+            assert found is not None, "same-step autoreset keeps the final step"
+            final_obs, final_record = found
+            final_info = cast(dict[str, Any], final_record)
             if self._step_info:
                 info = final_info
             else:
@@ -187,7 +176,7 @@ class FinStabVecEnv(VecEnv):
             info["TimeLimit.truncated"] = bool(time_limit[i])
             info["terminal_observation"] = final_obs
             infos[i] = info
-            self.reset_infos[i] = self._core.env_info(i)
+            self.reset_infos[i] = cast(dict[str, Any], self._core.env_info(i))
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:

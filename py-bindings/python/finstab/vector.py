@@ -3,35 +3,37 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from finstab import _core
+
+if TYPE_CHECKING:
+    from finstab._core import Encounter, EpisodeParams
 from finstab._config import as_actions, loads, resolve
-from finstab.env import RENDER_MODES, _check_render_mode, _check_render_size, _render_fps, _spaces
-
-_MODES = {
-    AutoresetMode.NEXT_STEP: "next_step",
-    AutoresetMode.SAME_STEP: "same_step",
-    AutoresetMode.DISABLED: "disabled",
-}
-
+from finstab._frontend import RENDER_MODES, check_num_envs, check_render_mode, check_render_size, render_fps, spaces
 
 def _parse_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """Gymnasium's enum, or a mode's name as the core reads it (``"next_step"``,
+    ``"NextStep"``, ``"same-step"`` …)."""
     if isinstance(mode, AutoresetMode):
         return mode
-    if isinstance(mode, str):
-        key = mode.lower().replace("_", "").replace("-", "")
-        for m in AutoresetMode:
-            if m.value.lower() == key:
-                return m
-    raise ValueError(
-        f"autoreset_mode: {mode!r} is not one of {[m.value for m in AutoresetMode]} "
-        "(or 'next_step', 'same_step', 'disabled')"
-    )
+    if not isinstance(mode, str):
+        raise TypeError(f"autoreset_mode: expected an AutoresetMode or a str, got {type(mode).__name__}")
+    name = _core.parse_autoreset_mode(mode)  # ValueError naming the modes
+    return _MODES[name]
+
+
+#: The core's mode names -> Gymnasium's enum.
+_MODES = {
+    "next_step": AutoresetMode.NEXT_STEP,
+    "same_step": AutoresetMode.SAME_STEP,
+    "disabled": AutoresetMode.DISABLED,
+}
+_NAMES = {m: n for n, m in _MODES.items()}
 
 
 def _indices(indices: Any, n: int) -> list[int]:
@@ -101,25 +103,22 @@ class FinStabVectorEnv(VectorEnv):
         if info not in ("all", "episode"):
             raise ValueError(f"info: {info!r} is not 'all' or 'episode'")
         self._per_step = info == "all"
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
-            raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
-        if num_envs < 1:
-            raise ValueError(f"num_envs: {num_envs} must be >= 1")
+        num_envs = check_num_envs(num_envs)
         mode = _parse_mode(autoreset_mode)
-        _check_render_mode(render_mode, RENDER_MODES)
-        self._render_size = _check_render_size(render_width_px, render_height_px)
+        check_render_mode(render_mode, RENDER_MODES)
+        self._render_size = check_render_size(render_width_px, render_height_px)
         texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
-        self._core = _core.CoreBatch(texts, _MODES[mode], num_threads)
+        self._core = _core.CoreBatch(texts, _NAMES[mode], num_threads)
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]
         self.metadata = {
             "autoreset_mode": mode,
             "render_modes": list(RENDER_MODES),
-            "render_fps": _render_fps(dt),
+            "render_fps": render_fps(dt),
         }
         self.render_mode = render_mode
-        self.single_observation_space, self.single_action_space = _spaces(self._core)
+        self.single_observation_space, self.single_action_space = spaces(self._core)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._shape = (self.num_envs, _core.ACT_DIM)
@@ -142,11 +141,11 @@ class FinStabVectorEnv(VectorEnv):
         """The complete configuration of env ``index``."""
         return loads(self._core.config_json(index))
 
-    def episode_params(self, index: int = 0) -> dict[str, Any]:
+    def episode_params(self, index: int = 0) -> EpisodeParams:
         """The quantities drawn for env ``index``'s current episode."""
         return self._core.episode_params(index)
 
-    def encounter(self, index: int = 0) -> dict[str, Any] | None:
+    def encounter(self, index: int = 0) -> Encounter | None:
         """The current or next obstacle encounter of env ``index``, or None."""
         return self._core.encounter(index)
 

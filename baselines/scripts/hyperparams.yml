@@ -1,1 +1,0 @@
-../../py-bindings/python/finstab/data/hyperparams.yml

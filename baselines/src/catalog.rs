@@ -1,0 +1,143 @@
+//! The built-in controllers by name: one parser for the kinds (`rbf`, `pid`, `passive`), the
+//! RBF modes, and the command-line names that combine them (`rbf-coop`, `rbf-avoid`, `rbf`,
+//! `pid`, `passive`), and [`AnyPolicy`], a built controller of any kind.
+
+use finstab_core::Config;
+
+use crate::gains::{GainRequest, Gains, GainsError};
+use crate::pid::{Pid, PidGains};
+use crate::rbf::{RbfSmc, RbfSmcGains};
+use crate::{Mode, Passive, Policy};
+
+/// A kind of controller.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// The adaptive RBF sliding-mode controller ([`RbfSmc`]).
+    Rbf,
+    /// The PID ([`Pid`]).
+    Pid,
+    /// Fins held at zero ([`Passive`]).
+    Passive,
+}
+
+impl Kind {
+    /// Every kind.
+    pub const ALL: [Kind; 3] = [Kind::Rbf, Kind::Pid, Kind::Passive];
+
+    /// `"rbf"`, `"pid"` or `"passive"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Rbf => "rbf",
+            Kind::Pid => "pid",
+            Kind::Passive => "passive",
+        }
+    }
+
+    /// Parses a kind's name.
+    pub fn parse(s: &str) -> Option<Kind> {
+        Kind::ALL.into_iter().find(|k| k.name() == s)
+    }
+}
+
+/// The command-line names of the built-in policies, with the kind and mode each means.
+pub const POLICY_NAMES: [(&str, Kind, Mode); 5] = [
+    ("rbf-coop", Kind::Rbf, Mode::Cooperative),
+    ("rbf-avoid", Kind::Rbf, Mode::Avoid),
+    ("rbf", Kind::Rbf, Mode::Rbf),
+    ("pid", Kind::Pid, Mode::Avoid),
+    ("passive", Kind::Passive, Mode::Rbf),
+];
+
+/// The kind and mode of a command-line policy name (see [`POLICY_NAMES`]).
+pub fn parse_policy_name(name: &str) -> Option<(Kind, Mode)> {
+    POLICY_NAMES
+        .iter()
+        .find(|(n, _, _)| *n == name)
+        .map(|&(_, k, m)| (k, m))
+}
+
+/// A built controller of any kind.
+#[derive(Clone, Debug)]
+pub enum AnyPolicy {
+    /// RBF-SMC.
+    Rbf(RbfSmc),
+    /// PID.
+    Pid(Pid),
+    /// Passive.
+    Passive(Passive),
+}
+
+impl AnyPolicy {
+    /// A controller of `kind` over one env per config (the preset of `configs[0]` decides
+    /// the default gains); `mode` is the RBF's (the others ignore it).
+    pub fn new(
+        kind: Kind,
+        configs: &[Config],
+        mode: Mode,
+        gains: &GainRequest,
+    ) -> Result<AnyPolicy, GainsError> {
+        let preset = configs.first().map_or("realistic", |c| c.preset.as_str());
+        Ok(match kind {
+            Kind::Rbf => AnyPolicy::Rbf(RbfSmc::new(
+                configs,
+                mode,
+                RbfSmcGains::resolve(gains, preset)?,
+            )),
+            Kind::Pid => AnyPolicy::Pid(Pid::new(configs, PidGains::resolve(gains, preset)?)),
+            Kind::Passive => AnyPolicy::Passive(Passive::new(configs.len())),
+        })
+    }
+
+    /// The kind.
+    pub fn kind(&self) -> Kind {
+        match self {
+            AnyPolicy::Rbf(_) => Kind::Rbf,
+            AnyPolicy::Pid(_) => Kind::Pid,
+            AnyPolicy::Passive(_) => Kind::Passive,
+        }
+    }
+
+    /// The gains as (key, value) pairs (none for passive).
+    pub fn gains(&self) -> Vec<(&'static str, f64)> {
+        match self {
+            AnyPolicy::Rbf(p) => p.gains().table(),
+            AnyPolicy::Pid(p) => p.gains().table(),
+            AnyPolicy::Passive(_) => Vec::new(),
+        }
+    }
+
+    /// The controller as a [`Policy`].
+    pub fn policy(&mut self) -> &mut dyn Policy {
+        match self {
+            AnyPolicy::Rbf(p) => p,
+            AnyPolicy::Pid(p) => p,
+            AnyPolicy::Passive(p) => p,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse() {
+        for k in Kind::ALL {
+            assert_eq!(Kind::parse(k.name()), Some(k));
+        }
+        assert_eq!(
+            parse_policy_name("rbf-coop"),
+            Some((Kind::Rbf, Mode::Cooperative))
+        );
+        assert_eq!(parse_policy_name("nope"), None);
+        let p = AnyPolicy::new(
+            Kind::Pid,
+            &[Config::default()],
+            Mode::Avoid,
+            &GainRequest::Preset,
+        )
+        .unwrap();
+        assert_eq!(p.kind(), Kind::Pid);
+        assert_eq!(p.gains().len(), 4);
+    }
+}

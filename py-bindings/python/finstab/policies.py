@@ -1,0 +1,82 @@
+"""Policies by name: the built-in reference controllers (``rbf-coop``, ``pid``, ``passive``
+…, see :func:`finstab.baselines.make_policy`) and saved stable-baselines3 models (the path
+of a ``.zip``, with the ``vecnormalize.pkl`` beside it applied), behind one function from
+observations to actions."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from finstab.baselines import POLICIES, make_policy
+
+__all__ = ["ALGOS", "POLICIES", "Predict", "algo_class", "load_model", "policy_label", "predictor"]
+
+#: The SB3 algorithms ``train`` offers and saved models are loaded as.
+ALGOS = ("ppo", "sac", "td3")
+
+#: A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action.
+Predict = Callable[[np.ndarray], np.ndarray]
+
+
+def algo_class(algo: str) -> Any:
+    """The SB3 class of ``algo`` (one of :data:`ALGOS`)."""
+    from stable_baselines3 import PPO, SAC, TD3
+
+    classes: dict[str, Any] = {"ppo": PPO, "sac": SAC, "td3": TD3}
+    if algo not in classes:
+        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
+    return classes[algo]
+
+
+def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
+    """A saved model (``model.zip`` or ``best_model.zip``), the path of its ``VecNormalize``
+    statistics (``vecnormalize.pkl`` beside it, or None) and its ``run.json``."""
+    path = Path(path)
+    run_file = path.with_name("run.json")
+    run = json.loads(run_file.read_text()) if run_file.exists() else {}
+    algo = run.get("algo")
+    classes = [algo] if algo else list(ALGOS)
+    last: Exception | None = None
+    for a in classes:
+        try:
+            model = algo_class(a).load(path, device="cpu")
+            break
+        except Exception as e:  # noqa: BLE001 - try the next class
+            last = e
+    else:
+        raise ValueError(f"policy: cannot load {path} as a PPO, SAC or TD3 model ({last})")
+    vn = path.with_name("vecnormalize.pkl")
+    return model, (vn if vn.exists() else None), run
+
+
+def policy_label(name: str) -> str:
+    """A short label: the name, or ``dir/file.zip`` for a model."""
+    p = Path(name)
+    return name if p.suffix != ".zip" else f"{p.parent.name}/{p.name}"
+
+
+def predictor(name: str, config: Any, num_envs: int = 1) -> Predict:
+    """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
+    policy ``name`` (a reference-policy name or an SB3 model path, with its ``VecNormalize``
+    statistics if saved beside it) on ``config``. Reference policies keep per-env state:
+    feed it the observations of one episode per env, in order."""
+    if name in POLICIES:
+        pol = make_policy(name, num_envs, config)
+        return lambda obs: np.asarray(pol.predict(obs)[0])
+    if not name.endswith(".zip"):
+        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES)} nor a model .zip")
+    model, vn_path, _ = load_model(name)
+    if vn_path is None:
+        return lambda obs: np.asarray(model.predict(obs, deterministic=True)[0])
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    vn = VecNormalize.load(str(vn_path), FinStabVecEnv(num_envs, config))
+    vn.training = False
+    return lambda obs: np.asarray(model.predict(vn.normalize_obs(obs), deterministic=True)[0])

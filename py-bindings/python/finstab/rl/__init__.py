@@ -1,0 +1,35 @@
+"""Reinforcement learning against the reference controllers (the ``sb3`` extra).
+
+- :mod:`finstab.rl.train`: :func:`train` SB3 agents (``python -m finstab train``);
+- :mod:`finstab.rl.evaluate`: :func:`evaluate` policies on the held-out grid of
+  :mod:`finstab.rl.grid` (``python -m finstab evaluate``);
+- :mod:`finstab.rl.report`: the tables, CSV, JSON and plots of an evaluation;
+- :mod:`finstab.rl.analysis`: learning curves (``python -m finstab curves``) and a policy as
+  a linear feedback.
+"""
+
+from finstab.rl.analysis import feedback_fit, feedback_table, learning_curves, reference_returns
+from finstab.rl.evaluate import evaluate
+from finstab.rl.grid import EVAL_SEED, SEA_STATES, SPEEDS_KN, conditions, env_configs
+from finstab.rl.report import comparison, group, summary, table, write
+from finstab.rl.train import hyperparams, train
+
+__all__ = [
+    "EVAL_SEED",
+    "SEA_STATES",
+    "SPEEDS_KN",
+    "comparison",
+    "conditions",
+    "env_configs",
+    "evaluate",
+    "feedback_fit",
+    "feedback_table",
+    "group",
+    "hyperparams",
+    "learning_curves",
+    "reference_returns",
+    "summary",
+    "table",
+    "train",
+    "write",
+]

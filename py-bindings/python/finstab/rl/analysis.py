@@ -1,0 +1,129 @@
+"""Analyses of learned policies: learning curves against the reference controllers, and a
+policy's behaviour as a linear feedback (``python -m finstab curves``, ``evaluate``)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from finstab._config import base_config
+from finstab.baselines import make_policy
+from finstab.policies import predictor
+from finstab.rl.grid import EVAL_SEED, SPEEDS_KN
+
+__all__ = ["feedback_fit", "feedback_table", "learning_curves", "reference_returns"]
+
+
+def reference_returns(config: dict[str, Any], episodes: int, names: Sequence[str] = ("rbf-coop", "pid", "passive"),
+                      seed: int = EVAL_SEED) -> dict[str, float]:
+    """The mean undiscounted return of built-in policies on the held-out episodes that
+    :func:`train` evaluates on (``episodes`` envs of ``config``, env i seeded ``seed + i``,
+    one episode each): the reference lines of :func:`learning_curves`."""
+    return {n: float(np.mean(make_policy(n, episodes, config).evaluate(episodes=1, seed=seed)["episode_return"]))
+            for n in names}
+
+
+def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
+                    references: Sequence[str] = ("rbf-coop", "pid", "passive")) -> dict[str, Any]:
+    """Plots the held-out evaluation return of training runs (their ``evaluations.npz``)
+    against environment steps, one panel per constraint mode, with the return of the
+    ``references`` on the same episodes as horizontal lines. Returns, per run, the steps,
+    the mean returns and the wall time, and per mode the reference returns."""
+    from finstab.plots import grid_figure
+
+    runs: dict[str, dict[str, Any]] = {}
+    for d in map(Path, run_dirs):
+        if not (d / "evaluations.npz").exists() or not (d / "run.json").exists():
+            raise ValueError(f"run_dirs: {d} has no evaluations.npz and run.json (not a finished `train` run)")
+        ev = np.load(d / "evaluations.npz")
+        run = json.loads((d / "run.json").read_text())
+        runs[d.name] = {"algo": run["algo"], "mode": run["config"]["constraint"]["mode"], "config": run["config"],
+                        "wall_s": run["wall_s"], "timesteps": run["timesteps"], "steps": ev["timesteps"].tolist(),
+                        "mean_return": ev["results"].mean(axis=1).tolist(), "episodes": int(ev["results"].shape[1])}
+    refs: dict[str, dict[str, float]] = {}
+    panels = []
+    for mode in dict.fromkeys(r["mode"] for r in runs.values()):
+        mine = {k: r for k, r in runs.items() if r["mode"] == mode}
+        first = next(iter(mine.values()))
+        refs[mode] = reference_returns(first["config"], first["episodes"], references)
+        styles = ("--", ":", "-.", (0, (5, 1)))
+        panels.append({
+            "title": f"constraint mode {mode}: held-out return ({first['episodes']} episodes)",
+            "lines": [(np.array(r["steps"]), np.array(r["mean_return"]), f"{k} ({r['wall_s'] / 60:.0f} min)", "-o")
+                      for k, r in mine.items()],
+            "hlines": [(v, n, styles[j % len(styles)]) for j, (n, v) in enumerate(refs[mode].items())],
+        })
+    grid_figure(panels, out, "Learning curves against the reference controllers", "mean episode return",
+                ncols=min(2, len(panels)), xlabel="environment steps")
+    return {"runs": runs, "references": refs}
+
+
+def feedback_fit(policy: str, config: Any = "realistic", speeds_kn: Sequence[float] = SPEEDS_KN,
+                 sea_states: Sequence[int] = (4, 5, 6), seed: int = EVAL_SEED) -> list[dict[str, Any]]:
+    """What a policy does, as a linear feedback: one obstacle-free episode per (sea state,
+    speed), and per speed a least-squares fit of the front pair's command (before the
+    shield, in rad) on roll and roll rate, δ ≈ k_p φ + k_d φ̇, over the steps after the
+    warm-up where the command is not saturated. Returns per speed ``kp`` (rad/rad),
+    ``kd_s`` (rad per rad/s, i.e. s), ``r2`` (of the fit), ``saturated`` (fraction of steps
+    with |action| ≥ 0.999), ``mean_abs_action`` and ``pair_correlation`` (front vs rear
+    command, all steps). The PID of ``finstab.baselines`` is k_p = 0, k_d = 16 s exactly."""
+    from finstab.vector import FinStabVectorEnv
+
+    base = base_config(config, None)
+    base["obstacles"]["enabled"] = False
+    grid = [(ss, kn) for ss in sea_states for kn in speeds_kn]
+    env_cfgs = [{"waves": {"sea_state": ss}, "ship": {"speed_kn": float(kn)}} for ss, kn in grid]
+    n = len(grid)
+    env = FinStabVectorEnv(n, base, autoreset_mode="disabled", env_configs=env_cfgs)
+    predict = predictor(policy, base, num_envs=n)
+    obs, _ = env.reset(seed=seed)
+    skip = int(round(base["sim"]["warmup_s"] / base["sim"]["dt_s"]))
+    xs, acts = [], []
+    for k in range(env.max_episode_steps):
+        a = np.clip(np.asarray(predict(obs), dtype=np.float64).reshape(n, 2), -1.0, 1.0)
+        if k >= skip:
+            xs.append(obs[:, :2].astype(np.float64))
+            acts.append(a)
+        obs, _, term, trunc, _ = env.step(a.astype(np.float32))
+        if np.any(term | trunc):
+            break
+    x = np.stack(xs, 1)  # (env, step, [phi, phidot])
+    act = np.stack(acts, 1)  # (env, step, pair)
+    lim = np.deg2rad(base["fins"]["max_angle_deg"])
+    rows = []
+    for kn in speeds_kn:
+        idx = [i for i, g in enumerate(grid) if g[1] == kn]
+        xi, ai = x[idx].reshape(-1, 2), act[idx].reshape(-1, 2)
+        free = np.abs(ai[:, 0]) < 0.999
+        delta = lim * ai[free, 0]
+        if free.sum() < 3 or np.var(delta) == 0.0:
+            coef, r2 = np.zeros(2), float("nan")
+        else:
+            coef = np.linalg.lstsq(xi[free], delta, rcond=None)[0]
+            r2 = float(1.0 - np.var(delta - xi[free] @ coef) / np.var(delta))
+        same = np.std(ai[:, 0]) > 0 and np.std(ai[:, 1]) > 0
+        rows.append({"speed_kn": float(kn), "kp": float(coef[0]), "kd_s": float(coef[1]), "r2": r2,
+                     "saturated": float(1.0 - free.mean()), "mean_abs_action": float(np.abs(ai[:, 0]).mean()),
+                     "pair_correlation": float(np.corrcoef(ai[:, 0], ai[:, 1])[0, 1]) if same else float("nan")})
+    return rows
+
+
+def feedback_table(fits: dict[str, list[dict[str, Any]]]) -> str:
+    """A markdown table of :func:`feedback_fit` results, one column group per policy."""
+    names = list(fits)
+    L = ["Each policy as a linear feedback δ ≈ k_p φ + k_d φ̇ of the front pair's command, fitted per speed over "
+         "the unsaturated steps of obstacle-free episodes in sea states 4–6 (R² of the fit; sat: fraction of "
+         "saturated commands).", "",
+         "| speed (kn) | " + " | ".join(f"{n}: k_d (s), k_p, R², sat" for n in names) + " |",
+         "|---|" + "---|" * len(names)]
+    for j, row in enumerate(next(iter(fits.values()))):
+        cells = []
+        for n in names:
+            r = fits[n][j]
+            cells.append(f"{r['kd_s']:.1f}, {round(r['kp'], 2) + 0.0:+.2f}, {r['r2']:.2f}, {100 * r['saturated']:.0f} %")
+        L.append(f"| {row['speed_kn']:g} | " + " | ".join(cells) + " |")
+    return "\n".join(L)

@@ -1,0 +1,156 @@
+"""Training stable-baselines3 agents on finstab (``python -m finstab train``).
+
+SB3 (PPO, SAC or TD3) on :class:`finstab.sb3.FinStabVecEnv` with ``VecNormalize`` (saved with
+the model), an evaluation on held-out seeds (the same episodes at every evaluation) that keeps
+the best model, TensorBoard logs, SB3's progress bar and checkpoints. Hyperparameters:
+``finstab/data/hyperparams.yml`` (RL-Zoo style).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from finstab._config import base_config
+from finstab.policies import ALGOS, algo_class
+from finstab.rl.grid import EVAL_SEED
+
+__all__ = ["hyperparams", "train"]
+
+
+def hyperparams(algo: str) -> dict[str, Any]:
+    """The hyperparameters of ``algo`` from ``finstab/data/hyperparams.yml``."""
+    import yaml
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
+    path = Path(__file__).parents[1] / "data" / "hyperparams.yml"
+    data = yaml.safe_load(path.read_text())
+    return dict(data[algo])
+
+
+class _HeldOutEval:
+    """An ``EvalCallback`` that re-seeds its env before every evaluation, so that each
+    evaluation runs the same held-out episodes (SB3's would continue the streams)."""
+
+    @staticmethod
+    def make(eval_env: Any, seed: int, **kwargs: Any) -> Any:
+        from stable_baselines3.common.callbacks import EvalCallback
+
+        class HeldOutEval(EvalCallback):
+            def _on_step(self) -> bool:
+                if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                    self.eval_env.seed(seed)
+                return bool(super()._on_step())
+
+        return HeldOutEval(eval_env, **kwargs)
+
+
+def train(
+    algo: str,
+    timesteps: int | None,
+    config: Any,
+    out: str | Path,
+    seed: int = 0,
+    constraint: str | None = None,
+    eval_episodes: int = 16,
+    evaluations: int = 20,
+    progress_bar: bool = True,
+    tensorboard: bool = True,
+    checkpoints: int = 5,
+    verbose: int = 0,
+    overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Trains ``algo`` and writes ``model.zip``, ``best_model.zip``, ``vecnormalize.pkl``,
+    ``run.json`` (settings, wall time, final evaluation), ``evaluations.npz``, ``tb/`` and
+    ``checkpoints/`` to ``out``. ``overrides`` replace entries of the hyperparameter file."""
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    hp = hyperparams(algo)
+    for k, v in (overrides or {}).items():
+        if k not in hp and k not in ("learning_starts", "train_freq", "gradient_steps", "n_steps", "batch_size"):
+            raise ValueError(f"hyperparams: {k!r} is not a hyperparameter of {algo} ({', '.join(hp)})")
+        hp[k] = v
+    n_envs = int(hp.pop("n_envs"))
+    total = int(timesteps if timesteps is not None else hp.pop("n_timesteps"))
+    hp.pop("n_timesteps", None)
+    normalize = bool(hp.pop("normalize", True))
+    noise_std = hp.pop("action_noise_std", None)
+    policy = hp.pop("policy")
+    if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
+        hp["policy_kwargs"] = eval(hp["policy_kwargs"], {"dict": dict})  # RL-Zoo convention
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = base_config(config, constraint)
+    # VecMonitor: the episode returns SB3 logs (rollout/ep_rew_mean) and evaluates with.
+    env: Any = VecMonitor(FinStabVecEnv(n_envs, cfg))
+    env.seed(seed)
+    eval_env: Any = VecMonitor(FinStabVecEnv(eval_episodes, cfg))
+    if normalize:
+        env = VecNormalize(env, gamma=hp.get("gamma", 0.99))
+        eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
+    if noise_std is not None:
+        hp["action_noise"] = NormalActionNoise(np.zeros(2), float(noise_std) * np.ones(2))
+    if "learning_starts" in hp:
+        hp["learning_starts"] = min(int(hp["learning_starts"]), max(0, total // 4))
+    cls = algo_class(algo)
+    model = cls(
+        policy,
+        env,
+        seed=seed,
+        verbose=verbose,
+        device="cpu",
+        tensorboard_log=str(out / "tb") if tensorboard else None,
+        **hp,
+    )
+    per_eval = max(1, total // max(1, evaluations) // n_envs)
+    callbacks = [
+        _HeldOutEval.make(
+            eval_env,
+            EVAL_SEED,
+            n_eval_episodes=eval_episodes,
+            eval_freq=per_eval,
+            best_model_save_path=str(out),
+            log_path=str(out),
+            deterministic=True,
+            verbose=0,
+        )
+    ]
+    if checkpoints > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(1, total // checkpoints // n_envs),
+                save_path=str(out / "checkpoints"),
+                name_prefix=algo,
+                save_vecnormalize=normalize,
+            )
+        )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=progress_bar, tb_log_name=algo)
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    if normalize:
+        env.save(str(out / "vecnormalize.pkl"))
+    ev = np.load(out / "evaluations.npz") if (out / "evaluations.npz").exists() else None
+    info = {
+        "algo": algo,
+        "timesteps": int(model.num_timesteps),
+        "wall_s": wall,
+        "seed": seed,
+        "n_envs": n_envs,
+        "config": cfg,
+        "hyperparams": {k: (repr(v) if not isinstance(v, (int, float, str, bool)) else v) for k, v in hp.items()},
+        "normalize": normalize,
+        "eval_timesteps": [] if ev is None else ev["timesteps"].tolist(),
+        "eval_mean_return": [] if ev is None else ev["results"].mean(axis=1).tolist(),
+    }
+    (out / "run.json").write_text(json.dumps(info, indent=1))
+    return info

@@ -1,0 +1,463 @@
+//! `CoreBatch`: the handle every Python front end holds on a [`BatchEnv`].
+
+use numpy::ndarray::{Array1, Array2, Array4};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use finstab_core::{
+    AutoresetMode, BatchEnv, EnvError, Seeds, StepInfo, ACT_DIM, OBS_DIM, OBS_NAMES,
+};
+
+use crate::config::parse_configs;
+use crate::guard::{env_err, unguarded_call, Guard};
+use crate::info::{record_dict, step_info_dict, vector_info};
+
+/// Seeds from Python: None, an int (env i gets seed + i) or a list of int-or-None.
+enum PySeeds {
+    Continue,
+    Base(u64),
+    PerEnv(Vec<Option<u64>>),
+}
+
+fn seed_value(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
+    if v.is_instance_of::<pyo3::types::PyBool>() {
+        return Err(PyTypeError::new_err(format!(
+            "{what}: expected an int, got a bool"
+        )));
+    }
+    let i: i128 = v.extract().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{what}: expected an int or None, got {}",
+            type_name(v)
+        ))
+    })?;
+    u64::try_from(i).map_err(|_| {
+        PyValueError::new_err(format!(
+            "{what}: {i} is not a seed (an integer in [0, 2**64))"
+        ))
+    })
+}
+
+fn type_name(v: &Bound<'_, PyAny>) -> String {
+    v.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "?".into())
+}
+
+fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
+    let Some(s) = seed else {
+        return Ok(PySeeds::Continue);
+    };
+    if s.is_none() {
+        return Ok(PySeeds::Continue);
+    }
+    if let Ok(list) = s.cast::<PyList>() {
+        let mut out = Vec::with_capacity(list.len());
+        for (i, item) in list.iter().enumerate() {
+            out.push(if item.is_none() {
+                None
+            } else {
+                Some(seed_value(&item, &format!("seed[{i}]"))?)
+            });
+        }
+        return Ok(PySeeds::PerEnv(out));
+    }
+    if let Ok(t) = s.cast::<pyo3::types::PyTuple>() {
+        let l = PyList::new(s.py(), t.iter())?;
+        return parse_seeds(Some(l.as_any()));
+    }
+    Ok(PySeeds::Base(seed_value(s, "seed")?))
+}
+
+/// A batch of finstab environments stepped in Rust (the handle the Python classes hold).
+#[pyclass(module = "finstab._core")]
+pub(crate) struct CoreBatch {
+    env: BatchEnv,
+    guard: Guard,
+    /// Renderers kept between `render` calls (one per thread).
+    renderers: Vec<finstab_core::render::Renderer>,
+}
+
+impl CoreBatch {
+    fn check_env_index(&self, i: usize) -> PyResult<()> {
+        if i >= self.env.num_envs() {
+            return Err(PyValueError::new_err(format!(
+                "index: {i} is out of range for {} envs",
+                self.env.num_envs()
+            )));
+        }
+        Ok(())
+    }
+
+    fn obs_array<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
+        let n = self.env.num_envs();
+        let a = Array2::from_shape_vec((n, OBS_DIM), self.env.observations().to_vec())
+            .unwrap_or_else(|_| Array2::zeros((n, OBS_DIM)));
+        a.into_pyarray(py)
+    }
+}
+
+#[pymethods]
+impl CoreBatch {
+    /// `configs`: one JSON text per env (a complete configuration, or overrides of the
+    /// preset named by its `preset` key). `autoreset_mode`: "next_step", "same_step" or
+    /// "disabled". `num_threads`: 0 = one per core, 1 = the calling thread.
+    #[new]
+    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=0))]
+    fn new(
+        py: Python<'_>,
+        configs: Vec<String>,
+        autoreset_mode: &str,
+        num_threads: usize,
+    ) -> PyResult<Self> {
+        let mode = AutoresetMode::parse(autoreset_mode).map_err(env_err)?;
+        let cfgs = parse_configs(&configs)?;
+        let env = unguarded_call(py, "core", || {
+            BatchEnv::with_configs(&cfgs, mode, num_threads).map_err(env_err)
+        })?;
+        Ok(CoreBatch {
+            env,
+            guard: Guard::default(),
+            renderers: Vec::new(),
+        })
+    }
+
+    /// Number of envs.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.env.num_envs()
+    }
+
+    /// Truncation length, steps.
+    #[getter]
+    fn max_episode_steps(&self) -> u64 {
+        self.env.max_episode_steps()
+    }
+
+    /// The autoreset mode ("next_step", "same_step" or "disabled").
+    #[getter]
+    fn autoreset_mode(&self) -> &'static str {
+        self.env.autoreset_mode().name()
+    }
+
+    /// Worker threads.
+    #[getter]
+    fn num_threads(&self) -> usize {
+        self.env.num_threads()
+    }
+
+    /// Sets the worker threads (0 = one per core). Results do not depend on it.
+    #[setter]
+    fn set_num_threads(&mut self, n: usize) -> PyResult<()> {
+        self.env.set_num_threads(n).map_err(env_err)
+    }
+
+    /// Names of the observation entries.
+    #[staticmethod]
+    fn observation_names() -> Vec<&'static str> {
+        OBS_NAMES.to_vec()
+    }
+
+    /// `(low, high)` bounds of one observation, float32.
+    fn observation_bounds<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>) {
+        let (lo, hi) = self.env.observation_bounds();
+        (PyArray1::from_slice(py, &lo), PyArray1::from_slice(py, &hi))
+    }
+
+    /// The complete configuration of env `index` as JSON text.
+    fn config_json(&self, index: usize) -> PyResult<String> {
+        self.check_env_index(index)?;
+        Ok(self.env.config(index).to_value().to_string())
+    }
+
+    /// Resets every env, or those selected by `mask` (bool array of length num_envs).
+    /// `seed`: None (continue each env's stream), an int (env i gets seed + i) or a list of
+    /// int-or-None. Returns the observations of all envs, shape (num_envs, 11), float32.
+    #[pyo3(signature = (seed=None, mask=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seed: Option<&Bound<'py, PyAny>>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let seeds = parse_seeds(seed)?;
+        let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
+        let env = &mut self.env;
+        self.guard.call(py, "core", env_err, move || {
+            let s = match &seeds {
+                PySeeds::Continue => Seeds::Continue,
+                PySeeds::Base(b) => Seeds::Base(*b),
+                PySeeds::PerEnv(v) => Seeds::PerEnv(v),
+            };
+            env.reset(s, mask.as_deref())
+        })?;
+        Ok(self.obs_array(py))
+    }
+
+    /// Steps every env. `actions`: float64 array of shape (num_envs, 2). Returns
+    /// `(obs float32 (n, 11), rewards float64 (n,), terminated bool (n,), truncated bool (n,))`.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<(
+        Bound<'py, PyArray2<f32>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<bool>>,
+        Bound<'py, PyArray1<bool>>,
+    )> {
+        let n = self.env.num_envs();
+        let view = actions.as_array();
+        if view.shape() != [n, ACT_DIM] {
+            return Err(PyValueError::new_err(format!(
+                "actions: expected shape ({n}, {ACT_DIM}), got {:?}",
+                view.shape()
+            )));
+        }
+        let a: Vec<f64> = match view.as_slice() {
+            Some(s) => s.to_vec(),
+            None => view.iter().copied().collect(),
+        };
+        let env = &mut self.env;
+        self.guard.call(py, "core", env_err, move || env.step(&a))?;
+        let obs = self.obs_array(py);
+        // One pass over the envs for the three outputs.
+        let mut r = vec![0.0f64; n];
+        let mut te = vec![false; n];
+        let mut tr = vec![false; n];
+        for i in 0..n {
+            r[i] = self.env.reward(i);
+            te[i] = self.env.terminated(i);
+            tr[i] = self.env.truncated(i);
+        }
+        let (r, te, tr) = (Array1::from(r), Array1::from(te), Array1::from(tr));
+        Ok((
+            obs,
+            r.into_pyarray(py),
+            te.into_pyarray(py),
+            tr.into_pyarray(py),
+        ))
+    }
+
+    /// Steps a one-env batch. `action`: float64 array of shape (2,). Returns
+    /// `(obs float32 (11,), reward, terminated, truncated, info dict)`.
+    #[allow(clippy::type_complexity)]
+    fn step_single<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<(
+        Bound<'py, PyArray1<f32>>,
+        f64,
+        bool,
+        bool,
+        Bound<'py, PyDict>,
+    )> {
+        if self.env.num_envs() != 1 {
+            return Err(PyValueError::new_err(
+                "step_single: the batch has more than one env",
+            ));
+        }
+        let view = action.as_array();
+        if view.shape() != [ACT_DIM] {
+            return Err(PyValueError::new_err(format!(
+                "action: expected shape ({ACT_DIM},), got {:?}",
+                view.shape()
+            )));
+        }
+        let a = [view[0], view[1]];
+        let env = &mut self.env;
+        self.guard.call(py, "core", env_err, move || env.step(&a))?;
+        let obs = PyArray1::from_slice(py, self.env.observation(0));
+        let info = step_info_dict(py, &self.env.info(0))?;
+        Ok((
+            obs,
+            self.env.reward(0),
+            self.env.terminated(0),
+            self.env.truncated(0),
+            info,
+        ))
+    }
+
+    /// Whether each env was reset by the last call, bool array (num_envs,).
+    fn was_reset<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        let v: Array1<bool> = (0..self.env.num_envs())
+            .map(|i| self.env.was_reset(i))
+            .collect();
+        v.into_pyarray(py)
+    }
+
+    /// Whether each env has ended and awaits a reset, bool array (num_envs,).
+    fn needs_reset<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        let v: Array1<bool> = (0..self.env.num_envs())
+            .map(|i| self.env.needs_reset(i))
+            .collect();
+        v.into_pyarray(py)
+    }
+
+    /// The info dict of env `index` for the last call (Python scalars and small arrays).
+    fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
+        self.check_env_index(index)?;
+        step_info_dict(py, &self.env.info(index))
+    }
+
+    /// `SameStep` mode: `(final_obs (11,), final_info dict)` of env `index` if its episode
+    /// ended in the last step, else None.
+    #[allow(clippy::type_complexity)]
+    fn env_final<'py>(
+        &self,
+        py: Python<'py>,
+        index: usize,
+    ) -> PyResult<Option<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)>> {
+        self.check_env_index(index)?;
+        match self.env.final_step(index) {
+            Some((o, info)) => Ok(Some((
+                PyArray1::from_slice(py, o),
+                step_info_dict(py, info)?,
+            ))),
+            None => Ok(None),
+        }
+    }
+
+    /// The Gymnasium vector info of the last call: a dict of arrays with `_key` masks, for
+    /// the envs selected by `mask` (all if None). In `same_step` mode it also holds
+    /// `final_obs` (object array) and `final_info` (nested dict of arrays) for the envs whose
+    /// episode ended. `per_step=False` leaves out the per-step signals (only the episode
+    /// statistics, and the final observations).
+    #[pyo3(signature = (mask=None, per_step=true))]
+    fn vector_info<'py>(
+        &self,
+        py: Python<'py>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+        per_step: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let n = self.env.num_envs();
+        let sel: Vec<bool> = match &mask {
+            Some(m) => m.as_array().iter().copied().collect(),
+            None => vec![true; n],
+        };
+        if sel.len() != n {
+            return Err(PyValueError::new_err(format!(
+                "mask: expected {n} values, got {}",
+                sel.len()
+            )));
+        }
+        let d = PyDict::new(py);
+        let finals: Vec<Option<(&[f32], &StepInfo)>> = (0..n)
+            .map(|i| if sel[i] { self.env.final_step(i) } else { None })
+            .collect();
+        if finals.iter().any(Option::is_some) {
+            let kw = PyDict::new(py);
+            kw.set_item("dtype", "object")?;
+            let objarr = py
+                .import("numpy")?
+                .call_method("full", (n, py.None()), Some(&kw))?;
+            let fmask: Vec<bool> = finals.iter().map(Option::is_some).collect();
+            for (i, f) in finals.iter().enumerate() {
+                if let Some((o, _)) = f {
+                    objarr.set_item(i, PyArray1::from_slice(py, o))?;
+                }
+            }
+            d.set_item("final_obs", objarr)?;
+            d.set_item("_final_obs", PyArray1::from_slice(py, &fmask))?;
+            let fi = PyDict::new(py);
+            let rows: Vec<Option<&StepInfo>> = finals.iter().map(|f| f.map(|(_, i)| i)).collect();
+            vector_info(&rows, &fi, per_step)?;
+            d.set_item("final_info", fi)?;
+            d.set_item("_final_info", PyArray1::from_slice(py, &fmask))?;
+        }
+        let owned: Vec<Option<StepInfo>> = if per_step {
+            (0..n)
+                .map(|i| if sel[i] { Some(self.env.info(i)) } else { None })
+                .collect()
+        } else {
+            // Only the envs whose episode just ended carry anything.
+            (0..n)
+                .map(|i| {
+                    let ended = self.env.terminated(i) || self.env.truncated(i);
+                    if sel[i] && ended && !self.env.was_reset(i) {
+                        Some(self.env.info(i))
+                    } else {
+                        None
+                    }
+                })
+                .collect()
+        };
+        let rows: Vec<Option<&StepInfo>> = owned.iter().map(Option::as_ref).collect();
+        vector_info(&rows, &d, per_step)?;
+        Ok(d)
+    }
+
+    /// RGB frames of the envs `indices` (all if None): uint8 array (k, height, width, 3);
+    /// `width`/`height` in px (None: 600 × 400). Drawn with the GIL released, on the
+    /// batch's threads when there are several.
+    #[pyo3(signature = (indices=None, width=None, height=None))]
+    fn render<'py>(
+        &mut self,
+        py: Python<'py>,
+        indices: Option<Vec<usize>>,
+        width: Option<u32>,
+        height: Option<u32>,
+    ) -> PyResult<Bound<'py, PyArray4<u8>>> {
+        let width = width.unwrap_or(finstab_core::render::DEFAULT_WIDTH_PX);
+        let height = height.unwrap_or(finstab_core::render::DEFAULT_HEIGHT_PX);
+        let idx: Vec<usize> = indices.unwrap_or_else(|| (0..self.env.num_envs()).collect());
+        let k = idx.len();
+        // A panic while drawing cannot corrupt the batch (drawing only reads it): it is
+        // refused like any error, and the renderers, which it may have left half-drawn,
+        // are dropped.
+        self.guard.check()?;
+        let (env, cache) = (&self.env, &mut self.renderers);
+        let data = unguarded_call(py, "renderer", || {
+            env.render_with(&idx, width, height, cache).map_err(env_err)
+        })
+        .inspect_err(|_| self.renderers.clear())?;
+        let a = Array4::from_shape_vec((k, height as usize, width as usize, 3), data)
+            .map_err(|e| PyRuntimeError::new_err(format!("render: {e}")))?;
+        Ok(a.into_pyarray(py))
+    }
+
+    /// The parameters drawn for env `index`'s current episode, as a dict.
+    fn episode_params<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
+        self.check_env_index(index)?;
+        record_dict(py, self.env.episode_params(index))
+    }
+
+    /// The current or next encounter of env `index` as a dict, or None.
+    fn encounter<'py>(
+        &self,
+        py: Python<'py>,
+        index: usize,
+    ) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.check_env_index(index)?;
+        let Some(e) = self.env.encounter(index) else {
+            return Ok(None);
+        };
+        let d = PyDict::new(py);
+        d.set_item("fin", e.fin)?;
+        d.set_item("warn_s", e.warn_s)?;
+        d.set_item("start_s", e.start_s)?;
+        d.set_item("end_s", e.end_s)?;
+        d.set_item("radius_m", e.radius_m)?;
+        d.set_item("center_m", PyArray1::from_slice(py, &e.center_m))?;
+        d.set_item("own_interval_rad", (e.own_interval.0, e.own_interval.1))?;
+        d.set_item("pair_interval_rad", (e.pair_interval.0, e.pair_interval.1))?;
+        Ok(Some(d))
+    }
+
+    /// Test hook: panics inside the core's guard (to check that a panic becomes a Python
+    /// exception and poisons the batch).
+    fn _panic_for_tests(&mut self, py: Python<'_>) -> PyResult<()> {
+        self.guard
+            .call(py, "core", env_err, || -> Result<(), EnvError> {
+                panic!("deliberate test panic")
+            })
+    }
+}

@@ -1,0 +1,179 @@
+//! Configurations and the fin geometry for Python: presets, resolution of (layered)
+//! overrides, files, TOML, and the exact safe interval of a fin.
+
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use finstab_core::geometry::{self, Edge, FinGeometry};
+use finstab_core::Config;
+
+use crate::guard::config_err;
+
+/// Names of the built-in presets.
+#[pyfunction]
+pub(crate) fn presets() -> Vec<&'static str> {
+    finstab_core::PRESETS.to_vec()
+}
+
+/// The configuration of a preset (default `realistic`) as JSON text.
+#[pyfunction]
+#[pyo3(signature = (preset=None))]
+pub(crate) fn default_config_json(preset: Option<&str>) -> PyResult<String> {
+    let c = Config::preset(preset.unwrap_or("realistic")).map_err(config_err)?;
+    Ok(c.to_value().to_string())
+}
+
+/// Parses one layer of JSON text (a table).
+fn layer(text: &str) -> PyResult<serde_json::Value> {
+    serde_json::from_str(text).map_err(|e| {
+        config_err(finstab_core::ConfigError::Parse {
+            field: String::new(),
+            message: format!("invalid JSON: {e}"),
+        })
+    })
+}
+
+/// Validates a configuration given as JSON text (overrides merged into its `preset`) and
+/// returns the complete configuration as JSON text.
+#[pyfunction]
+pub(crate) fn resolve_config_json(text: &str) -> PyResult<String> {
+    let c = Config::from_json_str(text).map_err(config_err)?;
+    Ok(c.to_value().to_string())
+}
+
+/// Merges configuration layers (JSON tables; each deep-merged over the ones before it,
+/// as [`finstab_core::config::merge_values`] does), validates the result (its `preset` key
+/// names the preset under all of them) and returns the complete configuration as JSON.
+#[pyfunction]
+pub(crate) fn resolve_config_layers_json(layers: Vec<String>) -> PyResult<String> {
+    let mut merged = serde_json::Value::Object(serde_json::Map::new());
+    for t in &layers {
+        finstab_core::config::merge_values(&mut merged, &layer(t)?);
+    }
+    let c = Config::from_value(&merged).map_err(config_err)?;
+    Ok(c.to_value().to_string())
+}
+
+/// Reads a TOML or JSON configuration file and returns the complete configuration as JSON.
+#[pyfunction]
+pub(crate) fn load_config_json(path: &str) -> PyResult<String> {
+    let c = Config::load(path).map_err(config_err)?;
+    Ok(c.to_value().to_string())
+}
+
+/// A configuration as TOML text.
+#[pyfunction]
+pub(crate) fn config_json_to_toml(text: &str) -> PyResult<String> {
+    let c = Config::from_json_str(text).map_err(config_err)?;
+    Ok(c.to_toml_string())
+}
+
+fn fin_geometry(config: &str) -> PyResult<(FinGeometry, f64)> {
+    let c = Config::from_json_str(config).map_err(config_err)?;
+    Ok((
+        FinGeometry::from_config(&c.fins),
+        c.fins.max_angle_deg.to_radians(),
+    ))
+}
+
+fn check_sphere(center: &[f64; 3], radius: f64) -> PyResult<()> {
+    if !(radius.is_finite() && radius > 0.0) || center.iter().any(|x| !x.is_finite()) {
+        return Err(PyValueError::new_err(
+            "center/radius: must be finite, radius > 0",
+        ));
+    }
+    Ok(())
+}
+
+/// The exact safe interval (rad) of a fin's own angle for a sphere (`center` in the fin
+/// frame, m; `radius`, m) under a configuration's fin geometry and angle limit; None if no
+/// angle is safe.
+#[pyfunction]
+pub(crate) fn safe_interval(
+    config: &str,
+    center: [f64; 3],
+    radius: f64,
+) -> PyResult<Option<(f64, f64)>> {
+    let (g, max) = fin_geometry(config)?;
+    check_sphere(&center, radius)?;
+    Ok(g.allowed_interval(center, radius, max))
+}
+
+/// The paper's closed form (15) for the same sphere, rad (None outside arcsin's domain).
+#[pyfunction]
+pub(crate) fn paper_closed_form(
+    config: &str,
+    center: [f64; 3],
+    radius: f64,
+) -> PyResult<Option<f64>> {
+    let (g, _) = fin_geometry(config)?;
+    let (a, alpha, d) = geometry::paper_closed_form_inputs(&g, center);
+    Ok(geometry::paper_closed_form_bound(a, alpha, radius, d))
+}
+
+/// The sphere centre (fin frame, m) that the fin first touches at own angle `contact_rad`
+/// (see `finstab_core::geometry::place_sphere`); `edge`: "leading" or "trailing".
+#[pyfunction]
+#[pyo3(signature = (config, contact_rad, radius, upper=true, edge="leading", y_frac=0.5, tilt=0.0))]
+pub(crate) fn place_sphere(
+    config: &str,
+    contact_rad: f64,
+    radius: f64,
+    upper: bool,
+    edge: &str,
+    y_frac: f64,
+    tilt: f64,
+) -> PyResult<[f64; 3]> {
+    let (g, _) = fin_geometry(config)?;
+    let e = match edge {
+        "leading" => Edge::Leading,
+        "trailing" => Edge::Trailing,
+        _ => {
+            return Err(PyValueError::new_err(format!(
+                "edge: {edge:?} is not 'leading' or 'trailing'"
+            )))
+        }
+    };
+    Ok(geometry::place_sphere(
+        &g,
+        upper,
+        e,
+        contact_rad,
+        radius,
+        y_frac,
+        tilt,
+    ))
+}
+
+/// Parses one JSON configuration per env (identical texts, the usual case, once).
+pub(crate) fn parse_configs(texts: &[String]) -> PyResult<Vec<Config>> {
+    if texts.is_empty() {
+        return Err(PyValueError::new_err("num_envs: must be at least 1"));
+    }
+    let mut cfgs: Vec<Config> = Vec::with_capacity(texts.len());
+    for (i, t) in texts.iter().enumerate() {
+        if i > 0 && texts[i] == texts[i - 1] {
+            let prev = cfgs[i - 1].clone();
+            cfgs.push(prev);
+            continue;
+        }
+        let c = Config::from_json_str(t).map_err(|e| {
+            if texts.len() == 1 {
+                config_err(e)
+            } else {
+                PyValueError::new_err(format!("config of env {i}: {e}"))
+            }
+        })?;
+        cfgs.push(c);
+    }
+    Ok(cfgs)
+}
+
+/// The name of an autoreset mode (`"next_step"`, `"same_step"` or `"disabled"`) from any
+/// spelling the core reads (case, `_`, `-` and spaces ignored).
+#[pyfunction]
+pub(crate) fn parse_autoreset_mode(mode: &str) -> PyResult<&'static str> {
+    finstab_core::AutoresetMode::parse(mode)
+        .map(|m| m.name())
+        .map_err(crate::guard::env_err)
+}

@@ -97,12 +97,12 @@ def test_evaluate_reports_the_documented_columns() -> None:
 def test_sb3_evaluate_policy_runs_the_reference_policies() -> None:
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.vec_env import VecMonitor
 
     from finstab.sb3 import FinStabVecEnv
 
     for name in ("rbf-coop", "pid", "passive"):
-        env = VecMonitor(FinStabVecEnv(4, "realistic", episode_s=20.0))
+        # No VecMonitor: the infos carry Monitor's "episode" entry, which evaluate_policy uses.
+        env = FinStabVecEnv(4, "realistic", episode_s=20.0)
         policy = make_policy(name, 4, "realistic", episode_s=20.0)
         mean, std = evaluate_policy(policy, env, n_eval_episodes=8)
         assert np.isfinite(mean) and mean < 0

@@ -64,7 +64,6 @@ def test_learning_curve_references_are_the_callbacks_episodes(short_config, tmp_
     would measure for the built-in policies: SB3's evaluate_policy on the same env, seeds and
     episodes (the callback re-seeds with EVAL_SEED before each evaluation)."""
     from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.vec_env import VecMonitor
 
     from finstab.baselines import make_policy
     from finstab._config import base_config
@@ -74,7 +73,7 @@ def test_learning_curve_references_are_the_callbacks_episodes(short_config, tmp_
     cfg = base_config(short_config, None)
     refs = reference_returns(cfg, 3)
     for name, value in refs.items():
-        env = VecMonitor(FinStabVecEnv(3, cfg))
+        env = FinStabVecEnv(3, cfg)  # as train's evaluation env: no VecMonitor
         env.seed(EVAL_SEED)
         rets, _ = evaluate_policy(make_policy(name, 3, cfg), env, n_eval_episodes=3, deterministic=True,
                                   return_episode_rewards=True)

@@ -27,6 +27,10 @@ def _compare_infos(a: dict, b: dict, where: str) -> None:
     assert set(a) == set(b), f"{where}: {sorted(set(a) ^ set(b))}"
     for k in a:
         x, y = a[k], b[k]
+        if k == "episode":  # Monitor's: return and length exactly, wall time apart
+            assert set(x) == set(y) == {"r", "l", "t"}, where
+            assert (x["r"], x["l"]) == (y["r"], y["l"]) and type(x["l"]) is type(y["l"]), f"{where}: {x} vs {y}"
+            continue
         if isinstance(x, np.ndarray):
             assert_array_identical(x, y, f"{where}[{k}]")
         else:
@@ -37,7 +41,8 @@ def test_equals_dummy_vec_env_bit_for_bit() -> None:
     n, steps = 5, 400
     cfg = busy_config()
     ours = FinStabVecEnv(n, cfg, step_info=True, num_threads=2)
-    ref = DummyVecEnv([lambda: FinStabEnv(cfg) for _ in range(n)])
+    # Monitor-wrapped, as SB3 users wrap their envs: FinStabVecEnv gives its "episode" info.
+    ref = DummyVecEnv([lambda: Monitor(FinStabEnv(cfg)) for _ in range(n)])
     assert ours.observation_space == ref.observation_space
     assert ours.action_space == ref.action_space
     ours.seed(77)
@@ -74,6 +79,8 @@ def test_default_infos_hold_what_sb3_needs() -> None:
                 seen += 1
                 assert info["terminal_observation"].shape == (11,)
                 assert "roll_reduction" in info and "roll_rms_rad" in info
+                assert info["episode"]["l"] == info["episode_length"]
+                assert info["episode"]["r"] == round(info["episode_return"], 6)
                 assert not np.array_equal(info["terminal_observation"], obs[i])
             else:
                 assert set(info) == {"TimeLimit.truncated"}
@@ -104,7 +111,9 @@ def test_attr_and_method_access() -> None:
     env.set_attr("tag", "x", indices=[0, 2])
     assert env.get_attr("tag", [0, 2]) == ["x", "x"]
     assert len(env.env_method("episode_params")) == 3
-    assert env.env_is_wrapped(Monitor) == [False, False, False]
+    # The infos carry Monitor's "episode" entry natively.
+    assert env.env_is_wrapped(Monitor) == [True, True, True]
+    assert env.env_is_wrapped(VecNormalize) == [False, False, False]
     with pytest.warns(UserWarning):
         assert env.get_images() == [None, None, None]
     with pytest.raises(AttributeError):
@@ -126,7 +135,9 @@ def test_bad_actions_raise_and_change_nothing() -> None:
 
 
 def test_wrappers_and_vecnormalize_save_load(tmp_path) -> None:
-    venv = VecFrameStack(VecMonitor(FinStabVecEnv(4, busy_config())), n_stack=3)
+    # VecMonitor on top still works (it says that it replaces the native episode info).
+    with pytest.warns(UserWarning, match="Monitor"):
+        venv = VecFrameStack(VecMonitor(FinStabVecEnv(4, busy_config())), n_stack=3)
     norm = VecNormalize(venv, gamma=0.99)
     obs = norm.reset()
     assert obs.shape == (4, 33)
@@ -141,7 +152,9 @@ def test_wrappers_and_vecnormalize_save_load(tmp_path) -> None:
     assert episodes >= 4
     path = tmp_path / "vecnormalize.pkl"
     norm.save(str(path))
-    loaded = VecNormalize.load(str(path), VecFrameStack(VecMonitor(FinStabVecEnv(4, busy_config())), n_stack=3))
+    with pytest.warns(UserWarning, match="Monitor"):
+        stack = VecFrameStack(VecMonitor(FinStabVecEnv(4, busy_config())), n_stack=3)
+    loaded = VecNormalize.load(str(path), stack)
     assert np.allclose(loaded.obs_rms.mean, norm.obs_rms.mean)
     assert np.allclose(loaded.ret_rms.var, norm.ret_rms.var)
     loaded.reset()

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerates the README's "Learning against the reference": trains PPO and SAC with the
-# hyperparameters of py-bindings/python/finstab/data/hyperparams.yml on the `train` preset in both constraint modes, then
+# hyperparameters of py-bindings/python/finstab/data/hyperparams/*.yml on the `train` preset in both constraint modes, then
 # evaluates them beside rbf-coop, PID and passive on the held-out grid of the `realistic`
 # preset, plots the learning curves against the reference controllers and an episode. Not part
 # of CI (on a 2-core machine: PPO 3 min per mode; SAC about an hour per mode, the two modes in

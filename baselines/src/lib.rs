@@ -97,32 +97,48 @@ impl Mode {
     }
 }
 
+/// `x` clamped to `[lo, hi]`; an inverted interval (lo > hi, which no env observation has
+/// but a sample of the observation space may) is read as its midpoint, as the env collapses
+/// an empty observed interval.
+fn clamp_to(x: f64, lo: f64, hi: f64) -> f64 {
+    if lo <= hi {
+        x.clamp(lo, hi)
+    } else {
+        0.5 * (lo + hi)
+    }
+}
+
 /// Pair angles (rad) for a desired common pair angle `u` (rad) under a mode, given one
-/// observation row. The mechanical limit is `max` (rad).
+/// observation row. The mechanical limit is `max` (rad). A NaN `u` is read as 0; the result
+/// is finite for every finite observation (and [`write_action`] keeps the action in
+/// [-1, 1]).
 pub fn distribute(mode: Mode, u: f64, o: &[f32], max: f64) -> [f64; 2] {
-    let u = u.clamp(-max, max);
+    let u = if u.is_nan() { 0.0 } else { u.clamp(-max, max) };
     let iv = [
         (f64::from(o[obs::FRONT_LO]), f64::from(o[obs::FRONT_HI])),
         (f64::from(o[obs::REAR_LO]), f64::from(o[obs::REAR_HI])),
     ];
     match mode {
         Mode::Rbf => [u, u],
-        Mode::Avoid => [u.clamp(iv[0].0, iv[0].1), u.clamp(iv[1].0, iv[1].1)],
+        Mode::Avoid => [clamp_to(u, iv[0].0, iv[0].1), clamp_to(u, iv[1].0, iv[1].1)],
         Mode::Cooperative => {
             // Keep δ_front + δ_rear = 2u as far as both intervals allow.
-            let f = u.clamp(iv[0].0, iv[0].1);
-            let r = (2.0 * u - f).clamp(iv[1].0, iv[1].1);
-            let f = (2.0 * u - r).clamp(iv[0].0, iv[0].1);
+            let f = clamp_to(u, iv[0].0, iv[0].1);
+            let r = clamp_to(2.0 * u - f, iv[1].0, iv[1].1);
+            let f = clamp_to(2.0 * u - r, iv[0].0, iv[0].1);
             [f, r]
         }
     }
 }
 
 /// Writes pair angles (rad) as an action row: fractions of `max`, rounded to float32 (the
-/// precision of the action space, so that Rust and Python closed loops agree bit for bit).
+/// precision of the action space, so that Rust and Python closed loops agree bit for bit);
+/// always finite and within [-1, 1].
 pub fn write_action(pair: [f64; 2], max: f64, out: &mut [f64]) {
     for p in 0..2 {
-        out[p] = f64::from(((pair[p] / max).clamp(-1.0, 1.0)) as f32);
+        let a = pair[p] / max;
+        let a = if a.is_nan() { 0.0 } else { a.clamp(-1.0, 1.0) };
+        out[p] = f64::from(a as f32);
     }
 }
 
@@ -169,6 +185,23 @@ mod tests {
         assert!((c[1] + 0.1).abs() < 1e-7 && (c[0] + 0.3).abs() < 1e-7);
         // Mechanical limit.
         assert_eq!(distribute(Mode::Rbf, 9.0, &o, m), [m, m]);
+    }
+
+    #[test]
+    fn every_observation_gives_finite_actions_in_range() {
+        // Inverted and out-of-range intervals (possible in samples of the observation space).
+        let m = 0.35;
+        let o = obs_with((0.3, -0.3), (0.5, 0.4));
+        for mode in [Mode::Rbf, Mode::Avoid, Mode::Cooperative] {
+            for u in [0.0, 0.2, -9.0, f64::INFINITY, f64::NAN] {
+                let p = distribute(mode, u, &o, m);
+                assert!(p.iter().all(|x| x.is_finite()), "{mode:?} {u}: {p:?}");
+                let mut a = [0.0; 2];
+                write_action(p, m, &mut a);
+                assert!(a.iter().all(|x| x.is_finite() && x.abs() <= 1.0));
+            }
+        }
+        assert_eq!(distribute(Mode::Avoid, 0.2, &o, m)[0], 0.0);
     }
 
     #[test]

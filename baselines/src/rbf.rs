@@ -79,6 +79,11 @@ impl RbfSmcGains {
     }
 }
 
+/// The slowest speed the controller's nominal model is evaluated at, m/s: half of 1 kn, the
+/// slowest speed a config allows (observations of a zero speed, possible in samples of the
+/// observation space, would make b0 = 0).
+pub const MIN_MODEL_SPEED_M_S: f64 = 0.5 * finstab_core::config::KNOT_M_S;
+
 /// RBF centres per input.
 pub const CENTRES: [f64; 5] = [-1.0, -0.5, 0.0, 0.5, 1.0];
 
@@ -176,7 +181,9 @@ impl Policy for RbfSmc {
             let o = row(obs_all, i);
             let phi = f64::from(o[obs::ROLL]);
             let rate = f64::from(o[obs::ROLL_RATE]);
-            let v = f64::from(o[obs::SPEED]);
+            // The nominal model divides by the fins' effectiveness ∝ v²: below half the
+            // slowest configurable speed (which no env observes) it is held there.
+            let v = f64::from(o[obs::SPEED]).max(MIN_MODEL_SPEED_M_S);
             let u = self.control(i, phi, rate, v);
             let max = self.nominal[i].max_angle_rad;
             let pair = distribute(self.mode, u, o, max);

@@ -10,6 +10,32 @@ use finstab_core::{
 };
 
 use crate::Policy;
+use finstab_core::error::{try_reserve, try_vec};
+
+/// Most episodes one [`evaluate`] call records (envs × episodes): 2²⁴ ≈ 16.8 M (≈ 3 GB of
+/// records).
+pub const MAX_EPISODE_RECORDS: usize = 1 << 24;
+
+/// Most env-steps one [`rollout`] records (envs × steps): 2²⁴ ≈ 16.8 M (≈ 2.3 GB of signals).
+pub const MAX_ROLLOUT_RECORDS: usize = 1 << 24;
+
+/// The number of records of a [`rollout`] of `steps` steps over `num_envs` envs, or the
+/// error that refuses it (over [`MAX_ROLLOUT_RECORDS`]).
+pub fn rollout_records(num_envs: usize, steps: usize) -> Result<usize, EnvError> {
+    records(num_envs, steps, MAX_ROLLOUT_RECORDS, "steps")
+}
+
+/// `a × b` if it is at most `limit`, else an error naming `argument`.
+fn records(a: usize, b: usize, limit: usize, argument: &'static str) -> Result<usize, EnvError> {
+    a.checked_mul(b)
+        .filter(|&n| n <= limit)
+        .ok_or_else(|| EnvError::InvalidArgument {
+            argument,
+            message: format!(
+                "{b} per env × {a} envs is more than the limit of {limit} records per call"
+            ),
+        })
+}
 
 /// One finished episode.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -48,13 +74,15 @@ pub fn evaluate_env(
 ) -> Result<Vec<EpisodeRecord>, EnvError> {
     let n = env.num_envs();
     check(policy, n)?;
+    let total = records(n, episodes, MAX_EPISODE_RECORDS, "episodes")?;
+    let mut out = Vec::new();
+    try_reserve(&mut out, total, "episodes", "the episode records")?;
     env.reset(Seeds::Base(seed), None)?;
     for i in 0..n {
         policy.reset_env(i);
     }
     let mut params: Vec<EpisodeParams> = (0..n).map(|i| *env.episode_params(i)).collect();
     let mut done = vec![0usize; n];
-    let mut out = Vec::with_capacity(n * episodes);
     let mut actions = vec![0.0; n * ACT_DIM];
     let mut obs = env.observations().to_vec();
     while done.iter().any(|&d| d < episodes) {
@@ -128,6 +156,7 @@ pub fn rollout<P: Policy + ?Sized>(
 ) -> Result<Trajectory, EnvError> {
     let n = configs.len();
     check(policy, n)?;
+    let len = records(n, steps, MAX_ROLLOUT_RECORDS, "steps")?;
     let mut env = BatchEnv::with_configs(configs, AutoresetMode::Disabled, num_threads)?;
     env.reset(Seeds::Base(seed), None)?;
     for i in 0..n {
@@ -138,18 +167,18 @@ pub fn rollout<P: Policy + ?Sized>(
         steps,
         ..Trajectory::default()
     };
-    let len = n * steps;
-    t.time_s = vec![0.0; len];
-    t.roll_rad = vec![0.0; len];
-    t.passive_roll_rad = vec![0.0; len];
-    t.fin_angle_rad = vec![[0.0; 2]; len];
-    t.fin_command_rad = vec![[0.0; 2]; len];
-    t.allowed_rad = vec![[0.0; 4]; len];
-    t.wave_moment_nm = vec![0.0; len];
-    t.violation_m = vec![0.0; len];
-    t.obstacle_active = vec![false; len];
-    t.obstacle_warning = vec![false; len];
-    t.valid = vec![false; len];
+    let (a, w) = ("steps", "the recorded signals");
+    t.time_s = try_vec(len, 0.0, a, w)?;
+    t.roll_rad = try_vec(len, 0.0, a, w)?;
+    t.passive_roll_rad = try_vec(len, 0.0, a, w)?;
+    t.fin_angle_rad = try_vec(len, [0.0; 2], a, w)?;
+    t.fin_command_rad = try_vec(len, [0.0; 2], a, w)?;
+    t.allowed_rad = try_vec(len, [0.0; 4], a, w)?;
+    t.wave_moment_nm = try_vec(len, 0.0, a, w)?;
+    t.violation_m = try_vec(len, 0.0, a, w)?;
+    t.obstacle_active = try_vec(len, false, a, w)?;
+    t.obstacle_warning = try_vec(len, false, a, w)?;
+    t.valid = try_vec(len, false, a, w)?;
     let mut actions = vec![0.0; n * ACT_DIM];
     let mut obs = env.observations().to_vec();
     let mut running = vec![true; n];

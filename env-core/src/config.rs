@@ -19,6 +19,9 @@ use serde_json::Value;
 use crate::error::ConfigError;
 use crate::sampled::{RateLimit, Sampled, SampledInt};
 
+mod parse;
+pub use parse::MAX_CONFIG_BYTES;
+
 /// Standard gravity used by the `realistic` preset's conversion of the paper's kgf-based
 /// coefficients to SI, m/s².
 pub const G_STD: f64 = 9.81;
@@ -59,7 +62,8 @@ pub struct Config {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
-    /// Control step, s. Default 0.1 (`paper`: 0.01). Valid (0, 1].
+    /// Control step, s. Default 0.1 (`paper`: 0.01). Valid [1e-4, 1] (and see
+    /// [`MAX_RATE_TIMES_SUBSTEP`]).
     pub dt_s: f64,
     /// RK4 substeps per control step. Default 2 (`paper`: 1). Valid 1–100.
     pub substeps: u32,
@@ -460,7 +464,7 @@ impl Default for ConstraintConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Roll normalisation φ_ref, rad. Default 0.1. Valid (0, 1.6].
+    /// Roll normalisation φ_ref, rad. Default 0.1. Valid [1e-4, 1.6].
     pub roll_ref_rad: f64,
     /// Weight of the roll term. Default 1. Valid [0, 1e6].
     pub roll_weight: f64,
@@ -591,7 +595,9 @@ impl Config {
     }
 
     /// Builds and validates a configuration from a JSON-like value: a table whose optional
-    /// `preset` key names the base preset and whose other keys override it.
+    /// `preset` key names the base preset and whose other keys override it. Sections and
+    /// the entries of lists of tables must be tables (a list is refused, never read
+    /// positionally); an error about a key's type also says its valid range.
     pub fn from_value(value: &Value) -> Result<Config, ConfigError> {
         let obj = value.as_object().ok_or_else(|| ConfigError::Parse {
             field: String::new(),
@@ -608,6 +614,7 @@ impl Config {
             }
         };
         let base = Config::preset(&preset)?;
+        parse::check_tables(value, &schema_template(), "")?;
         let mut merged = serde_json::to_value(&base).map_err(|e| ConfigError::Parse {
             field: String::new(),
             message: e.to_string(),
@@ -616,40 +623,36 @@ impl Config {
         if let Some(m) = merged.as_object_mut() {
             m.insert("preset".into(), Value::String(preset));
         }
-        let cfg: Config = deserialize_with_path(merged)?;
+        let check = |v: Value| deserialize_with_path(v).and_then(|c: Config| c.validate());
+        let cfg: Config = match deserialize_with_path(merged.clone()) {
+            Ok(c) => c,
+            Err(ConfigError::Parse { field, message }) if !field.is_empty() => {
+                let message = match parse::valid_range(&merged, &field, check) {
+                    Some(range) => format!("{message} (valid: {range})"),
+                    None => message,
+                };
+                return Err(ConfigError::Parse { field, message });
+            }
+            Err(e) => return Err(e),
+        };
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Parses TOML text (see [`Config::from_value`]).
     pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
-        let v: Value = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            field: String::new(),
-            message: format!("invalid TOML: {}", e.message()),
-        })?;
-        Config::from_value(&v)
+        Config::from_value(&toml_value(text)?)
     }
 
-    /// Parses JSON text (see [`Config::from_value`]).
+    /// Parses JSON text (see [`Config::from_value`]); a key given twice is refused.
     pub fn from_json_str(text: &str) -> Result<Config, ConfigError> {
-        let v: Value = serde_json::from_str(text).map_err(|e| ConfigError::Parse {
-            field: String::new(),
-            message: format!("invalid JSON: {e}"),
-        })?;
-        Config::from_value(&v)
+        Config::from_value(&json_value(text)?)
     }
 
-    /// Reads a `.toml` or `.json` file (by extension; anything else is tried as TOML).
+    /// Reads a `.toml` or `.json` file (by extension; anything else is tried as TOML): a
+    /// regular file of at most [`MAX_CONFIG_BYTES`] (checked before reading).
     pub fn load(path: impl AsRef<Path>) -> Result<Config, ConfigError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        match path.extension().and_then(|e| e.to_str()) {
-            Some("json") => Config::from_json_str(&text),
-            _ => Config::from_toml_str(&text),
-        }
+        Config::from_value(&load_value(path)?)
     }
 
     /// This configuration as a JSON value (every key present).
@@ -672,6 +675,88 @@ impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
         validate(self)
     }
+}
+
+/// JSON text as a configuration layer (a key given twice is refused), not yet merged into
+/// a preset or validated.
+pub fn json_value(text: &str) -> Result<Value, ConfigError> {
+    parse::json(text)
+}
+
+/// TOML text as a configuration layer (TOML itself refuses a key given twice), not yet
+/// merged into a preset or validated.
+pub fn toml_value(text: &str) -> Result<Value, ConfigError> {
+    parse::check_text_size(text)?;
+    let v: toml::Value = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        field: String::new(),
+        message: format!("invalid TOML: {}", e.message()),
+    })?;
+    toml_to_json(&v, "")
+}
+
+fn toml_to_json(v: &toml::Value, path: &str) -> Result<Value, ConfigError> {
+    Ok(match v {
+        toml::Value::String(s) => Value::String(s.clone()),
+        toml::Value::Integer(i) => Value::Number((*i).into()),
+        toml::Value::Float(f) => match serde_json::Number::from_f64(*f) {
+            Some(n) => Value::Number(n),
+            None => {
+                return Err(ConfigError::Parse {
+                    field: path.to_string(),
+                    message: format!("{f} is not a finite number"),
+                })
+            }
+        },
+        toml::Value::Boolean(b) => Value::Bool(*b),
+        toml::Value::Datetime(d) => Value::String(d.to_string()),
+        toml::Value::Array(a) => Value::Array(
+            a.iter()
+                .enumerate()
+                .map(|(i, x)| toml_to_json(x, &format!("{path}[{i}]")))
+                .collect::<Result<_, _>>()?,
+        ),
+        toml::Value::Table(t) => Value::Object(
+            t.iter()
+                .map(|(k, x)| {
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    toml_to_json(x, &p).map(|j| (k.clone(), j))
+                })
+                .collect::<Result<_, _>>()?,
+        ),
+    })
+}
+
+/// A `.toml` or `.json` file (by extension; anything else is read as TOML) as a
+/// configuration layer, not yet merged into a preset or validated: a regular file of at most
+/// [`MAX_CONFIG_BYTES`] (checked before reading).
+pub fn load_value(path: impl AsRef<Path>) -> Result<Value, ConfigError> {
+    let path = path.as_ref();
+    let text = parse::read_file(path)?;
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("json") => json_value(&text),
+        _ => toml_value(&text),
+    }
+}
+
+/// What validation says is the valid range of a key (a dotted path, `"sim.dt_s"`), as
+/// text (`"is outside the valid range [0.0001, 1] s"`), or None for a key that is not a
+/// number or has no range of its own. Found by validating the default configuration with the
+/// key set to an absurd value, so that it is what validation enforces.
+pub fn valid_range(field: &str) -> Option<String> {
+    let base = Config::default().to_value();
+    parse::valid_range(&base, field, |v| {
+        deserialize_with_path(v).and_then(|c: Config| c.validate())
+    })
+}
+
+/// The schema's shape: a complete configuration with an entry in every list of tables (the
+/// `paper` preset has a scheduled encounter).
+fn schema_template() -> Value {
+    Config::preset("paper").map_or(Value::Null, |c| c.to_value())
 }
 
 /// Deep-merges `over` into `base`: tables recursively, everything else replaced.
@@ -755,7 +840,7 @@ fn check_sampled(
 
 fn validate(c: &Config) -> Result<(), ConfigError> {
     let s = &c.sim;
-    check_pos("sim.dt_s", s.dt_s, 1.0, "s")?;
+    check_num("sim.dt_s", s.dt_s, MIN_DT_S, 1.0, "s")?;
     if s.substeps < 1 || s.substeps > 100 {
         return Err(ConfigError::invalid(
             "sim.substeps",
@@ -841,6 +926,8 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         1100.0,
         "kg/m³",
     )?;
+
+    check_dynamics(c)?;
 
     let w = &c.waves;
     check_sampled("waves.hs_m", &w.hs_m, 0.0, 20.0, "m")?;
@@ -1015,7 +1102,8 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
 
     check_num("constraint.penalty", c.constraint.penalty, 0.0, 1e9, "")?;
     let r = &c.reward;
-    check_pos("reward.roll_ref_rad", r.roll_ref_rad, 1.6, "rad")?;
+    // At least 1e-4 rad, so that (φ/φ_ref)² stays finite for any roll up to capsize.
+    check_num("reward.roll_ref_rad", r.roll_ref_rad, 1e-4, 1.6, "rad")?;
     check_num("reward.roll_weight", r.roll_weight, 0.0, 1e6, "")?;
     check_num("reward.fin_rate_weight", r.fin_rate_weight, 0.0, 1e6, "")?;
     check_num("reward.capsize_penalty", r.capsize_penalty, 0.0, 1e9, "")?;
@@ -1025,6 +1113,128 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         1e4,
         "s",
     )?;
+    Ok(())
+}
+
+/// Smallest control step, s.
+pub const MIN_DT_S: f64 = 1e-4;
+/// Range of the hull's natural roll period 2π √(I / C1), s.
+pub const NATURAL_PERIOD_RANGE_S: (f64, f64) = (1.0, 120.0);
+/// Largest linear damping ratio B1 / (2 √(I C1)).
+pub const MAX_DAMPING_RATIO: f64 = 2.0;
+/// Largest quadratic damping ratio B2 · π / (2 √(I C1)) (the damping ratio that B2 adds at
+/// a roll rate of π rad/s, the observation's bound).
+pub const MAX_QUADRATIC_DAMPING_RATIO: f64 = 20.0;
+/// Largest product of the fastest rate of the roll dynamics (rad/s or 1/s) and the RK4
+/// substep h = dt / substeps: RK4 is stable up to ≈ 2.8 (a margin of almost 2 here) and
+/// fourth-order accurate below it (the tests check the convergence at 0.8).
+pub const MAX_RATE_TIMES_SUBSTEP: f64 = 1.5;
+
+/// Checks that the roll dynamics make physical sense and can be integrated with the
+/// configured step: a righting (positive) restoring moment C1 φ + C2 φ³ + C3 φ⁵ for
+/// 0 < |φ| ≤ capsize, a natural period in [`NATURAL_PERIOD_RANGE_S`], damping ratios below
+/// [`MAX_DAMPING_RATIO`] and [`MAX_QUADRATIC_DAMPING_RATIO`], and the fastest rate of the
+/// dynamics (the restoring stiffness at any roll up to capsize, the damping of the hull and of
+/// the fins' roll-rate-induced lift at the highest speed) times the RK4 substep below
+/// [`MAX_RATE_TIMES_SUBSTEP`], for the nominal hull and its per-episode spread.
+fn check_dynamics(c: &Config) -> Result<(), ConfigError> {
+    let sh = &c.ship;
+    let cap = c.sim.capsize_deg.to_radians();
+    let x_max = cap * cap;
+    let spread = c.uncertainty.hull_spread.clamp(0.0, 0.5);
+    let (lo, hi) = (1.0 - spread, 1.0 + spread);
+    let inertia = sh.inertia_kg_m2;
+    let c1 = sh.c1_value(c.sim.gravity_m_s2);
+    // The restoring curve divided by φ, q(x) = C1 + C2 x + C3 x² with x = φ², must stay > 0
+    // on [0, cap²] for every spread of the coefficients: check it at the worst corners.
+    for f1 in [lo, hi] {
+        for f2 in [lo, hi] {
+            for f3 in [lo, hi] {
+                let (a, b, cc) = (c1 * f1, sh.c2 * f2, sh.c3 * f3);
+                let q = |x: f64| a + x * (b + x * cc);
+                let mut xs = vec![x_max];
+                if cc != 0.0 {
+                    let v = -b / (2.0 * cc);
+                    if v > 0.0 && v < x_max {
+                        xs.push(v);
+                    }
+                }
+                if xs.iter().any(|&x| q(x).is_nan() || q(x) <= 0.0) {
+                    return Err(ConfigError::invalid(
+                        "ship.c3",
+                        format!(
+                            "with C1 = {c1}, C2 = {}, C3 = {} (and the hull spread {spread}) the \
+                             restoring moment C1 φ + C2 φ³ + C3 φ⁵ is not righting (positive) for \
+                             every roll up to the capsize angle {} deg",
+                            sh.c2, sh.c3, c.sim.capsize_deg
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    let period = 2.0 * std::f64::consts::PI * (inertia / c1).sqrt();
+    let (pmin, pmax) = NATURAL_PERIOD_RANGE_S;
+    if !(period >= pmin && period <= pmax) {
+        return Err(ConfigError::invalid(
+            "ship.inertia_kg_m2",
+            format!(
+                "the natural roll period 2π √(I / C1) = {period} s (I = {inertia}, C1 = {c1}) is \
+                 outside [{pmin}, {pmax}] s"
+            ),
+        ));
+    }
+    let critical = 2.0 * (inertia * c1).sqrt();
+    let zeta = sh.b1 / critical;
+    if zeta.is_nan() || zeta > MAX_DAMPING_RATIO {
+        return Err(ConfigError::invalid(
+            "ship.b1",
+            format!("the damping ratio B1 / (2 √(I C1)) = {zeta} is more than {MAX_DAMPING_RATIO}"),
+        ));
+    }
+    let zeta2 = sh.b2 * std::f64::consts::PI / critical;
+    if zeta2.is_nan() || zeta2 > MAX_QUADRATIC_DAMPING_RATIO {
+        return Err(ConfigError::invalid(
+            "ship.b2",
+            format!(
+                "the quadratic damping ratio B2 π / (2 √(I C1)) = {zeta2} is more than \
+                 {MAX_QUADRATIC_DAMPING_RATIO}"
+            ),
+        ));
+    }
+    // Fastest rates, with the spread at its worst (I low, the rest high).
+    let i_min = inertia * lo;
+    let stiff_max = [0.0, x_max]
+        .iter()
+        .map(|&x| (c1 + 3.0 * sh.c2.abs() * x + 5.0 * sh.c3.abs() * x * x) * hi)
+        .fold(0.0, f64::max);
+    let omega = (stiff_max / i_min).sqrt();
+    let f = &c.fins;
+    let v_max = c.ship.speed_kn.max() * KNOT_M_S;
+    let fin_damping =
+        crate::fins::NUM_FINS as f64 * crate::ship::fin_moment_coef(f) * v_max * f.arm_m;
+    let damping_rate = ((sh.b1 + sh.b2 * std::f64::consts::PI) * hi + fin_damping) / i_min;
+    let h = c.sim.dt_s / c.sim.substeps.max(1) as f64;
+    for (field, rate, what) in [
+        ("sim.substeps", omega, "the fastest restoring frequency"),
+        (
+            "sim.substeps",
+            damping_rate,
+            "the fastest damping rate (hull and fins)",
+        ),
+    ] {
+        if (rate * h).is_nan() || rate * h > MAX_RATE_TIMES_SUBSTEP {
+            return Err(ConfigError::invalid(
+                field,
+                format!(
+                    "{what}, {rate} 1/s, times the RK4 substep dt / substeps = {h} s is {}, more \
+                     than {MAX_RATE_TIMES_SUBSTEP}: use more substeps or a shorter dt_s (or a \
+                     physically sensible hull)",
+                    rate * h
+                ),
+            ));
+        }
+    }
     Ok(())
 }
 

@@ -175,4 +175,46 @@ pub enum EnvError {
     /// A thread pool could not be created.
     #[error("num_threads: cannot create a thread pool: {0}")]
     ThreadPool(String),
+    /// The memory an argument asks for could not be allocated (the state is unchanged).
+    #[error("{argument}: cannot allocate {bytes} bytes ({what})")]
+    OutOfMemory {
+        /// The argument whose size asked for it (`"num_envs"`, `"indices"`, `"steps"` …).
+        argument: &'static str,
+        /// How much was asked for, bytes.
+        bytes: usize,
+        /// What the memory was for.
+        what: &'static str,
+    },
+    /// The state was put into an env of another shape (`set_state`).
+    #[error("state: {0}")]
+    IncompatibleState(String),
+}
+
+/// Reserves room for `n` more elements in `v`, or returns [`EnvError::OutOfMemory`] naming
+/// `argument` if it cannot be allocated (instead of aborting the process).
+pub fn try_reserve<T>(
+    v: &mut Vec<T>,
+    n: usize,
+    argument: &'static str,
+    what: &'static str,
+) -> Result<(), EnvError> {
+    v.try_reserve_exact(n).map_err(|_| EnvError::OutOfMemory {
+        argument,
+        bytes: n.saturating_mul(std::mem::size_of::<T>()),
+        what,
+    })
+}
+
+/// A vector of `n` copies of `value`, or [`EnvError::OutOfMemory`] naming `argument` if it
+/// cannot be allocated (instead of aborting the process).
+pub fn try_vec<T: Clone>(
+    n: usize,
+    value: T,
+    argument: &'static str,
+    what: &'static str,
+) -> Result<Vec<T>, EnvError> {
+    let mut v = Vec::new();
+    try_reserve(&mut v, n, argument, what)?;
+    v.resize(n, value);
+    Ok(v)
 }

@@ -75,7 +75,7 @@ pub mod ship;
 pub mod waves;
 
 pub use config::{Config, PRESETS};
-pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_THREADS, MIN_PARALLEL_ENVS};
+pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS};
 pub use env::episode::EpisodeParams;
 pub use env::info::{FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo};
 pub use env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};

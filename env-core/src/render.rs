@@ -56,6 +56,10 @@ pub const MIN_HEIGHT_PX: u32 = 320;
 /// Largest frame width or height, px.
 pub const MAX_SIZE_PX: u32 = 4096;
 
+/// Most bytes one render call returns (all its frames together): 1 GiB, e.g. 1 490 frames
+/// of 600 × 400 px.
+pub const MAX_RENDER_BYTES: usize = 1 << 30;
+
 /// RGB of the front fin pair.
 pub const FRONT_RGB: [u8; 3] = [31, 119, 180];
 /// RGB of the rear fin pair.
@@ -930,7 +934,19 @@ impl BatchEnv {
             }
         }
         let len = width as usize * height as usize * 3;
-        let mut out = vec![0u8; indices.len() * len];
+        let total = indices
+            .len()
+            .checked_mul(len)
+            .filter(|&t| t <= MAX_RENDER_BYTES)
+            .ok_or_else(|| EnvError::InvalidArgument {
+                argument: "indices",
+                message: format!(
+                    "{} frames of {width} × {height} px are more than the limit of \
+                     {MAX_RENDER_BYTES} bytes per call: render fewer envs at a time",
+                    indices.len()
+                ),
+            })?;
+        let mut out = crate::error::try_vec(total, 0u8, "indices", "the frames")?;
         if indices.is_empty() {
             return Ok(out);
         }

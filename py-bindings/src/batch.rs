@@ -1,13 +1,17 @@
 //! `CoreBatch`: the handle every Python front end holds on a [`BatchEnv`].
 
 use numpy::ndarray::{Array1, Array2, Array4};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::{PyBool, PyDict, PyInt, PyList, PyTuple};
 
 use finstab_core::{
-    AutoresetMode, BatchEnv, EnvError, Seeds, StepInfo, ACT_DIM, OBS_DIM, OBS_NAMES,
+    AutoresetMode, BatchEnv, EnvError, Seeds, StepInfo, ACT_DIM, MAX_ENVS, MAX_THREADS, OBS_DIM,
+    OBS_NAMES,
 };
 
 use crate::config::parse_configs;
@@ -21,30 +25,50 @@ enum PySeeds {
     PerEnv(Vec<Option<u64>>),
 }
 
-fn seed_value(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
-    if v.is_instance_of::<pyo3::types::PyBool>() {
-        return Err(PyTypeError::new_err(format!(
-            "{what}: expected an int, got a bool"
-        )));
-    }
-    let i: i128 = v.extract().map_err(|_| {
-        PyTypeError::new_err(format!(
-            "{what}: expected an int or None, got {}",
-            type_name(v)
-        ))
-    })?;
-    u64::try_from(i).map_err(|_| {
-        PyValueError::new_err(format!(
-            "{what}: {i} is not a seed (an integer in [0, 2**64))"
-        ))
-    })
-}
-
 fn type_name(v: &Bound<'_, PyAny>) -> String {
     v.get_type()
         .name()
         .map(|n| n.to_string())
         .unwrap_or_else(|_| "?".into())
+}
+
+/// An integer argument in `[lo, hi]`: a `TypeError` for a non-integer (bools included), a
+/// `ValueError` naming the argument and the range for any integer outside it, however large.
+pub(crate) fn int_arg(v: &Bound<'_, PyAny>, what: &str, lo: i128, hi: i128) -> PyResult<i128> {
+    let is_int = v.is_instance_of::<PyInt>() || v.hasattr("__index__")?;
+    if v.is_instance_of::<PyBool>() || !is_int {
+        return Err(PyTypeError::new_err(format!(
+            "{what}: expected an int, got {}",
+            type_name(v)
+        )));
+    }
+    let out_of_range = || {
+        PyValueError::new_err(format!(
+            "{what}: {} is outside the valid range [{lo}, {hi}]",
+            v.str().map(|s| s.to_string()).unwrap_or_default()
+        ))
+    };
+    let i: i128 = v.extract().map_err(|_| out_of_range())?;
+    if i < lo || i > hi {
+        return Err(out_of_range());
+    }
+    Ok(i)
+}
+
+fn seed_value(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
+    if v.is_instance_of::<PyBool>() || !(v.is_instance_of::<PyInt>() || v.hasattr("__index__")?) {
+        return Err(PyTypeError::new_err(format!(
+            "{what}: expected an int or None, got {}",
+            type_name(v)
+        )));
+    }
+    let i = int_arg(v, what, 0, i128::from(u64::MAX)).map_err(|_| {
+        PyValueError::new_err(format!(
+            "{what}: {} is not a seed (an integer in [0, 2**64))",
+            v.str().map(|s| s.to_string()).unwrap_or_default()
+        ))
+    })?;
+    Ok(i as u64)
 }
 
 fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
@@ -65,61 +89,115 @@ fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
         }
         return Ok(PySeeds::PerEnv(out));
     }
-    if let Ok(t) = s.cast::<pyo3::types::PyTuple>() {
+    if let Ok(t) = s.cast::<PyTuple>() {
         let l = PyList::new(s.py(), t.iter())?;
         return parse_seeds(Some(l.as_any()));
     }
     Ok(PySeeds::Base(seed_value(s, "seed")?))
 }
 
+/// A snapshot of a batch's whole state (`CoreBatch.get_state`), to put back with
+/// `set_state` into that batch or one built the same way.
+#[pyclass(module = "finstab._core", frozen)]
+pub(crate) struct CoreState {
+    env: BatchEnv,
+}
+
 /// A batch of finstab environments stepped in Rust (the handle the Python classes hold).
 #[pyclass(module = "finstab._core")]
 pub(crate) struct CoreBatch {
-    env: BatchEnv,
+    /// None once closed.
+    env: Option<BatchEnv>,
     guard: Guard,
     /// Renderers kept between `render` calls (one per thread).
     renderers: Vec<finstab_core::render::Renderer>,
 }
 
+fn closed_err() -> PyErr {
+    PyRuntimeError::new_err("this batch is closed: create a new one")
+}
+
 impl CoreBatch {
+    fn env(&self) -> PyResult<&BatchEnv> {
+        self.env.as_ref().ok_or_else(closed_err)
+    }
+
     fn check_env_index(&self, i: usize) -> PyResult<()> {
-        if i >= self.env.num_envs() {
+        let n = self.env()?.num_envs();
+        if i >= n {
             return Err(PyValueError::new_err(format!(
-                "index: {i} is out of range for {} envs",
-                self.env.num_envs()
+                "index: {i} is out of range for {n} envs"
             )));
         }
         Ok(())
     }
 
-    fn obs_array<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f32>> {
-        let n = self.env.num_envs();
-        let a = Array2::from_shape_vec((n, OBS_DIM), self.env.observations().to_vec())
+    fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let env = self.env()?;
+        let n = env.num_envs();
+        let a = Array2::from_shape_vec((n, OBS_DIM), env.observations().to_vec())
             .unwrap_or_else(|_| Array2::zeros((n, OBS_DIM)));
-        a.into_pyarray(py)
+        Ok(a.into_pyarray(py))
+    }
+
+    /// Runs `f` on the batch under the guard (refused when closed or poisoned).
+    fn call<T: Send>(
+        &mut self,
+        py: Python<'_>,
+        f: impl FnOnce(&mut BatchEnv) -> Result<T, EnvError> + Send,
+    ) -> PyResult<T> {
+        let env = self.env.as_mut().ok_or_else(closed_err)?;
+        self.guard.call(py, "core", env_err, move || f(env))
     }
 }
 
 #[pymethods]
 impl CoreBatch {
-    /// `configs`: one JSON text per env (a complete configuration, or overrides of the
-    /// preset named by its `preset` key). `autoreset_mode`: "next_step", "same_step" or
-    /// "disabled". `num_threads`: 0 = one per core, 1 = the calling thread.
+    /// `configs`: JSON texts (complete configurations, or overrides of the preset named by
+    /// their `preset` key): one per env, or, with `index`, the distinct ones, env i using
+    /// `configs[index[i]]` (no copy per env). `autoreset_mode`: "next_step", "same_step" or
+    /// "disabled". `num_threads`: 0 = one per core, 1 = the calling thread, at most
+    /// `MAX_THREADS`. At most `MAX_ENVS` envs.
     #[new]
-    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=0))]
+    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=None, index=None))]
     fn new(
         py: Python<'_>,
         configs: Vec<String>,
         autoreset_mode: &str,
-        num_threads: usize,
+        num_threads: Option<&Bound<'_, PyAny>>,
+        index: Option<PyReadonlyArray1<'_, u32>>,
     ) -> PyResult<Self> {
         let mode = AutoresetMode::parse(autoreset_mode).map_err(env_err)?;
+        let threads = match num_threads {
+            Some(t) => int_arg(t, "num_threads", 0, MAX_THREADS as i128)? as usize,
+            None => 0,
+        };
+        let index: Vec<u32> = match index {
+            Some(ix) => {
+                if ix.len() > MAX_ENVS {
+                    return Err(PyValueError::new_err(format!(
+                        "num_envs: {} envs is more than the limit of {MAX_ENVS}",
+                        ix.len()
+                    )));
+                }
+                ix.as_array().iter().copied().collect()
+            }
+            None => {
+                if configs.len() > MAX_ENVS {
+                    return Err(PyValueError::new_err(format!(
+                        "num_envs: {} envs is more than the limit of {MAX_ENVS}",
+                        configs.len()
+                    )));
+                }
+                (0..configs.len() as u32).collect()
+            }
+        };
         let cfgs = parse_configs(&configs)?;
         let env = unguarded_call(py, "core", || {
-            BatchEnv::with_configs(&cfgs, mode, num_threads).map_err(env_err)
+            BatchEnv::with_shared_configs(&cfgs, &index, mode, threads).map_err(env_err)
         })?;
         Ok(CoreBatch {
-            env,
+            env: Some(env),
             guard: Guard::default(),
             renderers: Vec::new(),
         })
@@ -127,32 +205,47 @@ impl CoreBatch {
 
     /// Number of envs.
     #[getter]
-    fn num_envs(&self) -> usize {
-        self.env.num_envs()
+    fn num_envs(&self) -> PyResult<usize> {
+        Ok(self.env()?.num_envs())
     }
 
     /// Truncation length, steps.
     #[getter]
-    fn max_episode_steps(&self) -> u64 {
-        self.env.max_episode_steps()
+    fn max_episode_steps(&self) -> PyResult<u64> {
+        Ok(self.env()?.max_episode_steps())
     }
 
     /// The autoreset mode ("next_step", "same_step" or "disabled").
     #[getter]
-    fn autoreset_mode(&self) -> &'static str {
-        self.env.autoreset_mode().name()
+    fn autoreset_mode(&self) -> PyResult<&'static str> {
+        Ok(self.env()?.autoreset_mode().name())
     }
 
     /// Worker threads.
     #[getter]
-    fn num_threads(&self) -> usize {
-        self.env.num_threads()
+    fn num_threads(&self) -> PyResult<usize> {
+        Ok(self.env()?.num_threads())
     }
 
-    /// Sets the worker threads (0 = one per core). Results do not depend on it.
+    /// Sets the worker threads (0 = one per core, at most `MAX_THREADS`). Results do not
+    /// depend on it.
     #[setter]
-    fn set_num_threads(&mut self, n: usize) -> PyResult<()> {
-        self.env.set_num_threads(n).map_err(env_err)
+    fn set_num_threads(&mut self, py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
+        let n = int_arg(n, "num_threads", 0, MAX_THREADS as i128)? as usize;
+        self.call(py, move |env| env.set_num_threads(n))
+    }
+
+    /// Whether `close` was called.
+    #[getter]
+    fn closed(&self) -> bool {
+        self.env.is_none()
+    }
+
+    /// Frees the batch (its memory and threads). Every later call but `close` and `closed`
+    /// raises; closing twice is fine.
+    fn close(&mut self) {
+        self.env = None;
+        self.renderers.clear();
     }
 
     /// Names of the observation entries.
@@ -162,18 +255,19 @@ impl CoreBatch {
     }
 
     /// `(low, high)` bounds of one observation, float32.
+    #[allow(clippy::type_complexity)]
     fn observation_bounds<'py>(
         &self,
         py: Python<'py>,
-    ) -> (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>) {
-        let (lo, hi) = self.env.observation_bounds();
-        (PyArray1::from_slice(py, &lo), PyArray1::from_slice(py, &hi))
+    ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>)> {
+        let (lo, hi) = self.env()?.observation_bounds();
+        Ok((PyArray1::from_slice(py, &lo), PyArray1::from_slice(py, &hi)))
     }
 
     /// The complete configuration of env `index` as JSON text.
     fn config_json(&self, index: usize) -> PyResult<String> {
         self.check_env_index(index)?;
-        Ok(self.env.config(index).to_value().to_string())
+        Ok(self.env()?.config(index).to_value().to_string())
     }
 
     /// Resets every env, or those selected by `mask` (bool array of length num_envs).
@@ -188,8 +282,7 @@ impl CoreBatch {
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let seeds = parse_seeds(seed)?;
         let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        let env = &mut self.env;
-        self.guard.call(py, "core", env_err, move || {
+        self.call(py, move |env| {
             let s = match &seeds {
                 PySeeds::Continue => Seeds::Continue,
                 PySeeds::Base(b) => Seeds::Base(*b),
@@ -197,7 +290,7 @@ impl CoreBatch {
             };
             env.reset(s, mask.as_deref())
         })?;
-        Ok(self.obs_array(py))
+        self.obs_array(py)
     }
 
     /// Steps every env. `actions`: float64 array of shape (num_envs, 2). Returns
@@ -213,7 +306,7 @@ impl CoreBatch {
         Bound<'py, PyArray1<bool>>,
         Bound<'py, PyArray1<bool>>,
     )> {
-        let n = self.env.num_envs();
+        let n = self.env()?.num_envs();
         let view = actions.as_array();
         if view.shape() != [n, ACT_DIM] {
             return Err(PyValueError::new_err(format!(
@@ -225,17 +318,17 @@ impl CoreBatch {
             Some(s) => s.to_vec(),
             None => view.iter().copied().collect(),
         };
-        let env = &mut self.env;
-        self.guard.call(py, "core", env_err, move || env.step(&a))?;
-        let obs = self.obs_array(py);
+        self.call(py, move |env| env.step(&a))?;
+        let obs = self.obs_array(py)?;
+        let env = self.env()?;
         // One pass over the envs for the three outputs.
         let mut r = vec![0.0f64; n];
         let mut te = vec![false; n];
         let mut tr = vec![false; n];
         for i in 0..n {
-            r[i] = self.env.reward(i);
-            te[i] = self.env.terminated(i);
-            tr[i] = self.env.truncated(i);
+            r[i] = env.reward(i);
+            te[i] = env.terminated(i);
+            tr[i] = env.truncated(i);
         }
         let (r, te, tr) = (Array1::from(r), Array1::from(te), Array1::from(tr));
         Ok((
@@ -260,7 +353,7 @@ impl CoreBatch {
         bool,
         Bound<'py, PyDict>,
     )> {
-        if self.env.num_envs() != 1 {
+        if self.env()?.num_envs() != 1 {
             return Err(PyValueError::new_err(
                 "step_single: the batch has more than one env",
             ));
@@ -273,39 +366,37 @@ impl CoreBatch {
             )));
         }
         let a = [view[0], view[1]];
-        let env = &mut self.env;
-        self.guard.call(py, "core", env_err, move || env.step(&a))?;
-        let obs = PyArray1::from_slice(py, self.env.observation(0));
-        let info = step_info_dict(py, &self.env.info(0))?;
+        self.call(py, move |env| env.step(&a))?;
+        let env = self.env()?;
+        let obs = PyArray1::from_slice(py, env.observation(0));
+        let info = step_info_dict(py, &env.info(0))?;
         Ok((
             obs,
-            self.env.reward(0),
-            self.env.terminated(0),
-            self.env.truncated(0),
+            env.reward(0),
+            env.terminated(0),
+            env.truncated(0),
             info,
         ))
     }
 
     /// Whether each env was reset by the last call, bool array (num_envs,).
-    fn was_reset<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let v: Array1<bool> = (0..self.env.num_envs())
-            .map(|i| self.env.was_reset(i))
-            .collect();
-        v.into_pyarray(py)
+    fn was_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        let env = self.env()?;
+        let v: Array1<bool> = (0..env.num_envs()).map(|i| env.was_reset(i)).collect();
+        Ok(v.into_pyarray(py))
     }
 
     /// Whether each env has ended and awaits a reset, bool array (num_envs,).
-    fn needs_reset<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let v: Array1<bool> = (0..self.env.num_envs())
-            .map(|i| self.env.needs_reset(i))
-            .collect();
-        v.into_pyarray(py)
+    fn needs_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        let env = self.env()?;
+        let v: Array1<bool> = (0..env.num_envs()).map(|i| env.needs_reset(i)).collect();
+        Ok(v.into_pyarray(py))
     }
 
     /// The info dict of env `index` for the last call (Python scalars and small arrays).
     fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         self.check_env_index(index)?;
-        step_info_dict(py, &self.env.info(index))
+        step_info_dict(py, &self.env()?.info(index))
     }
 
     /// `SameStep` mode: `(final_obs (11,), final_info dict)` of env `index` if its episode
@@ -317,7 +408,7 @@ impl CoreBatch {
         index: usize,
     ) -> PyResult<Option<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)>> {
         self.check_env_index(index)?;
-        match self.env.final_step(index) {
+        match self.env()?.final_step(index) {
             Some((o, info)) => Ok(Some((
                 PyArray1::from_slice(py, o),
                 step_info_dict(py, info)?,
@@ -338,7 +429,8 @@ impl CoreBatch {
         mask: Option<PyReadonlyArray1<'py, bool>>,
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let n = self.env.num_envs();
+        let env = self.env()?;
+        let n = env.num_envs();
         let sel: Vec<bool> = match &mask {
             Some(m) => m.as_array().iter().copied().collect(),
             None => vec![true; n],
@@ -351,7 +443,7 @@ impl CoreBatch {
         }
         let d = PyDict::new(py);
         let finals: Vec<Option<(&[f32], &StepInfo)>> = (0..n)
-            .map(|i| if sel[i] { self.env.final_step(i) } else { None })
+            .map(|i| if sel[i] { env.final_step(i) } else { None })
             .collect();
         if finals.iter().any(Option::is_some) {
             let kw = PyDict::new(py);
@@ -375,15 +467,15 @@ impl CoreBatch {
         }
         let owned: Vec<Option<StepInfo>> = if per_step {
             (0..n)
-                .map(|i| if sel[i] { Some(self.env.info(i)) } else { None })
+                .map(|i| if sel[i] { Some(env.info(i)) } else { None })
                 .collect()
         } else {
             // Only the envs whose episode just ended carry anything.
             (0..n)
                 .map(|i| {
-                    let ended = self.env.terminated(i) || self.env.truncated(i);
-                    if sel[i] && ended && !self.env.was_reset(i) {
-                        Some(self.env.info(i))
+                    let ended = env.terminated(i) || env.truncated(i);
+                    if sel[i] && ended && !env.was_reset(i) {
+                        Some(env.info(i))
                     } else {
                         None
                     }
@@ -397,7 +489,7 @@ impl CoreBatch {
 
     /// RGB frames of the envs `indices` (all if None): uint8 array (k, height, width, 3);
     /// `width`/`height` in px (None: 600 × 400). Drawn with the GIL released, on the
-    /// batch's threads when there are several.
+    /// batch's threads when there are several. At most `RENDER_MAX_BYTES` per call.
     #[pyo3(signature = (indices=None, width=None, height=None))]
     fn render<'py>(
         &mut self,
@@ -408,13 +500,17 @@ impl CoreBatch {
     ) -> PyResult<Bound<'py, PyArray4<u8>>> {
         let width = width.unwrap_or(finstab_core::render::DEFAULT_WIDTH_PX);
         let height = height.unwrap_or(finstab_core::render::DEFAULT_HEIGHT_PX);
-        let idx: Vec<usize> = indices.unwrap_or_else(|| (0..self.env.num_envs()).collect());
+        let idx: Vec<usize> = match indices {
+            Some(i) => i,
+            None => (0..self.env()?.num_envs()).collect(),
+        };
         let k = idx.len();
         // A panic while drawing cannot corrupt the batch (drawing only reads it): it is
         // refused like any error, and the renderers, which it may have left half-drawn,
         // are dropped.
         self.guard.check()?;
-        let (env, cache) = (&self.env, &mut self.renderers);
+        let env = self.env.as_ref().ok_or_else(closed_err)?;
+        let cache = &mut self.renderers;
         let data = unguarded_call(py, "renderer", || {
             env.render_with(&idx, width, height, cache).map_err(env_err)
         })
@@ -427,7 +523,7 @@ impl CoreBatch {
     /// The parameters drawn for env `index`'s current episode, as a dict.
     fn episode_params<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         self.check_env_index(index)?;
-        record_dict(py, self.env.episode_params(index))
+        record_dict(py, self.env()?.episode_params(index))
     }
 
     /// The current or next encounter of env `index` as a dict, or None.
@@ -437,7 +533,7 @@ impl CoreBatch {
         index: usize,
     ) -> PyResult<Option<Bound<'py, PyDict>>> {
         self.check_env_index(index)?;
-        let Some(e) = self.env.encounter(index) else {
+        let Some(e) = self.env()?.encounter(index) else {
             return Ok(None);
         };
         let d = PyDict::new(py);
@@ -452,12 +548,61 @@ impl CoreBatch {
         Ok(Some(d))
     }
 
+    /// A snapshot of the whole state (every env, random streams included): `set_state`
+    /// puts it back, and the batch then continues bit for bit as it would have from here.
+    fn get_state(&self, py: Python<'_>) -> PyResult<CoreState> {
+        self.guard.check()?;
+        let env = self.env()?;
+        let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
+        Ok(CoreState { env: copy })
+    }
+
+    /// Restores a snapshot of `get_state` (of this batch or one with the same number of
+    /// envs, configs and autoreset mode; ValueError and no change otherwise).
+    fn set_state(&mut self, py: Python<'_>, state: &Bound<'_, CoreState>) -> PyResult<()> {
+        let src = &state.get().env;
+        self.call(py, move |env| env.set_state_from(src))
+    }
+
+    /// A full copy (`copy.copy` and `copy.deepcopy` both give one): the same state, its own
+    /// memory and threads (a closed batch's copy is closed).
+    fn __copy__(&self, py: Python<'_>) -> PyResult<CoreBatch> {
+        self.guard.check()?;
+        let Some(env) = self.env.as_ref() else {
+            return Ok(CoreBatch {
+                env: None,
+                guard: Guard::default(),
+                renderers: Vec::new(),
+            });
+        };
+        let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
+        Ok(CoreBatch {
+            env: Some(copy),
+            guard: Guard::default(),
+            renderers: Vec::new(),
+        })
+    }
+
+    /// See `__copy__`.
+    fn __deepcopy__(&self, py: Python<'_>, _memo: &Bound<'_, PyAny>) -> PyResult<CoreBatch> {
+        self.__copy__(py)
+    }
+
     /// Test hook: panics inside the core's guard (to check that a panic becomes a Python
     /// exception and poisons the batch).
     fn _panic_for_tests(&mut self, py: Python<'_>) -> PyResult<()> {
-        self.guard
-            .call(py, "core", env_err, || -> Result<(), EnvError> {
-                panic!("deliberate test panic")
-            })
+        self.call(py, |_| -> Result<(), EnvError> {
+            panic!("deliberate test panic")
+        })
+    }
+
+    /// Test hook: makes env `index`'s state non-finite (its next step fails as a blown-up
+    /// integration would).
+    fn _corrupt_for_tests(&mut self, py: Python<'_>, index: usize) -> PyResult<()> {
+        self.check_env_index(index)?;
+        self.call(py, move |env| {
+            env.corrupt_state_for_tests(index);
+            Ok(())
+        })
     }
 }

@@ -61,6 +61,21 @@ pub(crate) fn load_config_json(path: &str) -> PyResult<String> {
     Ok(c.to_value().to_string())
 }
 
+/// A TOML or JSON configuration file as JSON text of its keys, not merged into its preset
+/// nor validated (a layer for `resolve_config_layers_json`): a regular file of at most
+/// `MAX_CONFIG_BYTES`.
+#[pyfunction]
+pub(crate) fn load_config_layer_json(path: &str) -> PyResult<String> {
+    let v = finstab_core::config::load_value(path).map_err(config_err)?;
+    Ok(v.to_string())
+}
+
+/// The valid range of a configuration key (a dotted path) as validation states it, or None.
+#[pyfunction]
+pub(crate) fn config_valid_range(field: &str) -> Option<String> {
+    finstab_core::config::valid_range(field)
+}
+
 /// A configuration as TOML text.
 #[pyfunction]
 pub(crate) fn config_json_to_toml(text: &str) -> PyResult<String> {

@@ -5,6 +5,8 @@
 //! - Bad values, shapes, lengths, configs and gains: `ValueError` with the core's message,
 //!   which names the field or argument. Wrong Python types: `TypeError` (pyo3's conversions
 //!   and the bindings' own checks).
+//! - Memory that an argument's size asks for and that cannot be allocated: `MemoryError`
+//!   naming the argument (sizes are also checked against documented limits first).
 //! - A state that became non-finite (the physics blew up), a thread pool that could not be
 //!   created, or a panic (a bug): `RuntimeError`. A panic also **poisons** the object it
 //!   happened in (a batch, a policy): every later call that would change it (`reset` and
@@ -13,7 +15,7 @@
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
 use finstab_baselines::GainsError;
@@ -33,8 +35,10 @@ pub(crate) fn env_err(e: EnvError) -> PyErr {
         | EnvError::IncompatibleConfig { .. }
         | EnvError::InvalidArgument { .. }
         | EnvError::IndexOutOfRange { .. }
-        | EnvError::RenderBeforeReset => PyValueError::new_err(msg),
+        | EnvError::RenderBeforeReset
+        | EnvError::IncompatibleState(_) => PyValueError::new_err(msg),
         EnvError::NonFiniteState { .. } | EnvError::ThreadPool(_) => PyRuntimeError::new_err(msg),
+        EnvError::OutOfMemory { .. } => PyMemoryError::new_err(msg),
     }
 }
 

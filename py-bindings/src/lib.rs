@@ -50,6 +50,16 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
             .collect::<Vec<_>>(),
     )?;
     m.add("MAX_THREADS", finstab_core::MAX_THREADS)?;
+    m.add("MAX_ENVS", finstab_core::MAX_ENVS)?;
+    m.add("MAX_CONFIG_BYTES", finstab_core::config::MAX_CONFIG_BYTES)?;
+    m.add(
+        "MAX_EPISODE_RECORDS",
+        finstab_baselines::runner::MAX_EPISODE_RECORDS,
+    )?;
+    m.add(
+        "MAX_ROLLOUT_RECORDS",
+        finstab_baselines::runner::MAX_ROLLOUT_RECORDS,
+    )?;
     {
         use finstab_core::render as r;
         m.add("RENDER_WIDTH_PX", r::DEFAULT_WIDTH_PX)?;
@@ -57,6 +67,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.add("RENDER_MIN_WIDTH_PX", r::MIN_WIDTH_PX)?;
         m.add("RENDER_MIN_HEIGHT_PX", r::MIN_HEIGHT_PX)?;
         m.add("RENDER_MAX_SIZE_PX", r::MAX_SIZE_PX)?;
+        m.add("RENDER_MAX_BYTES", r::MAX_RENDER_BYTES)?;
     }
     m.add_function(wrap_pyfunction!(config::presets, m)?)?;
     m.add_function(wrap_pyfunction!(config::parse_autoreset_mode, m)?)?;
@@ -64,11 +75,14 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(config::resolve_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::resolve_config_layers_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::load_config_json, m)?)?;
+    m.add_function(wrap_pyfunction!(config::load_config_layer_json, m)?)?;
+    m.add_function(wrap_pyfunction!(config::config_valid_range, m)?)?;
     m.add_function(wrap_pyfunction!(config::config_json_to_toml, m)?)?;
     m.add_function(wrap_pyfunction!(config::safe_interval, m)?)?;
     m.add_function(wrap_pyfunction!(config::paper_closed_form, m)?)?;
     m.add_function(wrap_pyfunction!(config::place_sphere, m)?)?;
     m.add_class::<batch::CoreBatch>()?;
+    m.add_class::<batch::CoreState>()?;
     m.add_class::<policy::CorePolicy>()?;
     Ok(())
 }

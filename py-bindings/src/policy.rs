@@ -10,8 +10,24 @@ use pyo3::types::{PyBool, PyDict};
 use finstab_baselines::catalog::{AnyPolicy, Kind};
 use finstab_baselines::runner::{self, Trajectory};
 use finstab_baselines::{GainRequest, Mode};
-use finstab_core::{Config, ACT_DIM, OBS_DIM};
+use finstab_core::error::try_vec;
+use finstab_core::{Config, ACT_DIM, MAX_THREADS, OBS_DIM};
 
+/// An optional integer argument in `[lo, hi]` (`default` when None).
+fn opt_int(
+    v: Option<&Bound<'_, PyAny>>,
+    what: &str,
+    lo: i128,
+    hi: i128,
+    default: i128,
+) -> PyResult<i128> {
+    match v {
+        Some(v) if !v.is_none() => int_arg(v, what, lo, hi),
+        _ => Ok(default),
+    }
+}
+
+use crate::batch::int_arg;
 use crate::config::parse_configs;
 use crate::guard::{env_err, gains_err, Guard};
 use crate::info::{params_schema, stats_schema, Columns};
@@ -73,12 +89,13 @@ impl CorePolicy {
     /// model and limits the controller knows); `mode` (rbf): "rbf", "avoid" or
     /// "cooperative"; `gains`: None (the preset's), a set's name, or a dict of overrides.
     #[new]
-    #[pyo3(signature = (kind, configs, mode="cooperative", gains=None))]
+    #[pyo3(signature = (kind, configs, mode="cooperative", gains=None, index=None))]
     fn new(
         kind: &str,
         configs: Vec<String>,
         mode: &str,
         gains: Option<&Bound<'_, PyAny>>,
+        index: Option<numpy::PyReadonlyArray1<'_, u32>>,
     ) -> PyResult<Self> {
         let k = Kind::parse(kind).ok_or_else(|| {
             PyValueError::new_err(format!(
@@ -91,7 +108,31 @@ impl CorePolicy {
             ))
         })?;
         let request = gain_request(gains)?;
-        let cfgs = parse_configs(&configs)?;
+        let distinct = parse_configs(&configs)?;
+        let cfgs: Vec<Config> = match index {
+            None => distinct,
+            Some(ix) => {
+                let ix = ix.as_array();
+                if ix.len() > finstab_core::MAX_ENVS {
+                    return Err(PyValueError::new_err(format!(
+                        "num_envs: {} envs is more than the limit of {}",
+                        ix.len(),
+                        finstab_core::MAX_ENVS
+                    )));
+                }
+                let mut out = Vec::with_capacity(ix.len());
+                for &k in ix.iter() {
+                    let c = distinct.get(k as usize).ok_or_else(|| {
+                        PyValueError::new_err(format!(
+                            "index: {k} is out of range for {} configs",
+                            distinct.len()
+                        ))
+                    })?;
+                    out.push(c.clone());
+                }
+                out
+            }
+        };
         let policy = AnyPolicy::new(k, &cfgs, m, &request).map_err(gains_err)?;
         Ok(CorePolicy {
             policy,
@@ -237,17 +278,18 @@ impl CorePolicy {
     /// Runs `episodes` episodes per env in Rust (env i seeded `seed + i`) on the policy's
     /// configs and returns per-episode arrays: `env`, `episode`, `terminated`, every
     /// episode statistic and every drawn episode parameter.
-    #[pyo3(signature = (episodes=1, seed=0, num_threads=0))]
+    #[pyo3(signature = (episodes=None, seed=None, num_threads=None))]
     fn evaluate<'py>(
         &mut self,
         py: Python<'py>,
-        episodes: usize,
-        seed: u64,
-        num_threads: usize,
+        episodes: Option<&Bound<'py, PyAny>>,
+        seed: Option<&Bound<'py, PyAny>>,
+        num_threads: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        if episodes == 0 {
-            return Err(PyValueError::new_err("episodes: must be at least 1"));
-        }
+        let limit = (runner::MAX_EPISODE_RECORDS / self.configs.len().max(1)).max(1);
+        let episodes = opt_int(episodes, "episodes", 1, limit as i128, 1)? as usize;
+        let seed = opt_int(seed, "seed", 0, i128::from(u64::MAX), 0)? as u64;
+        let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
         let cfgs = &self.configs;
         let p = &mut self.policy;
         let res = self.guard.call(py, "controller", env_err, move || {
@@ -274,21 +316,27 @@ impl CorePolicy {
     /// Runs every env for `steps` steps (one episode, env i seeded `seed + i`) in Rust and
     /// returns the per-step signals as arrays of shape (n, steps[, k]); for the RBF also
     /// `s` and `weights_norm`.
-    #[pyo3(signature = (steps, seed=0, num_threads=0))]
+    #[pyo3(signature = (steps, seed=None, num_threads=None))]
     fn rollout<'py>(
         &mut self,
         py: Python<'py>,
-        steps: usize,
-        seed: u64,
-        num_threads: usize,
+        steps: &Bound<'py, PyAny>,
+        seed: Option<&Bound<'py, PyAny>>,
+        num_threads: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let cfgs = &self.configs;
         let n = cfgs.len();
+        let limit = (runner::MAX_ROLLOUT_RECORDS / n.max(1)).max(1);
+        let steps = int_arg(steps, "steps", 1, limit as i128)? as usize;
+        let seed = opt_int(seed, "seed", 0, i128::from(u64::MAX), 0)? as u64;
+        let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
+        runner::rollout_records(n, steps).map_err(env_err)?;
         let policy = &mut self.policy;
         let (traj, s_trace, w_trace): (Trajectory, Vec<f64>, Vec<f64>) =
             self.guard.call(py, "controller", env_err, move || {
-                let mut s_trace = vec![0.0; n * steps];
-                let mut w_trace = vec![0.0; n * steps];
+                let (a, w) = ("steps", "the controller's signals");
+                let mut s_trace = try_vec(n * steps, 0.0, a, w)?;
+                let mut w_trace = try_vec(n * steps, 0.0, a, w)?;
                 let traj = match policy {
                     AnyPolicy::Rbf(p) => {
                         runner::rollout(cfgs, p, steps, seed, num_threads, |k, pol| {

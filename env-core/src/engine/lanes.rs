@@ -3,7 +3,7 @@
 
 use crate::env::observation::OBS_DIM;
 use crate::env::{self, Cold, Consts, Hot, LaneMut, ACT_DIM};
-use crate::error::EnvError;
+use crate::error::{try_vec, EnvError};
 use crate::kernel::{integrate, Block, Simd};
 use crate::waves::{bank_len, init_bank};
 
@@ -21,6 +21,7 @@ pub(crate) struct Shared<'a> {
 }
 
 /// The integrator state of a batch, in blocks of `L` envs.
+#[derive(Clone)]
 pub(crate) struct Lanes<const L: usize> {
     pub blocks: Vec<Block<L>>,
     /// Wave phasor banks, one per block, back to back ([`crate::waves`]).
@@ -28,17 +29,17 @@ pub(crate) struct Lanes<const L: usize> {
 }
 
 impl<const L: usize> Lanes<L> {
-    pub fn new(n: usize, components: usize) -> Self {
+    pub fn new(n: usize, components: usize) -> Result<Self, EnvError> {
         let nblocks = n.div_ceil(L);
         let len = bank_len(components, L);
-        let mut banks = vec![0.0; nblocks * len];
+        let mut banks = try_vec(nblocks * len, 0.0, "num_envs", "the wave phasor banks")?;
         for bank in banks.chunks_exact_mut(len) {
             init_bank(bank, components, L);
         }
-        Lanes {
-            blocks: vec![Block::inert(); nblocks],
+        Ok(Lanes {
+            blocks: try_vec(nblocks, Block::inert(), "num_envs", "the integrator state")?,
             banks,
-        }
+        })
     }
 
     /// The block of env `i` and its lane.
@@ -75,6 +76,7 @@ impl<const L: usize> Lanes<L> {
 }
 
 /// Blocks of one env for small batches (no wasted lanes), of [`super::LANES`] otherwise.
+#[derive(Clone)]
 pub(crate) enum Engine {
     One(Lanes<1>),
     Wide(Lanes<{ super::LANES }>),
@@ -154,46 +156,49 @@ impl<'a, const L: usize> Chunk<'a, L> {
                 let k = &sh.consts[h.consts_index as usize];
                 let c = &mut self.cold[lo + l];
                 let row = &mut self.obs[(lo + l) * OBS_DIM..(lo + l + 1) * OBS_DIM];
-                let x = LaneMut {
-                    block,
-                    bank,
-                    lane: l,
-                    hot: h,
-                    cold: c,
-                    row,
-                };
+                // The lane as one struct, built afresh for each call.
+                macro_rules! this_lane {
+                    () => {
+                        LaneMut {
+                            block,
+                            bank,
+                            lane: l,
+                            hot: h,
+                            cold: c,
+                            row,
+                        }
+                    };
+                }
                 if pending[l] {
-                    env::reset_lane(k, x, None);
+                    env::reset_lane(k, this_lane!(), None);
                     h.reward = 0.0;
                     h.terminated = false;
                     h.truncated = false;
                     continue;
                 }
-                if let Err(e) = env::finish_step(k, x, self.first_env + lo + l) {
-                    if result.is_ok() {
-                        result = Err(e);
+                let blown = match env::finish_step(k, this_lane!(), self.first_env + lo + l) {
+                    Ok(()) => false,
+                    Err(e) => {
+                        if result.is_ok() {
+                            result = Err(e);
+                        }
+                        true
                     }
-                    continue;
-                }
-                if h.terminated || h.truncated {
+                };
+                let ended = !blown && (h.terminated || h.truncated);
+                if ended {
                     h.ended = true;
                     if sh.mode == AutoresetMode::SameStep {
                         c.final_obs.copy_from_slice(row);
                         c.final_info = env::info::compute(k, block, l, h);
-                        env::reset_lane(
-                            k,
-                            LaneMut {
-                                block,
-                                bank,
-                                lane: l,
-                                hot: h,
-                                cold: c,
-                                row,
-                            },
-                            None,
-                        );
-                        h.has_final = true;
                     }
+                }
+                // `SameStep` starts the next episode of an ended env now — and of one that
+                // blew up, so that the batch recovers (`NextStep` does both on the next step;
+                // `Disabled` waits for a masked reset).
+                if sh.mode == AutoresetMode::SameStep && (ended || blown) {
+                    env::reset_lane(k, this_lane!(), None);
+                    h.has_final = ended;
                 }
             }
         }

@@ -33,7 +33,7 @@ use crate::env::episode::EpisodeParams;
 use crate::env::info::StepInfo;
 use crate::env::observation::OBS_DIM;
 use crate::env::{Cold, Consts, Hot, ACT_DIM};
-use crate::error::EnvError;
+use crate::error::{try_reserve, try_vec, EnvError};
 use crate::kernel::Simd;
 use crate::obstacles::Encounter;
 use crate::waves::WaveComponent;
@@ -45,6 +45,12 @@ pub use threads::{MAX_THREADS, MIN_PARALLEL_ENVS};
 /// Envs per block (SIMD lanes of the integrator) in batches of 8 envs or more; smaller
 /// batches use blocks of one env.
 pub const LANES: usize = 8;
+
+/// Most envs in one batch: 2²⁰ = 1 048 576 (about 6 KB each with 64 wave components, so
+/// ≈ 6 GB at the limit). Larger batches are refused before anything is allocated; a batch
+/// within the limit whose memory cannot be allocated is refused with
+/// [`EnvError::OutOfMemory`] instead of aborting the process.
+pub const MAX_ENVS: usize = 1 << 20;
 
 /// When ended environments are reset (Gymnasium's `AutoresetMode`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -123,27 +129,21 @@ pub struct BatchEnv {
 }
 
 impl BatchEnv {
-    /// `num_envs` envs sharing one validated config.
+    /// `num_envs` envs (at most [`MAX_ENVS`]) sharing one validated config.
     pub fn new(
         num_envs: usize,
         config: &Config,
         mode: AutoresetMode,
         num_threads: usize,
     ) -> Result<Self, EnvError> {
-        if num_envs == 0 {
-            return Err(EnvError::Length {
-                argument: "num_envs",
-                expected: 1,
-                got: 0,
-            });
-        }
-        let configs = vec![config.clone(); num_envs];
-        BatchEnv::with_configs(&configs, mode, num_threads)
+        let index = try_vec(num_envs, 0u32, "num_envs", "the envs' config indices")?;
+        BatchEnv::with_shared_configs(std::slice::from_ref(config), &index, mode, num_threads)
     }
 
-    /// One env per config. The configs may differ in everything but the fields that fix
-    /// array shapes and spaces: `sim.dt_s`, `sim.substeps`, `sim.episode_s`,
-    /// `waves.components`, `fins.max_angle_deg`, `observation.encounter_horizon_s`.
+    /// One env per config (at most [`MAX_ENVS`]). The configs may differ in everything but
+    /// the fields that fix array shapes and spaces: `sim.dt_s`, `sim.substeps`,
+    /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`,
+    /// `observation.encounter_horizon_s`.
     ///
     /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
     /// [`MAX_THREADS`].
@@ -152,18 +152,64 @@ impl BatchEnv {
         mode: AutoresetMode,
         num_threads: usize,
     ) -> Result<Self, EnvError> {
-        if configs.is_empty() {
+        // Consecutive duplicates (the rule) share one entry.
+        let mut distinct: Vec<Config> = Vec::new();
+        let mut index = Vec::new();
+        try_reserve(
+            &mut index,
+            configs.len(),
+            "configs",
+            "the envs' config indices",
+        )?;
+        for (k, c) in configs.iter().enumerate() {
+            if k == 0 || configs[k - 1] != *c {
+                distinct.push(c.clone());
+            }
+            index.push((distinct.len() - 1) as u32);
+        }
+        BatchEnv::with_shared_configs(&distinct, &index, mode, num_threads)
+    }
+
+    /// Envs whose configs are `configs[index[i]]` (one env per entry of `index`, at most
+    /// [`MAX_ENVS`]): a large batch of few distinct configs without a copy per env. The
+    /// configs must agree on the fields listed at [`BatchEnv::with_configs`].
+    pub fn with_shared_configs(
+        configs: &[Config],
+        index: &[u32],
+        mode: AutoresetMode,
+        num_threads: usize,
+    ) -> Result<Self, EnvError> {
+        let n = index.len();
+        if n == 0 {
             return Err(EnvError::Length {
-                argument: "configs",
+                argument: "num_envs",
                 expected: 1,
                 got: 0,
+            });
+        }
+        if n > MAX_ENVS {
+            return Err(EnvError::InvalidArgument {
+                argument: "num_envs",
+                message: format!("{n} envs is more than the limit of {MAX_ENVS}"),
+            });
+        }
+        if let Some(&bad) = index.iter().find(|&&k| k as usize >= configs.len()) {
+            return Err(EnvError::IndexOutOfRange {
+                argument: "index",
+                index: bad as usize,
+                num_envs: configs.len(),
             });
         }
         for c in configs {
             c.validate()?;
         }
-        let c0 = &configs[0];
-        for (i, c) in configs.iter().enumerate().skip(1) {
+        let c0 = &configs[index[0] as usize];
+        let mut seen = vec![false; configs.len()];
+        for (i, &k) in index.iter().enumerate() {
+            if std::mem::replace(&mut seen[k as usize], true) {
+                continue;
+            }
+            let c = &configs[k as usize];
             let checks: [(&'static str, bool); 6] = [
                 ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
                 ("sim.substeps", c.sim.substeps == c0.sim.substeps),
@@ -186,37 +232,46 @@ impl BatchEnv {
             }
         }
         let threads = Threads::new(num_threads)?;
-        // Share constants between identical configs (consecutive duplicates are the rule).
+        // Equal configs share one set of constants.
         let mut consts: Vec<Consts> = Vec::new();
-        let mut hot = Vec::with_capacity(configs.len());
-        for (k, c) in configs.iter().enumerate() {
-            let idx = if k > 0 && configs[k - 1] == *c {
-                hot.last().map_or(0, |h: &Hot| h.consts_index as usize)
-            } else {
-                match consts.iter().position(|s| &s.cfg == c) {
-                    Some(i) => i,
-                    None => {
-                        consts.push(Consts::new(c));
-                        consts.len() - 1
-                    }
+        let mut slot: Vec<Option<u32>> = vec![None; configs.len()];
+        let mut hot = try_vec(n, Hot::new(0), "num_envs", "the envs' per-step state")?;
+        for (h, &k) in hot.iter_mut().zip(index) {
+            let idx = match slot[k as usize] {
+                Some(i) => i,
+                None => {
+                    let c = &configs[k as usize];
+                    let i = match consts.iter().position(|s| &s.cfg == c) {
+                        Some(i) => i,
+                        None => {
+                            consts.push(Consts::new(c));
+                            consts.len() - 1
+                        }
+                    } as u32;
+                    slot[k as usize] = Some(i);
+                    i
                 }
             };
-            hot.push(Hot::new(idx));
+            h.consts_index = idx;
         }
-        let n = configs.len();
         let components = c0.waves.components as usize;
         let engine = if n < LANES {
-            Engine::One(Lanes::new(n, components))
+            Engine::One(Lanes::new(n, components)?)
         } else {
-            Engine::Wide(Lanes::new(n, components))
+            Engine::Wide(Lanes::new(n, components)?)
         };
+        let mut cold = Vec::new();
+        try_reserve(&mut cold, n, "num_envs", "the envs' per-episode state")?;
+        for _ in 0..n {
+            cold.push(Cold::new(components)?);
+        }
         Ok(BatchEnv {
             n,
             consts,
             engine,
             hot,
-            cold: (0..n).map(|_| Cold::new()).collect(),
-            obs: vec![0.0; n * OBS_DIM],
+            cold,
+            obs: try_vec(n * OBS_DIM, 0.0, "num_envs", "the observations")?,
             mode,
             components,
             simd: Simd::detect(),
@@ -515,5 +570,65 @@ impl BatchEnv {
     /// The current or next encounter of env `i`, if one has been drawn.
     pub fn encounter(&self, i: usize) -> Option<&Encounter> {
         self.hot[i].encounter.as_ref()
+    }
+
+    /// A copy of the batch: the whole state, random streams included, so that the copy and
+    /// the original continue identically (a snapshot for planners). The copy gets its own
+    /// threads (the same number).
+    pub fn try_clone(&self) -> Result<BatchEnv, EnvError> {
+        Ok(BatchEnv {
+            n: self.n,
+            consts: self.consts.clone(),
+            engine: self.engine.clone(),
+            hot: self.hot.clone(),
+            cold: self.cold.clone(),
+            obs: self.obs.clone(),
+            mode: self.mode,
+            components: self.components,
+            simd: self.simd,
+            threads: Threads::new(self.threads.count())?,
+            started: self.started,
+        })
+    }
+
+    /// Puts the state of `other` (a [`BatchEnv::try_clone`] of this batch, or of a batch with
+    /// the same number of envs, configs and autoreset mode) into this one, keeping this one's
+    /// threads. Fails without any change if the shapes differ.
+    pub fn set_state_from(&mut self, other: &BatchEnv) -> Result<(), EnvError> {
+        if other.n != self.n {
+            return Err(EnvError::IncompatibleState(format!(
+                "it has {} envs, this batch {}",
+                other.n, self.n
+            )));
+        }
+        if other.mode != self.mode {
+            return Err(EnvError::IncompatibleState(format!(
+                "its autoreset mode is {}, this batch's {}",
+                other.mode.name(),
+                self.mode.name()
+            )));
+        }
+        if let Some(i) = (0..self.n).find(|&i| other.config(i) != self.config(i)) {
+            return Err(EnvError::IncompatibleState(format!(
+                "the config of env {i} differs"
+            )));
+        }
+        self.consts = other.consts.clone();
+        self.engine = other.engine.clone();
+        self.hot = other.hot.clone();
+        self.cold = other.cold.clone();
+        self.obs = other.obs.clone();
+        self.started = other.started;
+        Ok(())
+    }
+
+    /// Test hook: makes env `i`'s roll non-finite, so that its next step fails as a blown-up
+    /// integration would (the tests of the recovery use it).
+    #[doc(hidden)]
+    pub fn corrupt_state_for_tests(&mut self, i: usize) {
+        match &mut self.engine {
+            Engine::One(l) => l.blocks[i].roll[0] = f64::NAN,
+            Engine::Wide(l) => l.blocks[i / LANES].roll[i % LANES] = f64::NAN,
+        }
     }
 }

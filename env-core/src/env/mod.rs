@@ -171,16 +171,19 @@ pub(crate) struct Cold {
 }
 
 impl Cold {
-    pub fn new() -> Self {
+    /// The state of an env with `components` wave components (allocated here, once).
+    pub fn new(components: usize) -> Result<Self, EnvError> {
         use rand::SeedableRng;
-        Cold {
+        let mut c = Vec::new();
+        crate::error::try_reserve(&mut c, components, "num_envs", "the wave components")?;
+        Ok(Cold {
             rng: ChaCha8Rng::seed_from_u64(0),
             seeded: false,
             params: EpisodeParams::default(),
-            components: Vec::new(),
+            components: c,
             final_obs: [0.0; OBS_DIM],
             final_info: StepInfo::default(),
-        }
+        })
     }
 }
 

@@ -22,7 +22,7 @@ import gymnasium
 
 from finstab import _core
 from finstab._config import dumps, loads
-from finstab.env import DEFAULT_EPISODE_STEPS, FinStabEnv
+from finstab.env import FinStabEnv
 from finstab.vector import FinStabVectorEnv
 
 __version__: str = _core.__version__
@@ -63,20 +63,21 @@ def load_config(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def _register() -> None:
+    # No max_episode_steps: every front end truncates at its configuration's own episode
+    # length (sim.episode_s / sim.dt_s), so a TimeLimit from the registry could only repeat
+    # it or, for a longer episode, cut it silently (and make_vec would pass it on as the
+    # episode length, overriding the configuration).
     if "finstab/FinStab-v0" in gymnasium.registry:
         return
     gymnasium.register(
         id="finstab/FinStab-v0",
         entry_point="finstab.env:FinStabEnv",
         vector_entry_point="finstab.vector:FinStabVectorEnv",
-        max_episode_steps=DEFAULT_EPISODE_STEPS,
     )
-    paper = default_config("paper")
     gymnasium.register(
         id="finstab/FinStabPaper-v0",
         entry_point="finstab.env:FinStabEnv",
         vector_entry_point="finstab.vector:FinStabVectorEnv",
-        max_episode_steps=round(paper["sim"]["episode_s"] / paper["sim"]["dt_s"]),
         kwargs={"config": "paper"},
     )
 

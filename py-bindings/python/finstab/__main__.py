@@ -8,7 +8,7 @@
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
   (see ``finstab.experiments.bench``).
 - ``train --algo {ppo,sac,td3} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
-  SB3 agent with the hyperparameters of ``finstab/data/hyperparams.yml`` (see ``finstab.rl``).
+  SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``).
 - ``evaluate --policy NAME|PATH.zip [...] [--config PRESET] [--episodes N] [--out DIR]``: the
   policies on the same held-out episodes, by sea state and speed, with and without obstacles.
 - ``plot --policy NAME|PATH.zip [...] [--config PRESET] [--seed S] --out FILE.png [--frames]``:

@@ -1,8 +1,10 @@
-"""Turning the ``config=`` argument and keyword overrides into per-env JSON configurations."""
+"""Turning the ``config=`` argument, keyword overrides and per-env overrides into validated
+JSON configurations (merged and validated in Rust), with errors that name the key."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -10,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from finstab import _core
+
 
 def loads(text: str) -> dict[str, Any]:
     """A JSON object as a dict."""
@@ -30,19 +33,58 @@ for _sec, _keys in _SECTIONS.items():
         OVERRIDES[_k] = (_sec, _k)
         OVERRIDES[f"{_sec}_{_k}"] = (_sec, _k)
 
+#: Largest integer a configuration value may be (JSON numbers beyond it lose precision).
+_MAX_INT = 2**63 - 1
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (tuple, set)):
-        return list(o)
-    raise TypeError(f"config: value {o!r} of type {type(o).__name__} is not a number, string, list or dict")
+
+def _range_hint(path: str) -> str:
+    r = _core.config_valid_range(path) if path else None
+    return f" (valid: {r})" if r else ""
+
+
+def _plain(value: Any, path: str) -> Any:
+    """A configuration value as plain JSON types (numpy scalars and arrays, tuples and sets
+    as numbers and lists), or a ValueError/TypeError naming the key ``path``: non-finite and
+    huge numbers, and values of other types, are refused here rather than as unreadable JSON."""
+    where = path or "config"
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{where}: keys must be strings, got {type(k).__name__} {k!r}")
+            out[k] = _plain(v, f"{path}.{k}" if path else k)
+        return out
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple, set)):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        if abs(value) > _MAX_INT:
+            raise ValueError(
+                f"{where}: an integer of {value.bit_length()} bits is too large a number{_range_hint(path)}"
+            )
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{where}: {value} is not a finite number{_range_hint(path)}")
+        return value
+    raise TypeError(
+        f"{where}: expected a number, a string, a bool, a list or a dict, got "
+        f"{type(value).__name__} {value!r}{_range_hint(path)}"
+    )
+
+
+def dumps(config: Mapping[str, Any]) -> str:
+    """A (partial) configuration as JSON text (see :func:`_plain` for what is refused)."""
+    return json.dumps(_plain(config, ""))
 
 
 def _base(config: Any) -> dict[str, Any]:
-    """The user's config as a (partial) dict."""
+    """The user's config as a (partial) dict: a layer, not yet merged into its preset."""
     if config is None:
         return {}
     if isinstance(config, Mapping):
@@ -52,7 +94,7 @@ def _base(config: Any) -> dict[str, Any]:
         if text in _core.presets():
             return {"preset": text}
         if os.path.exists(text) or text.endswith((".toml", ".json")):
-            return loads(_core.load_config_json(text))
+            return loads(_core.load_config_layer_json(text))
         raise ValueError(
             f"config: {text!r} is neither a preset ({', '.join(_core.presets())}) nor a "
             "TOML/JSON file"
@@ -62,17 +104,42 @@ def _base(config: Any) -> dict[str, Any]:
     )
 
 
-def overrides_to_dict(overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """Keyword overrides (``speed_kn=15``, ``constraint_mode="penalize"``) as a nested dict."""
+def overrides_to_dict(overrides: Mapping[str, Any], owner: str = "FinStabEnv") -> dict[str, Any]:
+    """Keyword overrides (``speed_kn=15``, ``constraint_mode="penalize"``) as a nested dict.
+
+    An unknown name raises Python's own ``TypeError`` wording (``owner.__init__() got an
+    unexpected keyword argument 'name'``), which clients that probe optional keywords (such
+    as TorchRL's ``frameskip``) recognise; two names for the same key are refused."""
     out: dict[str, Any] = {}
+    given: dict[tuple[str, str], str] = {}
     for name, value in overrides.items():
         if name not in OVERRIDES:
             close = [k for k in OVERRIDES if name in k or k in name][:5]
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise TypeError(f"unknown keyword argument {name!r}: not a configuration key{hint}")
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise TypeError(
+                f"{owner}.__init__() got an unexpected keyword argument '{name}' (not a "
+                f"configuration key{hint})"
+            )
         sec, key = OVERRIDES[name]
+        if (sec, key) in given:
+            raise TypeError(
+                f"{owner}.__init__(): keyword arguments '{given[(sec, key)]}' and '{name}' both "
+                f"set {sec}.{key}"
+            )
+        given[(sec, key)] = name
         out.setdefault(sec, {})[key] = value
     return out
+
+
+def check_max_episode_steps(max_episode_steps: Any) -> int:
+    """``max_episode_steps`` as an int >= 1 (the episode length ``sim.episode_s`` = steps ×
+    ``sim.dt_s`` is then validated in Rust), or a TypeError/ValueError naming it."""
+    if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)):
+        raise TypeError(f"max_episode_steps: expected an int, got {type(max_episode_steps).__name__}")
+    n = int(max_episode_steps)
+    if not 1 <= n <= _MAX_INT:
+        raise ValueError(f"max_episode_steps: {n} is outside [1, 2**63 - 1]")
+    return n
 
 
 def resolve(
@@ -81,44 +148,56 @@ def resolve(
     max_episode_steps: int | None = None,
     env_configs: Sequence[Mapping[str, Any] | None] | None = None,
     num_envs: int = 1,
-) -> list[str]:
-    """Complete, validated JSON configurations, one per env."""
-    layers = [dumps(_base(config)), dumps(overrides_to_dict(overrides))]
+    owner: str = "FinStabEnv",
+) -> tuple[list[str], np.ndarray]:
+    """Validated JSON configurations: the distinct ones and, per env, the index of its own
+    (no copy per env, whatever ``num_envs``).
+
+    Every env's configuration is its layers merged in this order: the preset, ``config``,
+    the keyword ``overrides``, ``max_episode_steps``, then ``env_configs[i]``. A ``preset`` key
+    in ``env_configs[i]`` (or in ``config``) chooses the preset under all of them."""
+    layers = [dumps(_base(config)), dumps(overrides_to_dict(overrides, owner))]
     text = _core.resolve_config_layers_json(layers)
     if max_episode_steps is not None:
-        if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)):
-            raise TypeError(f"max_episode_steps: expected an int, got {type(max_episode_steps).__name__}")
-        if max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps: {max_episode_steps} must be >= 1")
+        steps = check_max_episode_steps(max_episode_steps)
         dt = loads(text)["sim"]["dt_s"]
-        text = _core.resolve_config_layers_json([text, dumps({"sim": {"episode_s": int(max_episode_steps) * dt}})])
+        layers.append(dumps({"sim": {"episode_s": steps * dt}}))
+        try:
+            text = _core.resolve_config_layers_json(layers)
+        except ValueError as e:
+            raise ValueError(f"max_episode_steps: {steps} steps of {dt} s: {e}") from None
     if env_configs is None:
-        return [text] * num_envs
+        return [text], np.zeros(num_envs, np.uint32)
+    if isinstance(env_configs, (str, bytes, Mapping)) or not isinstance(env_configs, Sequence):
+        raise TypeError(f"env_configs: expected a list of dicts or None, got {type(env_configs).__name__}")
     if len(env_configs) != num_envs:
         raise ValueError(f"env_configs: expected {num_envs} entries, got {len(env_configs)}")
-    out = []
+    texts = [text]
+    seen: dict[str, int] = {}
+    index = np.zeros(num_envs, np.uint32)
     for i, extra in enumerate(env_configs):
         if not extra:
-            out.append(text)
             continue
         if not isinstance(extra, Mapping):
             raise TypeError(f"env_configs[{i}]: expected a dict or None, got {type(extra).__name__}")
         try:
-            out.append(_core.resolve_config_layers_json([text, dumps(extra)]))
-        except ValueError as e:
-            raise ValueError(f"env_configs[{i}]: {e}") from None
-    return out
+            layer = dumps(extra)
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"env_configs[{i}]: {e}") from None
+        if layer not in seen:
+            try:
+                texts.append(_core.resolve_config_layers_json(layers + [layer]))
+            except ValueError as e:
+                raise ValueError(f"env_configs[{i}]: {e}") from None
+            seen[layer] = len(texts) - 1
+        index[i] = seen[layer]
+    return texts, index
 
 
 def resolve_layers(*layers: Mapping[str, Any]) -> dict[str, Any]:
     """Configuration layers (dicts, each deep-merged over the ones before it, in Rust) as one
     complete, validated configuration."""
     return loads(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
-
-
-def dumps(config: Mapping[str, Any]) -> str:
-    """A (partial) configuration as JSON text (numpy scalars and arrays as numbers and lists)."""
-    return json.dumps(config, default=_json_default)
 
 
 def as_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:

@@ -21,7 +21,14 @@ __all__ = [
     "AUTORESET_MODES",
     "POLICY_CATALOG",
     "MAX_THREADS",
+    "MAX_ENVS",
+    "MAX_CONFIG_BYTES",
+    "MAX_EPISODE_RECORDS",
+    "MAX_ROLLOUT_RECORDS",
+    "RENDER_MAX_BYTES",
     "presets",
+    "load_config_layer_json",
+    "config_valid_range",
     "parse_autoreset_mode",
     "resolve_config_layers_json",
     "default_config_json",
@@ -32,6 +39,7 @@ __all__ = [
     "paper_closed_form",
     "place_sphere",
     "CoreBatch",
+    "CoreState",
     "CorePolicy",
 ]
 
@@ -50,6 +58,11 @@ EPISODE_PARAM_KEYS: list[str]
 AUTORESET_MODES: list[str]
 POLICY_CATALOG: list[tuple[str, str, str]]
 MAX_THREADS: int
+MAX_ENVS: int
+MAX_CONFIG_BYTES: int
+MAX_EPISODE_RECORDS: int
+MAX_ROLLOUT_RECORDS: int
+RENDER_MAX_BYTES: int
 
 # The records the core returns, typed (stub-only: at runtime they are plain dicts; the tests
 # check their keys against INFO_KEYS, EPISODE_KEYS and EPISODE_PARAM_KEYS).
@@ -146,6 +159,8 @@ def resolve_config_layers_json(layers: list[str]) -> str: ...
 def default_config_json(preset: str | None = None) -> str: ...
 def resolve_config_json(text: str) -> str: ...
 def load_config_json(path: str) -> str: ...
+def load_config_layer_json(path: str) -> str: ...
+def config_valid_range(field: str) -> str | None: ...
 def config_json_to_toml(text: str) -> str: ...
 def safe_interval(
     config: str, center: tuple[float, float, float] | list[float], radius: float
@@ -164,10 +179,26 @@ def place_sphere(
 ) -> list[float]: ...
 
 @final
+class CoreState:
+    """An opaque snapshot of a batch (``CoreBatch.get_state``)."""
+
+@final
 class CoreBatch:
     def __new__(
-        cls, configs: list[str], autoreset_mode: str = "next_step", num_threads: int = 0
+        cls,
+        configs: list[str],
+        autoreset_mode: str = "next_step",
+        num_threads: int | None = None,
+        index: npt.NDArray[np.uint32] | None = None,
     ) -> CoreBatch: ...
+    @property
+    def closed(self) -> bool: ...
+    def close(self) -> None: ...
+    def get_state(self) -> CoreState: ...
+    def set_state(self, state: CoreState) -> None: ...
+    def __copy__(self) -> CoreBatch: ...
+    def __deepcopy__(self, _memo: Any) -> CoreBatch: ...
+    def _corrupt_for_tests(self, index: int) -> None: ...
     @property
     def num_envs(self) -> int: ...
     @property
@@ -220,6 +251,7 @@ class CorePolicy:
         configs: list[str],
         mode: str = "cooperative",
         gains: str | dict[str, float | None] | None = None,
+        index: npt.NDArray[np.uint32] | None = None,
     ) -> CorePolicy: ...
     @property
     def num_envs(self) -> int: ...
@@ -232,8 +264,8 @@ class CorePolicy:
     ) -> npt.NDArray[np.float32]: ...
     def state(self) -> dict[str, npt.NDArray[np.float64]]: ...
     def evaluate(
-        self, episodes: int = 1, seed: int = 0, num_threads: int = 0
+        self, episodes: int | None = None, seed: int | None = None, num_threads: int | None = None
     ) -> dict[str, npt.NDArray[Any]]: ...
     def rollout(
-        self, steps: int, seed: int = 0, num_threads: int = 0
+        self, steps: int, seed: int | None = None, num_threads: int | None = None
     ) -> dict[str, npt.NDArray[Any]]: ...

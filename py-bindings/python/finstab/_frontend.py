@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces as gym_spaces
 
 from finstab import _core
+from finstab._core import CoreBatch, CoreState
 
 #: Episode length in steps of the default (``realistic``) configuration; the registered
 #: ``finstab/FinStab-v0`` uses it as ``max_episode_steps``.
@@ -70,9 +71,89 @@ def render_fps(dt_s: float) -> int | float:
 
 
 def check_num_envs(num_envs: Any) -> int:
-    """``num_envs`` as an int >= 1, or a TypeError/ValueError naming it."""
+    """``num_envs`` as an int in [1, ``MAX_ENVS``], or a TypeError/ValueError naming it
+    (checked before anything of that size is built)."""
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)):
         raise TypeError(f"num_envs: expected an int, got {type(num_envs).__name__}")
-    if num_envs < 1:
-        raise ValueError(f"num_envs: {num_envs} must be >= 1")
+    if not 1 <= num_envs <= _core.MAX_ENVS:
+        raise ValueError(f"num_envs: {num_envs} is outside the valid range [1, {_core.MAX_ENVS}]")
     return int(num_envs)
+
+
+def check_num_threads(num_threads: Any) -> int:
+    """``num_threads`` as an int in [0, ``MAX_THREADS``] (0 = one per core), or a
+    TypeError/ValueError naming it."""
+    if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
+        raise TypeError(f"num_threads: expected an int, got {type(num_threads).__name__}")
+    if not 0 <= num_threads <= _core.MAX_THREADS:
+        raise ValueError(
+            f"num_threads: {num_threads} is outside the valid range [0, {_core.MAX_THREADS}] "
+            "(0 = one per core)"
+        )
+    return int(num_threads)
+
+
+def closed_error(owner: str) -> Exception:
+    """The error of a call on a closed front end (Gymnasium's ``ClosedEnvironmentError``)."""
+    from gymnasium.error import ClosedEnvironmentError
+
+    return ClosedEnvironmentError(f"{owner} is closed: create a new one")
+
+
+class CoreHandle:
+    """What the front ends share about their ``_core`` handle: closing, snapshots and
+    copies.
+
+    - ``close()`` frees the batch (memory and threads); a later ``reset``/``step``/``render``
+      raises ``gymnasium.error.ClosedEnvironmentError``; closing twice is fine.
+    - ``get_state()`` returns an opaque snapshot of the whole simulation state (every env,
+      random streams included) and ``set_state(s)`` puts it back: the env then continues bit
+      for bit as it did after the snapshot (for planners: MCTS, MPC, search). A snapshot fits
+      the env it came from and any env built with the same arguments.
+    - ``copy.copy(env)`` and ``copy.deepcopy(env)`` both give an independent env with the same
+      state (its own memory and threads); nothing is shared.
+    - ``pickle`` is refused with a TypeError that says so: the state lives in Rust; build the
+      env from its configuration in the other process instead.
+    """
+
+    _core: CoreBatch
+    _closed_name = "the environment"
+
+    def _check_open(self) -> None:
+        if self._core.closed:
+            raise closed_error(self._closed_name)
+
+    def get_state(self) -> CoreState:
+        """An opaque snapshot of the whole simulation state (see the class docs)."""
+        self._check_open()
+        return self._core.get_state()
+
+    def set_state(self, state: CoreState) -> None:
+        """Restores a snapshot of :meth:`get_state` (ValueError, and no change, if it comes
+        from an env of another shape)."""
+        self._check_open()
+        if not isinstance(state, CoreState):
+            raise TypeError(f"state: expected a snapshot from get_state(), got {type(state).__name__}")
+        self._core.set_state(state)
+
+    def __copy__(self) -> Any:
+        import copy
+
+        return copy.deepcopy(self)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Any:
+        import copy
+
+        cls = type(self)
+        new = cls.__new__(cls)
+        memo[id(self)] = new
+        for k, v in self.__dict__.items():
+            setattr(new, k, copy.deepcopy(v, memo))
+        return new
+
+    def __getstate__(self) -> Any:
+        raise TypeError(
+            f"{type(self).__name__} cannot be pickled: its state lives in Rust. Within a process "
+            "use copy.deepcopy(env) or env.get_state()/env.set_state(); in another process build "
+            "the env from its configuration (env.config)."
+        )

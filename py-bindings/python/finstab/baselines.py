@@ -29,6 +29,11 @@ from finstab._frontend import check_num_envs
 __all__ = ["PassivePolicy", "PidPolicy", "RbfSmcPolicy", "make_policy"]
 
 
+def _episode_steps(text: str) -> int:
+    sim = json.loads(text)["sim"]
+    return int(round(sim["episode_s"] / sim["dt_s"]))
+
+
 class _Policy:
     """Common machinery of the reference policies."""
 
@@ -44,8 +49,10 @@ class _Policy:
         overrides: dict[str, Any],
     ) -> None:
         num_envs = check_num_envs(num_envs)
-        self._texts = resolve(config, overrides, None, env_configs, int(num_envs))
-        self._core = _core.CorePolicy(self._kind, self._texts, mode, gains if gains is None or isinstance(gains, str) else dict(gains))
+        texts, index = resolve(config, overrides, None, env_configs, num_envs, owner=type(self).__name__)
+        self._episode_steps = _episode_steps(texts[0])
+        g = gains if gains is None or isinstance(gains, str) else dict(gains)
+        self._core = _core.CorePolicy(self._kind, texts, mode, g, index)
         self.num_envs = int(num_envs)
 
     @property
@@ -91,10 +98,7 @@ class _Policy:
         arrays of shape ``(num_envs, steps)`` (``fin_angle_rad`` and ``fin_command_rad``
         ``(…, 2)``, ``allowed_rad`` ``(…, 4)``); ``valid`` is False after an env's episode
         ended. ``steps`` defaults to the episode length."""
-        if steps is None:
-            sim = json.loads(self._texts[0])["sim"]
-            steps = round(sim["episode_s"] / sim["dt_s"])
-        return self._core.rollout(int(steps), seed, num_threads)
+        return self._core.rollout(self._episode_steps if steps is None else steps, seed, num_threads)
 
 
 class RbfSmcPolicy(_Policy):

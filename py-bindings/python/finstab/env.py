@@ -14,6 +14,8 @@ from finstab._config import as_actions, loads, resolve
 from finstab._frontend import (
     DEFAULT_EPISODE_STEPS,
     RENDER_MODES,
+    CoreHandle,
+    check_num_threads,
     check_render_mode,
     check_render_size,
     render_fps,
@@ -22,7 +24,7 @@ from finstab._frontend import (
 
 __all__ = ["DEFAULT_EPISODE_STEPS", "FinStabEnv"]
 
-class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
+class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     """Ship roll with two pairs of active fin stabilisers, irregular waves and obstacles.
 
     ## Description
@@ -122,16 +124,19 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
       480–4096, height 320–4096).
     - ``num_threads``: worker threads of the core (1 is right for a single env).
 
-    ``gymnasium.make("finstab/FinStab-v0")`` wraps it in ``TimeLimit(2000)``; with a
-    configuration of another episode length pass ``max_episode_steps`` to ``make`` too (or
-    use ``finstab/FinStabPaper-v0`` for the ``paper`` preset).
+    ``gymnasium.make("finstab/FinStab-v0", **kwargs)`` and ``gymnasium.make_vec(...)`` (every
+    vectorization mode) give episodes of the configuration's own length: the ids are
+    registered without ``max_episode_steps`` (no ``TimeLimit``), since the env truncates by
+    itself; pass ``episode_s`` or ``max_episode_steps`` to the env to change it.
 
     ## Version History
 
-    - v0: initial version.
+    - v0: initial version (registered without ``max_episode_steps`` since the hardening
+      release: episodes always have the configuration's length).
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 10}
+    _closed_name = "FinStabEnv"
 
     def __init__(
         self,
@@ -146,8 +151,9 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
     ) -> None:
         check_render_mode(render_mode, self.metadata["render_modes"])
         self._render_size = check_render_size(render_width_px, render_height_px)
-        texts = resolve(config, overrides, max_episode_steps)
-        self._core = _core.CoreBatch(texts, "disabled", num_threads)
+        threads = check_num_threads(num_threads)
+        texts, index = resolve(config, overrides, max_episode_steps, owner="FinStabEnv")
+        self._core = _core.CoreBatch(texts, "disabled", threads, index)
         self.observation_space, self.action_space = spaces(self._core)
         self.render_mode = render_mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]
@@ -175,6 +181,7 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts a new episode; ``seed`` restarts this env's random stream."""
+        self._check_open()
         if options:
             raise ValueError(f"options: unknown keys {sorted(options)} (FinStabEnv takes none)")
         if seed is not None:
@@ -189,6 +196,7 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
         self, action: Any
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advances one control step (``sim.dt_s``)."""
+        self._check_open()
         a = as_actions(action, (_core.ACT_DIM,), "action")
         obs, reward, terminated, truncated, info = self._core.step_single(a)
         return obs, reward, terminated, truncated, cast(dict[str, Any], info)
@@ -204,6 +212,12 @@ class FinStabEnv(gym.Env[np.ndarray, np.ndarray]):
                 f'e.g. gym.make("finstab/FinStab-v0", render_mode="rgb_array")'
             )
             return None
+        self._check_open()
         w, h = self._render_size
         frame: np.ndarray = self._core.render([0], w, h)[0]
         return frame
+
+    def close(self) -> None:
+        """Frees the simulation (memory and threads); later calls raise
+        ``ClosedEnvironmentError``. Closing twice is fine."""
+        self._core.close()

@@ -7,6 +7,7 @@ options consumed by the next ``reset()`` — without a Python loop over envs.
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
@@ -27,7 +28,16 @@ from finstab import _core
 if TYPE_CHECKING:
     from finstab._core import Encounter, EpisodeParams
 from finstab._config import as_actions, loads, resolve
-from finstab._frontend import RENDER_MODES, check_num_envs, check_render_mode, check_render_size, render_fps, spaces
+from finstab._frontend import (
+    RENDER_MODES,
+    CoreHandle,
+    check_num_envs,
+    check_num_threads,
+    check_render_mode,
+    check_render_size,
+    render_fps,
+    spaces,
+)
 
 #: The episode statistics an info carries at an episode's end (the core's list).
 _EPISODE_KEYS: tuple[str, ...] = tuple(_core.EPISODE_KEYS)
@@ -78,7 +88,7 @@ class _EnvView:
         return frame
 
 
-class FinStabVecEnv(VecEnv):
+class FinStabVecEnv(CoreHandle, VecEnv):
     """``num_envs`` finstab environments as a stable-baselines3 ``VecEnv``.
 
     Args:
@@ -101,6 +111,13 @@ class FinStabVecEnv(VecEnv):
 
     Rewards are float32 and ``dones`` = terminated or truncated, as in ``DummyVecEnv``. It
     works under ``VecNormalize`` (save/load included), ``VecMonitor`` and ``VecFrameStack``.
+
+    At an episode's end the info also carries Monitor's ``"episode"`` entry (``r``: the
+    episode's return, ``l``: its length, ``t``: seconds since the env was made), as
+    ``DummyVecEnv`` over ``Monitor``-wrapped envs gives, so SB3 logs ``rollout/ep_rew_mean``
+    and ``evaluate_policy`` counts whole episodes without a ``VecMonitor``; accordingly
+    ``env_is_wrapped(Monitor)`` is True. (A ``VecMonitor`` on top still works and replaces the
+    entry with its own.)
     """
 
     def __init__(
@@ -120,8 +137,9 @@ class FinStabVecEnv(VecEnv):
         num_envs = check_num_envs(num_envs)
         check_render_mode(render_mode, RENDER_MODES)
         self._render_size = check_render_size(render_width_px, render_height_px)
-        texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
-        self._core = _core.CoreBatch(texts, "same_step", num_threads)
+        threads = check_num_threads(num_threads)
+        texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVecEnv")
+        self._core = _core.CoreBatch(texts, "same_step", threads, index)
         self._render_mode = render_mode
         self._step_info = bool(step_info)
         self._views = [_EnvView(self, i) for i in range(int(num_envs))]
@@ -134,9 +152,13 @@ class FinStabVecEnv(VecEnv):
         # Gymnasium), which VecVideoRecorder reads.
         self.metadata["render_fps"] = render_fps(dt)  # type: ignore[assignment]
         self._shape = (self.num_envs, _core.ACT_DIM)
+        self._t_start = time.time()
+
+    _closed_name = "FinStabVecEnv"
 
     # --- VecEnv API -------------------------------------------------------------------
     def reset(self) -> np.ndarray:
+        self._check_open()
         for i, opt in enumerate(self._options):
             if opt:
                 raise ValueError(f"options of env {i}: unknown keys {sorted(opt)} (FinStabEnv takes none)")
@@ -148,9 +170,11 @@ class FinStabVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
+        self._check_open()
         self._actions = as_actions(actions, self._shape)
 
     def step_wait(self) -> VecEnvStepReturn:
+        self._check_open()
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
         obs, rewards, terminated, truncated = self._core.step(self._actions)
@@ -175,14 +199,22 @@ class FinStabVecEnv(VecEnv):
                 info = {k: final_info[k] for k in _EPISODE_KEYS}
             info["TimeLimit.truncated"] = bool(time_limit[i])
             info["terminal_observation"] = final_obs
+            info["episode"] = {
+                "r": round(float(final_info["episode_return"]), 6),
+                "l": int(final_info["episode_length"]),
+                "t": round(time.time() - self._t_start, 6),
+            }
             infos[i] = info
             self.reset_infos[i] = cast(dict[str, Any], self._core.env_info(i))
         return obs, rewards.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        """Nothing to release: the core is freed with the object."""
+        """Frees the batch (memory and threads): later calls raise
+        ``ClosedEnvironmentError``. Closing twice is fine."""
+        self._core.close()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
+        self._check_open()
         if self.render_mode != "rgb_array":
             warnings.warn(
                 f"The render mode is {self.render_mode}, but this method assumes it is "
@@ -219,8 +251,12 @@ class FinStabVecEnv(VecEnv):
     def env_is_wrapped(
         self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
     ) -> list[bool]:
-        # The envs are not gymnasium.Env objects and carry no wrappers.
-        return [False for _ in self._get_indices(indices)]
+        # The envs are not gymnasium.Env objects and carry no wrappers; their infos carry
+        # Monitor's "episode" entry natively (see the class docs).
+        from stable_baselines3.common.monitor import Monitor
+
+        wrapped = isinstance(wrapper_class, type) and issubclass(Monitor, wrapper_class)
+        return [wrapped for _ in self._get_indices(indices)]
 
     def _get_indices(self, indices: VecEnvIndices) -> Iterable[int]:
         if indices is None:
@@ -241,8 +277,10 @@ class FinStabVecEnv(VecEnv):
     @property
     def num_threads(self) -> int:
         """Worker threads of the core."""
+        self._check_open()
         return int(self._core.num_threads)
 
     @num_threads.setter
     def num_threads(self, n: int) -> None:
-        self._core.num_threads = n
+        self._check_open()
+        self._core.num_threads = check_num_threads(n)

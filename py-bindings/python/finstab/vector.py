@@ -14,7 +14,16 @@ from finstab import _core
 if TYPE_CHECKING:
     from finstab._core import Encounter, EpisodeParams
 from finstab._config import as_actions, loads, resolve
-from finstab._frontend import RENDER_MODES, check_num_envs, check_render_mode, check_render_size, render_fps, spaces
+from finstab._frontend import (
+    RENDER_MODES,
+    CoreHandle,
+    check_num_envs,
+    check_num_threads,
+    check_render_mode,
+    check_render_size,
+    render_fps,
+    spaces,
+)
 
 def _parse_mode(mode: AutoresetMode | str) -> AutoresetMode:
     """Gymnasium's enum, or a mode's name as the core reads it (``"next_step"``,
@@ -46,7 +55,7 @@ def _indices(indices: Any, n: int) -> list[int]:
     return [int(i) for i in seq]
 
 
-class FinStabVectorEnv(VectorEnv):
+class FinStabVectorEnv(CoreHandle, VectorEnv):
     """A batch of :class:`finstab.FinStabEnv` environments stepped together in Rust.
 
     It behaves exactly like ``gymnasium.vector.SyncVectorEnv`` over ``FinStabEnv``s with the
@@ -85,6 +94,8 @@ class FinStabVectorEnv(VectorEnv):
     keys of ``FinStabEnv``'s info.
     """
 
+    _closed_name = "FinStabVectorEnv"
+
     def __init__(
         self,
         num_envs: int = 1,
@@ -107,8 +118,9 @@ class FinStabVectorEnv(VectorEnv):
         mode = _parse_mode(autoreset_mode)
         check_render_mode(render_mode, RENDER_MODES)
         self._render_size = check_render_size(render_width_px, render_height_px)
-        texts = resolve(config, overrides, max_episode_steps, env_configs, int(num_envs))
-        self._core = _core.CoreBatch(texts, _NAMES[mode], num_threads)
+        threads = check_num_threads(num_threads)
+        texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVectorEnv")
+        self._core = _core.CoreBatch(texts, _NAMES[mode], threads, index)
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]
@@ -126,11 +138,13 @@ class FinStabVectorEnv(VectorEnv):
     @property
     def num_threads(self) -> int:
         """Worker threads of the core."""
+        self._check_open()
         return int(self._core.num_threads)
 
     @num_threads.setter
     def num_threads(self, n: int) -> None:
-        self._core.num_threads = n
+        self._check_open()
+        self._core.num_threads = check_num_threads(n)
 
     @property
     def max_episode_steps(self) -> int:
@@ -156,6 +170,7 @@ class FinStabVectorEnv(VectorEnv):
         options: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Resets all envs, or those in ``options["reset_mask"]``; env i gets ``seed + i``."""
+        self._check_open()
         mask = None
         if options:
             options = dict(options)
@@ -194,6 +209,7 @@ class FinStabVectorEnv(VectorEnv):
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Steps every env; see the class docs for the autoreset modes."""
+        self._check_open()
         a = as_actions(actions, self._shape)
         obs, rewards, terminated, truncated = self._core.step(a)
         return obs, rewards, terminated, truncated, self._core.vector_info(None, self._per_step)
@@ -216,9 +232,12 @@ class FinStabVectorEnv(VectorEnv):
     def render_frames(self, indices: Sequence[int] | None = None) -> np.ndarray:
         """Frames of the envs ``indices`` (all if None; any order): uint8 array
         (len(indices), height, width, 3). Works whatever the ``render_mode``."""
+        self._check_open()
         w, h = self._render_size
         idx = None if indices is None else _indices(indices, self.num_envs)
         return self._core.render(idx, w, h)
 
     def close_extras(self, **kwargs: Any) -> None:
-        """Nothing to release: the core is freed with the object."""
+        """Frees the batch (memory and threads): later calls raise
+        ``ClosedEnvironmentError``. ``close()`` (which calls this) may be called twice."""
+        self._core.close()

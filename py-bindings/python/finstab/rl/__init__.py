@@ -12,7 +12,7 @@ from finstab.rl.analysis import feedback_fit, feedback_table, learning_curves, r
 from finstab.rl.evaluate import evaluate
 from finstab.rl.grid import EVAL_SEED, SEA_STATES, SPEEDS_KN, conditions, env_configs
 from finstab.rl.report import comparison, group, summary, table, write
-from finstab.rl.train import hyperparams, train
+from finstab.rl.train import ENV_ID, hyperparams, hyperparams_file, train
 
 __all__ = [
     "EVAL_SEED",
@@ -26,6 +26,8 @@ __all__ = [
     "feedback_table",
     "group",
     "hyperparams",
+    "hyperparams_file",
+    "ENV_ID",
     "learning_curves",
     "reference_returns",
     "summary",

@@ -3,7 +3,7 @@
 SB3 (PPO, SAC or TD3) on :class:`finstab.sb3.FinStabVecEnv` with ``VecNormalize`` (saved with
 the model), an evaluation on held-out seeds (the same episodes at every evaluation) that keeps
 the best model, TensorBoard logs, SB3's progress bar and checkpoints. Hyperparameters:
-``finstab/data/hyperparams.yml`` (RL-Zoo style).
+``finstab/data/hyperparams/{ppo,sac,td3}.yml`` (RL Baselines3 Zoo's format).
 """
 
 from __future__ import annotations
@@ -19,18 +19,29 @@ from finstab._config import base_config
 from finstab.policies import ALGOS, algo_class
 from finstab.rl.grid import EVAL_SEED
 
-__all__ = ["hyperparams", "train"]
+__all__ = ["ENV_ID", "hyperparams", "hyperparams_file", "train"]
+
+
+#: The env id under which the hyperparameter files hold their entry (RL Zoo's format).
+ENV_ID = "finstab/FinStab-v0"
+
+
+def hyperparams_file(algo: str) -> Path:
+    """The hyperparameter file of ``algo`` (``finstab/data/hyperparams/{algo}.yml``, in RL
+    Baselines3 Zoo's format: ``python -m rl_zoo3.train --algo ALGO --env finstab/FinStab-v0
+    --gym-packages finstab -conf FILE`` reads it as it is)."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
+    return Path(__file__).parents[1] / "data" / "hyperparams" / f"{algo}.yml"
 
 
 def hyperparams(algo: str) -> dict[str, Any]:
-    """The hyperparameters of ``algo`` from ``finstab/data/hyperparams.yml``."""
+    """The hyperparameters of ``algo`` (its entry for ``finstab/FinStab-v0`` in
+    :func:`hyperparams_file`)."""
     import yaml
 
-    if algo not in ALGOS:
-        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
-    path = Path(__file__).parents[1] / "data" / "hyperparams.yml"
-    data = yaml.safe_load(path.read_text())
-    return dict(data[algo])
+    data = yaml.safe_load(hyperparams_file(algo).read_text())
+    return dict(data[ENV_ID])
 
 
 class _HeldOutEval:
@@ -70,7 +81,7 @@ def train(
     ``checkpoints/`` to ``out``. ``overrides`` replace entries of the hyperparameter file."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.noise import NormalActionNoise
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from finstab.sb3 import FinStabVecEnv
 
@@ -83,21 +94,26 @@ def train(
     total = int(timesteps if timesteps is not None else hp.pop("n_timesteps"))
     hp.pop("n_timesteps", None)
     normalize = bool(hp.pop("normalize", True))
-    noise_std = hp.pop("action_noise_std", None)
+    noise_type = hp.pop("noise_type", None)
+    noise_std = hp.pop("noise_std", None)
+    hp.pop("env_kwargs", None)  # RL Zoo's env arguments: here `config` gives them
     policy = hp.pop("policy")
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
         hp["policy_kwargs"] = eval(hp["policy_kwargs"], {"dict": dict})  # RL-Zoo convention
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = base_config(config, constraint)
-    # VecMonitor: the episode returns SB3 logs (rollout/ep_rew_mean) and evaluates with.
-    env: Any = VecMonitor(FinStabVecEnv(n_envs, cfg))
+    # FinStabVecEnv's infos carry Monitor's "episode" entry: SB3 logs rollout/ep_rew_mean and
+    # evaluates whole episodes with it, no VecMonitor needed.
+    env: Any = FinStabVecEnv(n_envs, cfg)
     env.seed(seed)
-    eval_env: Any = VecMonitor(FinStabVecEnv(eval_episodes, cfg))
+    eval_env: Any = FinStabVecEnv(eval_episodes, cfg)
     if normalize:
         env = VecNormalize(env, gamma=hp.get("gamma", 0.99))
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
-    if noise_std is not None:
+    if noise_type is not None:
+        if str(noise_type).strip() != "normal":
+            raise ValueError(f"hyperparams: noise_type {noise_type!r} is not supported (only 'normal')")
         hp["action_noise"] = NormalActionNoise(np.zeros(2), float(noise_std) * np.ones(2))
     if "learning_starts" in hp:
         hp["learning_starts"] = min(int(hp["learning_starts"]), max(0, total // 4))

@@ -127,17 +127,20 @@ fn sizes_beyond_the_limits_are_refused_before_allocating() {
     assert!(env.set_num_threads(10_000_000).is_err());
     assert_eq!(env.num_threads(), 1);
     env.reset(Seeds::Base(0), None).unwrap();
-    let e = env.render(&vec![0; 1_000_000], 600, 400).unwrap_err();
-    assert!(
-        matches!(
-            e,
-            EnvError::InvalidArgument {
-                argument: "indices",
-                ..
-            }
-        ),
-        "{e}"
-    );
+    #[cfg(feature = "render")]
+    {
+        let e = env.render(&vec![0; 1_000_000], 600, 400).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EnvError::InvalidArgument {
+                    argument: "indices",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
 }
 
 #[test]

@@ -1,7 +1,11 @@
-//! The integrator's hot loop: RK4 over one control step for a block of `L` envs, with the
-//! wave and uncertainty phasors, written as array operations over the lanes so that the
-//! compiler vectorises them, and compiled three times (baseline x86-64, AVX2, AVX-512) with
-//! the widest one the CPU has picked at run time.
+//! The integrator's hot loops, written as array operations over the lanes of a block of `L`
+//! envs so that the compiler vectorises them, and compiled three times (baseline x86-64, AVX2,
+//! AVX-512) with the widest one the CPU has picked at run time:
+//! - [`fill_slopes`]: α_m at many half-substeps ahead from the wave phasor bank (temporal
+//!   blocking: the bank is streamed once per [`crate::waves::SLOPE_BLOCK_STEPS`] steps, not
+//!   once per step);
+//! - [`integrate`]: RK4 over one control step, with the uncertainty phasor, for the ship
+//!   and its passive twin.
 //!
 //! Every lane's arithmetic is the same sequence of IEEE operations whatever `L` and the
 //! instruction set: no fused multiply-add (Rust never contracts), clamps as explicit
@@ -235,36 +239,132 @@ fn rk4<const L: usize>(
     }
 }
 
-/// Rotates every wave phasor of a block `M` times by its half-substep rotation, one pass
-/// over the components, and returns α_m after each rotation.
+/// Rotates every wave phasor of a block `out.len()` times by its half-substep rotation, one
+/// pass over the components with each phasor held in registers, and writes α_m after each
+/// rotation to `out` (the sum over the components, in component order). The phasors are left
+/// `out.len()` half-substeps ahead. Every lane's sequence of operations is the one a
+/// rotation per half-substep would do, so the values are those of stepping one at a time.
 #[inline(always)]
-fn rotate_waves<const L: usize, const M: usize>(w: &mut [f64], k: usize) -> [[f64; L]; M] {
-    let (re, im, rr, ri) = bank_planes(w, k, L);
-    let mut acc = [[0.0; L]; M];
-    for (((re, im), rr), ri) in re
-        .chunks_exact_mut(L)
-        .zip(im.chunks_exact_mut(L))
-        .zip(rr.chunks_exact(L))
-        .zip(ri.chunks_exact(L))
-    {
-        // Lanes innermost, so that each line is one vector operation.
-        let mut a = [0.0; L];
-        let mut b = [0.0; L];
-        a.copy_from_slice(re);
-        b.copy_from_slice(im);
-        for s in acc.iter_mut() {
-            for l in 0..L {
-                let nr = a[l] * rr[l] - b[l] * ri[l];
-                let ni = a[l] * ri[l] + b[l] * rr[l];
-                a[l] = nr;
-                b[l] = ni;
-                s[l] += ni;
-            }
-        }
-        re.copy_from_slice(&a);
-        im.copy_from_slice(&b);
+fn fill_slopes_impl<const L: usize>(w: &mut [f64], k: usize, out: &mut [[f64; L]]) {
+    for o in out.iter_mut() {
+        *o = [0.0; L];
     }
-    acc
+    let g = k - k % SLOPE_GROUP;
+    fill_group::<L, SLOPE_GROUP>(w, k, 0..g, out);
+    for i in g..k {
+        fill_group::<L, 1>(w, k, i..i + 1, out);
+    }
+}
+
+/// Components rotated together in [`fill_slopes_impl`]: their phasors stay in registers
+/// through every half-substep, and each sum is loaded and stored once per group.
+const SLOPE_GROUP: usize = 4;
+
+/// [`fill_slopes_impl`] for the components `range` (a multiple of `G` long), `G` at a time;
+/// each sum receives the components one after another, in order (the same additions as one
+/// component at a time).
+#[inline(always)]
+fn fill_group<const L: usize, const G: usize>(
+    w: &mut [f64],
+    k: usize,
+    range: std::ops::Range<usize>,
+    out: &mut [[f64; L]],
+) {
+    let (re, im, rr, ri) = bank_planes(w, k, L);
+    let mut i0 = range.start;
+    while i0 < range.end {
+        let mut a = [[0.0; L]; G];
+        let mut b = [[0.0; L]; G];
+        let mut cr = [[0.0; L]; G];
+        let mut sr = [[0.0; L]; G];
+        for j in 0..G {
+            let at = (i0 + j) * L;
+            a[j].copy_from_slice(&re[at..at + L]);
+            b[j].copy_from_slice(&im[at..at + L]);
+            cr[j].copy_from_slice(&rr[at..at + L]);
+            sr[j].copy_from_slice(&ri[at..at + L]);
+        }
+        // Lanes innermost, so that each line is one vector operation.
+        for s in out.iter_mut() {
+            let mut acc = *s;
+            for j in 0..G {
+                for l in 0..L {
+                    let nr = a[j][l] * cr[j][l] - b[j][l] * sr[j][l];
+                    let ni = a[j][l] * sr[j][l] + b[j][l] * cr[j][l];
+                    a[j][l] = nr;
+                    b[j][l] = ni;
+                    acc[l] += ni;
+                }
+            }
+            *s = acc;
+        }
+        for j in 0..G {
+            let at = (i0 + j) * L;
+            re[at..at + L].copy_from_slice(&a[j]);
+            im[at..at + L].copy_from_slice(&b[j]);
+        }
+        i0 += G;
+    }
+}
+
+/// [`fill_slopes_impl`] for lane `lane` only (after a reset of that lane): the same
+/// operations, one lane at a time; the other lanes of `out` are left as they are.
+pub(crate) fn fill_slopes_lane<const L: usize>(
+    w: &mut [f64],
+    k: usize,
+    lane: usize,
+    out: &mut [[f64; L]],
+) {
+    let (re, im, rr, ri) = bank_planes(w, k, L);
+    for o in out.iter_mut() {
+        o[lane] = 0.0;
+    }
+    for i in 0..k {
+        let at = i * L + lane;
+        let (mut a, mut b) = (re[at], im[at]);
+        let (cr, sr) = (rr[at], ri[at]);
+        for s in out.iter_mut() {
+            let nr = a * cr - b * sr;
+            let ni = a * sr + b * cr;
+            a = nr;
+            b = ni;
+            s[lane] += ni;
+        }
+        re[at] = a;
+        im[at] = b;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn fill_slopes_avx2<const L: usize>(w: &mut [f64], k: usize, out: &mut [[f64; L]]) {
+    fill_slopes_impl(w, k, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn fill_slopes_avx512<const L: usize>(w: &mut [f64], k: usize, out: &mut [[f64; L]]) {
+    fill_slopes_impl(w, k, out)
+}
+
+/// α_m at the next `out.len()` half-substeps of every lane of a block, from its phasor bank
+/// `w` (`k` components; left that many half-substeps ahead), with the code compiled for
+/// `simd` (which must be supported by this CPU).
+pub(crate) fn fill_slopes<const L: usize>(
+    simd: Simd,
+    w: &mut [f64],
+    k: usize,
+    out: &mut [[f64; L]],
+) {
+    match simd {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `simd` comes from `Simd::detect`/`available`, which checked the CPU.
+        Simd::Avx512 => unsafe { fill_slopes_avx512(w, k, out) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above.
+        Simd::Avx2 => unsafe { fill_slopes_avx2(w, k, out) },
+        _ => fill_slopes_impl(w, k, out),
+    }
 }
 
 /// The uncertainty phasor rotated `M` times; f after each rotation.
@@ -286,41 +386,25 @@ fn rotate_unc<const L: usize, const M: usize>(b: &mut Block<L>) -> [[f64; L]; M]
     out
 }
 
-/// One substep pair of half-step values of the sea and the uncertainty.
+/// The uncertainty f at the next `n` (2 or 4) half-substeps.
 #[inline(always)]
-fn half_steps<const L: usize>(
-    b: &mut Block<L>,
-    w: &mut [f64],
-    k: usize,
-    n: usize,
-) -> ([[f64; L]; 4], [[f64; L]; 4]) {
-    let mut a = [[0.0; L]; 4];
+fn unc_half_steps<const L: usize>(b: &mut Block<L>, n: usize) -> [[f64; L]; 4] {
     let mut f = [[0.0; L]; 4];
     match n {
-        4 => {
-            a = rotate_waves::<L, 4>(w, k);
-            f = rotate_unc::<L, 4>(b);
-        }
+        4 => f = rotate_unc::<L, 4>(b),
         _ => {
-            let a2 = rotate_waves::<L, 2>(w, k);
             let f2 = rotate_unc::<L, 2>(b);
-            a[..2].copy_from_slice(&a2);
             f[..2].copy_from_slice(&f2);
         }
     }
-    (a, f)
+    f
 }
 
 /// RK4 over one control step `dt` (`substeps` substeps) for every lane of a block, ship and
-/// passive twin; `w` holds the block's wave phasors (re, im, rot re, rot im; `k` components).
+/// passive twin; `slopes` holds α_m at the step's `2 · substeps` half-substeps (from
+/// [`fill_slopes`]).
 #[inline(always)]
-fn integrate_impl<const L: usize>(
-    b: &mut Block<L>,
-    w: &mut [f64],
-    k: usize,
-    substeps: u32,
-    dt: f64,
-) {
+fn integrate_impl<const L: usize>(b: &mut Block<L>, slopes: &[[f64; L]], substeps: u32, dt: f64) {
     let substeps = substeps as usize;
     let n2 = 2 * substeps;
     let h = dt / substeps as f64;
@@ -337,15 +421,15 @@ fn integrate_impl<const L: usize>(
     let (mut px, mut pv) = (b.proll, b.prate);
     let mut s = 0;
     while s < substeps {
-        // Two substeps at a time share one pass over the wave components.
+        // Two substeps at a time share one rotation of the uncertainty phasor.
         let pair = if substeps - s >= 2 { 2 } else { 1 };
-        let (alphas, fs) = half_steps(b, w, k, 2 * pair);
+        let fs = unc_half_steps(b, 2 * pair);
         for q in 0..pair {
-            let am = alphas[2 * q];
-            let ae = alphas[2 * q + 1];
+            let j = 2 * (s + q);
+            let am = slopes[j];
+            let ae = slopes[j + 1];
             let fm = fs[2 * q];
             let fe = fs[2 * q + 1];
-            let j = 2 * (s + q);
             let d = [
                 fins_at(b, tau(j)),
                 fins_at(b, tau(j + 1)),
@@ -377,43 +461,41 @@ fn integrate_impl<const L: usize>(
 #[target_feature(enable = "avx2")]
 unsafe fn integrate_avx2<const L: usize>(
     b: &mut Block<L>,
-    w: &mut [f64],
-    k: usize,
+    slopes: &[[f64; L]],
     substeps: u32,
     dt: f64,
 ) {
-    integrate_impl(b, w, k, substeps, dt)
+    integrate_impl(b, slopes, substeps, dt)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn integrate_avx512<const L: usize>(
     b: &mut Block<L>,
-    w: &mut [f64],
-    k: usize,
+    slopes: &[[f64; L]],
     substeps: u32,
     dt: f64,
 ) {
-    integrate_impl(b, w, k, substeps, dt)
+    integrate_impl(b, slopes, substeps, dt)
 }
 
-/// RK4 over one control step for a block, with the kernel compiled for `simd` (which must be
-/// supported by this CPU: pass [`Simd::detect`] or one of [`Simd::available`]).
+/// RK4 over one control step for a block, with α_m at its half-substeps in `slopes`, the
+/// kernel compiled for `simd` (which must be supported by this CPU: pass [`Simd::detect`] or
+/// one of [`Simd::available`]).
 pub(crate) fn integrate<const L: usize>(
     simd: Simd,
     b: &mut Block<L>,
-    w: &mut [f64],
-    k: usize,
+    slopes: &[[f64; L]],
     substeps: u32,
     dt: f64,
 ) {
     match simd {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `simd` comes from `Simd::detect`/`available`, which checked the CPU.
-        Simd::Avx512 => unsafe { integrate_avx512(b, w, k, substeps, dt) },
+        Simd::Avx512 => unsafe { integrate_avx512(b, slopes, substeps, dt) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: as above.
-        Simd::Avx2 => unsafe { integrate_avx2(b, w, k, substeps, dt) },
-        _ => integrate_impl(b, w, k, substeps, dt),
+        Simd::Avx2 => unsafe { integrate_avx2(b, slopes, substeps, dt) },
+        _ => integrate_impl(b, slopes, substeps, dt),
     }
 }

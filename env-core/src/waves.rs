@@ -150,6 +150,9 @@ pub fn slope_at(components: &[WaveComponent], t: f64) -> f64 {
         .sum()
 }
 
+/// Control steps of α_m computed ahead per pass over a block's phasor bank.
+pub const SLOPE_BLOCK_STEPS: usize = 32;
+
 /// Length of the phasor bank of a block of `lanes` envs with `components` components.
 pub(crate) fn bank_len(components: usize, lanes: usize) -> usize {
     4 * components * lanes

@@ -4,8 +4,8 @@
 use crate::env::observation::OBS_DIM;
 use crate::env::{self, Cold, Consts, Hot, LaneMut, ACT_DIM};
 use crate::error::{try_vec, EnvError};
-use crate::kernel::{integrate, Block, Simd};
-use crate::waves::{bank_len, init_bank};
+use crate::kernel::{fill_slopes, fill_slopes_lane, integrate, Block, Simd};
+use crate::waves::{bank_len, init_bank, SLOPE_BLOCK_STEPS};
 
 use super::AutoresetMode;
 
@@ -20,25 +20,58 @@ pub(crate) struct Shared<'a> {
     pub simd: Simd,
 }
 
+impl Shared<'_> {
+    /// α_m values per control step: one per half-substep.
+    fn half_steps(&self) -> usize {
+        2 * self.consts[0].substeps as usize
+    }
+
+    /// Length of one block's slope buffer, values of `L` lanes.
+    fn slopes_len(&self) -> usize {
+        SLOPE_BLOCK_STEPS * self.half_steps()
+    }
+}
+
+/// Where a block is in its buffer of α_m computed ahead ([`crate::waves`]): steps used and
+/// steps buffered.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct SlopeCursor {
+    pos: usize,
+    len: usize,
+}
+
 /// The integrator state of a batch, in blocks of `L` envs.
 #[derive(Clone)]
 pub(crate) struct Lanes<const L: usize> {
     pub blocks: Vec<Block<L>>,
-    /// Wave phasor banks, one per block, back to back ([`crate::waves`]).
+    /// Wave phasor banks, one per block, back to back ([`crate::waves`]); each holds the
+    /// phasors at the end of its block's buffered steps.
     pub banks: Vec<f64>,
+    /// α_m computed ahead, one buffer per block: [step][half-substep][lane].
+    pub slopes: Vec<[f64; L]>,
+    /// Each block's position in its buffer.
+    pub cursors: Vec<SlopeCursor>,
 }
 
 impl<const L: usize> Lanes<L> {
-    pub fn new(n: usize, components: usize) -> Result<Self, EnvError> {
+    pub fn new(n: usize, components: usize, substeps: u32) -> Result<Self, EnvError> {
         let nblocks = n.div_ceil(L);
         let len = bank_len(components, L);
         let mut banks = try_vec(nblocks * len, 0.0, "num_envs", "the wave phasor banks")?;
         for bank in banks.chunks_exact_mut(len) {
             init_bank(bank, components, L);
         }
+        let per = SLOPE_BLOCK_STEPS * 2 * substeps as usize;
         Ok(Lanes {
             blocks: try_vec(nblocks, Block::inert(), "num_envs", "the integrator state")?,
             banks,
+            slopes: try_vec(nblocks * per, [0.0; L], "num_envs", "the wave slopes ahead")?,
+            cursors: try_vec(
+                nblocks,
+                SlopeCursor::default(),
+                "num_envs",
+                "the wave slopes ahead",
+            )?,
         })
     }
 
@@ -60,17 +93,47 @@ impl<const L: usize> Lanes<L> {
         let len = bank_len(sh.components, L);
         let (bi, lane) = (i / L, i % L);
         let k = &sh.consts[hot.consts_index as usize];
+        let bank = &mut self.banks[bi * len..(bi + 1) * len];
         env::reset_lane(
             k,
             LaneMut {
                 block: &mut self.blocks[bi],
-                bank: &mut self.banks[bi * len..(bi + 1) * len],
+                bank,
                 lane,
                 hot,
                 cold,
                 row,
             },
             seed,
+        );
+        let per = sh.slopes_len();
+        refill_lane(
+            sh,
+            bank,
+            lane,
+            &mut self.slopes[bi * per..(bi + 1) * per],
+            self.cursors[bi],
+        );
+    }
+}
+
+/// After lane `lane` of a block was reset (its phasors now at the start of the new
+/// episode), computes its α_m for the block's remaining buffered steps, which leaves its
+/// phasors at the buffer's end like the other lanes'.
+fn refill_lane<const L: usize>(
+    sh: &Shared<'_>,
+    bank: &mut [f64],
+    lane: usize,
+    slopes: &mut [[f64; L]],
+    cursor: SlopeCursor,
+) {
+    let n2 = sh.half_steps();
+    if cursor.pos < cursor.len {
+        fill_slopes_lane(
+            bank,
+            sh.components,
+            lane,
+            &mut slopes[cursor.pos * n2..cursor.len * n2],
         );
     }
 }
@@ -88,6 +151,8 @@ pub(crate) struct Chunk<'a, const L: usize> {
     pub first_env: usize,
     pub blocks: &'a mut [Block<L>],
     pub banks: &'a mut [f64],
+    pub slopes: &'a mut [[f64; L]],
+    pub cursors: &'a mut [SlopeCursor],
     pub hot: &'a mut [Hot],
     pub cold: &'a mut [Cold],
     pub obs: &'a mut [f32],
@@ -101,6 +166,8 @@ impl<'a, const L: usize> Chunk<'a, L> {
         let ne = (nb * L).min(self.hot.len());
         let (b0, b1) = self.blocks.split_at_mut(nb);
         let (w0, w1) = self.banks.split_at_mut(nb * bank_len(sh.components, L));
+        let (s0, s1) = self.slopes.split_at_mut(nb * sh.slopes_len());
+        let (u0, u1) = self.cursors.split_at_mut(nb);
         let (h0, h1) = self.hot.split_at_mut(ne);
         let (c0, c1) = self.cold.split_at_mut(ne);
         let (o0, o1) = self.obs.split_at_mut(ne * OBS_DIM);
@@ -110,6 +177,8 @@ impl<'a, const L: usize> Chunk<'a, L> {
                 first_env: self.first_env,
                 blocks: b0,
                 banks: w0,
+                slopes: s0,
+                cursors: u0,
                 hot: h0,
                 cold: c0,
                 obs: o0,
@@ -119,6 +188,8 @@ impl<'a, const L: usize> Chunk<'a, L> {
                 first_env: self.first_env + ne,
                 blocks: b1,
                 banks: w1,
+                slopes: s1,
+                cursors: u1,
                 hot: h1,
                 cold: c1,
                 obs: o1,
@@ -131,6 +202,7 @@ impl<'a, const L: usize> Chunk<'a, L> {
     /// complete the step).
     pub fn step(self, sh: &Shared<'_>) -> Result<(), EnvError> {
         let len = bank_len(sh.components, L);
+        let (n2, per) = (sh.half_steps(), sh.slopes_len());
         let mut result = Ok(());
         let k0 = &sh.consts[0];
         for (bi, block) in self.blocks.iter_mut().enumerate() {
@@ -138,6 +210,19 @@ impl<'a, const L: usize> Chunk<'a, L> {
             let hi = (lo + L).min(self.hot.len());
             let lane_hot = &mut self.hot[lo..hi];
             let bank = &mut self.banks[bi * len..(bi + 1) * len];
+            let slopes = &mut self.slopes[bi * per..(bi + 1) * per];
+            let cursor = &mut self.cursors[bi];
+            if cursor.pos == cursor.len {
+                // The first pass of each block is shortened by its index, so that the passes
+                // of a large batch are spread over the steps rather than all in one.
+                let count = if cursor.len == 0 {
+                    SLOPE_BLOCK_STEPS - (self.first_env / L + bi) % SLOPE_BLOCK_STEPS
+                } else {
+                    SLOPE_BLOCK_STEPS
+                };
+                fill_slopes(sh.simd, bank, sh.components, &mut slopes[..count * n2]);
+                *cursor = SlopeCursor { pos: 0, len: count };
+            }
             let mut pending = [false; L];
             for (l, h) in lane_hot.iter_mut().enumerate() {
                 h.was_reset = false;
@@ -151,7 +236,9 @@ impl<'a, const L: usize> Chunk<'a, L> {
                 env::command(k, block, l, h, &self.actions[a..a + ACT_DIM]);
             }
             block.fin_prev = block.fin;
-            integrate(sh.simd, block, bank, sh.components, k0.substeps, k0.dt);
+            let now = &slopes[cursor.pos * n2..(cursor.pos + 1) * n2];
+            integrate(sh.simd, block, now, k0.substeps, k0.dt);
+            cursor.pos += 1;
             for (l, h) in lane_hot.iter_mut().enumerate() {
                 let k = &sh.consts[h.consts_index as usize];
                 let c = &mut self.cold[lo + l];
@@ -171,6 +258,7 @@ impl<'a, const L: usize> Chunk<'a, L> {
                 }
                 if pending[l] {
                     env::reset_lane(k, this_lane!(), None);
+                    refill_lane(sh, bank, l, slopes, *cursor);
                     h.reward = 0.0;
                     h.terminated = false;
                     h.truncated = false;
@@ -198,6 +286,7 @@ impl<'a, const L: usize> Chunk<'a, L> {
                 // `Disabled` waits for a masked reset).
                 if sh.mode == AutoresetMode::SameStep && (ended || blown) {
                     env::reset_lane(k, this_lane!(), None);
+                    refill_lane(sh, bank, l, slopes, *cursor);
                     h.has_final = ended;
                 }
             }

@@ -255,10 +255,11 @@ impl BatchEnv {
             h.consts_index = idx;
         }
         let components = c0.waves.components as usize;
+        let substeps = c0.sim.substeps;
         let engine = if n < LANES {
-            Engine::One(Lanes::new(n, components)?)
+            Engine::One(Lanes::new(n, components, substeps)?)
         } else {
-            Engine::Wide(Lanes::new(n, components)?)
+            Engine::Wide(Lanes::new(n, components, substeps)?)
         };
         let mut cold = Vec::new();
         try_reserve(&mut cold, n, "num_envs", "the envs' per-episode state")?;
@@ -446,6 +447,8 @@ impl BatchEnv {
                     first_env: 0,
                     blocks: &mut l.blocks,
                     banks: &mut l.banks,
+                    slopes: &mut l.slopes,
+                    cursors: &mut l.cursors,
                     hot,
                     cold,
                     obs,
@@ -458,6 +461,8 @@ impl BatchEnv {
                     first_env: 0,
                     blocks: &mut l.blocks,
                     banks: &mut l.banks,
+                    slopes: &mut l.slopes,
+                    cursors: &mut l.cursors,
                     hot,
                     cold,
                     obs,

@@ -60,6 +60,7 @@ impl Encounter {
 /// The allowed pair-angle intervals [front, rear] (rad) for a command issued at time `t`
 /// (s), given the current or next encounter: the full range `[-max, max]` for a pair
 /// without an announced or present obstacle.
+#[inline]
 pub fn allowed_intervals(
     encounter: Option<&Encounter>,
     t: f64,
@@ -94,6 +95,7 @@ pub fn command(action: f64, max: f64, allowed: (f64, f64), project: bool) -> (f6
 /// The interval the observation reports for an allowed interval (rad): narrowed by
 /// [`OBS_INTERVAL_MARGIN_RAD`] at the ends inside the mechanical range `[-max, max]`,
 /// collapsed to its midpoint if that leaves nothing.
+#[inline]
 pub fn observed_interval((lo, hi): (f64, f64), max: f64) -> (f64, f64) {
     let lo = if lo > -max {
         lo + OBS_INTERVAL_MARGIN_RAD

@@ -16,7 +16,7 @@ use finstab_core::{
 
 use crate::config::parse_configs;
 use crate::guard::{env_err, unguarded_call, Guard};
-use crate::info::{record_dict, step_info_dict, vector_info};
+use crate::info::{params_schema, record_dict, step_info_dict, vector_info};
 
 /// Seeds from Python: None, an int (env i gets seed + i) or a list of int-or-None.
 enum PySeeds {
@@ -111,6 +111,8 @@ pub(crate) struct CoreBatch {
     guard: Guard,
     /// Renderers kept between `render` calls (one per thread).
     renderers: Vec<finstab_core::render::Renderer>,
+    /// The infos of the last call, computed on the batch's threads (kept between calls).
+    infos: Vec<StepInfo>,
 }
 
 fn closed_err() -> PyErr {
@@ -200,6 +202,7 @@ impl CoreBatch {
             env: Some(env),
             guard: Guard::default(),
             renderers: Vec::new(),
+            infos: Vec::new(),
         })
     }
 
@@ -424,13 +427,18 @@ impl CoreBatch {
     /// statistics, and the final observations).
     #[pyo3(signature = (mask=None, per_step=true))]
     fn vector_info<'py>(
-        &self,
+        &mut self,
         py: Python<'py>,
         mask: Option<PyReadonlyArray1<'py, bool>>,
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let env = self.env()?;
+        let env = self.env.as_ref().ok_or_else(closed_err)?;
         let n = env.num_envs();
+        if per_step {
+            let infos = &mut self.infos;
+            py.detach(|| env.infos_into(infos));
+        }
+        let infos = &self.infos;
         let sel: Vec<bool> = match &mask {
             Some(m) => m.as_array().iter().copied().collect(),
             None => vec![true; n],
@@ -466,9 +474,7 @@ impl CoreBatch {
             d.set_item("_final_info", PyArray1::from_slice(py, &fmask))?;
         }
         let owned: Vec<Option<StepInfo>> = if per_step {
-            (0..n)
-                .map(|i| if sel[i] { Some(env.info(i)) } else { None })
-                .collect()
+            Vec::new()
         } else {
             // Only the envs whose episode just ended carry anything.
             (0..n)
@@ -482,7 +488,15 @@ impl CoreBatch {
                 })
                 .collect()
         };
-        let rows: Vec<Option<&StepInfo>> = owned.iter().map(Option::as_ref).collect();
+        let rows: Vec<Option<&StepInfo>> = if per_step {
+            infos
+                .iter()
+                .zip(&sel)
+                .map(|(info, &s)| s.then_some(info))
+                .collect()
+        } else {
+            owned.iter().map(Option::as_ref).collect()
+        };
         vector_info(&rows, &d, per_step)?;
         Ok(d)
     }
@@ -523,7 +537,7 @@ impl CoreBatch {
     /// The parameters drawn for env `index`'s current episode, as a dict.
     fn episode_params<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         self.check_env_index(index)?;
-        record_dict(py, self.env()?.episode_params(index))
+        record_dict(py, self.env()?.episode_params(index), params_schema(py))
     }
 
     /// The current or next encounter of env `index` as a dict, or None.
@@ -573,6 +587,7 @@ impl CoreBatch {
                 env: None,
                 guard: Guard::default(),
                 renderers: Vec::new(),
+                infos: Vec::new(),
             });
         };
         let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
@@ -580,6 +595,7 @@ impl CoreBatch {
             env: Some(copy),
             guard: Guard::default(),
             renderers: Vec::new(),
+            infos: Vec::new(),
         })
     }
 

@@ -5,27 +5,77 @@
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
-
-use std::sync::OnceLock;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyDict, PyString};
 
 use finstab_core::{
     EpisodeParams, EpisodeStats, FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo,
 };
 
-/// Puts every field of a record into a dict.
+/// The field list of a record type with its keys as Python strings, made once (creating
+/// and hashing the key strings anew for every record and step was most of an info's cost).
+pub(crate) struct Schema {
+    pub specs: Vec<FieldSpec>,
+    names: Vec<Py<PyString>>,
+    masks: Vec<Py<PyString>>,
+}
+
+impl Schema {
+    fn new(py: Python<'_>, specs: Vec<FieldSpec>) -> Self {
+        let names = specs
+            .iter()
+            .map(|f| PyString::intern(py, f.name).unbind())
+            .collect();
+        let masks = specs
+            .iter()
+            .map(|f| PyString::intern(py, &format!("_{}", f.name)).unbind())
+            .collect();
+        Schema {
+            specs,
+            names,
+            masks,
+        }
+    }
+}
+
+/// The schema of [`StepInfo`]'s per-step fields.
+pub(crate) fn info_schema(py: Python<'_>) -> &'static Schema {
+    static S: PyOnceLock<Schema> = PyOnceLock::new();
+    S.get_or_init(py, || Schema::new(py, StepInfo::schema()))
+}
+
+/// The schema of [`EpisodeStats`].
+pub(crate) fn stats_schema(py: Python<'_>) -> &'static Schema {
+    static S: PyOnceLock<Schema> = PyOnceLock::new();
+    S.get_or_init(py, || Schema::new(py, EpisodeStats::schema()))
+}
+
+/// The schema of [`EpisodeParams`].
+pub(crate) fn params_schema(py: Python<'_>) -> &'static Schema {
+    static S: PyOnceLock<Schema> = PyOnceLock::new();
+    S.get_or_init(py, || Schema::new(py, EpisodeParams::schema()))
+}
+
+/// Puts every field of a record into a dict, under the schema's keys (in visit order).
 struct DictVisitor<'a, 'py> {
     d: &'a Bound<'py, PyDict>,
+    schema: &'static Schema,
+    k: usize,
     err: Option<PyErr>,
 }
 
 impl<'py> DictVisitor<'_, 'py> {
     fn put<T: IntoPyObject<'py>>(&mut self, name: &'static str, v: T) {
         if self.err.is_none() {
-            if let Err(e) = self.d.set_item(name, v) {
+            let r = match self.schema.names.get(self.k) {
+                Some(key) => self.d.set_item(key.bind(self.d.py()), v),
+                None => self.d.set_item(name, v),
+            };
+            if let Err(e) = r {
                 self.err = Some(e);
             }
         }
+        self.k += 1;
     }
 }
 
@@ -52,9 +102,18 @@ impl FieldVisitor for DictVisitor<'_, '_> {
     }
 }
 
-/// Adds the fields of `record` to `d`.
-pub(crate) fn add_fields<T: Fields>(d: &Bound<'_, PyDict>, record: &T) -> PyResult<()> {
-    let mut v = DictVisitor { d, err: None };
+/// Adds the fields of `record` (whose schema is `schema`) to `d`.
+pub(crate) fn add_fields<T: Fields>(
+    d: &Bound<'_, PyDict>,
+    record: &T,
+    schema: &'static Schema,
+) -> PyResult<()> {
+    let mut v = DictVisitor {
+        d,
+        schema,
+        k: 0,
+        err: None,
+    };
     record.visit(&mut v);
     v.err.map_or(Ok(()), Err)
 }
@@ -63,9 +122,10 @@ pub(crate) fn add_fields<T: Fields>(d: &Bound<'_, PyDict>, record: &T) -> PyResu
 pub(crate) fn record_dict<'py, T: Fields>(
     py: Python<'py>,
     record: &T,
+    schema: &'static Schema,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    add_fields(&d, record)?;
+    add_fields(&d, record, schema)?;
     Ok(d)
 }
 
@@ -75,9 +135,9 @@ pub(crate) fn step_info_dict<'py>(
     py: Python<'py>,
     info: &StepInfo,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let d = record_dict(py, info)?;
+    let d = record_dict(py, info, info_schema(py))?;
     if let Some(e) = &info.episode {
-        add_fields(&d, e)?;
+        add_fields(&d, e, stats_schema(py))?;
     }
     Ok(d)
 }
@@ -89,38 +149,20 @@ enum Column {
     Flag(Vec<bool>, usize),
 }
 
-/// The field lists, computed once.
-pub(crate) fn info_schema() -> &'static [FieldSpec] {
-    static S: OnceLock<Vec<FieldSpec>> = OnceLock::new();
-    S.get_or_init(StepInfo::schema)
-}
-
-/// See [`info_schema`].
-pub(crate) fn stats_schema() -> &'static [FieldSpec] {
-    static S: OnceLock<Vec<FieldSpec>> = OnceLock::new();
-    S.get_or_init(EpisodeStats::schema)
-}
-
-/// See [`info_schema`].
-pub(crate) fn params_schema() -> &'static [FieldSpec] {
-    static S: OnceLock<Vec<FieldSpec>> = OnceLock::new();
-    S.get_or_init(EpisodeParams::schema)
-}
-
 /// Many records of one type as one array per field (rows without a record stay zero).
 pub(crate) struct Columns {
-    specs: &'static [FieldSpec],
+    schema: &'static Schema,
     cols: Vec<Column>,
     rows: usize,
 }
 
-struct Fill<'a> {
+/// Appends one record's fields to the columns (or zeros, for a row without a record).
+struct Push<'a> {
     cols: &'a mut [Column],
-    row: usize,
     k: usize,
 }
 
-impl Fill<'_> {
+impl Push<'_> {
     fn next(&mut self) -> Option<&mut Column> {
         let c = self.cols.get_mut(self.k);
         self.k += 1;
@@ -128,68 +170,75 @@ impl Fill<'_> {
     }
 }
 
-impl FieldVisitor for Fill<'_> {
+impl FieldVisitor for Push<'_> {
     fn float(&mut self, _: &'static str, value: f64) {
-        let row = self.row;
-        if let Some(Column::Float(v, 1)) = self.next() {
-            v[row] = value;
+        if let Some(Column::Float(v, _)) = self.next() {
+            v.push(value);
         }
     }
     fn int(&mut self, _: &'static str, value: i64) {
-        let row = self.row;
         if let Some(Column::Int(v)) = self.next() {
-            v[row] = value;
+            v.push(value);
         }
     }
     fn flag(&mut self, _: &'static str, value: bool) {
-        let row = self.row;
-        if let Some(Column::Flag(v, 1)) = self.next() {
-            v[row] = value;
+        if let Some(Column::Flag(v, _)) = self.next() {
+            v.push(value);
         }
     }
     fn int_or_none(&mut self, name: &'static str, value: Option<i64>) {
         self.int(name, value.unwrap_or(0));
     }
     fn floats(&mut self, _: &'static str, value: &[f64]) {
-        let row = self.row;
         if let Some(Column::Float(v, w)) = self.next() {
             let w = *w;
-            v[row * w..(row + 1) * w].copy_from_slice(&value[..w]);
+            v.extend_from_slice(&value[..w]);
         }
     }
     fn flags(&mut self, _: &'static str, value: &[bool]) {
-        let row = self.row;
         if let Some(Column::Flag(v, w)) = self.next() {
             let w = *w;
-            v[row * w..(row + 1) * w].copy_from_slice(&value[..w]);
+            v.extend_from_slice(&value[..w]);
         }
     }
 }
 
 impl Columns {
-    /// Columns for `rows` records with the fields `specs`.
-    pub fn new(specs: &'static [FieldSpec], rows: usize) -> Self {
-        let cols = specs
+    /// Empty columns for `rows` records of the schema `schema` (filled in row order by
+    /// [`Columns::push`] and [`Columns::push_zeros`]; nothing is zeroed first).
+    pub fn new(schema: &'static Schema, rows: usize) -> Self {
+        let cols = schema
+            .specs
             .iter()
             .map(|s| match s.kind {
-                FieldKind::Float => Column::Float(vec![0.0; rows], 1),
-                FieldKind::Floats(w) => Column::Float(vec![0.0; rows * w], w),
-                FieldKind::Int | FieldKind::IntOrNone => Column::Int(vec![0; rows]),
-                FieldKind::Flag => Column::Flag(vec![false; rows], 1),
-                FieldKind::Flags(w) => Column::Flag(vec![false; rows * w], w),
+                FieldKind::Float => Column::Float(Vec::with_capacity(rows), 1),
+                FieldKind::Floats(w) => Column::Float(Vec::with_capacity(rows * w), w),
+                FieldKind::Int | FieldKind::IntOrNone => Column::Int(Vec::with_capacity(rows)),
+                FieldKind::Flag => Column::Flag(Vec::with_capacity(rows), 1),
+                FieldKind::Flags(w) => Column::Flag(Vec::with_capacity(rows * w), w),
             })
             .collect();
-        Columns { specs, cols, rows }
+        Columns { schema, cols, rows }
     }
 
-    /// Writes record `record` into row `row`.
-    pub fn fill<T: Fields>(&mut self, row: usize, record: &T) {
-        let mut f = Fill {
+    /// Appends the next row: `record`.
+    pub fn push<T: Fields>(&mut self, record: &T) {
+        let mut p = Push {
             cols: &mut self.cols,
-            row,
             k: 0,
         };
-        record.visit(&mut f);
+        record.visit(&mut p);
+    }
+
+    /// Appends the next row: zeros (Gymnasium's value for an env without the key).
+    pub fn push_zeros(&mut self) {
+        for c in &mut self.cols {
+            match c {
+                Column::Float(v, w) => v.resize(v.len() + *w, 0.0),
+                Column::Int(v) => v.push(0),
+                Column::Flag(v, w) => v.resize(v.len() + *w, false),
+            }
+        }
     }
 
     /// Puts every column into `into` under its field's name, and `mask` (if any) under
@@ -197,18 +246,20 @@ impl Columns {
     pub fn put(self, into: &Bound<'_, PyDict>, mask: Option<&[bool]>) -> PyResult<()> {
         let py = into.py();
         let n = self.rows;
-        for (spec, col) in self.specs.iter().zip(self.cols) {
+        // One mask array for every key: they are equal (Gymnasium makes one per key; the
+        // values are what its users read).
+        let mask = mask.map(|m| PyArray1::from_slice(py, m));
+        for (k, col) in self.cols.into_iter().enumerate() {
+            let key = self.schema.names[k].bind(py);
             match col {
-                Column::Float(v, 1) => into.set_item(spec.name, PyArray1::from_vec(py, v))?,
-                Column::Float(v, w) => {
-                    into.set_item(spec.name, to_2d(v, n, w)?.into_pyarray(py))?
-                }
-                Column::Int(v) => into.set_item(spec.name, PyArray1::from_vec(py, v))?,
-                Column::Flag(v, 1) => into.set_item(spec.name, PyArray1::from_vec(py, v))?,
-                Column::Flag(v, w) => into.set_item(spec.name, to_2d(v, n, w)?.into_pyarray(py))?,
+                Column::Float(v, 1) => into.set_item(key, PyArray1::from_vec(py, v))?,
+                Column::Float(v, w) => into.set_item(key, to_2d(v, n, w)?.into_pyarray(py))?,
+                Column::Int(v) => into.set_item(key, PyArray1::from_vec(py, v))?,
+                Column::Flag(v, 1) => into.set_item(key, PyArray1::from_vec(py, v))?,
+                Column::Flag(v, w) => into.set_item(key, to_2d(v, n, w)?.into_pyarray(py))?,
             }
-            if let Some(m) = mask {
-                into.set_item(format!("_{}", spec.name), PyArray1::from_slice(py, m))?;
+            if let Some(m) = &mask {
+                into.set_item(self.schema.masks[k].bind(py), m)?;
             }
         }
         Ok(())
@@ -228,17 +279,21 @@ pub(crate) fn vector_info(
     into: &Bound<'_, PyDict>,
     per_step: bool,
 ) -> PyResult<()> {
+    let py = into.py();
     let n = rows.len();
     if !rows.iter().any(Option::is_some) {
         return Ok(());
     }
     if per_step {
-        let mut cols = Columns::new(info_schema(), n);
+        let mut cols = Columns::new(info_schema(py), n);
         let mut present = vec![false; n];
         for (i, r) in rows.iter().enumerate() {
-            if let Some(r) = r {
-                cols.fill(i, *r);
-                present[i] = true;
+            match r {
+                Some(r) => {
+                    cols.push(*r);
+                    present[i] = true;
+                }
+                None => cols.push_zeros(),
             }
         }
         cols.put(into, Some(&present))?;
@@ -248,10 +303,11 @@ pub(crate) fn vector_info(
         .map(|r| r.is_some_and(|r| r.episode.is_some()))
         .collect();
     if ended.iter().any(|&m| m) {
-        let mut cols = Columns::new(stats_schema(), n);
-        for (i, r) in rows.iter().enumerate() {
-            if let Some(e) = r.and_then(|r| r.episode.as_ref()) {
-                cols.fill(i, e);
+        let mut cols = Columns::new(stats_schema(py), n);
+        for r in rows {
+            match r.and_then(|r| r.episode.as_ref()) {
+                Some(e) => cols.push(e),
+                None => cols.push_zeros(),
             }
         }
         cols.put(into, Some(&ended))?;

@@ -302,11 +302,11 @@ impl CorePolicy {
         d.set_item("env", PyArray1::from_vec(py, env))?;
         d.set_item("episode", PyArray1::from_vec(py, episode))?;
         d.set_item("terminated", PyArray1::from_vec(py, terminated))?;
-        let mut stats = Columns::new(stats_schema(), res.len());
-        let mut params = Columns::new(params_schema(), res.len());
-        for (i, e) in res.iter().enumerate() {
-            stats.fill(i, &e.stats);
-            params.fill(i, &e.params);
+        let mut stats = Columns::new(stats_schema(py), res.len());
+        let mut params = Columns::new(params_schema(py), res.len());
+        for e in &res {
+            stats.push(&e.stats);
+            params.push(&e.params);
         }
         stats.put(&d, None)?;
         params.put(&d, None)?;

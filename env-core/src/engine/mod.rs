@@ -518,6 +518,17 @@ impl BatchEnv {
         }
     }
 
+    /// The infos of every env for the last call (what [`BatchEnv::info`] gives), into `out`
+    /// (resized to `num_envs`), computed on the batch's threads for large batches.
+    pub fn infos_into(&self, out: &mut Vec<StepInfo>) {
+        out.resize(self.n, StepInfo::default());
+        self.threads.for_each_part(out, |first, part| {
+            for (j, slot) in part.iter_mut().enumerate() {
+                *slot = self.info(first + j);
+            }
+        });
+    }
+
     /// `SameStep` mode: the final observation and info of env `i` if its episode ended in the
     /// last step.
     pub fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {

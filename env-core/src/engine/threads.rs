@@ -91,6 +91,29 @@ impl Threads {
         self.count
     }
 
+    /// Runs `f(first, part)` over `items` cut into one contiguous part per thread (the
+    /// calling thread takes the first), or over all of them on the calling thread when there
+    /// are fewer than [`MIN_PARALLEL_ENVS`] items or no workers. `first` is the index of the
+    /// part's first item.
+    pub fn for_each_part<T: Send>(&self, items: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
+        let pool = match &self.pool {
+            Some(p) if items.len() >= MIN_PARALLEL_ENVS => p,
+            _ => return f(0, items),
+        };
+        let per = items.len().div_ceil(self.count);
+        let f = &f;
+        pool.in_place_scope(|scope| {
+            let mut parts = items.chunks_mut(per).enumerate();
+            let first = parts.next();
+            for (k, part) in parts {
+                scope.spawn(move |_| f(k * per, part));
+            }
+            if let Some((_, part)) = first {
+                f(0, part);
+            }
+        });
+    }
+
     /// The worker pool, if any (the renderer draws on it).
     #[cfg(feature = "render")]
     pub fn pool(&self) -> Option<&rayon::ThreadPool> {

@@ -104,10 +104,17 @@ pub(crate) fn encounter_entries(
 }
 
 /// Writes one observation: each value rounded to float32 and clipped to its bounds.
-pub(crate) fn write(row: &mut [f32], values: [f64; OBS_DIM], low: &[f32], high: &[f32]) {
-    for (i, (o, v)) in row.iter_mut().zip(values).enumerate() {
-        let x = v as f32;
-        *o = if x < low[i] {
+#[inline]
+pub(crate) fn write(
+    row: &mut [f32],
+    values: [f64; OBS_DIM],
+    low: &[f32; OBS_DIM],
+    high: &[f32; OBS_DIM],
+) {
+    let mut out = [0.0f32; OBS_DIM];
+    for i in 0..OBS_DIM {
+        let x = values[i] as f32;
+        out[i] = if x < low[i] {
             low[i]
         } else if x > high[i] {
             high[i]
@@ -115,4 +122,5 @@ pub(crate) fn write(row: &mut [f32], values: [f64; OBS_DIM], low: &[f32], high: 
             x
         };
     }
+    row.copy_from_slice(&out);
 }

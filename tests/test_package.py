@@ -47,3 +47,18 @@ def test_load_config_reads_toml_and_json(tmp_path) -> None:
         finstab.load_config(str(tmp_path / "missing.toml"))
 
 
+
+
+def test_console_script() -> None:
+    """`pip install` puts a `finstab` command on the PATH, the same CLI as `python -m finstab`."""
+    import shutil
+    import subprocess
+
+    import finstab
+
+    exe = shutil.which("finstab")
+    assert exe is not None, "the finstab console script is not installed"
+    out = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == f"finstab {finstab.__version__}"
+    out = subprocess.run([exe, "train", "--help"], capture_output=True, text=True, timeout=120, check=True)
+    assert "--algo" in out.stdout

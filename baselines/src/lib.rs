@@ -212,3 +212,9 @@ mod tests {
         assert_eq!(a[1], -1.0);
     }
 }
+
+/// The code blocks of the manual's Rust page (`docs/rust.md`), compiled and run as doctests
+/// (here, where both crates are in scope).
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/rust.md")]
+pub struct ManualExamples;

@@ -1,10 +1,10 @@
 //! The integrator's hot loops, written as array operations over the lanes of a block of `L`
 //! envs so that the compiler vectorises them, and compiled three times (baseline x86-64, AVX2,
 //! AVX-512) with the widest one the CPU has picked at run time:
-//! - [`fill_slopes`]: α_m at many half-substeps ahead from the wave phasor bank (temporal
+//! - `fill_slopes`: α_m at many half-substeps ahead from the wave phasor bank (temporal
 //!   blocking: the bank is streamed once per [`crate::waves::SLOPE_BLOCK_STEPS`] steps, not
 //!   once per step);
-//! - [`integrate`]: RK4 over one control step, with the uncertainty phasor, for the ship
+//! - `integrate`: RK4 over one control step, with the uncertainty phasor, for the ship
 //!   and its passive twin.
 //!
 //! Every lane's arithmetic is the same sequence of IEEE operations whatever `L` and the

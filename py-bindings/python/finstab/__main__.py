@@ -1,4 +1,5 @@
-"""Command line of finstab: ``python -m finstab {demo,reproduce,bench,train,evaluate,plot,curves} ...``.
+"""Command line of finstab: ``finstab {demo,reproduce,bench,train,evaluate,plot,curves} ...`` (also
+``python -m finstab ...``; ``finstab --version``).
 
 - ``demo`` (the default): the reference controller (adaptive RBF sliding mode, cooperative
   mode) against PID and passive fins in the default sea: a table of roll reduction, roll RMS
@@ -121,8 +122,10 @@ def reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m finstab", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def build_parser() -> argparse.ArgumentParser:
+    """The command line's parser (``finstab COMMAND ...`` / ``python -m finstab COMMAND ...``)."""
+    p = argparse.ArgumentParser(prog="finstab", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"finstab {_core.__version__}")
     sub = p.add_subparsers(dest="cmd")
     d = sub.add_parser("demo", help="reference controller vs PID vs passive (default)")
     for q in (p, d):
@@ -169,6 +172,12 @@ def main(argv: list[str] | None = None) -> int:
     lc = sub.add_parser("curves", help="learning curves of train runs against the reference controllers (PNG)")
     lc.add_argument("runs", nargs="+", help="output directories of `train`")
     lc.add_argument("--out", default="learning_curves.png", help="PNG to write")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the command line with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
+    p = build_parser()
     args = p.parse_args(argv)
     if args.cmd == "curves":
         from finstab.rl import learning_curves
@@ -220,5 +229,10 @@ def main(argv: list[str] | None = None) -> int:
     return demo(args)
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The ``finstab`` console script."""
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    cli()

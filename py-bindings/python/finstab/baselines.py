@@ -114,7 +114,7 @@ class RbfSmcPolicy(_Policy):
             otherwise), ``"paper"`` (c = 15, η = 12, Δ = 1.2, γ = 0.4), ``"tuned"``, or a dict
             with any of ``c``, ``eta``, ``delta``, ``gamma`` (``inf`` or None: no adaptation),
             ``width``.
-        env_configs, **overrides: as for :class:`finstab.FinStabVectorEnv`.
+        env_configs, overrides: as for :class:`finstab.FinStabVectorEnv`.
     """
 
     _kind = "rbf"

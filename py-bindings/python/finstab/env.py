@@ -54,17 +54,20 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
 
     ``Box(low, high, (11,), float32)``, SI units:
 
-    | index | name | unit | bounds |
-    |---|---|---|---|
-    | 0 | roll angle φ (positive: starboard down) | rad | [-π, π] |
-    | 1 | roll rate | rad/s | [-π, π] (clipped) |
-    | 2 | front pair angle | rad | [-max, max] |
-    | 3 | rear pair angle | rad | [-max, max] |
-    | 4, 5 | front pair's allowed interval [lo, hi] for the next command | rad | [-max, max] |
-    | 6, 7 | rear pair's allowed interval [lo, hi] | rad | [-max, max] |
-    | 8 | time to the announced encounter (horizon if none, 0 while on) | s | [0, horizon] |
-    | 9 | encounter active | 0/1 | [0, 1] |
-    | 10 | ship speed | m/s | [0, 20.58] |
+    =====  ==========================================================  =====  =================
+    index  name                                                        unit   bounds
+    =====  ==========================================================  =====  =================
+    0      roll angle φ (positive: starboard down)                     rad    [-π, π]
+    1      roll rate                                                   rad/s  [-π, π] (clipped)
+    2      front pair angle                                            rad    [-max, max]
+    3      rear pair angle                                             rad    [-max, max]
+    4, 5   front pair's allowed interval [lo, hi] (next command)       rad    [-max, max]
+    6, 7   rear pair's allowed interval [lo, hi]                       rad    [-max, max]
+    8      time to the announced encounter (horizon if none, 0 while   s      [0, horizon]
+           on)
+    9      encounter active                                            0/1    [0, 1]
+    10     ship speed                                                  m/s    [0, 20.58]
+    =====  ==========================================================  =====  =================
 
     max = ``fins.max_angle_deg`` in rad (0.349); horizon =
     ``observation.encounter_horizon_s`` (10 s).
@@ -84,7 +87,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
 
     ## Episode End
 
-    Terminated when |φ| exceeds ``sim.capsize_deg`` (45°) or, in ``terminate`` mode, at the
+    Terminated when ``|φ|`` exceeds ``sim.capsize_deg`` (45°) or, in ``terminate`` mode, at the
     first contact with an obstacle. Truncated after ``sim.episode_s / sim.dt_s`` steps (2000:
     200 s at 0.1 s).
 

@@ -12,8 +12,11 @@ from typing import Any
 
 import numpy as np
 
+__all__ = ["grid_figure", "plot_episode", "pyplot"]
+
 
 def pyplot() -> Any:
+    """matplotlib.pyplot on the Agg backend (an ImportError naming the ``plot`` extra without it)."""
     try:
         import matplotlib
 

@@ -39,6 +39,8 @@ from finstab._frontend import (
     spaces,
 )
 
+__all__ = ["FinStabVecEnv"]
+
 #: The episode statistics an info carries at an episode's end (the core's list).
 _EPISODE_KEYS: tuple[str, ...] = tuple(_core.EPISODE_KEYS)
 
@@ -107,7 +109,7 @@ class FinStabVecEnv(CoreHandle, VecEnv):
             ``VecVideoRecorder`` records them (``metadata["render_fps"]``: one frame per
             control step).
         render_width_px, render_height_px: frame size, px (default 600 × 400).
-        **overrides: configuration keys by name, as for ``FinStabEnv``.
+        overrides: configuration keys by name (keyword arguments), as for ``FinStabEnv``.
 
     Rewards are float32 and ``dones`` = terminated or truncated, as in ``DummyVecEnv``. It
     works under ``VecNormalize`` (save/load included), ``VecMonitor`` and ``VecFrameStack``.
@@ -268,6 +270,7 @@ class FinStabVecEnv(CoreHandle, VecEnv):
     # --- extras -----------------------------------------------------------------------
     @property
     def render_mode(self) -> str | None:
+        """None or ``"rgb_array"``: what :meth:`get_images` returns."""
         return self._render_mode
 
     @render_mode.setter

@@ -58,7 +58,7 @@ def _indices(indices: Any, n: int) -> list[int]:
 class FinStabVectorEnv(CoreHandle, VectorEnv):
     """A batch of :class:`finstab.FinStabEnv` environments stepped together in Rust.
 
-    It behaves exactly like ``gymnasium.vector.SyncVectorEnv`` over ``FinStabEnv``s with the
+    It behaves exactly like ``gymnasium.vector.SyncVectorEnv`` over ``FinStabEnv`` envs with the
     same seeds (observations, rewards, terminations, truncations, final observations and
     infos), only much faster: the loop over envs, the autoreset and the info arrays are in
     Rust, the GIL is released while stepping and large batches use several threads.
@@ -87,7 +87,7 @@ class FinStabVectorEnv(CoreHandle, VectorEnv):
             episode statistics, and ``final_obs``/``final_info`` in ``SAME_STEP`` mode) —
             building 17 arrays per step costs about as much as the physics, so training loops
             that read only episode results should pass ``"episode"``.
-        **overrides: configuration keys by name, as for ``FinStabEnv``.
+        overrides: configuration keys by name (keyword arguments), as for ``FinStabEnv``.
 
     ``reset(seed=s)`` seeds env i with s + i (or pass a list of seeds), exactly like
     ``SyncVectorEnv``. The info is Gymnasium's dict of arrays with ``_key`` masks, with the

@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+__all__ = ["main", "ppo_cycle", "render_rates", "report", "run"]
+
 BATCHES = (1, 16, 256, 1024, 4096)
 THREADS = (1, 2)
 
@@ -375,6 +377,8 @@ def report(res: dict[str, Any]) -> str:
 
 
 def main(quick: bool, as_json: str | None) -> int:
+    """``python -m finstab bench``: runs the benchmark, prints the report, writes the raw
+    results to ``as_json`` if given (``-``: standard output); returns the exit code."""
     res = run(quick=quick)
     text = report(res)
     print(text)

@@ -31,6 +31,8 @@ import numpy as np
 from finstab import _core, default_config
 from finstab.baselines import PassivePolicy, PidPolicy, RbfSmcPolicy
 
+__all__ = ["reproduce"]
+
 T = TypeVar("T")
 
 #: The paper's reported values, for the comparison in summary.md.

@@ -69,7 +69,7 @@ def feedback_fit(policy: str, config: Any = "realistic", speeds_kn: Sequence[flo
     shield, in rad) on roll and roll rate, δ ≈ k_p φ + k_d φ̇, over the steps after the
     warm-up where the command is not saturated. Returns per speed ``kp`` (rad/rad),
     ``kd_s`` (rad per rad/s, i.e. s), ``r2`` (of the fit), ``saturated`` (fraction of steps
-    with |action| ≥ 0.999), ``mean_abs_action`` and ``pair_correlation`` (front vs rear
+    with ``|action|`` ≥ 0.999), ``mean_abs_action`` and ``pair_correlation`` (front vs rear
     command, all steps). The PID of ``finstab.baselines`` is k_p = 0, k_d = 16 s exactly."""
     from finstab.vector import FinStabVectorEnv
 

@@ -1,0 +1,38 @@
+"""Sphinx configuration of finstab's manual: Markdown pages (MyST) and an API reference from
+the docstrings. Built by the test command with warnings as errors:
+``python -m sphinx -W --keep-going -b html docs build/docs``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+# Document this checkout's package (its compiled core is built in place by `pip install -e`).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "py-bindings" / "python"))
+
+project = "finstab"
+author = "finstab developers"
+extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon"]
+myst_enable_extensions = ["dollarmath"]
+myst_heading_anchors = 3
+source_suffix = {".md": "markdown"}
+exclude_patterns = ["_build", "paper/*.csv", "paper/*.json"]
+html_theme = "alabaster"
+autodoc_typehints = "none"
+autodoc_member_order = "bysource"
+# Every public member, documented or not (an undocumented one is then a warning, below).
+autodoc_default_options = {"members": True, "undoc-members": True}
+
+
+def _require_docstrings(app: Any, what: str, name: str, obj: Any, options: Any, lines: list[str]) -> None:
+    """A public name documented without a docstring is a build warning (an error with -W)."""
+    short = name.rsplit(".", 1)[-1]
+    if not lines and not short.startswith("_"):
+        from sphinx.util import logging
+
+        logging.getLogger(__name__).warning(f"{what} {name} has no docstring")
+
+
+def setup(app: Any) -> None:
+    app.connect("autodoc-process-docstring", _require_docstrings)

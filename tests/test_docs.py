@@ -1,0 +1,81 @@
+"""The README and the manual (docs/*.md) as a newcomer uses them: every Python code block runs
+as written; every shell command of a code block names a real command — a `finstab` command
+line is parsed by the CLI's own parser (some run for hours, so they are parsed, not run), a
+script is a file of the checkout; every link to a page or a figure resolves."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md"] + sorted((ROOT / "docs").rglob("*.md"))
+
+
+def _blocks(lang: str) -> list[tuple[str, int, str]]:
+    out = []
+    for page in PAGES:
+        for k, code in enumerate(re.findall(rf"```{lang}\n(.*?)```", page.read_text(), flags=re.S)):
+            out.append((str(page.relative_to(ROOT)), k, code))
+    return out
+
+
+PYTHON = _blocks("python")
+SHELL = _blocks("sh")
+
+
+def test_pages_have_examples() -> None:
+    assert len(PYTHON) >= 8 and len(SHELL) >= 5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page, index, code", PYTHON, ids=[f"{p}[{k}]" for p, k, _ in PYTHON])
+def test_python_block_runs(page: str, index: int, code: str, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # examples that write files write them here
+    exec(compile(code, f"{page}[python {index}]", "exec"), {"__name__": "__docs__"})
+
+
+def _commands(code: str) -> list[str]:
+    """The commands of a shell block: comments and continuations resolved, `&&` and `|`
+    split."""
+    text = re.sub(r"\\\n\s*", " ", code)
+    cmds = []
+    for line in text.splitlines():
+        line = line.split(" #", 1)[0].strip()
+        if not line or line.startswith("#"):
+            continue
+        for part in re.split(r"&&|\|", line):
+            part = part.strip()
+            if part:
+                cmds.append(part)
+    return cmds
+
+
+@pytest.mark.parametrize("page, index, code", SHELL, ids=[f"{p}[{k}]" for p, k, _ in SHELL])
+def test_shell_block_names_real_commands(page: str, index: int, code: str) -> None:
+    from finstab.__main__ import build_parser
+
+    parser = build_parser()
+    for cmd in _commands(code):
+        words = shlex.split(cmd)
+        while words and "=" in words[0] and not words[0].startswith("-"):
+            words = words[1:]  # VAR=value prefixes
+        if words[:3] == ["python", "-m", "finstab"] or words[:1] == ["finstab"]:
+            args = words[3:] if words[0] == "python" else words[1:]
+            args = [a for a in args if not a.startswith("$(")]
+            parser.parse_args(args)  # SystemExit on an unknown command or option
+        elif words[:1] in (["pip"], ["cargo"], ["python"], ["tee"], ["cp"], ["cd"]):
+            continue
+        else:
+            assert (ROOT / words[0]).is_file(), f"{page}: {cmd!r}: {words[0]} is not a file of the checkout"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_links_resolve(page: Path) -> None:
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+        if "://" in target:
+            continue
+        assert (page.parent / target).exists(), f"{page.relative_to(ROOT)}: {target}"

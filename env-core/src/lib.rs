@@ -77,7 +77,7 @@ pub mod waves;
 pub use config::{Config, PRESETS};
 pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS};
 pub use env::episode::EpisodeParams;
-pub use env::info::{FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo};
+pub use env::info::{FieldKind, FieldSink, FieldSpec, FieldVisitor, Fields, FieldsMut, StepInfo};
 pub use env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
 pub use env::stats::EpisodeStats;
 pub use env::ACT_DIM;

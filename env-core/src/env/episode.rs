@@ -71,6 +71,28 @@ impl Fields for EpisodeParams {
     }
 }
 
+impl crate::env::info::FieldsMut for EpisodeParams {
+    fn visit_mut<S: crate::env::info::FieldSink>(&mut self, s: &mut S) {
+        s.float("speed_kn", &mut self.speed_kn);
+        s.float("speed_m_s", &mut self.speed_m_s);
+        let mut sea = (self.sea_state != 0).then_some(self.sea_state);
+        s.int_or_none("sea_state", &mut sea);
+        self.sea_state = sea.unwrap_or(0);
+        s.float("hs_m", &mut self.hs_m);
+        s.float("t0_s", &mut self.t0_s);
+        s.float("heading_deg", &mut self.heading_deg);
+        s.float("slope_factor", &mut self.slope_factor);
+        s.float("jonswap_gamma", &mut self.jonswap_gamma);
+        s.float("initial_roll_rad", &mut self.initial_roll_rad);
+        s.float("initial_roll_rate_rad_s", &mut self.initial_roll_rate_rad_s);
+        s.float(
+            "uncertainty_amplitude_rad_s2",
+            &mut self.uncertainty_amplitude_rad_s2,
+        );
+        s.floats("hull_factors", &mut self.hull_factors);
+    }
+}
+
 /// Restarts `rng` from `seed`, or seeds it from the operating system's entropy if it was
 /// never seeded and no seed is given; otherwise leaves it to continue.
 pub(crate) fn seed_stream(rng: &mut ChaCha8Rng, seeded: &mut bool, seed: Option<u64>) {

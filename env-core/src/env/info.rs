@@ -51,6 +51,59 @@ pub trait FieldVisitor {
     fn flags(&mut self, name: &'static str, value: &[bool]);
 }
 
+/// What fills the fields of a record from outside (a decoder: the server's client reads a
+/// record back from its tensors). Each method receives one field to overwrite, under the
+/// key [`FieldVisitor`] reports for it.
+pub trait FieldSink {
+    /// A real number.
+    fn float(&mut self, name: &'static str, value: &mut f64);
+    /// An integer.
+    fn int(&mut self, name: &'static str, value: &mut i64);
+    /// A flag.
+    fn flag(&mut self, name: &'static str, value: &mut bool);
+    /// An integer that may be absent.
+    fn int_or_none(&mut self, name: &'static str, value: &mut Option<i64>);
+    /// A fixed-length array of real numbers.
+    fn floats(&mut self, name: &'static str, value: &mut [f64]);
+    /// A fixed-length array of flags.
+    fn flags(&mut self, name: &'static str, value: &mut [bool]);
+}
+
+/// A record whose fields a decoder can fill: the mirror of [`Fields::visit`], field for
+/// field in the same order and under the same keys (a test walks both for every record).
+pub trait FieldsMut: Fields {
+    /// Calls `s` once per field, in [`Fields::visit`]'s order, with a place to write it.
+    fn visit_mut<S: FieldSink>(&mut self, s: &mut S);
+}
+
+/// An integer field stored in a narrower type: decoded through an `i64`, saturating.
+pub(crate) fn int_through<T, S>(s: &mut S, name: &'static str, value: &mut T)
+where
+    T: Copy + Into<i128> + TryFrom<i128> + Bounded,
+    S: FieldSink,
+{
+    let wide: i128 = (*value).into();
+    let mut x = wide.clamp(i128::from(i64::MIN), i128::from(i64::MAX)) as i64;
+    s.int(name, &mut x);
+    *value = T::try_from(i128::from(x)).unwrap_or(if x < 0 { T::MIN } else { T::MAX });
+}
+
+/// The range of an integer type (for [`int_through`]).
+pub(crate) trait Bounded: Sized {
+    /// The smallest value.
+    const MIN: Self;
+    /// The largest value.
+    const MAX: Self;
+}
+impl Bounded for i8 {
+    const MIN: Self = i8::MIN;
+    const MAX: Self = i8::MAX;
+}
+impl Bounded for u64 {
+    const MIN: Self = u64::MIN;
+    const MAX: Self = u64::MAX;
+}
+
 /// A record whose fields the encoders walk.
 pub trait Fields {
     /// Calls `v` once per field, in a fixed order, with the field's key and value.
@@ -181,6 +234,28 @@ impl Fields for StepInfo {
         v.int("obstacle_fin", i64::from(self.obstacle_fin));
         v.float("obstacle_fin_angle_rad", self.obstacle_fin_angle_rad);
         v.float("clearance_m", self.clearance_m);
+    }
+}
+
+impl FieldsMut for StepInfo {
+    fn visit_mut<S: FieldSink>(&mut self, s: &mut S) {
+        s.float("time_s", &mut self.time_s);
+        s.float("roll_rad", &mut self.roll_rad);
+        s.float("roll_rate_rad_s", &mut self.roll_rate_rad_s);
+        s.float("passive_roll_rad", &mut self.passive_roll_rad);
+        s.float("passive_roll_rate_rad_s", &mut self.passive_roll_rate_rad_s);
+        s.float("wave_moment_nm", &mut self.wave_moment_nm);
+        s.floats("fin_angle_rad", &mut self.fin_angle_rad);
+        s.floats("fin_command_rad", &mut self.fin_command_rad);
+        s.flags("clipped", &mut self.clipped);
+        s.float("violation_m", &mut self.violation_m);
+        s.flag("obstacle_active", &mut self.obstacle_active);
+        s.flag("obstacle_warning", &mut self.obstacle_warning);
+        s.float("obstacle_radius_m", &mut self.obstacle_radius_m);
+        s.floats("obstacle_center_m", &mut self.obstacle_center_m);
+        int_through(s, "obstacle_fin", &mut self.obstacle_fin);
+        s.float("obstacle_fin_angle_rad", &mut self.obstacle_fin_angle_rad);
+        s.float("clearance_m", &mut self.clearance_m);
     }
 }
 

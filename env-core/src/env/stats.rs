@@ -36,6 +36,24 @@ pub struct EpisodeStats {
     pub fin_travel_rad: f64,
 }
 
+impl crate::env::info::FieldsMut for EpisodeStats {
+    fn visit_mut<S: crate::env::info::FieldSink>(&mut self, s: &mut S) {
+        use crate::env::info::int_through;
+        s.float("roll_reduction", &mut self.roll_reduction);
+        s.float("roll_rms_rad", &mut self.roll_rms_rad);
+        s.float("roll_std_rad", &mut self.roll_std_rad);
+        s.float("passive_roll_rms_rad", &mut self.passive_roll_rms_rad);
+        s.float("passive_roll_std_rad", &mut self.passive_roll_std_rad);
+        s.float("max_abs_roll_rad", &mut self.max_abs_roll_rad);
+        int_through(s, "episode_length", &mut self.length);
+        s.float("episode_return", &mut self.episode_return);
+        int_through(s, "violation_steps", &mut self.violation_steps);
+        s.float("max_violation_m", &mut self.max_violation_m);
+        int_through(s, "clipped_steps", &mut self.clipped_steps);
+        s.float("fin_travel_rad", &mut self.fin_travel_rad);
+    }
+}
+
 impl Fields for EpisodeStats {
     /// The fields under their info keys (`length` is `episode_length`).
     fn visit<V: FieldVisitor>(&self, v: &mut V) {

@@ -1,0 +1,140 @@
+//! Starting and stopping a server: [`start`] binds the address (errors are reported before
+//! it returns), serves on a runtime of its own in a background thread, and returns a
+//! [`Running`] handle to read its address and counts and to shut it down gracefully.
+
+use std::net::{SocketAddr, TcpListener};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use tokio::sync::oneshot;
+use tokio_stream::wrappers::TcpListenerStream;
+
+use crate::config::ServerConfig;
+use crate::error::ServerError;
+use crate::proto::dm_env_rpc::v1::environment_server::EnvironmentServer;
+use crate::service::{Service, Shared, Stats};
+
+/// A server that is serving (see [`start`]).
+pub struct Running {
+    /// The address it listens on (the port it got, for port 0).
+    pub local_addr: SocketAddr,
+    shared: Arc<Shared>,
+    stop: Option<oneshot::Sender<()>>,
+    thread: Option<JoinHandle<Result<(), ServerError>>>,
+}
+
+impl Running {
+    /// The current counts (worlds, envs, connections).
+    pub fn stats(&self) -> Stats {
+        self.shared.stats()
+    }
+
+    /// Whether it still serves (false once the serving thread has ended).
+    pub fn is_serving(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
+    /// Stops accepting, ends the open streams, waits for the serving thread; the worlds
+    /// are freed. Calling it twice is fine.
+    pub fn shutdown(&mut self) -> Result<(), ServerError> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| ServerError::Transport("the serving thread panicked".into()))?,
+            None => Ok(()),
+        }
+    }
+
+    /// Blocks until the server stops (it stops by itself only on a transport failure).
+    pub fn wait(&mut self) -> Result<(), ServerError> {
+        match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| ServerError::Transport("the serving thread panicked".into()))?,
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.shutdown();
+    }
+}
+
+fn read(setting: &'static str, path: &std::path::Path) -> Result<Vec<u8>, ServerError> {
+    std::fs::read(path).map_err(|source| ServerError::File {
+        setting,
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+/// Checks `cfg`, binds its address and starts serving in a background thread.
+pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
+    let addr = cfg.check()?;
+    let token = cfg.token()?;
+    let tls = match (&cfg.tls_cert, &cfg.tls_key) {
+        (Some(c), Some(k)) => Some(tonic::transport::Identity::from_pem(
+            read("--tls-cert", c)?,
+            read("--tls-key", k)?,
+        )),
+        _ => None,
+    };
+    let listener = TcpListener::bind(addr).map_err(|source| ServerError::Bind {
+        address: cfg.address.clone(),
+        source,
+    })?;
+    listener
+        .set_nonblocking(true)
+        .map_err(|e| ServerError::Transport(e.to_string()))?;
+    let local_addr = listener
+        .local_addr()
+        .map_err(|e| ServerError::Transport(e.to_string()))?;
+    // The transport's own limit is 4× the request limit, so that a request somewhat over
+    // the limit is read and refused with an error naming the limit (the stream stays usable).
+    let transport_limit = cfg.max_message_bytes.saturating_mul(4);
+    let shared = Arc::new(Shared::new(cfg, token)?);
+    let service = EnvironmentServer::new(Service {
+        shared: Arc::clone(&shared),
+    })
+    .max_decoding_message_size(transport_limit)
+    .max_encoding_message_size(usize::MAX);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("finstab-server")
+        .build()
+        .map_err(|e| ServerError::Transport(format!("cannot start the runtime: {e}")))?;
+    let mut builder = tonic::transport::Server::builder().tcp_nodelay(true);
+    if let Some(id) = tls {
+        builder = builder
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
+            .map_err(|e| ServerError::Transport(format!("--tls-cert/--tls-key: {e}")))?;
+    }
+    let (stop, stopped) = oneshot::channel::<()>();
+    let thread = std::thread::Builder::new()
+        .name("finstab-server".into())
+        .spawn(move || {
+            runtime.block_on(async move {
+                let listener = tokio::net::TcpListener::from_std(listener)
+                    .map_err(|e| ServerError::Transport(e.to_string()))?;
+                builder
+                    .add_service(service)
+                    .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async {
+                        let _ = stopped.await;
+                    })
+                    .await
+                    .map_err(|e| ServerError::Transport(e.to_string()))
+            })
+        })
+        .map_err(|e| ServerError::Transport(format!("cannot start the serving thread: {e}")))?;
+    Ok(Running {
+        local_addr,
+        shared,
+        stop: Some(stop),
+        thread: Some(thread),
+    })
+}

@@ -1,0 +1,617 @@
+//! A world: one [`BatchEnv`] with its catalog, the settings it was created with, and the
+//! sequence rule of the protocol (the first step of a sequence ignores its actions).
+
+use std::collections::HashMap;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::Arc;
+
+use finstab_core::{AutoresetMode, BatchEnv, Config, Seeds, StepInfo, ACT_DIM, MIN_PARALLEL_ENVS};
+
+use crate::catalog::{Catalog, Columns, Item, ACTION_F64_UID, ACTION_UID};
+use crate::config::ServerConfig;
+use crate::error::{Code, RequestError};
+use crate::proto::dm_env_rpc::v1::{DataType, EnvironmentStateType, StepResponse, Tensor};
+use crate::tensor;
+
+/// What CreateWorld's settings ask for.
+#[derive(Clone, Debug)]
+pub struct WorldSettings {
+    /// The distinct configurations.
+    pub configs: Vec<Config>,
+    /// Env i uses `configs[index[i]]`.
+    pub index: Vec<u32>,
+    /// Seed of env 0 (env i gets seed + i); None = the operating system's entropy.
+    pub seed: Option<u64>,
+    /// The autoreset mode.
+    pub mode: AutoresetMode,
+    /// Other connections may join, step and reset the world.
+    pub shared: bool,
+    /// Test hook: panic at this step.
+    pub panic_at_step: Option<u64>,
+}
+
+/// The settings CreateWorld accepts.
+pub const CREATE_SETTINGS: [&str; 6] = [
+    "config",
+    "config_index",
+    "num_envs",
+    "seed",
+    "autoreset_mode",
+    "shared",
+];
+const PANIC_SETTING: &str = "_test_panic_at_step";
+
+fn parse_config(text: &str, k: usize) -> Result<Config, RequestError> {
+    let t = text.trim();
+    let what = format!("config[{k}]");
+    let r = if finstab_core::PRESETS.contains(&t) {
+        Config::preset(t)
+    } else if t.starts_with('{') {
+        Config::from_json_str(t)
+    } else {
+        Config::from_toml_str(t)
+    };
+    r.map_err(|e| RequestError::invalid(format!("{what}: {e}")))
+}
+
+fn u64_setting(t: &Tensor, what: &str) -> Result<u64, RequestError> {
+    let v = tensor::int_scalar(t, what)?;
+    u64::try_from(v)
+        .map_err(|_| RequestError::invalid(format!("{what}: {v} is outside [0, 2^64 - 1]")))
+}
+
+/// Reads CreateWorld's settings (every refusal names the setting or the limit).
+pub fn parse_create(
+    settings: &HashMap<String, Tensor>,
+    cfg: &ServerConfig,
+) -> Result<WorldSettings, RequestError> {
+    for name in settings.keys() {
+        let hook = cfg.test_hooks && name == PANIC_SETTING;
+        if !CREATE_SETTINGS.contains(&name.as_str()) && !hook {
+            return Err(RequestError::invalid(format!(
+                "settings: unknown setting {name:?} (known: {})",
+                CREATE_SETTINGS.join(", ")
+            )));
+        }
+    }
+    let n = match settings.get("num_envs") {
+        None => 1,
+        Some(t) => {
+            let v = tensor::int_scalar(t, "num_envs")?;
+            if v < 1 {
+                return Err(RequestError::invalid(format!(
+                    "num_envs: {v} is less than 1"
+                )));
+            }
+            if v > cfg.max_envs as i128 {
+                return Err(RequestError::limit(
+                    &format!("num_envs: {v} envs in one world"),
+                    "--max-envs",
+                    cfg.max_envs,
+                ));
+            }
+            v as usize
+        }
+    };
+    let texts: Vec<String> = match settings.get("config") {
+        None => vec!["realistic".to_string()],
+        Some(t) => tensor::string_values(t, "config")?.to_vec(),
+    };
+    if texts.is_empty() || texts.len() > n {
+        return Err(RequestError::invalid(format!(
+            "config: {} texts for {n} envs (give 1 to {n})",
+            texts.len()
+        )));
+    }
+    for (k, t) in texts.iter().enumerate() {
+        if t.len() > cfg.max_config_bytes {
+            return Err(RequestError::limit(
+                &format!("config[{k}]: {} bytes of configuration text", t.len()),
+                "--max-config-bytes",
+                cfg.max_config_bytes,
+            ));
+        }
+    }
+    let configs = texts
+        .iter()
+        .enumerate()
+        .map(|(k, t)| parse_config(t, k))
+        .collect::<Result<Vec<_>, _>>()?;
+    let index: Vec<u32> = match settings.get("config_index") {
+        Some(t) => {
+            let (v, dims) = tensor::int_values(t, "config_index")?;
+            if dims.iter().product::<usize>() != n || v.len() != n {
+                return Err(RequestError::invalid(format!(
+                    "config_index: expected {n} values (one per env), got shape {dims:?}"
+                )));
+            }
+            v.iter()
+                .map(|&x| {
+                    if (0..configs.len() as i128).contains(&x) {
+                        Ok(x as u32)
+                    } else {
+                        Err(RequestError::invalid(format!(
+                            "config_index: {x} is not the index of one of the {} config texts",
+                            configs.len()
+                        )))
+                    }
+                })
+                .collect::<Result<_, _>>()?
+        }
+        None if configs.len() == 1 => vec![0; n],
+        None if configs.len() == n => (0..n as u32).collect(),
+        None => {
+            return Err(RequestError::invalid(format!(
+                "config_index: needed with {} config texts for {n} envs",
+                configs.len()
+            )))
+        }
+    };
+    let seed = settings
+        .get("seed")
+        .map(|t| u64_setting(t, "seed"))
+        .transpose()?;
+    if let Some(s) = seed {
+        if s.checked_add(n as u64 - 1).is_none() {
+            return Err(RequestError::invalid(format!(
+                "seed: {s} + num_envs - 1 overflows 64 bits"
+            )));
+        }
+    }
+    let mode = match settings.get("autoreset_mode") {
+        None => AutoresetMode::NextStep,
+        Some(t) => {
+            let v = tensor::string_values(t, "autoreset_mode")?;
+            let [m] = v else {
+                return Err(RequestError::invalid("autoreset_mode: expected one string"));
+            };
+            AutoresetMode::parse(m)
+                .map_err(|e| RequestError::invalid(format!("autoreset_mode: {e}")))?
+        }
+    };
+    let shared = settings
+        .get("shared")
+        .map(|t| tensor::bool_scalar(t, "shared"))
+        .transpose()?
+        .unwrap_or(false);
+    let panic_at_step = match settings.get(PANIC_SETTING) {
+        Some(t) if cfg.test_hooks => Some(u64_setting(t, PANIC_SETTING)?),
+        _ => None,
+    };
+    Ok(WorldSettings {
+        configs,
+        index,
+        seed,
+        mode,
+        shared,
+        panic_at_step,
+    })
+}
+
+/// One world (see the module docs).
+pub struct World {
+    /// Its name (unguessable: 128 random bits).
+    pub name: String,
+    /// The connection that created it.
+    pub owner: u64,
+    /// Whether other connections may use it.
+    pub shared: bool,
+    env: BatchEnv,
+    /// The actions, observations and their specs.
+    pub catalog: Arc<Catalog>,
+    mode: AutoresetMode,
+    /// The next step starts a sequence (its actions are ignored).
+    first: bool,
+    /// A 1-env world whose last step ended an episode (state TERMINATED was sent).
+    terminated_sent: bool,
+    infos: Vec<StepInfo>,
+    actions: Vec<f64>,
+    /// Set when a step panicked: every later request on the world is refused.
+    pub poisoned: Option<String>,
+    steps: u64,
+    panic_at_step: Option<u64>,
+}
+
+fn poisoned_err(name: &str, why: &str) -> RequestError {
+    RequestError::new(
+        Code::Internal,
+        format!("world {name:?} is poisoned ({why}): destroy it and create a new one"),
+    )
+}
+
+impl World {
+    /// Builds the world of `s` (and resets it with its seed).
+    pub fn new(
+        name: String,
+        owner: u64,
+        s: WorldSettings,
+        threads: usize,
+    ) -> Result<Self, RequestError> {
+        let n = s.index.len();
+        let threads = if n < MIN_PARALLEL_ENVS { 1 } else { threads };
+        let mut env = BatchEnv::with_shared_configs(&s.configs, &s.index, s.mode, threads)?;
+        let seeds = match s.seed {
+            Some(b) => Seeds::Base(b),
+            None => Seeds::Continue,
+        };
+        env.reset(seeds, None)?;
+        let catalog = Arc::new(Catalog::new(n, &env.observation_bounds()));
+        Ok(World {
+            name,
+            owner,
+            shared: s.shared,
+            env,
+            catalog,
+            mode: s.mode,
+            first: true,
+            terminated_sent: false,
+            infos: Vec::new(),
+            actions: vec![0.0; n * ACT_DIM],
+            poisoned: None,
+            steps: 0,
+            panic_at_step: s.panic_at_step,
+        })
+    }
+
+    /// Number of envs.
+    pub fn num_envs(&self) -> usize {
+        self.env.num_envs()
+    }
+
+    /// Refuses a poisoned world.
+    pub fn check(&self) -> Result<(), RequestError> {
+        match &self.poisoned {
+            Some(why) => Err(poisoned_err(&self.name, why)),
+            None => Ok(()),
+        }
+    }
+
+    /// The 1-env dm_env rule applies (an ended episode is reported as TERMINATED and the
+    /// next step starts a new one): 1-env worlds in `next_step` or `disabled` mode.
+    fn sequence_rule(&self) -> bool {
+        self.catalog.single && self.mode != AutoresetMode::SameStep
+    }
+
+    /// Marks the start of a sequence (after JoinWorld): the next step ignores its actions.
+    pub fn start_sequence(&mut self) {
+        self.first = true;
+    }
+
+    /// Reset / ResetWorld with `settings` (`seed`: one integer, env i gets seed + i;
+    /// `seeds`: one per env, with `seeds_present` marking which are given; `reset_mask`:
+    /// the envs to reset). The next step ignores its actions and returns the reset's
+    /// observations.
+    pub fn reset(&mut self, settings: &HashMap<String, Tensor>) -> Result<(), RequestError> {
+        self.check()?;
+        let n = self.num_envs();
+        const KNOWN: [&str; 4] = ["seed", "seeds", "seeds_present", "reset_mask"];
+        for name in settings.keys() {
+            if !KNOWN.contains(&name.as_str()) {
+                return Err(RequestError::invalid(format!(
+                    "settings: unknown reset setting {name:?} (known: {})",
+                    KNOWN.join(", ")
+                )));
+            }
+        }
+        let mask = settings
+            .get("reset_mask")
+            .map(|t| {
+                let m = tensor::bool_values(t, "reset_mask")?;
+                if m.len() != n {
+                    return Err(RequestError::invalid(format!(
+                        "reset_mask: expected {n} values, got {}",
+                        m.len()
+                    )));
+                }
+                Ok(m)
+            })
+            .transpose()?;
+        let per_env: Option<Vec<Option<u64>>> = match settings.get("seeds") {
+            None => None,
+            Some(t) => {
+                let (v, _) = tensor::int_values(t, "seeds")?;
+                if v.len() != n {
+                    return Err(RequestError::invalid(format!(
+                        "seeds: expected {n} values, got {}",
+                        v.len()
+                    )));
+                }
+                let present = match settings.get("seeds_present") {
+                    Some(p) => tensor::bool_values(p, "seeds_present")?,
+                    None => vec![true; n],
+                };
+                if present.len() != n {
+                    return Err(RequestError::invalid(format!(
+                        "seeds_present: expected {n} values, got {}",
+                        present.len()
+                    )));
+                }
+                let mut out = Vec::with_capacity(n);
+                for (k, (&s, &p)) in v.iter().zip(&present).enumerate() {
+                    out.push(if p {
+                        Some(u64::try_from(s).map_err(|_| {
+                            RequestError::invalid(format!(
+                                "seeds[{k}]: {s} is outside [0, 2^64 - 1]"
+                            ))
+                        })?)
+                    } else {
+                        None
+                    });
+                }
+                Some(out)
+            }
+        };
+        let base = settings
+            .get("seed")
+            .map(|t| u64_setting(t, "seed"))
+            .transpose()?;
+        if base.is_some() && per_env.is_some() {
+            return Err(RequestError::invalid("seed: give seed or seeds, not both"));
+        }
+        let seeds = match (&base, &per_env) {
+            (Some(b), _) => Seeds::Base(*b),
+            (None, Some(s)) => Seeds::PerEnv(s),
+            (None, None) => Seeds::Continue,
+        };
+        self.guarded(|w| w.env.reset(seeds, mask.as_deref()))??;
+        self.first = true;
+        self.terminated_sent = false;
+        Ok(())
+    }
+
+    /// Runs `f` on the world, poisoning it if `f` panics.
+    fn guarded<T>(&mut self, f: impl FnOnce(&mut World) -> T) -> Result<T, RequestError> {
+        match catch_unwind(AssertUnwindSafe(|| f(self))) {
+            Ok(v) => Ok(v),
+            Err(p) => {
+                let why = p
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| p.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into());
+                self.poisoned = Some(format!("a step panicked: {why}"));
+                Err(poisoned_err(
+                    &self.name,
+                    self.poisoned.as_deref().unwrap_or(""),
+                ))
+            }
+        }
+    }
+
+    /// Reads the actions of a step request into `self.actions` (unchanged on error).
+    fn read_actions(&mut self, actions: &HashMap<u64, Tensor>) -> Result<(), RequestError> {
+        let n = self.num_envs();
+        let want_dims: Vec<usize> = self.catalog.dims(ACT_DIM);
+        let mut chosen: Option<(&Tensor, DataType, &str)> = None;
+        for (&uid, t) in actions {
+            let (dt, name) = match uid {
+                ACTION_UID => (DataType::Float, "action"),
+                ACTION_F64_UID => (DataType::Double, "action_f64"),
+                _ => {
+                    return Err(RequestError::not_found(format!(
+                        "actions: no action has UID {uid} (known: {ACTION_UID} action, \
+                         {ACTION_F64_UID} action_f64)"
+                    )))
+                }
+            };
+            if chosen.is_some() {
+                return Err(RequestError::invalid(
+                    "actions: send action or action_f64, not both",
+                ));
+            }
+            chosen = Some((t, dt, name));
+        }
+        let Some((t, dt, name)) = chosen else {
+            // No action: the fins are commanded to 0 (centred).
+            self.actions.fill(0.0);
+            return Ok(());
+        };
+        let (values, dims) = tensor::real_values(t, dt, name)?;
+        if dims != want_dims {
+            return Err(RequestError::invalid(format!(
+                "{name}: expected shape {want_dims:?}, got {dims:?}"
+            )));
+        }
+        debug_assert_eq!(values.len(), n * ACT_DIM);
+        if let Some(k) = values.iter().position(|x| !x.is_finite()) {
+            return Err(RequestError::invalid(format!(
+                "{name}[{}, {}]: {} is not finite",
+                k / ACT_DIM,
+                k % ACT_DIM,
+                values[k]
+            )));
+        }
+        if dt == DataType::Float {
+            if let Some(k) = values.iter().position(|x| !(-1.0..=1.0).contains(x)) {
+                return Err(RequestError::invalid(format!(
+                    "{name}[{}, {}]: {} is outside its bounds [-1, 1] (send action_f64 to \
+                     have out-of-range commands clipped by the env)",
+                    k / ACT_DIM,
+                    k % ACT_DIM,
+                    values[k]
+                )));
+            }
+        }
+        self.actions.copy_from_slice(&values);
+        Ok(())
+    }
+
+    /// One Step: checks the request, advances the world (or starts a sequence) and encodes
+    /// the requested observations. On error the world is unchanged.
+    pub fn step(
+        &mut self,
+        actions: &HashMap<u64, Tensor>,
+        requested: &[u64],
+    ) -> Result<StepResponse, RequestError> {
+        self.check()?;
+        // The requested UIDs first (deduplicated, in order), so a bad one changes nothing.
+        let mut uids: Vec<u64> = Vec::with_capacity(requested.len());
+        for &uid in requested {
+            if self.catalog.entry(uid).is_none() {
+                return Err(RequestError::not_found(format!(
+                    "requested_observations: no observation has UID {uid}"
+                )));
+            }
+            if !uids.contains(&uid) {
+                uids.push(uid);
+            }
+        }
+        if self.first {
+            self.first = false;
+            let ended = self.env.needs_reset(0);
+            if self.sequence_rule() && self.terminated_sent && ended {
+                // A new sequence after an ended one.
+                match self.mode {
+                    AutoresetMode::NextStep => {
+                        self.actions.fill(0.0);
+                        let a = std::mem::take(&mut self.actions);
+                        let r = self.guarded(|w| w.env.step(&a));
+                        self.actions = a;
+                        r??;
+                    }
+                    _ => self.guarded(|w| w.env.reset(Seeds::Continue, None))??,
+                }
+            }
+            self.terminated_sent = false;
+        } else {
+            self.read_actions(actions)?;
+            self.steps += 1;
+            let panic_now = self.panic_at_step == Some(self.steps);
+            let a = std::mem::take(&mut self.actions);
+            let r = self.guarded(|w| {
+                if panic_now {
+                    panic!("test hook: panic at step {}", w.steps);
+                }
+                w.env.step(&a)
+            });
+            self.actions = a;
+            r??;
+        }
+        let mut state = EnvironmentStateType::Running;
+        if self.sequence_rule() && (self.env.terminated(0) || self.env.truncated(0)) {
+            state = EnvironmentStateType::Terminated;
+            self.terminated_sent = true;
+            self.first = true;
+        }
+        let observations = self.encode(&uids);
+        Ok(StepResponse {
+            state: state as i32,
+            observations,
+        })
+    }
+
+    /// The tensors of `uids`.
+    fn encode(&mut self, uids: &[u64]) -> HashMap<u64, Tensor> {
+        let cat = Arc::clone(&self.catalog);
+        let n = self.num_envs();
+        let env = &self.env;
+        let items: Vec<Item> = uids
+            .iter()
+            .filter_map(|&u| cat.entry(u))
+            .map(|e| e.item)
+            .collect();
+        let nf = cat.info_fields.len();
+        let ns = cat.stats_fields.len();
+        let mut want_info = vec![false; nf];
+        let mut want_stats = vec![false; ns];
+        let mut want_finfo = vec![false; nf];
+        let mut want_fstats = vec![false; ns];
+        for it in &items {
+            match *it {
+                Item::Info(k) => want_info[k] = true,
+                Item::Episode(k) => want_stats[k] = true,
+                Item::FinalInfo(k) => want_finfo[k] = true,
+                Item::FinalEpisode(k) => want_fstats[k] = true,
+                _ => {}
+            }
+        }
+        let need_infos = items
+            .iter()
+            .any(|it| matches!(it, Item::Info(_) | Item::Episode(_) | Item::EpisodeEnded));
+        if need_infos {
+            env.infos_into(&mut self.infos);
+        }
+        let infos = &self.infos;
+        let mut info_cols = Columns::new(&cat.info_fields, &want_info, n);
+        let mut stats_cols = Columns::new(&cat.stats_fields, &want_stats, n);
+        let mut finfo_cols = Columns::new(&cat.info_fields, &want_finfo, n);
+        let mut fstats_cols = Columns::new(&cat.stats_fields, &want_fstats, n);
+        if want_info.iter().any(|&w| w) {
+            for i in infos {
+                info_cols.push(i);
+            }
+        }
+        if want_stats.iter().any(|&w| w) {
+            for i in infos {
+                match &i.episode {
+                    Some(e) => stats_cols.push(e),
+                    None => stats_cols.push_zeros(),
+                }
+            }
+        }
+        let want_final = want_finfo.iter().chain(&want_fstats).any(|&w| w);
+        if want_final {
+            for i in 0..n {
+                match env.final_step(i) {
+                    Some((_, fi)) => {
+                        finfo_cols.push(fi);
+                        match &fi.episode {
+                            Some(e) => fstats_cols.push(e),
+                            None => fstats_cols.push_zeros(),
+                        }
+                    }
+                    None => {
+                        finfo_cols.push_zeros();
+                        fstats_cols.push_zeros();
+                    }
+                }
+            }
+        }
+        let scalar = cat.dims(1);
+        let per_env = |f: &dyn Fn(usize) -> bool| -> Tensor {
+            tensor::bools((0..n).map(f).collect(), &scalar)
+        };
+        let mut out = HashMap::with_capacity(uids.len());
+        for (&uid, it) in uids.iter().zip(&items) {
+            let t = match *it {
+                Item::Observation => tensor::floats(
+                    env.observations().to_vec(),
+                    &cat.dims(finstab_core::OBS_DIM),
+                ),
+                Item::Reward => tensor::doubles((0..n).map(|i| env.reward(i)).collect(), &scalar),
+                Item::Discount => tensor::doubles(
+                    (0..n)
+                        .map(|i| if env.terminated(i) { 0.0 } else { 1.0 })
+                        .collect(),
+                    &scalar,
+                ),
+                Item::Terminated => per_env(&|i| env.terminated(i)),
+                Item::Truncated => per_env(&|i| env.truncated(i)),
+                Item::WasReset => per_env(&|i| env.was_reset(i)),
+                Item::NeedsReset => per_env(&|i| env.needs_reset(i)),
+                Item::EpisodeEnded => per_env(&|i| infos[i].episode.is_some()),
+                Item::FinalPresent => per_env(&|i| env.final_step(i).is_some()),
+                Item::FinalEpisodeEnded => per_env(&|i| {
+                    env.final_step(i)
+                        .is_some_and(|(_, fi)| fi.episode.is_some())
+                }),
+                Item::FinalObservation => {
+                    let mut v = Vec::with_capacity(n * finstab_core::OBS_DIM);
+                    for i in 0..n {
+                        match env.final_step(i) {
+                            Some((o, _)) => v.extend_from_slice(o),
+                            None => v.extend_from_slice(&[0.0; finstab_core::OBS_DIM]),
+                        }
+                    }
+                    tensor::floats(v, &cat.dims(finstab_core::OBS_DIM))
+                }
+                Item::Info(k) => info_cols.take(k, &cat).unwrap_or_default(),
+                Item::Episode(k) => stats_cols.take(k, &cat).unwrap_or_default(),
+                Item::FinalInfo(k) => finfo_cols.take(k, &cat).unwrap_or_default(),
+                Item::FinalEpisode(k) => fstats_cols.take(k, &cat).unwrap_or_default(),
+            };
+            out.insert(uid, t);
+        }
+        out
+    }
+}

@@ -16,7 +16,7 @@ use finstab_core::{
 
 use crate::config::parse_configs;
 use crate::guard::{env_err, unguarded_call, Guard};
-use crate::info::{params_schema, record_dict, step_info_dict, vector_info};
+use crate::info::{batch_vector_info, params_schema, record_dict, step_info_dict};
 
 /// Seeds from Python: None, an int (env i gets seed + i) or a list of int-or-None.
 enum PySeeds {
@@ -55,7 +55,8 @@ pub(crate) fn int_arg(v: &Bound<'_, PyAny>, what: &str, lo: i128, hi: i128) -> P
     Ok(i)
 }
 
-fn seed_value(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
+/// A seed: an integer in [0, 2**64) (TypeError / ValueError naming `what` otherwise).
+pub(crate) fn seed_arg(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
     if v.is_instance_of::<PyBool>() || !(v.is_instance_of::<PyInt>() || v.hasattr("__index__")?) {
         return Err(PyTypeError::new_err(format!(
             "{what}: expected an int or None, got {}",
@@ -84,7 +85,7 @@ fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
             out.push(if item.is_none() {
                 None
             } else {
-                Some(seed_value(&item, &format!("seed[{i}]"))?)
+                Some(seed_arg(&item, &format!("seed[{i}]"))?)
             });
         }
         return Ok(PySeeds::PerEnv(out));
@@ -93,7 +94,7 @@ fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
         let l = PyList::new(s.py(), t.iter())?;
         return parse_seeds(Some(l.as_any()));
     }
-    Ok(PySeeds::Base(seed_value(s, "seed")?))
+    Ok(PySeeds::Base(seed_arg(s, "seed")?))
 }
 
 /// A snapshot of a batch's whole state (`CoreBatch.get_state`), to put back with
@@ -433,72 +434,12 @@ impl CoreBatch {
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let env = self.env.as_ref().ok_or_else(closed_err)?;
-        let n = env.num_envs();
         if per_step {
             let infos = &mut self.infos;
             py.detach(|| env.infos_into(infos));
         }
-        let infos = &self.infos;
-        let sel: Vec<bool> = match &mask {
-            Some(m) => m.as_array().iter().copied().collect(),
-            None => vec![true; n],
-        };
-        if sel.len() != n {
-            return Err(PyValueError::new_err(format!(
-                "mask: expected {n} values, got {}",
-                sel.len()
-            )));
-        }
-        let d = PyDict::new(py);
-        let finals: Vec<Option<(&[f32], &StepInfo)>> = (0..n)
-            .map(|i| if sel[i] { env.final_step(i) } else { None })
-            .collect();
-        if finals.iter().any(Option::is_some) {
-            let kw = PyDict::new(py);
-            kw.set_item("dtype", "object")?;
-            let objarr = py
-                .import("numpy")?
-                .call_method("full", (n, py.None()), Some(&kw))?;
-            let fmask: Vec<bool> = finals.iter().map(Option::is_some).collect();
-            for (i, f) in finals.iter().enumerate() {
-                if let Some((o, _)) = f {
-                    objarr.set_item(i, PyArray1::from_slice(py, o))?;
-                }
-            }
-            d.set_item("final_obs", objarr)?;
-            d.set_item("_final_obs", PyArray1::from_slice(py, &fmask))?;
-            let fi = PyDict::new(py);
-            let rows: Vec<Option<&StepInfo>> = finals.iter().map(|f| f.map(|(_, i)| i)).collect();
-            vector_info(&rows, &fi, per_step)?;
-            d.set_item("final_info", fi)?;
-            d.set_item("_final_info", PyArray1::from_slice(py, &fmask))?;
-        }
-        let owned: Vec<Option<StepInfo>> = if per_step {
-            Vec::new()
-        } else {
-            // Only the envs whose episode just ended carry anything.
-            (0..n)
-                .map(|i| {
-                    let ended = env.terminated(i) || env.truncated(i);
-                    if sel[i] && ended && !env.was_reset(i) {
-                        Some(env.info(i))
-                    } else {
-                        None
-                    }
-                })
-                .collect()
-        };
-        let rows: Vec<Option<&StepInfo>> = if per_step {
-            infos
-                .iter()
-                .zip(&sel)
-                .map(|(info, &s)| s.then_some(info))
-                .collect()
-        } else {
-            owned.iter().map(Option::as_ref).collect()
-        };
-        vector_info(&rows, &d, per_step)?;
-        Ok(d)
+        let sel: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
+        batch_vector_info(py, env, &self.infos, sel.as_deref(), per_step)
     }
 
     /// RGB frames of the envs `indices` (all if None): uint8 array (k, height, width, 3);

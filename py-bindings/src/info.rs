@@ -9,7 +9,7 @@ use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyString};
 
 use finstab_core::{
-    EpisodeParams, EpisodeStats, FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo,
+    BatchEnv, EpisodeParams, EpisodeStats, FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo,
 };
 
 /// The field list of a record type with its keys as Python strings, made once (creating
@@ -313,4 +313,115 @@ pub(crate) fn vector_info(
         cols.put(into, Some(&ended))?;
     }
     Ok(())
+}
+
+/// What [`batch_vector_info`] reads of a batch: the in-process [`BatchEnv`], or the last
+/// answer of a world on a server (`remote.rs`).
+pub(crate) trait Source {
+    /// Number of envs.
+    fn num_envs(&self) -> usize;
+    /// The info of env `i` (computed on demand in-process).
+    fn info(&self, i: usize) -> StepInfo;
+    /// The final observation and info of env `i` (`same_step` mode).
+    fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)>;
+    /// Whether env `i` terminated in the last step.
+    fn terminated(&self, i: usize) -> bool;
+    /// Whether env `i` was truncated in the last step.
+    fn truncated(&self, i: usize) -> bool;
+    /// Whether env `i` was reset by the last call.
+    fn was_reset(&self, i: usize) -> bool;
+}
+
+impl Source for BatchEnv {
+    fn num_envs(&self) -> usize {
+        BatchEnv::num_envs(self)
+    }
+    fn info(&self, i: usize) -> StepInfo {
+        BatchEnv::info(self, i)
+    }
+    fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
+        BatchEnv::final_step(self, i)
+    }
+    fn terminated(&self, i: usize) -> bool {
+        BatchEnv::terminated(self, i)
+    }
+    fn truncated(&self, i: usize) -> bool {
+        BatchEnv::truncated(self, i)
+    }
+    fn was_reset(&self, i: usize) -> bool {
+        BatchEnv::was_reset(self, i)
+    }
+}
+
+/// The Gymnasium vector info of a batch's last call for the envs selected by `mask` (all if
+/// None): `infos` are the per-step infos of every env (read only if `per_step`). In
+/// `same_step` mode it also holds `final_obs` and `final_info`.
+pub(crate) fn batch_vector_info<'py, S: Source>(
+    py: Python<'py>,
+    env: &S,
+    infos: &[StepInfo],
+    mask: Option<&[bool]>,
+    per_step: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let n = env.num_envs();
+    let sel: Vec<bool> = match mask {
+        Some(m) => m.to_vec(),
+        None => vec![true; n],
+    };
+    if sel.len() != n {
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "mask: expected {n} values, got {}",
+            sel.len()
+        )));
+    }
+    let d = PyDict::new(py);
+    let finals: Vec<Option<(&[f32], &StepInfo)>> = (0..n)
+        .map(|i| if sel[i] { env.final_step(i) } else { None })
+        .collect();
+    if finals.iter().any(Option::is_some) {
+        let kw = PyDict::new(py);
+        kw.set_item("dtype", "object")?;
+        let objarr = py
+            .import("numpy")?
+            .call_method("full", (n, py.None()), Some(&kw))?;
+        let fmask: Vec<bool> = finals.iter().map(Option::is_some).collect();
+        for (i, f) in finals.iter().enumerate() {
+            if let Some((o, _)) = f {
+                objarr.set_item(i, PyArray1::from_slice(py, o))?;
+            }
+        }
+        d.set_item("final_obs", objarr)?;
+        d.set_item("_final_obs", PyArray1::from_slice(py, &fmask))?;
+        let fi = PyDict::new(py);
+        let rows: Vec<Option<&StepInfo>> = finals.iter().map(|f| f.map(|(_, i)| i)).collect();
+        vector_info(&rows, &fi, per_step)?;
+        d.set_item("final_info", fi)?;
+        d.set_item("_final_info", PyArray1::from_slice(py, &fmask))?;
+    }
+    let owned: Vec<Option<StepInfo>> = if per_step {
+        Vec::new()
+    } else {
+        // Only the envs whose episode just ended carry anything.
+        (0..n)
+            .map(|i| {
+                let ended = env.terminated(i) || env.truncated(i);
+                if sel[i] && ended && !env.was_reset(i) {
+                    Some(env.info(i))
+                } else {
+                    None
+                }
+            })
+            .collect()
+    };
+    let rows: Vec<Option<&StepInfo>> = if per_step {
+        infos
+            .iter()
+            .zip(&sel)
+            .map(|(info, &s)| s.then_some(info))
+            .collect()
+    } else {
+        owned.iter().map(Option::as_ref).collect()
+    };
+    vector_info(&rows, &d, per_step)?;
+    Ok(d)
 }

@@ -8,6 +8,7 @@
 //! | `batch.rs` | `CoreBatch`, the handle of the Gymnasium and SB3 front ends |
 //! | `info.rs` | the encoders of infos and episode records, driven by the core's field lists |
 //! | `policy.rs` | `CorePolicy`: the reference controllers and their closed loops |
+//! | `remote.rs` | `RemoteBatch` (a batch in a world on a finstab server) and `Server` (a server in this process) |
 #![warn(missing_docs)]
 
 mod batch;
@@ -15,6 +16,7 @@ mod config;
 mod guard;
 mod info;
 mod policy;
+mod remote;
 
 use pyo3::prelude::*;
 
@@ -84,5 +86,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<batch::CoreBatch>()?;
     m.add_class::<batch::CoreState>()?;
     m.add_class::<policy::CorePolicy>()?;
+    m.add_class::<remote::RemoteBatch>()?;
+    m.add_class::<remote::Server>()?;
     Ok(())
 }

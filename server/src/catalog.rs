@@ -6,17 +6,17 @@
 //!
 //! | name | dtype | shape (N envs) | what |
 //! |---|---|---|---|
-//! | `observation` | FLOAT | [N, 11] | the observation, with the observation space's bounds |
-//! | `reward` | DOUBLE | [N] | the reward of the last step |
-//! | `discount` | DOUBLE | [N] | 0 where the episode terminated, else 1 |
-//! | `terminated`, `truncated` | BOOL | [N] | Gymnasium's flags |
-//! | `was_reset`, `needs_reset` | BOOL | [N] | the env was reset by this call; it has ended and awaits a reset |
-//! | `<info key>` | DOUBLE, INT64, BOOL | [N] or [N, w] | every per-step info signal (`roll_rad`, `fin_angle_rad`, …) |
-//! | `episode.ended`, `episode.<key>` | BOOL, DOUBLE, INT64 | [N] | the episode statistics where an episode ended (zeros elsewhere) |
+//! | `observation` | FLOAT | `[N, 11]` | the observation, with the observation space's bounds |
+//! | `reward` | DOUBLE | `[N]` | the reward of the last step |
+//! | `discount` | DOUBLE | `[N]` | 0 where the episode terminated, else 1 |
+//! | `terminated`, `truncated` | BOOL | `[N]` | Gymnasium's flags |
+//! | `was_reset`, `needs_reset` | BOOL | `[N]` | the env was reset by this call; it has ended and awaits a reset |
+//! | `<info key>` | DOUBLE, INT64, BOOL | `[N]` or `[N, w]` | every per-step info signal (`roll_rad`, `fin_angle_rad`, …) |
+//! | `episode.ended`, `episode.<key>` | BOOL, DOUBLE, INT64 | `[N]` | the episode statistics where an episode ended (zeros elsewhere) |
 //! | `final.present`, `final.observation`, `final.<info key>`, `final.episode.ended`, `final.episode.<key>` | | | `same_step` mode: the final observation and info of an episode that ended and was reset in this step |
 //!
-//! Actions: `action` (FLOAT [N, 2], bounds [-1, 1]) and `action_f64` (DOUBLE, same shape, no
-//! declared bounds: values outside [-1, 1] are clipped and flagged by the env, exactly as
+//! Actions: `action` (FLOAT `[N, 2]`, bounds −1 to 1) and `action_f64` (DOUBLE, same shape, no
+//! declared bounds: values outside −1 to 1 are clipped and flagged by the env, exactly as
 //! in-process; finstab's own clients send it, so float64 actions arrive unrounded).
 
 use std::collections::HashMap;

@@ -6,7 +6,7 @@ use std::net::{SocketAddr, TcpListener};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use tokio::sync::oneshot;
+use tokio::sync::watch;
 use tokio_stream::wrappers::TcpListenerStream;
 
 use crate::config::ServerConfig;
@@ -19,7 +19,7 @@ pub struct Running {
     /// The address it listens on (the port it got, for port 0).
     pub local_addr: SocketAddr,
     shared: Arc<Shared>,
-    stop: Option<oneshot::Sender<()>>,
+    stop: Option<watch::Sender<bool>>,
     thread: Option<JoinHandle<Result<(), ServerError>>>,
 }
 
@@ -35,10 +35,11 @@ impl Running {
     }
 
     /// Stops accepting, ends the open streams, waits for the serving thread; the worlds
-    /// are freed. Calling it twice is fine.
+    /// are freed. Connections that do not close within [`SHUTDOWN_GRACE_S`] (a client that
+    /// stalls a TLS handshake, say) are cut. Calling it twice is fine.
     pub fn shutdown(&mut self) -> Result<(), ServerError> {
         if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
+            let _ = stop.send(true);
         }
         match self.thread.take() {
             Some(t) => t
@@ -71,6 +72,17 @@ fn read(setting: &'static str, path: &std::path::Path) -> Result<Vec<u8>, Server
         path: path.display().to_string(),
         source,
     })
+}
+
+/// How long a graceful shutdown waits for open connections to close before it cuts them, s.
+pub const SHUTDOWN_GRACE_S: f64 = 3.0;
+
+async fn stopped(mut rx: watch::Receiver<bool>) {
+    while !*rx.borrow() {
+        if rx.changed().await.is_err() {
+            return;
+        }
+    }
 }
 
 /// Checks `cfg`, binds its address and starts serving in a background thread.
@@ -114,21 +126,29 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
             .map_err(|e| ServerError::Transport(format!("--tls-cert/--tls-key: {e}")))?;
     }
-    let (stop, stopped) = oneshot::channel::<()>();
+    let (stop, stop_rx) = watch::channel(false);
     let thread = std::thread::Builder::new()
         .name("finstab-server".into())
         .spawn(move || {
-            runtime.block_on(async move {
+            let r = runtime.block_on(async move {
                 let listener = tokio::net::TcpListener::from_std(listener)
                     .map_err(|e| ServerError::Transport(e.to_string()))?;
-                builder
-                    .add_service(service)
-                    .serve_with_incoming_shutdown(TcpListenerStream::new(listener), async {
-                        let _ = stopped.await;
-                    })
-                    .await
-                    .map_err(|e| ServerError::Transport(e.to_string()))
-            })
+                let serve = builder.add_service(service).serve_with_incoming_shutdown(
+                    TcpListenerStream::new(listener),
+                    stopped(stop_rx.clone()),
+                );
+                let cut = async {
+                    stopped(stop_rx).await;
+                    tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_GRACE_S)).await;
+                };
+                tokio::select! {
+                    r = serve => r.map_err(|e| ServerError::Transport(e.to_string())),
+                    () = cut => Ok(()),
+                }
+            });
+            // Tasks still running (connections that were cut) are dropped here.
+            runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+            r
         })
         .map_err(|e| ServerError::Transport(format!("cannot start the serving thread: {e}")))?;
     Ok(Running {

@@ -169,6 +169,23 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="finstab_episode.png", help="PNG to write")
     pl.add_argument("--window", nargs=2, type=float, default=None, metavar=("T0", "T1"), help="time window, s")
     pl.add_argument("--frames", action="store_true", help="also write rgb_array frames beside the plot")
+    sv = sub.add_parser("serve", help="serve environments over the network (dm_env_rpc on gRPC)")
+    sv.add_argument("--address", default=None, help="HOST:PORT to listen on (default 127.0.0.1:50051; port 0 = a free port)")
+    sv.add_argument("--token-file", default=None, help="file holding the token clients must send (needed off loopback)")
+    for flag, kind, what in (
+        ("--max-envs", int, "most envs in one world"),
+        ("--max-worlds", int, "most worlds on the server"),
+        ("--max-worlds-per-connection", int, "most worlds one connection may own"),
+        ("--max-envs-total", int, "most envs over all worlds"),
+        ("--max-message-bytes", int, "largest request, bytes"),
+        ("--max-config-bytes", int, "largest configuration text, bytes"),
+        ("--max-in-flight", int, "answers queued per stream before the server stops reading it"),
+        ("--idle-timeout-s", float, "drop a connection idle this long, s (0 = never)"),
+        ("--threads", int, "threads of a large world (0 = one per core)"),
+    ):
+        sv.add_argument(flag, type=kind, default=None, help=f"{what} (default: the server's)")
+    sv.add_argument("--tls-cert", default=None, help="PEM certificate chain (TLS, with --tls-key)")
+    sv.add_argument("--tls-key", default=None, help="PEM private key (TLS, with --tls-cert)")
     lc = sub.add_parser("curves", help="learning curves of train runs against the reference controllers (PNG)")
     lc.add_argument("runs", nargs="+", help="output directories of `train`")
     lc.add_argument("--out", default="learning_curves.png", help="PNG to write")
@@ -179,6 +196,17 @@ def main(argv: list[str] | None = None) -> int:
     """Runs the command line with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
     p = build_parser()
     args = p.parse_args(argv)
+    if args.cmd == "serve":
+        from finstab.server import serve
+
+        keys = ("address", "token_file", "max_envs", "max_worlds", "max_worlds_per_connection", "max_envs_total",
+                "max_message_bytes", "max_config_bytes", "max_in_flight", "idle_timeout_s", "threads", "tls_cert",
+                "tls_key")
+        try:
+            return serve(**{k: getattr(args, k) for k in keys})
+        except (ValueError, OSError) as e:
+            print(f"finstab serve: {e}", file=sys.stderr)
+            return 2
     if args.cmd == "curves":
         from finstab.rl import learning_curves
 

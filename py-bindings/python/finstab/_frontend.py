@@ -10,7 +10,10 @@ import numpy as np
 from gymnasium import spaces as gym_spaces
 
 from finstab import _core
-from finstab._core import CoreBatch, CoreState
+from finstab._core import CoreBatch, CoreState, RemoteBatch
+
+#: What a front end holds: a batch in this process, or one in a world on a finstab server.
+Core = CoreBatch | RemoteBatch
 
 #: Episode length in steps of the default (``realistic``) configuration; the registered
 #: ``finstab/FinStab-v0`` uses it as ``max_episode_steps``.
@@ -28,7 +31,33 @@ OBS_INDEX: dict[str, int] = {name: i for i, name in enumerate(_core.OBS_NAMES)}
 ALLOWED = slice(OBS_INDEX["allowed_front_lo_rad"], OBS_INDEX["allowed_rear_hi_rad"] + 1)
 
 
-def spaces(core: _core.CoreBatch) -> tuple[gym_spaces.Box, gym_spaces.Box]:
+def make_core(
+    texts: list[str],
+    mode: str,
+    threads: int,
+    index: Any,
+    *,
+    address: str | None,
+    token: str | None,
+    per_step: bool = True,
+) -> Core:
+    """The batch of a front end: in this process, or (``address`` given) in a new world on
+    the finstab server at ``address`` (``HOST:PORT``; ``https://HOST:PORT`` for TLS),
+    authenticated with ``token``. Both give the same results bit for bit."""
+    if address is None:
+        if token is not None:
+            raise ValueError("token: given without an address (it is the server's token)")
+        return _core.CoreBatch(texts, mode, threads, index)
+    if not isinstance(address, str) or not address:
+        raise TypeError(f"address: expected 'HOST:PORT', got {address!r}")
+    if token is not None and not isinstance(token, str):
+        raise TypeError(f"token: expected a str, got {type(token).__name__}")
+    return _core.RemoteBatch(
+        address, texts, mode, index, token=token, per_step=per_step, num_threads=threads
+    )
+
+
+def spaces(core: Core) -> tuple[gym_spaces.Box, gym_spaces.Box]:
     """The observation and action space of one env of a batch."""
     low, high = core.observation_bounds()
     obs = gym_spaces.Box(low=low, high=high, dtype=np.float32)
@@ -116,7 +145,7 @@ class CoreHandle:
       env from its configuration in the other process instead.
     """
 
-    _core: CoreBatch
+    _core: Core
     _closed_name = "the environment"
 
     def _check_open(self) -> None:

@@ -15,6 +15,7 @@ from finstab._frontend import (
     DEFAULT_EPISODE_STEPS,
     RENDER_MODES,
     CoreHandle,
+    make_core,
     check_num_threads,
     check_render_mode,
     check_render_size,
@@ -126,6 +127,9 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     - ``render_width_px``, ``render_height_px``: frame size, px (default 600 × 400; width
       480–4096, height 320–4096).
     - ``num_threads``: worker threads of the core (1 is right for a single env).
+    - ``address``, ``token``: run the env in a world on a finstab server (``python -m
+      finstab serve``) instead of in this process, with the same results bit for bit (see
+      :class:`finstab.FinStabVectorEnv`).
 
     ``gymnasium.make("finstab/FinStab-v0", **kwargs)`` and ``gymnasium.make_vec(...)`` (every
     vectorization mode) give episodes of the configuration's own length: the ids are
@@ -150,13 +154,15 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         num_threads: int = 1,
         render_width_px: int = _core.RENDER_WIDTH_PX,
         render_height_px: int = _core.RENDER_HEIGHT_PX,
+        address: str | None = None,
+        token: str | None = None,
         **overrides: Any,
     ) -> None:
         check_render_mode(render_mode, self.metadata["render_modes"])
         self._render_size = check_render_size(render_width_px, render_height_px)
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, owner="FinStabEnv")
-        self._core = _core.CoreBatch(texts, "disabled", threads, index)
+        self._core = make_core(texts, "disabled", threads, index, address=address, token=token)
         self.observation_space, self.action_space = spaces(self._core)
         self.render_mode = render_mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]

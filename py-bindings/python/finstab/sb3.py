@@ -31,6 +31,7 @@ from finstab._config import as_actions, loads, resolve
 from finstab._frontend import (
     RENDER_MODES,
     CoreHandle,
+    make_core,
     check_num_envs,
     check_num_threads,
     check_render_mode,
@@ -109,6 +110,8 @@ class FinStabVecEnv(CoreHandle, VecEnv):
             ``VecVideoRecorder`` records them (``metadata["render_fps"]``: one frame per
             control step).
         render_width_px, render_height_px: frame size, px (default 600 × 400).
+        address, token: run the batch in a world on a finstab server (see
+            :class:`finstab.FinStabVectorEnv`).
         overrides: configuration keys by name (keyword arguments), as for ``FinStabEnv``.
 
     Rewards are float32 and ``dones`` = terminated or truncated, as in ``DummyVecEnv``. It
@@ -134,6 +137,8 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         render_mode: str | None = None,
         render_width_px: int = _core.RENDER_WIDTH_PX,
         render_height_px: int = _core.RENDER_HEIGHT_PX,
+        address: str | None = None,
+        token: str | None = None,
         **overrides: Any,
     ) -> None:
         num_envs = check_num_envs(num_envs)
@@ -141,7 +146,7 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         self._render_size = check_render_size(render_width_px, render_height_px)
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVecEnv")
-        self._core = _core.CoreBatch(texts, "same_step", threads, index)
+        self._core = make_core(texts, "same_step", threads, index, address=address, token=token)
         self._render_mode = render_mode
         self._step_info = bool(step_info)
         self._views = [_EnvView(self, i) for i in range(int(num_envs))]

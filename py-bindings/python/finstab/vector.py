@@ -18,6 +18,7 @@ from finstab._frontend import (
     RENDER_MODES,
     CoreHandle,
     check_num_envs,
+    make_core,
     check_num_threads,
     check_render_mode,
     check_render_size,
@@ -87,6 +88,11 @@ class FinStabVectorEnv(CoreHandle, VectorEnv):
             episode statistics, and ``final_obs``/``final_info`` in ``SAME_STEP`` mode) —
             building 17 arrays per step costs about as much as the physics, so training loops
             that read only episode results should pass ``"episode"``.
+        address: if given (``"HOST:PORT"``), the batch runs in a world on the finstab server
+            there (``python -m finstab serve``) instead of in this process, with the same
+            results bit for bit; ``num_threads`` is then the server's business (its
+            ``--threads``). Rendering, snapshots and copies are not available remotely.
+        token: the server's token (its ``--token-file``), if it asks for one.
         overrides: configuration keys by name (keyword arguments), as for ``FinStabEnv``.
 
     ``reset(seed=s)`` seeds env i with s + i (or pass a list of seeds), exactly like
@@ -109,6 +115,8 @@ class FinStabVectorEnv(CoreHandle, VectorEnv):
         info: str = "all",
         render_width_px: int = _core.RENDER_WIDTH_PX,
         render_height_px: int = _core.RENDER_HEIGHT_PX,
+        address: str | None = None,
+        token: str | None = None,
         **overrides: Any,
     ) -> None:
         if info not in ("all", "episode"):
@@ -120,7 +128,10 @@ class FinStabVectorEnv(CoreHandle, VectorEnv):
         self._render_size = check_render_size(render_width_px, render_height_px)
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVectorEnv")
-        self._core = _core.CoreBatch(texts, _NAMES[mode], threads, index)
+        self._core = make_core(
+            texts, _NAMES[mode], threads, index, address=address, token=token,
+            per_step=self._per_step,
+        )
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]

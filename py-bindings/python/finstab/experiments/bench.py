@@ -228,6 +228,70 @@ def render_rates(quick: bool = False, seconds: float = 0.5, repeats: int = 3) ->
     return out
 
 
+def remote_rates(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str, Any]:
+    """The server over loopback: a ``python -m finstab serve`` process, stepped by
+    ``FinStabVectorEnv(..., address=...)`` from this one (1, 256, 4096-env worlds, both info
+    modes) beside the same front end in-process, and the median round trip of one 1-env
+    Step (finstab's client, and the dm_env_rpc package's pure-Python gRPC client)."""
+    import subprocess
+
+    from finstab import FinStabVectorEnv
+
+    if quick:
+        seconds, repeats = 0.05, 3
+    p = subprocess.Popen([sys.executable, "-m", "finstab", "serve", "--address", "127.0.0.1:0"],
+                         stdout=subprocess.PIPE, text=True)
+    rows: list[dict[str, Any]] = []
+    try:
+        assert p.stdout is not None
+        address = p.stdout.readline().split()[-1]
+        for n in ((1, 256) if quick else (1, 256, 4096)):
+            for info in ("all", "episode"):
+                rates = {}
+                for where in ("in-process", "remote"):
+                    env = FinStabVectorEnv(n, info=info, address=address if where == "remote" else None)
+                    env.reset(seed=0)
+                    a = np.zeros((n, 2), np.float32)
+                    rates[where] = _rate(lambda: env.step(a), n, seconds, repeats)
+                    env.close()
+                rows.append({"batch": n, "info": info, **rates, "ratio": rates["remote"] / rates["in-process"]})
+                print(f"  remote batch {n:>5} info={info:<7}: {rates['remote'] / 1e6:8.3f} M steps/s "
+                      f"({100 * rows[-1]['ratio']:.0f} % of in-process)", file=sys.stderr)
+        # Round trips of a 1-env Step.
+        env = FinStabVectorEnv(1, info="episode", address=address)
+        env.reset(seed=0)
+        a = np.zeros((1, 2), np.float32)
+        lat = []
+        for _ in range(200 if quick else 3000):
+            t = time.perf_counter()
+            env.step(a)
+            lat.append(time.perf_counter() - t)
+        env.close()
+        rtt = {"finstab client (FinStabVectorEnv, 1 env, info=episode)": statistics.median(lat)}
+        try:
+            import grpc
+            from dm_env_rpc.v1 import connection, dm_env_rpc_pb2 as pb, tensor_utils
+
+            c = connection.Connection(grpc.insecure_channel(address))
+            w = c.send(pb.CreateWorldRequest()).world_name
+            specs = c.send(pb.JoinWorldRequest(world_name=w)).specs
+            uid = next(u for u, s in specs.observations.items() if s.name == "observation")
+            req = pb.StepRequest(actions={1: tensor_utils.pack_tensor(np.zeros(2, np.float32))}, requested_observations=[uid])
+            lat = []
+            for _ in range(200 if quick else 3000):
+                t = time.perf_counter()
+                c.send(req)
+                lat.append(time.perf_counter() - t)
+            c.close()
+            rtt["dm_env_rpc Python client (grpcio), observation only"] = statistics.median(lat)
+        except ImportError:
+            pass
+    finally:
+        p.terminate()
+        p.wait(timeout=30)
+    return {"rows": rows, "round_trip_s": rtt}
+
+
 def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str, Any]:
     """All measurements; see the module docs."""
     import numpy as np  # noqa: F401  (imported above; kept for clarity when run standalone)
@@ -261,8 +325,10 @@ def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str
             add("DummyVecEnv[FinStabEnv]", n, None, _dummy(n))
     ppo = ppo_cycle(num_envs=4 if quick else 16, n_steps=64 if quick else 256, cycles=1 if quick else 3)
     render = render_rates(quick)
+    remote = remote_rates(quick)
     return {
         "rows": rows,
+        "remote": remote,
         "ppo": ppo,
         "render": render,
         "peak_memory_mb": _peak_mb(),
@@ -371,6 +437,18 @@ def report(res: dict[str, Any]) -> str:
             line += (f"; moviepy encodes {rd['encode_frames_per_s']:,.0f} frames/s, so recording a video is "
                      f"{single / rd['encode_frames_per_s']:.1f}× more encoding than drawing")
         out += ["", line + "."]
+    rm = res.get("remote")
+    if rm:
+        out += ["", "Served over loopback (`python -m finstab serve` in another process; `FinStabVectorEnv(..., address=...)`):", "",
+                "| envs per world | info | remote M env-steps/s | in-process M env-steps/s | remote / in-process |", "|---|---|---|---|---|"]
+        for r in rm["rows"]:
+            out.append(f"| {r['batch']} | {r['info']} | {r['remote'] / 1e6:.3f} | {r['in-process'] / 1e6:.3f} | {100 * r['ratio']:.0f} % |")
+        out += [""] + [f"Median round trip of a 1-env Step, {k}: {1e6 * v:.0f} µs." for k, v in rm["round_trip_s"].items()]
+        big_r = max((r for r in rm["rows"] if r["info"] == "all"), key=lambda r: r["batch"])
+        out += ["", "| target | measured | met |", "|---|---|---|"]
+        target(f"a {big_r['batch']}-env world ≥ 50 % of in-process (info=all)", 100 * big_r["ratio"], 50.0, "{:.0f} %")
+        first = next(iter(rm["round_trip_s"].values()))
+        out.append(f"| 1-env Step round trip ≤ 150 µs median | {1e6 * first:.0f} µs | {'yes' if first <= 150e-6 else 'no'} |")
     out += ["", f"Peak memory of the benchmark process: {res['peak_memory_mb']:.0f} MB; finstab envs' resident-set growth: "
             + ", ".join(f"{r['batch']} envs {r['memory_mb']:.1f} MB" for r in rows if r["env"] == ours and r["threads"] == threads[0] and r["memory_mb"] is not None)]
     return "\n".join(out)

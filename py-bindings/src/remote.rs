@@ -1,0 +1,1100 @@
+//! The network: `RemoteBatch`, a batch run in a world on a finstab server (the same methods
+//! as `CoreBatch` for the front ends, answers decoded into the core's own records so that
+//! the infos are built by the same encoders), and `Server`, a server run inside this
+//! process (the GIL released while it serves).
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use numpy::ndarray::{Array1, Array2};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::{
+    PyConnectionError, PyLookupError, PyNotImplementedError, PyOSError, PyPermissionError,
+    PyRuntimeError, PyTimeoutError, PyValueError,
+};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple};
+use tokio::sync::mpsc;
+
+use finstab_core::{
+    AutoresetMode, Config, EpisodeStats, FieldSink, FieldsMut, StepInfo, ACT_DIM, OBS_DIM,
+};
+use finstab_server::proto::dm_env_rpc::v1::environment_client::EnvironmentClient;
+use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
+use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
+use finstab_server::proto::dm_env_rpc::v1::tensor::Payload;
+use finstab_server::proto::dm_env_rpc::v1::*;
+use finstab_server::tensor as tz;
+
+use crate::config::parse_configs;
+use crate::info::{batch_vector_info, step_info_dict, Source};
+
+/// The exception for a refusal of the server (`google.rpc.Status`) or a transport failure.
+fn status_err(code: i32, message: &str) -> PyErr {
+    let msg = format!("server: {message}");
+    match code {
+        3 | 11 => PyValueError::new_err(msg), // INVALID_ARGUMENT, OUT_OF_RANGE
+        5 => PyLookupError::new_err(msg),     // NOT_FOUND
+        7 | 16 => PyPermissionError::new_err(msg), // PERMISSION_DENIED, UNAUTHENTICATED
+        8 => PyValueError::new_err(msg),      // RESOURCE_EXHAUSTED: names the limit
+        4 => PyTimeoutError::new_err(msg),    // DEADLINE_EXCEEDED
+        12 => PyNotImplementedError::new_err(msg), // UNIMPLEMENTED
+        14 | 1 => PyConnectionError::new_err(msg), // UNAVAILABLE, CANCELLED
+        _ => PyRuntimeError::new_err(msg),
+    }
+}
+
+fn tonic_err(s: tonic::Status) -> PyErr {
+    status_err(s.code() as i32, s.message())
+}
+
+/// One stream to a server, driven by a runtime of its own (calls block, with the GIL
+/// released by the caller).
+struct Stream {
+    rt: tokio::runtime::Runtime,
+    tx: mpsc::Sender<EnvironmentRequest>,
+    rx: tonic::Streaming<EnvironmentResponse>,
+    timeout: Duration,
+}
+
+impl Stream {
+    fn connect(
+        address: &str,
+        token: Option<&str>,
+        tls_ca: Option<&str>,
+        timeout_s: f64,
+    ) -> PyResult<Self> {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| PyRuntimeError::new_err(format!("runtime: {e}")))?;
+        let timeout = Duration::from_secs_f64(timeout_s);
+        let (scheme, host) = match address.strip_prefix("https://") {
+            Some(h) => ("https", h),
+            None => ("http", address.strip_prefix("http://").unwrap_or(address)),
+        };
+        let uri = format!("{scheme}://{host}");
+        let mut ep = tonic::transport::Endpoint::from_shared(uri.clone())
+            .map_err(|e| {
+                PyValueError::new_err(format!("address: {address:?} is not HOST:PORT ({e})"))
+            })?
+            .connect_timeout(timeout)
+            .tcp_nodelay(true);
+        if scheme == "https" {
+            let mut tls = tonic::transport::ClientTlsConfig::new();
+            if let Some(ca) = tls_ca {
+                let pem = std::fs::read(ca)
+                    .map_err(|e| PyOSError::new_err(format!("tls_ca: {ca}: {e}")))?;
+                tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(pem));
+            }
+            let domain = host.rsplit_once(':').map_or(host, |(h, _)| h);
+            tls = tls.domain_name(domain.to_string());
+            ep = ep
+                .tls_config(tls)
+                .map_err(|e| PyValueError::new_err(format!("tls_ca: {e}")))?;
+        }
+        let token = token.map(|t| format!("Bearer {t}"));
+        let (tx, rx) = rt.block_on(async {
+            let channel = ep.connect().await.map_err(|e| {
+                PyConnectionError::new_err(format!("address: cannot connect to {address} ({e})"))
+            })?;
+            let mut client = EnvironmentClient::new(channel)
+                .max_decoding_message_size(usize::MAX)
+                .max_encoding_message_size(usize::MAX);
+            let (tx, rx) = mpsc::channel::<EnvironmentRequest>(4);
+            let mut req = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
+            if let Some(t) = &token {
+                let v = t
+                    .parse()
+                    .map_err(|_| PyValueError::new_err("token: not printable ASCII"))?;
+                req.metadata_mut().insert("authorization", v);
+            }
+            let resp = tokio::time::timeout(timeout, client.process(req))
+                .await
+                .map_err(|_| {
+                    PyTimeoutError::new_err(format!(
+                        "server: no answer from {address} in {timeout_s} s"
+                    ))
+                })?
+                .map_err(tonic_err)?;
+            Ok::<_, PyErr>((tx, resp.into_inner()))
+        })?;
+        Ok(Stream {
+            rt,
+            tx,
+            rx,
+            timeout,
+        })
+    }
+
+    /// Sends one request and waits for its answer.
+    fn call(&mut self, payload: Req) -> PyResult<Resp> {
+        let (tx, rx, timeout) = (&self.tx, &mut self.rx, self.timeout);
+        let r = self.rt.block_on(async {
+            tx.send(EnvironmentRequest {
+                payload: Some(payload),
+            })
+            .await
+            .map_err(|_| PyConnectionError::new_err("server: the stream is closed"))?;
+            match tokio::time::timeout(timeout, rx.message()).await {
+                Err(_) => Err(PyTimeoutError::new_err(format!(
+                    "server: no answer in {} s",
+                    timeout.as_secs_f64()
+                ))),
+                Ok(Err(s)) => Err(tonic_err(s)),
+                Ok(Ok(None)) => Err(PyConnectionError::new_err("server: the stream ended")),
+                Ok(Ok(Some(m))) => Ok(m),
+            }
+        })?;
+        match r.payload {
+            Some(Resp::Error(s)) => Err(status_err(s.code, &s.message)),
+            Some(p) => Ok(p),
+            None => Err(PyRuntimeError::new_err("server: an empty answer")),
+        }
+    }
+}
+
+/// The UIDs a client uses, found by name in the specs.
+struct Uids {
+    observation: u64,
+    reward: u64,
+    terminated: u64,
+    truncated: u64,
+    was_reset: u64,
+    needs_reset: u64,
+    final_present: u64,
+    final_observation: u64,
+    episode_ended: u64,
+    final_episode_ended: u64,
+    info: Vec<u64>,
+    episode: Vec<u64>,
+    final_info: Vec<u64>,
+    final_episode: Vec<u64>,
+    action_f64: u64,
+}
+
+impl Uids {
+    fn new(specs: &ActionObservationSpecs) -> PyResult<Self> {
+        let obs: HashMap<&str, u64> = specs
+            .observations
+            .iter()
+            .map(|(&u, s)| (s.name.as_str(), u))
+            .collect();
+        let get = |name: &str| -> PyResult<u64> {
+            obs.get(name).copied().ok_or_else(|| {
+                PyRuntimeError::new_err(format!(
+                    "server: it serves no observation {name:?} (another finstab version?)"
+                ))
+            })
+        };
+        let fields = |prefix: &str, names: &[&str]| -> PyResult<Vec<u64>> {
+            names.iter().map(|n| get(&format!("{prefix}{n}"))).collect()
+        };
+        let info_names: Vec<&str> = <StepInfo as finstab_core::Fields>::schema()
+            .iter()
+            .map(|f| f.name)
+            .collect();
+        let stats_names: Vec<&str> = <EpisodeStats as finstab_core::Fields>::schema()
+            .iter()
+            .map(|f| f.name)
+            .collect();
+        let action_f64 = specs
+            .actions
+            .iter()
+            .find(|(_, s)| s.name == "action_f64")
+            .map(|(&u, _)| u)
+            .ok_or_else(|| PyRuntimeError::new_err("server: it serves no action \"action_f64\""))?;
+        Ok(Uids {
+            observation: get("observation")?,
+            reward: get("reward")?,
+            terminated: get("terminated")?,
+            truncated: get("truncated")?,
+            was_reset: get("was_reset")?,
+            needs_reset: get("needs_reset")?,
+            final_present: get("final.present")?,
+            final_observation: get("final.observation")?,
+            episode_ended: get("episode.ended")?,
+            final_episode_ended: get("final.episode.ended")?,
+            info: fields("", &info_names)?,
+            episode: fields("episode.", &stats_names)?,
+            final_info: fields("final.", &info_names)?,
+            final_episode: fields("final.episode.", &stats_names)?,
+            action_f64,
+        })
+    }
+
+    /// What to request: everything a `CoreBatch` answers (`per_step`: the per-step info
+    /// signals too).
+    fn requested(&self, per_step: bool) -> Vec<u64> {
+        let mut v = vec![
+            self.observation,
+            self.reward,
+            self.terminated,
+            self.truncated,
+            self.was_reset,
+            self.needs_reset,
+            self.final_present,
+            self.final_observation,
+            self.episode_ended,
+            self.final_episode_ended,
+        ];
+        v.extend(&self.episode);
+        v.extend(&self.final_episode);
+        if per_step {
+            v.extend(&self.info);
+            v.extend(&self.final_info);
+        }
+        v
+    }
+}
+
+/// A column of an answer.
+#[derive(Clone, Copy)]
+enum Col<'a> {
+    F(&'a [f64]),
+    I(&'a [i64]),
+    B(&'a [bool]),
+}
+
+fn col(t: Option<&Tensor>) -> Option<Col<'_>> {
+    match t?.payload.as_ref()? {
+        Payload::Doubles(a) => Some(Col::F(&a.array)),
+        Payload::Int64s(a) => Some(Col::I(&a.array)),
+        Payload::Bools(a) => Some(Col::B(&a.array)),
+        _ => None,
+    }
+}
+
+/// Writes row `row` of the columns into a record (fields without a column stay as they
+/// are; a column too short for the row is a protocol error, reported after the walk).
+struct Rows<'a> {
+    cols: &'a [Option<Col<'a>>],
+    k: usize,
+    row: usize,
+    bad: Option<usize>,
+}
+
+impl Rows<'_> {
+    fn next(&mut self) -> (Option<Col<'_>>, usize) {
+        let c = self.cols.get(self.k).copied().flatten();
+        self.k += 1;
+        (c, self.k - 1)
+    }
+}
+
+impl FieldSink for Rows<'_> {
+    fn float(&mut self, _: &'static str, v: &mut f64) {
+        let row = self.row;
+        match self.next() {
+            (Some(Col::F(c)), k) => match c.get(row) {
+                Some(x) => *v = *x,
+                None => self.bad = Some(k),
+            },
+            (None, _) => {}
+            (_, k) => self.bad = Some(k),
+        }
+    }
+    fn int(&mut self, _: &'static str, v: &mut i64) {
+        let row = self.row;
+        match self.next() {
+            (Some(Col::I(c)), k) => match c.get(row) {
+                Some(x) => *v = *x,
+                None => self.bad = Some(k),
+            },
+            (None, _) => {}
+            (_, k) => self.bad = Some(k),
+        }
+    }
+    fn flag(&mut self, _: &'static str, v: &mut bool) {
+        let row = self.row;
+        match self.next() {
+            (Some(Col::B(c)), k) => match c.get(row) {
+                Some(x) => *v = *x,
+                None => self.bad = Some(k),
+            },
+            (None, _) => {}
+            (_, k) => self.bad = Some(k),
+        }
+    }
+    fn int_or_none(&mut self, name: &'static str, v: &mut Option<i64>) {
+        let mut x = v.unwrap_or(0);
+        self.int(name, &mut x);
+        *v = (x != 0).then_some(x);
+    }
+    fn floats(&mut self, _: &'static str, v: &mut [f64]) {
+        let (row, w) = (self.row, v.len());
+        match self.next() {
+            (Some(Col::F(c)), k) => match c.get(row * w..(row + 1) * w) {
+                Some(x) => v.copy_from_slice(x),
+                None => self.bad = Some(k),
+            },
+            (None, _) => {}
+            (_, k) => self.bad = Some(k),
+        }
+    }
+    fn flags(&mut self, _: &'static str, v: &mut [bool]) {
+        let (row, w) = (self.row, v.len());
+        match self.next() {
+            (Some(Col::B(c)), k) => match c.get(row * w..(row + 1) * w) {
+                Some(x) => v.copy_from_slice(x),
+                None => self.bad = Some(k),
+            },
+            (None, _) => {}
+            (_, k) => self.bad = Some(k),
+        }
+    }
+}
+
+fn fill<T: FieldsMut>(r: &mut T, cols: &[Option<Col<'_>>], row: usize) -> PyResult<()> {
+    let mut s = Rows {
+        cols,
+        k: 0,
+        row,
+        bad: None,
+    };
+    r.visit_mut(&mut s);
+    match s.bad {
+        Some(k) => Err(PyRuntimeError::new_err(format!(
+            "server: a malformed answer (field {k} of a record)"
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// The last answer of the world, as a `BatchEnv` would hold it.
+#[derive(Default)]
+struct Last {
+    obs: Vec<f32>,
+    reward: Vec<f64>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    was_reset: Vec<bool>,
+    needs_reset: Vec<bool>,
+    infos: Vec<StepInfo>,
+    finals: Vec<Option<(Vec<f32>, StepInfo)>>,
+    n: usize,
+}
+
+impl Source for Last {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+    fn info(&self, i: usize) -> StepInfo {
+        self.infos[i]
+    }
+    fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
+        self.finals[i].as_ref().map(|(o, f)| (&o[..], f))
+    }
+    fn terminated(&self, i: usize) -> bool {
+        self.terminated[i]
+    }
+    fn truncated(&self, i: usize) -> bool {
+        self.truncated[i]
+    }
+    fn was_reset(&self, i: usize) -> bool {
+        self.was_reset[i]
+    }
+}
+
+fn decode(s: &StepResponse, u: &Uids, n: usize) -> PyResult<Last> {
+    let o = &s.observations;
+    let bad = |what: &str| PyRuntimeError::new_err(format!("server: a malformed answer ({what})"));
+    let floats = |uid: u64, w: usize, what: &str| -> PyResult<Vec<f32>> {
+        match o.get(&uid).and_then(|t| t.payload.as_ref()) {
+            Some(Payload::Floats(a)) if a.array.len() == n * w => Ok(a.array.clone()),
+            _ => Err(bad(what)),
+        }
+    };
+    let bools = |uid: u64, what: &str| -> PyResult<Vec<bool>> {
+        match col(o.get(&uid)) {
+            Some(Col::B(a)) if a.len() == n => Ok(a.to_vec()),
+            _ => Err(bad(what)),
+        }
+    };
+    let reward = match col(o.get(&u.reward)) {
+        Some(Col::F(a)) if a.len() == n => a.to_vec(),
+        _ => return Err(bad("reward")),
+    };
+    let info_cols: Vec<Option<Col<'_>>> = u.info.iter().map(|k| col(o.get(k))).collect();
+    let stats_cols: Vec<Option<Col<'_>>> = u.episode.iter().map(|k| col(o.get(k))).collect();
+    let finfo_cols: Vec<Option<Col<'_>>> = u.final_info.iter().map(|k| col(o.get(k))).collect();
+    let fstats_cols: Vec<Option<Col<'_>>> = u.final_episode.iter().map(|k| col(o.get(k))).collect();
+    let ended = bools(u.episode_ended, "episode.ended")?;
+    let fpresent = bools(u.final_present, "final.present")?;
+    let fended = bools(u.final_episode_ended, "final.episode.ended")?;
+    let fobs = floats(u.final_observation, OBS_DIM, "final.observation")?;
+    let mut infos = vec![StepInfo::default(); n];
+    let mut finals = Vec::with_capacity(n);
+    for i in 0..n {
+        fill(&mut infos[i], &info_cols, i)?;
+        if ended[i] {
+            let mut e = EpisodeStats::default();
+            fill(&mut e, &stats_cols, i)?;
+            infos[i].episode = Some(e);
+        }
+        if fpresent[i] {
+            let mut fi = StepInfo::default();
+            fill(&mut fi, &finfo_cols, i)?;
+            if fended[i] {
+                let mut e = EpisodeStats::default();
+                fill(&mut e, &fstats_cols, i)?;
+                fi.episode = Some(e);
+            }
+            finals.push(Some((fobs[i * OBS_DIM..(i + 1) * OBS_DIM].to_vec(), fi)));
+        } else {
+            finals.push(None);
+        }
+    }
+    Ok(Last {
+        obs: floats(u.observation, OBS_DIM, "observation")?,
+        reward,
+        terminated: bools(u.terminated, "terminated")?,
+        truncated: bools(u.truncated, "truncated")?,
+        was_reset: bools(u.was_reset, "was_reset")?,
+        needs_reset: bools(u.needs_reset, "needs_reset")?,
+        infos,
+        finals,
+        n,
+    })
+}
+
+/// A batch run in a world on a finstab server: the methods of `CoreBatch` that the front
+/// ends use, with the same results bit for bit. Snapshots, rendering, `episode_params`
+/// and `encounter` are not served (NotImplementedError).
+#[pyclass(module = "finstab._core")]
+pub(crate) struct RemoteBatch {
+    stream: Option<Stream>,
+    world: String,
+    uids: Uids,
+    requested: Vec<u64>,
+    configs: Vec<Config>,
+    index: Vec<u32>,
+    mode: AutoresetMode,
+    bounds: ([f32; OBS_DIM], [f32; OBS_DIM]),
+    last: Last,
+    num_threads: usize,
+    address: String,
+}
+
+fn closed_err() -> PyErr {
+    PyRuntimeError::new_err("this batch is closed: create a new one")
+}
+
+fn not_served(what: &str) -> PyErr {
+    PyNotImplementedError::new_err(format!(
+        "{what}: not available on a batch that runs on a server (the protocol carries \
+         actions and observations only); run the env in-process for it"
+    ))
+}
+
+impl RemoteBatch {
+    fn stream(&mut self) -> PyResult<&mut Stream> {
+        self.stream.as_mut().ok_or_else(closed_err)
+    }
+
+    fn n(&self) -> usize {
+        self.index.len()
+    }
+
+    /// One Step (actions None: the first step of a sequence), decoded into `last`.
+    fn step_world(&mut self, py: Python<'_>, actions: Option<Vec<f64>>) -> PyResult<()> {
+        let n = self.n();
+        let dims: Vec<usize> = if n == 1 {
+            vec![ACT_DIM]
+        } else {
+            vec![n, ACT_DIM]
+        };
+        let mut map = HashMap::new();
+        if let Some(a) = actions {
+            map.insert(self.uids.action_f64, tz::doubles(a, &dims));
+        }
+        let req = Req::Step(StepRequest {
+            actions: map,
+            requested_observations: self.requested.clone(),
+        });
+        let stream = self.stream.as_mut().ok_or_else(closed_err)?;
+        let resp = py.detach(|| stream.call(req))?;
+        let Resp::Step(s) = resp else {
+            return Err(PyRuntimeError::new_err("server: not a step answer"));
+        };
+        let uids = &self.uids;
+        self.last = py.detach(|| decode(&s, uids, n))?;
+        Ok(())
+    }
+
+    fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let a = Array2::from_shape_vec((self.n(), OBS_DIM), self.last.obs.clone())
+            .map_err(|e| PyRuntimeError::new_err(format!("observation: {e}")))?;
+        Ok(a.into_pyarray(py))
+    }
+
+    fn check_index(&self, i: usize) -> PyResult<()> {
+        let n = self.n();
+        if i >= n {
+            return Err(PyValueError::new_err(format!(
+                "index: {i} is out of range for {n} envs"
+            )));
+        }
+        Ok(())
+    }
+}
+
+fn seeds_settings(seed: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<HashMap<String, Tensor>> {
+    let mut s = HashMap::new();
+    let Some(seed) = seed.filter(|s| !s.is_none()) else {
+        return Ok(s);
+    };
+    let list = if let Ok(t) = seed.cast::<PyTuple>() {
+        Some(PyList::new(seed.py(), t.iter())?)
+    } else {
+        seed.cast::<PyList>().ok().cloned()
+    };
+    if let Some(list) = list {
+        if list.len() != n {
+            return Err(PyValueError::new_err(format!(
+                "seed: expected {n} seeds, got {}",
+                list.len()
+            )));
+        }
+        let mut v = Vec::with_capacity(n);
+        let mut present = Vec::with_capacity(n);
+        for (i, item) in list.iter().enumerate() {
+            if item.is_none() {
+                v.push(0u64);
+                present.push(false);
+            } else {
+                v.push(crate::batch::seed_arg(&item, &format!("seed[{i}]"))?);
+                present.push(true);
+            }
+        }
+        s.insert(
+            "seeds".into(),
+            Tensor {
+                payload: Some(Payload::Uint64s(
+                    finstab_server::proto::dm_env_rpc::v1::tensor::Uint64Array { array: v },
+                )),
+                shape: vec![n as i32],
+            },
+        );
+        s.insert("seeds_present".into(), tz::bools(present, &[n]));
+    } else {
+        let b = crate::batch::seed_arg(seed, "seed")?;
+        s.insert(
+            "seed".into(),
+            Tensor {
+                payload: Some(Payload::Uint64s(
+                    finstab_server::proto::dm_env_rpc::v1::tensor::Uint64Array { array: vec![b] },
+                )),
+                shape: vec![],
+            },
+        );
+    }
+    Ok(s)
+}
+
+#[pymethods]
+impl RemoteBatch {
+    /// Connects to the server at `address` (`HOST:PORT`, or `https://HOST:PORT` for TLS
+    /// with the CA certificate file `tls_ca`), creates a world of the configurations
+    /// `configs` (JSON texts; env i uses `configs[index[i]]`) in `autoreset_mode` and joins
+    /// it. `token`: the server's token. `per_step`: request the per-step info signals too.
+    /// `timeout_s`: how long to wait for an answer.
+    #[new]
+    #[pyo3(signature = (address, configs, autoreset_mode="next_step", index=None, token=None, per_step=true, num_threads=0, tls_ca=None, timeout_s=60.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        address: &str,
+        configs: Vec<String>,
+        autoreset_mode: &str,
+        index: Option<PyReadonlyArray1<'_, u32>>,
+        token: Option<String>,
+        per_step: bool,
+        num_threads: usize,
+        tls_ca: Option<String>,
+        timeout_s: f64,
+    ) -> PyResult<Self> {
+        let mode = AutoresetMode::parse(autoreset_mode).map_err(crate::guard::env_err)?;
+        if !(timeout_s.is_finite() && timeout_s > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "timeout_s: {timeout_s} is not a positive number of seconds"
+            )));
+        }
+        let index: Vec<u32> = match index {
+            Some(ix) => ix.as_array().iter().copied().collect(),
+            None => (0..configs.len() as u32).collect(),
+        };
+        let cfgs = parse_configs(&configs)?;
+        if index.is_empty() || index.iter().any(|&i| i as usize >= cfgs.len()) {
+            return Err(PyValueError::new_err(
+                "index: every entry must name one of the configs",
+            ));
+        }
+        // The same checks as in-process (shared shapes), before anything is sent.
+        finstab_core::BatchEnv::with_shared_configs(&cfgs, &index[..1], mode, 1)
+            .map_err(crate::guard::env_err)?;
+        let n = index.len();
+        let mut stream =
+            py.detach(|| Stream::connect(address, token.as_deref(), tls_ca.as_deref(), timeout_s))?;
+        let texts: Vec<String> = cfgs.iter().map(|c| c.to_value().to_string()).collect();
+        let ntexts = texts.len();
+        let mut settings = HashMap::new();
+        settings.insert("config".to_string(), tz::strings(texts, &[ntexts]));
+        settings.insert(
+            "config_index".to_string(),
+            tz::int64s(index.iter().map(|&i| i64::from(i)).collect(), &[n]),
+        );
+        settings.insert("num_envs".to_string(), tz::int64s(vec![n as i64], &[]));
+        settings.insert(
+            "autoreset_mode".to_string(),
+            tz::strings(vec![mode.name().to_string()], &[1]),
+        );
+        let world =
+            match py.detach(|| stream.call(Req::CreateWorld(CreateWorldRequest { settings })))? {
+                Resp::CreateWorld(c) => c.world_name,
+                _ => return Err(PyRuntimeError::new_err("server: not a CreateWorld answer")),
+            };
+        let join = Req::JoinWorld(JoinWorldRequest {
+            world_name: world.clone(),
+            settings: HashMap::new(),
+        });
+        let specs = match py.detach(|| stream.call(join))? {
+            Resp::JoinWorld(j) => j.specs.unwrap_or_default(),
+            _ => return Err(PyRuntimeError::new_err("server: not a JoinWorld answer")),
+        };
+        let uids = Uids::new(&specs)?;
+        let requested = uids.requested(per_step);
+        let bounds = finstab_core::observation_bounds(&cfgs[0]);
+        Ok(RemoteBatch {
+            stream: Some(stream),
+            world,
+            uids,
+            requested,
+            configs: cfgs,
+            index,
+            mode,
+            bounds,
+            last: Last::default(),
+            num_threads,
+            address: address.to_string(),
+        })
+    }
+
+    /// The world's name on the server.
+    #[getter]
+    fn world_name(&self) -> &str {
+        &self.world
+    }
+
+    /// The server's address.
+    #[getter]
+    fn address(&self) -> &str {
+        &self.address
+    }
+
+    /// Number of envs.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.n()
+    }
+
+    /// Truncation length, steps.
+    #[getter]
+    fn max_episode_steps(&self) -> u64 {
+        self.configs[0].episode_steps()
+    }
+
+    /// The autoreset mode.
+    #[getter]
+    fn autoreset_mode(&self) -> &'static str {
+        self.mode.name()
+    }
+
+    /// Worker threads asked for (the server decides: its `threads` setting).
+    #[getter]
+    fn num_threads(&self) -> usize {
+        self.num_threads
+    }
+
+    /// Records the threads asked for (no effect: the server decides).
+    #[setter]
+    fn set_num_threads(&mut self, n: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.num_threads =
+            crate::batch::int_arg(n, "num_threads", 0, finstab_core::MAX_THREADS as i128)? as usize;
+        Ok(())
+    }
+
+    /// Whether `close` was called.
+    #[getter]
+    fn closed(&self) -> bool {
+        self.stream.is_none()
+    }
+
+    /// Destroys the world and closes the stream; closing twice is fine.
+    fn close(&mut self, py: Python<'_>) {
+        if let Some(mut s) = self.stream.take() {
+            let req = Req::DestroyWorld(DestroyWorldRequest {
+                world_name: self.world.clone(),
+            });
+            let _ = py.detach(|| s.call(req));
+        }
+    }
+
+    /// `(low, high)` bounds of one observation, float32.
+    #[allow(clippy::type_complexity)]
+    fn observation_bounds<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>) {
+        (
+            PyArray1::from_slice(py, &self.bounds.0),
+            PyArray1::from_slice(py, &self.bounds.1),
+        )
+    }
+
+    /// The complete configuration of env `index` as JSON text.
+    fn config_json(&self, index: usize) -> PyResult<String> {
+        self.check_index(index)?;
+        Ok(self.configs[self.index[index] as usize]
+            .to_value()
+            .to_string())
+    }
+
+    /// As `CoreBatch.reset`: a Reset of the world, then its first step.
+    #[pyo3(signature = (seed=None, mask=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        seed: Option<&Bound<'py, PyAny>>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n = self.n();
+        let mut settings = seeds_settings(seed, n)?;
+        if let Some(m) = mask {
+            let m: Vec<bool> = m.as_array().iter().copied().collect();
+            settings.insert("reset_mask".into(), tz::bools(m, &[n]));
+        }
+        let stream = self.stream()?;
+        match py.detach(|| stream.call(Req::Reset(ResetRequest { settings })))? {
+            Resp::Reset(_) => {}
+            _ => return Err(PyRuntimeError::new_err("server: not a Reset answer")),
+        }
+        self.step_world(py, None)?;
+        self.obs_array(py)
+    }
+
+    /// As `CoreBatch.step`.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<(
+        Bound<'py, PyArray2<f32>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<bool>>,
+        Bound<'py, PyArray1<bool>>,
+    )> {
+        let n = self.n();
+        let view = actions.as_array();
+        if view.shape() != [n, ACT_DIM] {
+            return Err(PyValueError::new_err(format!(
+                "actions: expected shape ({n}, {ACT_DIM}), got {:?}",
+                view.shape()
+            )));
+        }
+        let a: Vec<f64> = view.iter().copied().collect();
+        if let Some(k) = a.iter().position(|x| !x.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "actions[{}, {}] is not finite ({})",
+                k / ACT_DIM,
+                k % ACT_DIM,
+                a[k]
+            )));
+        }
+        self.step_world(py, Some(a))?;
+        let l = &self.last;
+        Ok((
+            self.obs_array(py)?,
+            Array1::from(l.reward.clone()).into_pyarray(py),
+            Array1::from(l.terminated.clone()).into_pyarray(py),
+            Array1::from(l.truncated.clone()).into_pyarray(py),
+        ))
+    }
+
+    /// As `CoreBatch.step_single`.
+    #[allow(clippy::type_complexity)]
+    fn step_single<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<(
+        Bound<'py, PyArray1<f32>>,
+        f64,
+        bool,
+        bool,
+        Bound<'py, PyDict>,
+    )> {
+        if self.n() != 1 {
+            return Err(PyValueError::new_err(
+                "step_single: the batch has more than one env",
+            ));
+        }
+        let view = action.as_array();
+        if view.shape() != [ACT_DIM] {
+            return Err(PyValueError::new_err(format!(
+                "action: expected shape ({ACT_DIM},), got {:?}",
+                view.shape()
+            )));
+        }
+        let a = vec![view[0], view[1]];
+        if let Some(k) = a.iter().position(|x| !x.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "actions[0, {k}] is not finite ({})",
+                a[k]
+            )));
+        }
+        if self.mode == AutoresetMode::Disabled && self.last.needs_reset.first() == Some(&true) {
+            return Err(crate::guard::env_err(
+                finstab_core::EnvError::EpisodeEnded { env: 0 },
+            ));
+        }
+        self.step_world(py, Some(a))?;
+        let l = &self.last;
+        Ok((
+            PyArray1::from_slice(py, &l.obs),
+            l.reward[0],
+            l.terminated[0],
+            l.truncated[0],
+            step_info_dict(py, &l.infos[0])?,
+        ))
+    }
+
+    /// As `CoreBatch.was_reset`.
+    fn was_reset<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        PyArray1::from_slice(py, &self.last.was_reset)
+    }
+
+    /// As `CoreBatch.needs_reset`.
+    fn needs_reset<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        PyArray1::from_slice(py, &self.last.needs_reset)
+    }
+
+    /// As `CoreBatch.env_info`.
+    fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
+        self.check_index(index)?;
+        step_info_dict(py, &self.last.infos[index])
+    }
+
+    /// As `CoreBatch.env_final`.
+    #[allow(clippy::type_complexity)]
+    fn env_final<'py>(
+        &self,
+        py: Python<'py>,
+        index: usize,
+    ) -> PyResult<Option<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)>> {
+        self.check_index(index)?;
+        match self.last.final_step(index) {
+            Some((o, info)) => Ok(Some((
+                PyArray1::from_slice(py, o),
+                step_info_dict(py, info)?,
+            ))),
+            None => Ok(None),
+        }
+    }
+
+    /// As `CoreBatch.vector_info`.
+    #[pyo3(signature = (mask=None, per_step=true))]
+    fn vector_info<'py>(
+        &mut self,
+        py: Python<'py>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+        per_step: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let sel: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
+        batch_vector_info(py, &self.last, &self.last.infos, sel.as_deref(), per_step)
+    }
+
+    /// Not served.
+    #[pyo3(signature = (indices=None, width=None, height=None))]
+    fn render(
+        &self,
+        indices: Option<Vec<usize>>,
+        width: Option<u32>,
+        height: Option<u32>,
+    ) -> PyResult<()> {
+        let _ = (indices, width, height);
+        Err(not_served("render"))
+    }
+
+    /// Not served.
+    fn episode_params(&self, index: usize) -> PyResult<()> {
+        let _ = index;
+        Err(not_served("episode_params"))
+    }
+
+    /// Not served.
+    fn encounter(&self, index: usize) -> PyResult<()> {
+        let _ = index;
+        Err(not_served("encounter"))
+    }
+
+    /// Not served.
+    fn get_state(&self) -> PyResult<()> {
+        Err(not_served("get_state"))
+    }
+
+    /// Not served.
+    fn set_state(&self, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        let _ = state;
+        Err(not_served("set_state"))
+    }
+
+    /// Not served (a copy would need the world's state).
+    fn __copy__(&self) -> PyResult<()> {
+        Err(not_served("copy"))
+    }
+
+    /// Not served.
+    fn __deepcopy__(&self, _memo: &Bound<'_, PyAny>) -> PyResult<()> {
+        Err(not_served("deepcopy"))
+    }
+}
+
+/// A finstab server running inside this process (`python -m finstab serve`, and the
+/// tests): it serves on threads of its own; `serve_forever` waits with the GIL released.
+#[pyclass(module = "finstab._core")]
+pub(crate) struct Server {
+    running: Option<finstab_server::Running>,
+}
+
+fn server_err(e: finstab_server::ServerError) -> PyErr {
+    use finstab_server::ServerError as E;
+    let msg = e.to_string();
+    match e {
+        E::Invalid { .. } => PyValueError::new_err(msg),
+        E::Bind { .. } | E::File { .. } => PyOSError::new_err(msg),
+        E::Transport(_) => PyRuntimeError::new_err(msg),
+    }
+}
+
+#[pymethods]
+impl Server {
+    /// Starts a server (the settings are `ServerConfig`'s fields; None = its default) and
+    /// returns once it listens.
+    #[new]
+    #[pyo3(signature = (address=None, token_file=None, max_envs=None, max_worlds_per_connection=None, max_worlds=None, max_envs_total=None, max_message_bytes=None, max_config_bytes=None, max_in_flight=None, idle_timeout_s=None, threads=None, tls_cert=None, tls_key=None, test_hooks=false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        address: Option<String>,
+        token_file: Option<std::path::PathBuf>,
+        max_envs: Option<usize>,
+        max_worlds_per_connection: Option<usize>,
+        max_worlds: Option<usize>,
+        max_envs_total: Option<usize>,
+        max_message_bytes: Option<usize>,
+        max_config_bytes: Option<usize>,
+        max_in_flight: Option<usize>,
+        idle_timeout_s: Option<f64>,
+        threads: Option<usize>,
+        tls_cert: Option<std::path::PathBuf>,
+        tls_key: Option<std::path::PathBuf>,
+        test_hooks: bool,
+    ) -> PyResult<Self> {
+        let d = finstab_server::ServerConfig::default();
+        let cfg = finstab_server::ServerConfig {
+            address: address.unwrap_or(d.address),
+            token_file,
+            max_envs: max_envs.unwrap_or(d.max_envs),
+            max_worlds_per_connection: max_worlds_per_connection
+                .unwrap_or(d.max_worlds_per_connection),
+            max_worlds: max_worlds.unwrap_or(d.max_worlds),
+            max_envs_total: max_envs_total.unwrap_or(d.max_envs_total),
+            max_message_bytes: max_message_bytes.unwrap_or(d.max_message_bytes),
+            max_config_bytes: max_config_bytes.unwrap_or(d.max_config_bytes),
+            max_in_flight: max_in_flight.unwrap_or(d.max_in_flight),
+            idle_timeout_s: idle_timeout_s.unwrap_or(d.idle_timeout_s),
+            threads: threads.unwrap_or(d.threads),
+            tls_cert,
+            tls_key,
+            test_hooks,
+        };
+        let running = py
+            .detach(|| finstab_server::start(cfg))
+            .map_err(server_err)?;
+        Ok(Server {
+            running: Some(running),
+        })
+    }
+
+    /// `HOST:PORT` it listens on (the port it got, for port 0).
+    #[getter]
+    fn address(&self) -> PyResult<String> {
+        self.running
+            .as_ref()
+            .map(|r| r.local_addr.to_string())
+            .ok_or_else(|| PyRuntimeError::new_err("the server is shut down"))
+    }
+
+    /// Counts: worlds, envs, connections, unauthenticated (streams refused).
+    fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let s = self
+            .running
+            .as_ref()
+            .ok_or_else(|| PyRuntimeError::new_err("the server is shut down"))?
+            .stats();
+        let d = PyDict::new(py);
+        d.set_item("worlds", s.worlds)?;
+        d.set_item("envs", s.envs)?;
+        d.set_item("connections", s.connections)?;
+        d.set_item("unauthenticated", s.unauthenticated)?;
+        Ok(d)
+    }
+
+    /// Whether it serves.
+    #[getter]
+    fn serving(&self) -> bool {
+        self.running.as_ref().is_some_and(|r| r.is_serving())
+    }
+
+    /// Stops it gracefully (open streams end, worlds are freed); twice is fine.
+    fn shutdown(&mut self, py: Python<'_>) -> PyResult<()> {
+        match self.running.take() {
+            Some(mut r) => py.detach(|| r.shutdown()).map_err(server_err),
+            None => Ok(()),
+        }
+    }
+
+    /// Serves until a signal (Ctrl-C → KeyboardInterrupt, or whatever a Python signal
+    /// handler raises), then shuts down and re-raises it. The GIL is released in between
+    /// the signal checks (every 50 ms).
+    fn serve_forever(&mut self, py: Python<'_>) -> PyResult<()> {
+        loop {
+            let serving = self.serving();
+            if !serving {
+                return self.shutdown(py);
+            }
+            py.detach(|| std::thread::sleep(Duration::from_millis(50)));
+            if let Err(e) = py.check_signals() {
+                self.shutdown(py)?;
+                return Err(e);
+            }
+        }
+    }
+
+    fn __enter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    fn __exit__(
+        &mut self,
+        py: Python<'_>,
+        _t: &Bound<'_, PyAny>,
+        _v: &Bound<'_, PyAny>,
+        _tb: &Bound<'_, PyAny>,
+    ) -> PyResult<bool> {
+        self.shutdown(py)?;
+        Ok(false)
+    }
+}

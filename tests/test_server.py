@@ -1,0 +1,578 @@
+"""The environment server (``finstab-server``, dm_env_rpc v1 on gRPC), on loopback only,
+every wait bounded:
+
+- the protocol's own compliance suite (``dm_env_rpc.v1.compliance``) and its ``dm_env``
+  adaptor run unchanged against it;
+- the front ends with ``address=`` give bit-identical results to the in-process ones;
+- security: tokens, private worlds, limits named in refusals, loopback by default;
+- faults: bad requests leave the world as it was, a disconnect frees its worlds, a panic
+  poisons one world only, garbage on the port harms nobody, idle connections are dropped;
+- concurrency: 8 clients × 256 envs at once, each exactly its local trajectories;
+- ``python -m finstab serve``: the first line, graceful SIGTERM.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import dm_env
+import grpc
+import numpy as np
+import pytest
+from dm_env_rpc.v1 import compliance, dm_env_adaptor, dm_env_rpc_pb2 as pb, error, tensor_utils
+from dm_env_rpc.v1 import connection as dm_connection
+
+from conftest import action_sequence, assert_array_identical, assert_info_equal, busy_config
+from finstab import FinStabEnv, FinStabVectorEnv
+from finstab._core import Server
+
+TIMEOUT_S = 10.0
+
+# One server for the module (started on first use, on a free loopback port).
+_SERVER: Server | None = None
+
+
+def server() -> Server:
+    global _SERVER
+    if _SERVER is None:
+        _SERVER = Server(address="127.0.0.1:0", test_hooks=True)
+        atexit.register(_SERVER.shutdown)
+    return _SERVER
+
+
+def connect(address: str | None = None, metadata: Any = None) -> dm_connection.Connection:
+    channel = grpc.insecure_channel(address or server().address)
+    grpc.channel_ready_future(channel).result(timeout=TIMEOUT_S)
+    return dm_connection.Connection(channel, metadata=metadata)
+
+
+def settings(**kw: Any) -> dict[str, pb.Tensor]:
+    return {k: tensor_utils.pack_tensor(v) for k, v in kw.items()}
+
+
+def wait_for(pred: Any, what: str) -> None:
+    t0 = time.monotonic()
+    while not pred():
+        if time.monotonic() - t0 > TIMEOUT_S:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+# --- the protocol's compliance suite -------------------------------------------------------
+
+
+class _Conn:
+    def setUp(self) -> None:  # noqa: N802 (unittest's name)
+        super().setUp()  # type: ignore[misc]
+        self._c = connect()
+
+    def tearDown(self) -> None:  # noqa: N802
+        try:
+            super().tearDown()  # type: ignore[misc]
+        finally:
+            self._c.close()
+
+    @property
+    def connection(self) -> dm_connection.Connection:
+        return self._c
+
+
+class TestCreateDestroyWorld(_Conn, compliance.CreateDestroyWorld):
+    @property
+    def required_world_settings(self) -> dict[str, pb.Tensor]:
+        return {}
+
+    @property
+    def invalid_world_settings(self) -> dict[str, pb.Tensor]:
+        return settings(
+            config="no-such-preset", num_envs=0, autoreset_mode="sometimes", seed=-1, bogus=1
+        )
+
+    @property
+    def has_multiple_world_support(self) -> bool:
+        return True
+
+
+class _World(_Conn):
+    world_settings: dict[str, Any] = {"seed": 7}
+
+    def setUp(self) -> None:  # noqa: N802
+        super().setUp()
+        self._w = self._c.send(pb.CreateWorldRequest(settings=settings(**self.world_settings))).world_name
+
+    @property
+    def world_name(self) -> str:
+        return self._w
+
+
+class TestJoinLeaveWorld(_World, compliance.JoinLeaveWorld):
+    @property
+    def invalid_join_settings(self) -> dict[str, pb.Tensor]:
+        return settings(bogus=1)
+
+
+class TestReset(_World, compliance.Reset):
+    def join_world(self) -> pb.ActionObservationSpecs:
+        return self._c.send(pb.JoinWorldRequest(world_name=self._w)).specs
+
+
+class TestResetWorld(_World, compliance.ResetWorld):
+    pass
+
+
+class TestStep(_World, compliance.Step):
+    def setUp(self) -> None:  # noqa: N802
+        super().setUp()
+        self._specs = self._c.send(pb.JoinWorldRequest(world_name=self._w)).specs
+
+    @property
+    def specs(self) -> pb.ActionObservationSpecs:
+        return self._specs
+
+
+class TestStepBatchWorld(TestStep):
+    """The same suite on a 3-env world (leading dimension 3)."""
+
+    world_settings = {"seed": 7, "num_envs": 3, "autoreset_mode": "same_step"}
+
+
+# --- dm_env ------------------------------------------------------------------------------
+
+
+def test_dm_env_adaptor_runs_episodes_on_a_one_env_world() -> None:
+    c = connect()
+    name = c.send(pb.CreateWorldRequest(settings=settings(config='preset = "realistic"\n[sim]\nepisode_s = 2.0\n', seed=3))).world_name
+    specs = c.send(pb.JoinWorldRequest(world_name=name)).specs
+    env = dm_env_adaptor.DmEnvAdaptor(c, specs, requested_observations=["observation", "roll_rad", "terminated", "truncated"])
+    assert env.action_spec()["action"].shape == (2,)
+    assert env.observation_spec()["observation"].shape == (11,)
+    for episode in range(2):
+        ts = env.reset()
+        assert ts.step_type == dm_env.StepType.FIRST
+        n = 0
+        while not ts.last():
+            ts = env.step({"action": np.array([0.3, -0.2], np.float32)})
+            n += 1
+            assert np.isfinite(ts.reward)
+            assert ts.observation["observation"].shape == (11,)
+        # 2 s of 0.1 s steps, ended by the time limit: truncation, discount 1.
+        assert n == 20, episode
+        assert bool(ts.observation["truncated"]) and not bool(ts.observation["terminated"])
+        assert ts.discount == 1.0
+    # After the last step, a step without reset starts the next episode (dm_env's rule).
+    ts = env.step({"action": np.zeros(2, np.float32)})
+    assert ts.step_type == dm_env.StepType.FIRST
+    c.send(pb.DestroyWorldRequest(world_name=name))
+    c.close()
+
+
+def test_termination_gives_discount_zero() -> None:
+    c = connect()
+    cfg = 'preset = "realistic"\n[sim]\ncapsize_deg = 3.0\n[initial]\nroll_rad = 0.03\n'
+    name = c.send(pb.CreateWorldRequest(settings=settings(config=cfg, seed=1))).world_name
+    specs = c.send(pb.JoinWorldRequest(world_name=name)).specs
+    env = dm_env_adaptor.DmEnvAdaptor(c, specs)
+    ts = env.reset()
+    for _ in range(2000):
+        ts = env.step({"action": np.zeros(2, np.float32)})
+        if ts.last():
+            break
+    assert ts.last() and bool(ts.observation["terminated"]) and ts.discount == 0.0
+    c.close()
+
+
+# --- the front ends, remote vs in-process --------------------------------------------------
+
+
+def _pair(cls: Any, *args: Any, **kw: Any) -> tuple[Any, Any]:
+    return cls(*args, **kw), cls(*args, address=server().address, **kw)
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
+@pytest.mark.parametrize("info", ["all", "episode"])
+@pytest.mark.parametrize("num_envs", [1, 5])
+def test_vector_env_is_bit_identical_remotely(mode: str, info: str, num_envs: int) -> None:
+    local, remote = _pair(FinStabVectorEnv, num_envs, busy_config(), autoreset_mode=mode, info=info)
+    o1, i1 = local.reset(seed=11)
+    o2, i2 = remote.reset(seed=11)
+    assert_array_identical(o1, o2, "reset obs")
+    assert_info_equal(i1, i2, "reset info")
+    acts = action_sequence(num_envs, 200, seed=num_envs).astype(np.float64)
+    acts[::7] *= 1.0 + 1e-9  # float64 values that float32 would round: must arrive unrounded
+    ended = 0
+    for t, a in enumerate(acts):
+        r1 = local.step(a)
+        r2 = remote.step(a)
+        for k, (x, y) in enumerate(zip(r1[:4], r2[:4])):
+            assert_array_identical(np.asarray(x), np.asarray(y), f"step {t} output {k}")
+        assert_info_equal(r1[4], r2[4], f"step {t} info")
+        ended += int(np.sum(r1[2] | r1[3]))
+    assert ended >= 3  # autoresets were exercised
+    # Partial reset with a mask and per-env seeds.
+    mask = np.zeros(num_envs, bool)
+    mask[0] = True
+    seeds = [5] + [None] * (num_envs - 1)
+    o1, i1 = local.reset(seed=seeds, options={"reset_mask": mask})
+    o2, i2 = remote.reset(seed=seeds, options={"reset_mask": mask})
+    assert_array_identical(o1, o2, "masked reset obs")
+    assert_info_equal(i1, i2, "masked reset info")
+    local.close()
+    remote.close()
+
+
+def test_disabled_mode_and_reset_masks_match() -> None:
+    local, remote = _pair(FinStabVectorEnv, 3, busy_config(), autoreset_mode="disabled")
+    for env in (local, remote):
+        env.reset(seed=2)
+    for t, a in enumerate(action_sequence(3, 120, seed=4)):
+        r1, r2 = local.step(a), remote.step(a)
+        for x, y in zip(r1[:4], r2[:4]):
+            assert_array_identical(np.asarray(x), np.asarray(y), f"step {t}")
+        assert_info_equal(r1[4], r2[4], f"step {t} info")
+        done = r1[2] | r1[3]
+        if done.any():
+            o1, i1 = local.reset(options={"reset_mask": done})
+            o2, i2 = remote.reset(options={"reset_mask": done})
+            assert_array_identical(o1, o2)
+            assert_info_equal(i1, i2)
+
+
+def test_single_env_is_bit_identical_remotely() -> None:
+    local, remote = _pair(FinStabEnv, busy_config())
+    for episode in range(3):
+        o1, i1 = local.reset(seed=episode)
+        o2, i2 = remote.reset(seed=episode)
+        assert_array_identical(o1, o2)
+        assert_info_equal(dict(i1), dict(i2))
+        for a in action_sequence(1, 400, seed=episode)[:, 0]:
+            r1, r2 = local.step(a), remote.step(a)
+            assert_array_identical(r1[0], r2[0])
+            assert r1[1:4] == r2[1:4]
+            assert_info_equal(dict(r1[4]), dict(r2[4]))
+            if r1[2] or r1[3]:
+                break
+        else:
+            raise AssertionError("no episode end")
+
+
+def test_sb3_vec_env_is_bit_identical_remotely() -> None:
+    from finstab.sb3 import FinStabVecEnv
+
+    local, remote = _pair(FinStabVecEnv, 4, busy_config(), step_info=True)
+    local.seed(3)
+    remote.seed(3)
+    assert_array_identical(local.reset(), remote.reset())
+    for t, a in enumerate(action_sequence(4, 150, seed=9)):
+        r1, r2 = local.step(a), remote.step(a)
+        for x, y in zip(r1[:3], r2[:3]):
+            assert_array_identical(np.asarray(x), np.asarray(y), f"step {t}")
+        for d1, d2 in zip(r1[3], r2[3]):
+            d1, d2 = dict(d1), dict(d2)
+            for d in (d1, d2):
+                if "episode" in d:
+                    d["episode"] = {k: v for k, v in d["episode"].items() if k != "t"}  # wall clock
+            assert set(d1) == set(d2), t
+            for k in d1:
+                if isinstance(d1[k], dict):
+                    assert d1[k] == d2[k], (t, k)
+                else:
+                    assert_array_identical(np.asarray(d1[k]), np.asarray(d2[k]), f"step {t} {k}")
+
+
+def test_remote_front_end_refuses_what_the_protocol_does_not_carry() -> None:
+    env = FinStabVectorEnv(2, address=server().address, render_mode="rgb_array")
+    env.reset(seed=0)
+    for call in (env.render, env.get_state, lambda: env.episode_params(0), lambda: env.encounter(0)):
+        with pytest.raises(NotImplementedError, match="server"):
+            call()
+    with pytest.raises(ValueError, match="token: given without an address"):
+        FinStabVectorEnv(2, token="x" * 20)
+    env.close()
+    env.close()
+    from gymnasium.error import ClosedEnvironmentError
+
+    with pytest.raises(ClosedEnvironmentError):
+        env.step(np.zeros((2, 2)))
+
+
+# --- security ------------------------------------------------------------------------------
+
+
+def test_non_loopback_address_needs_a_token() -> None:
+    with pytest.raises(ValueError, match="--token-file"):
+        Server(address="0.0.0.0:0")
+    with pytest.raises(ValueError, match="--address"):
+        Server(address="localhost")
+
+
+def test_token_is_required_and_checked(tmp_path: Any) -> None:
+    token = "s3cret-token-0123456789"
+    f = tmp_path / "token"
+    f.write_text(token + "\n")
+    short = tmp_path / "short"
+    short.write_text("abc")
+    with pytest.raises(ValueError, match="at least 16 bytes"):
+        Server(address="127.0.0.1:0", token_file=str(short))
+    with Server(address="127.0.0.1:0", token_file=str(f)) as s:
+        for bad in (None, "wrong-token-0123456789"):
+            with pytest.raises(PermissionError, match="authorization"):
+                FinStabVectorEnv(2, address=s.address, token=bad)
+            md = None if bad is None else [("authorization", f"Bearer {bad}")]
+            c = connect(s.address, metadata=md)
+            with pytest.raises(grpc.RpcError) as e:
+                c.send(pb.CreateWorldRequest())
+            assert e.value.code() == grpc.StatusCode.UNAUTHENTICATED
+            c.close()
+        assert s.stats()["worlds"] == 0 and s.stats()["unauthenticated"] >= 4
+        env = FinStabVectorEnv(2, address=s.address, token=token)
+        env.reset(seed=1)
+        env.step(np.zeros((2, 2)))
+        assert s.stats()["worlds"] == 1
+        env.close()
+
+
+def test_worlds_are_private_unless_shared() -> None:
+    a, b = connect(), connect()
+    private = a.send(pb.CreateWorldRequest()).world_name
+    shared = a.send(pb.CreateWorldRequest(settings=settings(shared=True))).world_name
+    assert len(private) >= 32 and private != shared
+    for req in (
+        pb.JoinWorldRequest(world_name=private),
+        pb.ResetWorldRequest(world_name=private),
+        pb.DestroyWorldRequest(world_name=private),
+    ):
+        with pytest.raises(error.DmEnvRpcError, match="no world"):
+            b.send(req)
+    b.send(pb.JoinWorldRequest(world_name=shared))
+    b.send(pb.StepRequest())
+    b.send(pb.StepRequest(actions={1: tensor_utils.pack_tensor(np.zeros(2, np.float32))}))
+    with pytest.raises(error.DmEnvRpcError, match="only its creator"):
+        b.send(pb.DestroyWorldRequest(world_name=shared))
+    a.send(pb.DestroyWorldRequest(world_name=shared))
+    a.close()
+    b.close()
+
+
+def test_limits_are_named_in_refusals() -> None:
+    with Server(
+        address="127.0.0.1:0", max_envs=8, max_worlds_per_connection=2, max_worlds=3,
+        max_envs_total=12, max_config_bytes=100, max_message_bytes=2048,
+    ) as s:
+        c = connect(s.address)
+        for kw, flag in (({"num_envs": 9}, "--max-envs"), ({"config": "x" * 101}, "--max-config-bytes")):
+            with pytest.raises(error.DmEnvRpcError, match=flag):
+                c.send(pb.CreateWorldRequest(settings=settings(**kw)))
+        c.send(pb.CreateWorldRequest(settings=settings(num_envs=8)))
+        with pytest.raises(error.DmEnvRpcError, match="--max-envs-total"):
+            c.send(pb.CreateWorldRequest(settings=settings(num_envs=5)))
+        w = c.send(pb.CreateWorldRequest(settings=settings(num_envs=2))).world_name
+        with pytest.raises(error.DmEnvRpcError, match="--max-worlds-per-connection"):
+            c.send(pb.CreateWorldRequest())
+        d = connect(s.address)
+        d.send(pb.CreateWorldRequest())
+        with pytest.raises(error.DmEnvRpcError, match="--max-worlds = 3"):
+            d.send(pb.CreateWorldRequest())
+        # An oversize request is refused with the limit's name, and the stream stays usable.
+        c.send(pb.JoinWorldRequest(world_name=w))
+        c.send(pb.StepRequest())
+        big = tensor_utils.pack_tensor(np.zeros(1000, np.float64))
+        with pytest.raises(error.DmEnvRpcError, match="--max-message-bytes"):
+            c.send(pb.StepRequest(actions={2: big}))
+        c.send(pb.StepRequest())
+        c.close()
+        d.close()
+
+
+# --- faults ----------------------------------------------------------------------------------
+
+
+def test_bad_requests_change_nothing() -> None:
+    """Every bad request gets an error and the world is exactly as its twin that never saw
+    one; the stream stays usable."""
+    bad_conn, twin_conn = connect(), connect()
+    uids: dict[str, int] = {}
+    for c in (bad_conn, twin_conn):
+        w = c.send(pb.CreateWorldRequest(settings=settings(num_envs=2, seed=5))).world_name
+        specs = c.send(pb.JoinWorldRequest(world_name=w)).specs
+        uids = {s.name: u for u, s in specs.observations.items()}
+        c.send(pb.StepRequest())
+    want = [uids["observation"], uids["reward"], uids["roll_rad"]]
+    f32 = lambda a: tensor_utils.pack_tensor(np.asarray(a, np.float32))  # noqa: E731
+    bad_requests = [
+        pb.StepRequest(actions={99: f32(np.zeros((2, 2)))}),
+        pb.StepRequest(actions={1: tensor_utils.pack_tensor(np.zeros((2, 2)))}),  # float64 on FLOAT
+        pb.StepRequest(actions={1: f32(np.zeros((3, 2)))}),
+        pb.StepRequest(actions={1: f32([[np.nan, 0], [0, 0]])}),
+        pb.StepRequest(actions={2: tensor_utils.pack_tensor(np.array([[np.inf, 0], [0, 0]]))}),
+        pb.StepRequest(actions={1: f32([[1.5, 0], [0, 0]])}),
+        pb.StepRequest(requested_observations=[10_000]),
+        pb.StepRequest(actions={1: pb.Tensor(floats=pb.Tensor.FloatArray(array=[0.0] * 3), shape=[2, 2])}),
+        pb.StepRequest(actions={1: f32(np.zeros((2, 2))), 2: tensor_utils.pack_tensor(np.zeros((2, 2)))}),
+        pb.ResetRequest(settings=settings(reset_mask=np.array([True]))),
+        pb.ResetRequest(settings=settings(bogus=1)),
+        pb.JoinWorldRequest(world_name="another"),
+    ]
+    rng = np.random.default_rng(0)
+    for k, req in enumerate(bad_requests):
+        with pytest.raises(error.DmEnvRpcError):
+            bad_conn.send(req)
+        a = {1: f32(rng.uniform(-1, 1, (2, 2)))}
+        r1 = bad_conn.send(pb.StepRequest(actions=a, requested_observations=want))
+        r2 = twin_conn.send(pb.StepRequest(actions=a, requested_observations=want))
+        assert r1 == r2, f"after bad request {k}"
+    fresh = connect()
+    with pytest.raises(error.DmEnvRpcError, match="JoinWorld first"):
+        fresh.send(pb.StepRequest())
+    # An empty request (no payload), sent below the dm_env_rpc client's API.
+    from dm_env_rpc.v1 import dm_env_rpc_pb2_grpc
+
+    channel = grpc.insecure_channel(server().address)
+    answers = dm_env_rpc_pb2_grpc.EnvironmentStub(channel).Process(
+        iter([pb.EnvironmentRequest(), pb.EnvironmentRequest(create_world=pb.CreateWorldRequest())]),
+        timeout=TIMEOUT_S,
+    )
+    first, second = list(answers)
+    assert first.WhichOneof("payload") == "error" and "empty" in first.error.message
+    assert second.WhichOneof("payload") == "create_world"
+    channel.close()
+    for c in (bad_conn, twin_conn, fresh):
+        c.close()
+
+
+def test_disconnect_frees_the_worlds() -> None:
+    s = Server(address="127.0.0.1:0")
+    before = s.stats()
+    env = FinStabVectorEnv(1000, address=s.address)
+    env.reset(seed=0)
+    env.step(np.zeros((1000, 2)))
+    assert s.stats()["envs"] == before["envs"] + 1000
+    c = connect(s.address)
+    c.send(pb.CreateWorldRequest(settings=settings(num_envs=300)))
+    c.close()  # no DestroyWorld: the connection just goes away
+    del env  # nor close(): the stream is dropped with the object
+    import gc
+
+    gc.collect()
+    wait_for(lambda: s.stats()["envs"] == before["envs"], "the worlds to be freed")
+    assert s.stats()["worlds"] == before["worlds"]
+    s.shutdown()
+
+
+def test_a_panic_poisons_one_world_only() -> None:
+    c, other = connect(), connect()
+    w = c.send(pb.CreateWorldRequest(settings=settings(_test_panic_at_step=3))).world_name
+    c.send(pb.JoinWorldRequest(world_name=w))
+    ow = other.send(pb.CreateWorldRequest()).world_name
+    other.send(pb.JoinWorldRequest(world_name=ow))
+    c.send(pb.StepRequest())
+    c.send(pb.StepRequest())
+    c.send(pb.StepRequest())
+    with pytest.raises(error.DmEnvRpcError, match="poisoned"):
+        c.send(pb.StepRequest())
+    with pytest.raises(error.DmEnvRpcError, match="poisoned"):
+        c.send(pb.StepRequest())
+    for _ in range(3):
+        other.send(pb.StepRequest())
+    c.send(pb.DestroyWorldRequest(world_name=w))
+    c.send(pb.CreateWorldRequest())  # the stream itself is fine
+    c.close()
+    other.close()
+
+
+def test_garbage_on_the_port_harms_nobody() -> None:
+    host, port = server().address.rsplit(":", 1)
+    for junk in (b"\x00" * 64, b"GET / HTTP/1.1\r\nHost: x\r\n\r\n", os.urandom(4096),
+                 b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + os.urandom(512)):
+        with socket.create_connection((host, int(port)), timeout=TIMEOUT_S) as sock:
+            sock.sendall(junk)
+            sock.settimeout(2.0)
+            try:
+                sock.recv(1024)
+            except (TimeoutError, ConnectionError, OSError):
+                pass
+    env = FinStabVectorEnv(2, address=server().address)
+    env.reset(seed=1)
+    env.step(np.zeros((2, 2)))
+    env.close()
+
+
+def test_idle_connections_are_dropped() -> None:
+    with Server(address="127.0.0.1:0", idle_timeout_s=0.3) as s:
+        c = connect(s.address)
+        c.send(pb.CreateWorldRequest(settings=settings(num_envs=10)))
+        assert s.stats()["envs"] == 10
+        time.sleep(0.8)
+        wait_for(lambda: s.stats()["envs"] == 0, "the idle connection's worlds to be freed")
+        with pytest.raises((grpc.RpcError, error.DmEnvRpcError)):
+            c.send(pb.CreateWorldRequest())
+        c.close()
+
+
+# --- concurrency ---------------------------------------------------------------------------
+
+
+def test_eight_clients_at_once_get_their_own_trajectories() -> None:
+    n, steps = 256, 40
+    cfg = busy_config()
+
+    def run(k: int, address: str | None) -> list[np.ndarray]:
+        env = FinStabVectorEnv(n, cfg, address=address, info="episode", num_threads=1)
+        obs, _ = env.reset(seed=1000 * k)
+        out = [obs]
+        for a in action_sequence(n, steps, seed=k):
+            out.append(env.step(a)[0])
+        env.close()
+        return out
+
+    t0 = time.monotonic()
+    with ThreadPoolExecutor(8) as pool:
+        remote = list(pool.map(lambda k: run(k, server().address), range(8)))
+    assert time.monotonic() - t0 < 120
+    for k in range(8):
+        local = run(k, None)
+        for t, (x, y) in enumerate(zip(local, remote[k])):
+            assert_array_identical(x, y, f"client {k} step {t}")
+
+
+# --- the command line ----------------------------------------------------------------------
+
+
+def test_cli_serve_prints_its_address_and_stops_on_sigterm() -> None:
+    p = subprocess.Popen(
+        [sys.executable, "-m", "finstab", "serve", "--address", "127.0.0.1:0", "--max-envs", "64"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert p.stdout is not None
+        line = p.stdout.readline().strip()
+        assert line.startswith("listening on 127.0.0.1:"), line
+        address = line.split()[-1]
+        assert int(address.rsplit(":", 1)[1]) > 0
+        env = FinStabVectorEnv(2, address=address)
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="--max-envs"):
+            FinStabVectorEnv(65, address=address)
+        env.close()
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=TIMEOUT_S) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=TIMEOUT_S)
+
+
+def test_cli_serve_refuses_a_public_address_without_token() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "finstab", "serve", "--address", "0.0.0.0:0"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert r.returncode == 2 and "--token-file" in r.stderr

@@ -79,7 +79,9 @@ impl Stream {
                 PyValueError::new_err(format!("address: {address:?} is not HOST:PORT ({e})"))
             })?
             .connect_timeout(timeout)
-            .tcp_nodelay(true);
+            .tcp_nodelay(true)
+            .initial_stream_window_size(finstab_server::serve::STREAM_WINDOW_BYTES)
+            .initial_connection_window_size(finstab_server::serve::CONNECTION_WINDOW_BYTES);
         if scheme == "https" {
             let mut tls = tonic::transport::ClientTlsConfig::new();
             if let Some(ca) = tls_ca {
@@ -224,8 +226,9 @@ impl Uids {
     }
 
     /// What to request: everything a `CoreBatch` answers (`per_step`: the per-step info
-    /// signals too).
-    fn requested(&self, per_step: bool) -> Vec<u64> {
+    /// signals too; `finals`: the final observations and infos, which only `same_step`
+    /// mode has).
+    fn requested(&self, per_step: bool, finals: bool) -> Vec<u64> {
         let mut v = vec![
             self.observation,
             self.reward,
@@ -233,16 +236,22 @@ impl Uids {
             self.truncated,
             self.was_reset,
             self.needs_reset,
-            self.final_present,
-            self.final_observation,
             self.episode_ended,
-            self.final_episode_ended,
         ];
         v.extend(&self.episode);
-        v.extend(&self.final_episode);
         if per_step {
             v.extend(&self.info);
-            v.extend(&self.final_info);
+        }
+        if finals {
+            v.extend([
+                self.final_present,
+                self.final_observation,
+                self.final_episode_ended,
+            ]);
+            v.extend(&self.final_episode);
+            if per_step {
+                v.extend(&self.final_info);
+            }
         }
         v
     }
@@ -420,9 +429,17 @@ fn decode(s: &StepResponse, u: &Uids, n: usize) -> PyResult<Last> {
     let finfo_cols: Vec<Option<Col<'_>>> = u.final_info.iter().map(|k| col(o.get(k))).collect();
     let fstats_cols: Vec<Option<Col<'_>>> = u.final_episode.iter().map(|k| col(o.get(k))).collect();
     let ended = bools(u.episode_ended, "episode.ended")?;
-    let fpresent = bools(u.final_present, "final.present")?;
-    let fended = bools(u.final_episode_ended, "final.episode.ended")?;
-    let fobs = floats(u.final_observation, OBS_DIM, "final.observation")?;
+    // Without finals requested (modes other than same_step), no env has one.
+    let finals_sent = o.contains_key(&u.final_present);
+    let (fpresent, fended, fobs) = if finals_sent {
+        (
+            bools(u.final_present, "final.present")?,
+            bools(u.final_episode_ended, "final.episode.ended")?,
+            floats(u.final_observation, OBS_DIM, "final.observation")?,
+        )
+    } else {
+        (vec![false; n], vec![false; n], Vec::new())
+    };
     let mut infos = vec![StepInfo::default(); n];
     let mut finals = Vec::with_capacity(n);
     for i in 0..n {
@@ -663,7 +680,7 @@ impl RemoteBatch {
             _ => return Err(PyRuntimeError::new_err("server: not a JoinWorld answer")),
         };
         let uids = Uids::new(&specs)?;
-        let requested = uids.requested(per_step);
+        let requested = uids.requested(per_step, mode == AutoresetMode::SameStep);
         let bounds = finstab_core::observation_bounds(&cfgs[0]);
         Ok(RemoteBatch {
             stream: Some(stream),
@@ -1028,7 +1045,7 @@ impl Server {
         })
     }
 
-    /// `HOST:PORT` it listens on (the port it got, for port 0).
+    /// The address it listens on, as HOST:PORT (with port 0 asked, the port it got).
     #[getter]
     fn address(&self) -> PyResult<String> {
         self.running
@@ -1083,10 +1100,12 @@ impl Server {
         }
     }
 
+    /// The server itself (`with Server(...) as s:`).
     fn __enter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
         slf
     }
 
+    /// Shuts the server down at the end of a `with` block.
     fn __exit__(
         &mut self,
         py: Python<'_>,

@@ -8,6 +8,7 @@ use std::thread::JoinHandle;
 
 use tokio::sync::watch;
 use tokio_stream::wrappers::TcpListenerStream;
+use tokio_stream::StreamExt;
 
 use crate::config::ServerConfig;
 use crate::error::ServerError;
@@ -74,6 +75,11 @@ fn read(setting: &'static str, path: &std::path::Path) -> Result<Vec<u8>, Server
     })
 }
 
+/// HTTP/2 flow-control window of a stream, bytes (the clients use the same).
+pub const STREAM_WINDOW_BYTES: u32 = 8 << 20;
+/// HTTP/2 flow-control window of a connection, bytes.
+pub const CONNECTION_WINDOW_BYTES: u32 = 16 << 20;
+
 /// How long a graceful shutdown waits for open connections to close before it cuts them, s.
 pub const SHUTDOWN_GRACE_S: f64 = 3.0;
 
@@ -120,7 +126,11 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
         .thread_name("finstab-server")
         .build()
         .map_err(|e| ServerError::Transport(format!("cannot start the runtime: {e}")))?;
-    let mut builder = tonic::transport::Server::builder().tcp_nodelay(true);
+    // Large answers (a 4096-env world's infos are ~1 MB) must not wait for HTTP/2 window
+    // updates: the windows are sized for them.
+    let mut builder = tonic::transport::Server::builder()
+        .initial_stream_window_size(Some(STREAM_WINDOW_BYTES))
+        .initial_connection_window_size(Some(CONNECTION_WINDOW_BYTES));
     if let Some(id) = tls {
         builder = builder
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
@@ -133,10 +143,16 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
             let r = runtime.block_on(async move {
                 let listener = tokio::net::TcpListener::from_std(listener)
                     .map_err(|e| ServerError::Transport(e.to_string()))?;
-                let serve = builder.add_service(service).serve_with_incoming_shutdown(
-                    TcpListenerStream::new(listener),
-                    stopped(stop_rx.clone()),
-                );
+                // Small answers must leave at once (no Nagle delay): nodelay on every
+                // accepted socket (the builder's own setting applies only to its own listener).
+                let incoming = TcpListenerStream::new(listener).map(|s| {
+                    s.inspect(|s| {
+                        let _ = s.set_nodelay(true);
+                    })
+                });
+                let serve = builder
+                    .add_service(service)
+                    .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
                 let cut = async {
                     stopped(stop_rx).await;
                     tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_GRACE_S)).await;

@@ -525,11 +525,22 @@ impl World {
                 _ => {}
             }
         }
-        let need_infos = items
+        let need_all = items.iter().any(|it| matches!(it, Item::Info(_)));
+        let need_episodes = items
             .iter()
-            .any(|it| matches!(it, Item::Info(_) | Item::Episode(_) | Item::EpisodeEnded));
-        if need_infos {
+            .any(|it| matches!(it, Item::Episode(_) | Item::EpisodeEnded));
+        if need_all {
             env.infos_into(&mut self.infos);
+        } else if need_episodes {
+            // Only the statistics: they exist only where an episode ended in this call.
+            self.infos.clear();
+            self.infos.extend((0..n).map(|i| {
+                if env.terminated(i) || env.truncated(i) {
+                    env.info(i)
+                } else {
+                    StepInfo::default()
+                }
+            }));
         }
         let infos = &self.infos;
         let mut info_cols = Columns::new(&cat.info_fields, &want_info, n);

@@ -546,7 +546,49 @@ def test_eight_clients_at_once_get_their_own_trajectories() -> None:
 # --- the command line ----------------------------------------------------------------------
 
 
-def test_cli_serve_prints_its_address_and_stops_on_sigterm() -> None:
+def test_pipelined_requests_are_answered_in_order_under_flow_control() -> None:
+    """A client that sends many requests before reading any answer: the server stops
+    reading when --max-in-flight answers are queued, then catches up; nothing is lost or
+    reordered."""
+    from dm_env_rpc.v1 import dm_env_rpc_pb2_grpc
+
+    with Server(address="127.0.0.1:0", max_in_flight=2) as s:
+        channel = grpc.insecure_channel(s.address)
+        stub = dm_env_rpc_pb2_grpc.EnvironmentStub(channel)
+        create = pb.EnvironmentRequest(create_world=pb.CreateWorldRequest(settings=settings(seed=3, shared=True)))
+        done = threading.Event()
+
+        def owner() -> Any:
+            yield create
+            done.wait(TIMEOUT_S)  # the owner's stream stays open (its world lives as long)
+
+        answers = stub.Process(owner(), timeout=TIMEOUT_S)
+        name = next(iter(answers)).create_world.world_name
+
+        def requests() -> Any:
+            yield pb.EnvironmentRequest(join_world=pb.JoinWorldRequest(world_name=name))
+            for k in range(200):
+                a = np.full(2, (k % 20) / 20.0, np.float32)
+                yield pb.EnvironmentRequest(step=pb.StepRequest(
+                    actions={1: tensor_utils.pack_tensor(a)}, requested_observations=[2]))
+
+        # The first stream (which owns the world) stays open while a second one pipelines.
+        stream = stub.Process(requests(), timeout=TIMEOUT_S)
+        time.sleep(0.5)  # the server has stopped reading: 2 answers queued, the rest waits
+        got = list(stream)
+        assert len(got) == 201 and got[0].WhichOneof("payload") == "join_world"
+        assert all(g.WhichOneof("payload") == "step" for g in got[1:])
+        local = FinStabVectorEnv(1, autoreset_mode="next_step")
+        local.reset(seed=3)
+        for k, g in enumerate(got[2:], start=1):
+            r = local.step(np.full((1, 2), (k % 20) / 20.0, np.float32))[1][0]
+            assert tensor_utils.unpack_tensor(g.step.observations[2]) == r, k
+        done.set()
+        channel.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_cli_serve_prints_its_address_and_stops_on_a_signal(sig: int) -> None:
     p = subprocess.Popen(
         [sys.executable, "-m", "finstab", "serve", "--address", "127.0.0.1:0", "--max-envs", "64"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -562,7 +604,7 @@ def test_cli_serve_prints_its_address_and_stops_on_sigterm() -> None:
         with pytest.raises(ValueError, match="--max-envs"):
             FinStabVectorEnv(65, address=address)
         env.close()
-        p.send_signal(signal.SIGTERM)
+        p.send_signal(sig)
         assert p.wait(timeout=TIMEOUT_S) == 0
     finally:
         if p.poll() is None:

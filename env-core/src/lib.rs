@@ -76,6 +76,7 @@ pub mod waves;
 
 pub use config::{Config, PRESETS};
 pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS};
+pub use env::columns::{Column, Columns};
 pub use env::episode::EpisodeParams;
 pub use env::info::{FieldKind, FieldSink, FieldSpec, FieldVisitor, Fields, FieldsMut, StepInfo};
 pub use env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};

@@ -19,7 +19,7 @@ use crate::guard::{env_err, unguarded_call, Guard};
 use crate::info::{batch_vector_info, params_schema, record_dict, step_info_dict};
 
 /// Seeds from Python: None, an int (env i gets seed + i) or a list of int-or-None.
-enum PySeeds {
+pub(crate) enum PySeeds {
     Continue,
     Base(u64),
     PerEnv(Vec<Option<u64>>),
@@ -72,7 +72,8 @@ pub(crate) fn seed_arg(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
     Ok(i as u64)
 }
 
-fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
+/// Reads `seed` (None, an int, or a list or tuple of int-or-None), naming it in errors.
+pub(crate) fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
     let Some(s) = seed else {
         return Ok(PySeeds::Continue);
     };

@@ -9,7 +9,7 @@ use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyString};
 
 use finstab_core::{
-    BatchEnv, EpisodeParams, EpisodeStats, FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo,
+    BatchEnv, EpisodeParams, EpisodeStats, FieldSpec, FieldVisitor, Fields, StepInfo,
 };
 
 /// The field list of a record type with its keys as Python strings, made once (creating
@@ -142,121 +142,61 @@ pub(crate) fn step_info_dict<'py>(
     Ok(d)
 }
 
-/// One column of [`Columns`].
-enum Column {
-    Float(Vec<f64>, usize),
-    Int(Vec<i64>),
-    Flag(Vec<bool>, usize),
-}
-
-/// Many records of one type as one array per field (rows without a record stay zero).
+/// Many records of one type as one array per field (rows without a record stay zero): the
+/// core's [`finstab_core::Columns`] with the schema's Python keys.
 pub(crate) struct Columns {
     schema: &'static Schema,
-    cols: Vec<Column>,
+    cols: finstab_core::Columns,
     rows: usize,
-}
-
-/// Appends one record's fields to the columns (or zeros, for a row without a record).
-struct Push<'a> {
-    cols: &'a mut [Column],
-    k: usize,
-}
-
-impl Push<'_> {
-    fn next(&mut self) -> Option<&mut Column> {
-        let c = self.cols.get_mut(self.k);
-        self.k += 1;
-        c
-    }
-}
-
-impl FieldVisitor for Push<'_> {
-    fn float(&mut self, _: &'static str, value: f64) {
-        if let Some(Column::Float(v, _)) = self.next() {
-            v.push(value);
-        }
-    }
-    fn int(&mut self, _: &'static str, value: i64) {
-        if let Some(Column::Int(v)) = self.next() {
-            v.push(value);
-        }
-    }
-    fn flag(&mut self, _: &'static str, value: bool) {
-        if let Some(Column::Flag(v, _)) = self.next() {
-            v.push(value);
-        }
-    }
-    fn int_or_none(&mut self, name: &'static str, value: Option<i64>) {
-        self.int(name, value.unwrap_or(0));
-    }
-    fn floats(&mut self, _: &'static str, value: &[f64]) {
-        if let Some(Column::Float(v, w)) = self.next() {
-            let w = *w;
-            v.extend_from_slice(&value[..w]);
-        }
-    }
-    fn flags(&mut self, _: &'static str, value: &[bool]) {
-        if let Some(Column::Flag(v, w)) = self.next() {
-            let w = *w;
-            v.extend_from_slice(&value[..w]);
-        }
-    }
 }
 
 impl Columns {
     /// Empty columns for `rows` records of the schema `schema` (filled in row order by
     /// [`Columns::push`] and [`Columns::push_zeros`]; nothing is zeroed first).
     pub fn new(schema: &'static Schema, rows: usize) -> Self {
-        let cols = schema
-            .specs
-            .iter()
-            .map(|s| match s.kind {
-                FieldKind::Float => Column::Float(Vec::with_capacity(rows), 1),
-                FieldKind::Floats(w) => Column::Float(Vec::with_capacity(rows * w), w),
-                FieldKind::Int | FieldKind::IntOrNone => Column::Int(Vec::with_capacity(rows)),
-                FieldKind::Flag => Column::Flag(Vec::with_capacity(rows), 1),
-                FieldKind::Flags(w) => Column::Flag(Vec::with_capacity(rows * w), w),
-            })
-            .collect();
-        Columns { schema, cols, rows }
+        Columns {
+            schema,
+            cols: finstab_core::Columns::new(&schema.specs, None, rows),
+            rows,
+        }
     }
 
     /// Appends the next row: `record`.
     pub fn push<T: Fields>(&mut self, record: &T) {
-        let mut p = Push {
-            cols: &mut self.cols,
-            k: 0,
-        };
-        record.visit(&mut p);
+        self.cols.push(record);
     }
 
     /// Appends the next row: zeros (Gymnasium's value for an env without the key).
     pub fn push_zeros(&mut self) {
-        for c in &mut self.cols {
-            match c {
-                Column::Float(v, w) => v.resize(v.len() + *w, 0.0),
-                Column::Int(v) => v.push(0),
-                Column::Flag(v, w) => v.resize(v.len() + *w, false),
-            }
-        }
+        self.cols.push_zeros();
     }
 
     /// Puts every column into `into` under its field's name, and `mask` (if any) under
     /// `_name` (Gymnasium's vector-info layout).
     pub fn put(self, into: &Bound<'_, PyDict>, mask: Option<&[bool]>) -> PyResult<()> {
+        use finstab_core::Column;
         let py = into.py();
         let n = self.rows;
         // One mask array for every key: they are equal (Gymnasium makes one per key; the
         // values are what its users read).
         let mask = mask.map(|m| PyArray1::from_slice(py, m));
-        for (k, col) in self.cols.into_iter().enumerate() {
+        for (k, col) in self.cols.into_columns().into_iter().enumerate() {
+            let Some(col) = col else { continue };
             let key = self.schema.names[k].bind(py);
             match col {
-                Column::Float(v, 1) => into.set_item(key, PyArray1::from_vec(py, v))?,
-                Column::Float(v, w) => into.set_item(key, to_2d(v, n, w)?.into_pyarray(py))?,
-                Column::Int(v) => into.set_item(key, PyArray1::from_vec(py, v))?,
-                Column::Flag(v, 1) => into.set_item(key, PyArray1::from_vec(py, v))?,
-                Column::Flag(v, w) => into.set_item(key, to_2d(v, n, w)?.into_pyarray(py))?,
+                Column::Float { values, width: 1 } => {
+                    into.set_item(key, PyArray1::from_vec(py, values))?
+                }
+                Column::Float { values, width } => {
+                    into.set_item(key, to_2d(values, n, width)?.into_pyarray(py))?
+                }
+                Column::Int(values) => into.set_item(key, PyArray1::from_vec(py, values))?,
+                Column::Flag { values, width: 1 } => {
+                    into.set_item(key, PyArray1::from_vec(py, values))?
+                }
+                Column::Flag { values, width } => {
+                    into.set_item(key, to_2d(values, n, width)?.into_pyarray(py))?
+                }
             }
             if let Some(m) = &mask {
                 into.set_item(self.schema.masks[k].bind(py), m)?;

@@ -13,7 +13,7 @@ use pyo3::exceptions::{
     PyRuntimeError, PyTimeoutError, PyValueError,
 };
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyTuple};
+use pyo3::types::PyDict;
 use tokio::sync::mpsc;
 
 use finstab_core::{
@@ -26,6 +26,7 @@ use finstab_server::proto::dm_env_rpc::v1::tensor::Payload;
 use finstab_server::proto::dm_env_rpc::v1::*;
 use finstab_server::tensor as tz;
 
+use crate::batch::{parse_seeds, PySeeds};
 use crate::config::parse_configs;
 use crate::info::{batch_vector_info, step_info_dict, Source};
 
@@ -283,47 +284,52 @@ struct Rows<'a> {
     bad: Option<usize>,
 }
 
-impl Rows<'_> {
-    fn next(&mut self) -> (Option<Col<'_>>, usize) {
-        let c = self.cols.get(self.k).copied().flatten();
+impl<'a> Rows<'a> {
+    /// Writes this row's values of the next field into `v` (`get` picks the column's
+    /// values if it has the field's type). A field without a column is left as it is.
+    fn write<T: Copy + 'a>(&mut self, v: &mut [T], get: impl Fn(Col<'a>) -> Option<&'a [T]>) {
+        let (k, w) = (self.k, v.len());
         self.k += 1;
-        (c, self.k - 1)
+        let Some(c) = self.cols.get(k).copied().flatten() else {
+            return;
+        };
+        match get(c).and_then(|c| c.get(self.row * w..(self.row + 1) * w)) {
+            Some(x) => v.copy_from_slice(x),
+            None => self.bad = Some(k),
+        }
+    }
+}
+
+fn col_f(c: Col<'_>) -> Option<&[f64]> {
+    match c {
+        Col::F(a) => Some(a),
+        _ => None,
+    }
+}
+
+fn col_i(c: Col<'_>) -> Option<&[i64]> {
+    match c {
+        Col::I(a) => Some(a),
+        _ => None,
+    }
+}
+
+fn col_b(c: Col<'_>) -> Option<&[bool]> {
+    match c {
+        Col::B(a) => Some(a),
+        _ => None,
     }
 }
 
 impl FieldSink for Rows<'_> {
     fn float(&mut self, _: &'static str, v: &mut f64) {
-        let row = self.row;
-        match self.next() {
-            (Some(Col::F(c)), k) => match c.get(row) {
-                Some(x) => *v = *x,
-                None => self.bad = Some(k),
-            },
-            (None, _) => {}
-            (_, k) => self.bad = Some(k),
-        }
+        self.write(std::slice::from_mut(v), col_f);
     }
     fn int(&mut self, _: &'static str, v: &mut i64) {
-        let row = self.row;
-        match self.next() {
-            (Some(Col::I(c)), k) => match c.get(row) {
-                Some(x) => *v = *x,
-                None => self.bad = Some(k),
-            },
-            (None, _) => {}
-            (_, k) => self.bad = Some(k),
-        }
+        self.write(std::slice::from_mut(v), col_i);
     }
     fn flag(&mut self, _: &'static str, v: &mut bool) {
-        let row = self.row;
-        match self.next() {
-            (Some(Col::B(c)), k) => match c.get(row) {
-                Some(x) => *v = *x,
-                None => self.bad = Some(k),
-            },
-            (None, _) => {}
-            (_, k) => self.bad = Some(k),
-        }
+        self.write(std::slice::from_mut(v), col_b);
     }
     fn int_or_none(&mut self, name: &'static str, v: &mut Option<i64>) {
         let mut x = v.unwrap_or(0);
@@ -331,26 +337,10 @@ impl FieldSink for Rows<'_> {
         *v = (x != 0).then_some(x);
     }
     fn floats(&mut self, _: &'static str, v: &mut [f64]) {
-        let (row, w) = (self.row, v.len());
-        match self.next() {
-            (Some(Col::F(c)), k) => match c.get(row * w..(row + 1) * w) {
-                Some(x) => v.copy_from_slice(x),
-                None => self.bad = Some(k),
-            },
-            (None, _) => {}
-            (_, k) => self.bad = Some(k),
-        }
+        self.write(v, col_f);
     }
     fn flags(&mut self, _: &'static str, v: &mut [bool]) {
-        let (row, w) = (self.row, v.len());
-        match self.next() {
-            (Some(Col::B(c)), k) => match c.get(row * w..(row + 1) * w) {
-                Some(x) => v.copy_from_slice(x),
-                None => self.bad = Some(k),
-            },
-            (None, _) => {}
-            (_, k) => self.bad = Some(k),
-        }
+        self.write(v, col_b);
     }
 }
 
@@ -556,55 +546,41 @@ impl RemoteBatch {
     }
 }
 
+/// Refuses non-finite actions here, with the core's own error (the state stays unchanged,
+/// nothing is sent).
+fn check_finite(a: &[f64]) -> PyResult<()> {
+    match a.iter().position(|x| !x.is_finite()) {
+        Some(k) => Err(crate::guard::env_err(
+            finstab_core::EnvError::NonFiniteAction {
+                env: k / ACT_DIM,
+                index: k % ACT_DIM,
+                value: a[k],
+            },
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Reset's seed settings for `seed` (read as `CoreBatch.reset` reads it).
 fn seeds_settings(seed: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<HashMap<String, Tensor>> {
     let mut s = HashMap::new();
-    let Some(seed) = seed.filter(|s| !s.is_none()) else {
-        return Ok(s);
-    };
-    let list = if let Ok(t) = seed.cast::<PyTuple>() {
-        Some(PyList::new(seed.py(), t.iter())?)
-    } else {
-        seed.cast::<PyList>().ok().cloned()
-    };
-    if let Some(list) = list {
-        if list.len() != n {
-            return Err(PyValueError::new_err(format!(
-                "seed: expected {n} seeds, got {}",
-                list.len()
-            )));
+    match parse_seeds(seed)? {
+        PySeeds::Continue => {}
+        PySeeds::Base(b) => {
+            s.insert("seed".into(), tz::uint64s(vec![b], &[]));
         }
-        let mut v = Vec::with_capacity(n);
-        let mut present = Vec::with_capacity(n);
-        for (i, item) in list.iter().enumerate() {
-            if item.is_none() {
-                v.push(0u64);
-                present.push(false);
-            } else {
-                v.push(crate::batch::seed_arg(&item, &format!("seed[{i}]"))?);
-                present.push(true);
+        PySeeds::PerEnv(v) => {
+            if v.len() != n {
+                return Err(PyValueError::new_err(format!(
+                    "seed: expected {n} seeds, got {}",
+                    v.len()
+                )));
             }
+            let present = v.iter().map(Option::is_some).collect();
+            let values = v.iter().map(|x| x.unwrap_or(0)).collect();
+            s.insert("seeds".into(), tz::uint64s(values, &[n]));
+            s.insert("seeds_present".into(), tz::bools(present, &[n]));
         }
-        s.insert(
-            "seeds".into(),
-            Tensor {
-                payload: Some(Payload::Uint64s(
-                    finstab_server::proto::dm_env_rpc::v1::tensor::Uint64Array { array: v },
-                )),
-                shape: vec![n as i32],
-            },
-        );
-        s.insert("seeds_present".into(), tz::bools(present, &[n]));
-    } else {
-        let b = crate::batch::seed_arg(seed, "seed")?;
-        s.insert(
-            "seed".into(),
-            Tensor {
-                payload: Some(Payload::Uint64s(
-                    finstab_server::proto::dm_env_rpc::v1::tensor::Uint64Array { array: vec![b] },
-                )),
-                shape: vec![],
-            },
-        );
     }
     Ok(s)
 }
@@ -821,14 +797,7 @@ impl RemoteBatch {
             )));
         }
         let a: Vec<f64> = view.iter().copied().collect();
-        if let Some(k) = a.iter().position(|x| !x.is_finite()) {
-            return Err(PyValueError::new_err(format!(
-                "actions[{}, {}] is not finite ({})",
-                k / ACT_DIM,
-                k % ACT_DIM,
-                a[k]
-            )));
-        }
+        check_finite(&a)?;
         self.step_world(py, Some(a))?;
         let l = &self.last;
         Ok((
@@ -865,12 +834,7 @@ impl RemoteBatch {
             )));
         }
         let a = vec![view[0], view[1]];
-        if let Some(k) = a.iter().position(|x| !x.is_finite()) {
-            return Err(PyValueError::new_err(format!(
-                "actions[0, {k}] is not finite ({})",
-                a[k]
-            )));
-        }
+        check_finite(&a)?;
         if self.mode == AutoresetMode::Disabled && self.last.needs_reset.first() == Some(&true) {
             return Err(crate::guard::env_err(
                 finstab_core::EnvError::EpisodeEnded { env: 0 },

@@ -22,7 +22,7 @@
 use std::collections::HashMap;
 
 use finstab_core::{
-    EpisodeStats, FieldKind, FieldSpec, FieldVisitor, Fields, StepInfo, ACT_DIM, OBS_DIM,
+    Column, EpisodeStats, FieldKind, FieldSpec, Fields, StepInfo, ACT_DIM, OBS_DIM,
 };
 
 use crate::proto::dm_env_rpc::v1::tensor::FloatArray;
@@ -262,108 +262,37 @@ impl Catalog {
     }
 }
 
-/// A column of an encoded field.
-enum Col {
-    F(Vec<f64>, usize),
-    I(Vec<i64>),
-    B(Vec<bool>, usize),
-}
-
-/// Encodes chosen fields of many records (one column per chosen field, one pass over the
-/// records).
-pub struct Columns {
-    cols: Vec<Option<Col>>,
-}
-
-struct Push<'a> {
-    cols: &'a mut [Option<Col>],
-    k: usize,
-}
-
-impl Push<'_> {
-    fn next(&mut self) -> Option<&mut Col> {
-        let c = self.cols.get_mut(self.k).and_then(Option::as_mut);
-        self.k += 1;
-        c
-    }
-}
-
-impl FieldVisitor for Push<'_> {
-    fn float(&mut self, _: &'static str, v: f64) {
-        if let Some(Col::F(c, _)) = self.next() {
-            c.push(v);
-        }
-    }
-    fn int(&mut self, _: &'static str, v: i64) {
-        if let Some(Col::I(c)) = self.next() {
-            c.push(v);
-        }
-    }
-    fn flag(&mut self, _: &'static str, v: bool) {
-        if let Some(Col::B(c, _)) = self.next() {
-            c.push(v);
-        }
-    }
-    fn int_or_none(&mut self, name: &'static str, v: Option<i64>) {
-        // Absent is 0 (the records store absence as 0).
-        self.int(name, v.unwrap_or(0));
-    }
-    fn floats(&mut self, _: &'static str, v: &[f64]) {
-        if let Some(Col::F(c, _)) = self.next() {
-            c.extend_from_slice(v);
-        }
-    }
-    fn flags(&mut self, _: &'static str, v: &[bool]) {
-        if let Some(Col::B(c, _)) = self.next() {
-            c.extend_from_slice(v);
-        }
-    }
-}
+/// Encodes chosen fields of many records: the core's [`finstab_core::Columns`], each column
+/// taken as a tensor shaped for the catalog.
+pub struct Columns(finstab_core::Columns);
 
 impl Columns {
     /// Columns for the fields of `fields` whose index is in `wanted`, for `rows` records.
     pub fn new(fields: &[FieldSpec], wanted: &[bool], rows: usize) -> Self {
-        let cols = fields
-            .iter()
-            .zip(wanted)
-            .map(|(f, &w)| {
-                w.then(|| match f.kind {
-                    FieldKind::Float => Col::F(Vec::with_capacity(rows), 1),
-                    FieldKind::Floats(k) => Col::F(Vec::with_capacity(rows * k), k),
-                    FieldKind::Int | FieldKind::IntOrNone => Col::I(Vec::with_capacity(rows)),
-                    FieldKind::Flag => Col::B(Vec::with_capacity(rows), 1),
-                    FieldKind::Flags(k) => Col::B(Vec::with_capacity(rows * k), k),
-                })
-            })
-            .collect();
-        Columns { cols }
+        Columns(finstab_core::Columns::new(fields, Some(wanted), rows))
+    }
+
+    /// Whether no field is chosen.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
     }
 
     /// Appends a record.
     pub fn push<T: Fields>(&mut self, r: &T) {
-        r.visit(&mut Push {
-            cols: &mut self.cols,
-            k: 0,
-        });
+        self.0.push(r);
     }
 
     /// Appends zeros (a row without a record).
     pub fn push_zeros(&mut self) {
-        for c in self.cols.iter_mut().flatten() {
-            match c {
-                Col::F(v, w) => v.resize(v.len() + *w, 0.0),
-                Col::I(v) => v.push(0),
-                Col::B(v, w) => v.resize(v.len() + *w, false),
-            }
-        }
+        self.0.push_zeros();
     }
 
     /// Column `k` as a tensor shaped for the catalog (taken: a second call gives None).
     pub fn take(&mut self, k: usize, cat: &Catalog) -> Option<Tensor> {
-        Some(match self.cols.get_mut(k)?.take()? {
-            Col::F(v, w) => tensor::doubles(v, &cat.dims(w)),
-            Col::I(v) => tensor::int64s(v, &cat.dims(1)),
-            Col::B(v, w) => tensor::bools(v, &cat.dims(w)),
+        Some(match self.0.take(k)? {
+            Column::Float { values, width } => tensor::doubles(values, &cat.dims(width)),
+            Column::Int(values) => tensor::int64s(values, &cat.dims(1)),
+            Column::Flag { values, width } => tensor::bools(values, &cat.dims(width)),
         })
     }
 }

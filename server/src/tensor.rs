@@ -34,6 +34,14 @@ pub fn int64s(values: Vec<i64>, dims: &[usize]) -> Tensor {
     }
 }
 
+/// A uint64 tensor of shape `dims`.
+pub fn uint64s(values: Vec<u64>, dims: &[usize]) -> Tensor {
+    Tensor {
+        payload: Some(Payload::Uint64s(tensor::Uint64Array { array: values })),
+        shape: shape_of(dims),
+    }
+}
+
 /// A bool tensor of shape `dims`.
 pub fn bools(values: Vec<bool>, dims: &[usize]) -> Tensor {
     Tensor {

@@ -547,12 +547,12 @@ impl World {
         let mut stats_cols = Columns::new(&cat.stats_fields, &want_stats, n);
         let mut finfo_cols = Columns::new(&cat.info_fields, &want_finfo, n);
         let mut fstats_cols = Columns::new(&cat.stats_fields, &want_fstats, n);
-        if want_info.iter().any(|&w| w) {
+        if !info_cols.is_empty() {
             for i in infos {
                 info_cols.push(i);
             }
         }
-        if want_stats.iter().any(|&w| w) {
+        if !stats_cols.is_empty() {
             for i in infos {
                 match &i.episode {
                     Some(e) => stats_cols.push(e),
@@ -560,8 +560,7 @@ impl World {
                 }
             }
         }
-        let want_final = want_finfo.iter().chain(&want_fstats).any(|&w| w);
-        if want_final {
+        if !finfo_cols.is_empty() || !fstats_cols.is_empty() {
             for i in 0..n {
                 match env.final_step(i) {
                     Some((_, fi)) => {

@@ -20,6 +20,7 @@
 //! parameters and wave components, the final observation and info of `SameStep` mode), and
 //! its lane of a kernel block ([`crate::kernel`]).
 
+pub mod columns;
 pub mod episode;
 pub mod info;
 pub mod observation;

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import pytest
 
 from finstab.experiments.bench import report, run
@@ -18,3 +20,10 @@ def test_quick_benchmark_reports_rates_ratios_and_targets() -> None:
     text = report(res)
     for heading in ("Env-steps/s", "Ratios", "Targets", "PPO cycle"):
         assert heading in text
+    if importlib.util.find_spec("ray") is not None:  # the rllib extra (in the test extras)
+        rl = res["rllib"]
+        assert rl is not None and rl["rows"], "the RLlib section"
+        for r in rl["rows"]:
+            assert r["rllib_sample_steps_per_s"] > 0 and r["sb3_rollout_steps_per_s"] > 0
+            assert 0 < r["iteration_env_share"] < 1
+        assert "RLlib" in text and "SB3 PPO rollout" in text

@@ -373,3 +373,20 @@ def test_json_written_configs_round_trip(tmp_path) -> None:
     p.write_text(json.dumps({"ship": {"speed_kn": 10}}))
     env = FinStabEnv(p, hs_m=np.float32(2.5), initial_roll_rad=np.array([0.1, 0.2]))
     assert env.config["ship"]["speed_kn"] == 10.0 and env.config["initial"]["roll_rad"] == [0.1, 0.2]
+
+
+def test_a_constructor_that_raises_leaves_nothing_broken_behind(monkeypatch) -> None:
+    """A front end whose constructor refuses its arguments is collected quietly: its
+    finaliser (Gymnasium's close on deletion) does not raise on the half-built object."""
+    import gc
+
+    from finstab.sb3 import FinStabVecEnv
+
+    seen: list[object] = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(u))
+    for make in (lambda: FinStabVectorEnv(0), lambda: FinStabEnv(config="no-such-preset"),
+                 lambda: FinStabVecEnv(0)):
+        with pytest.raises(ValueError):
+            make()
+        gc.collect()
+    assert not seen, [getattr(u, "exc_value", u) for u in seen]

@@ -4,7 +4,9 @@
 # evaluates them beside rbf-coop, PID and passive on the held-out grid of the `realistic`
 # preset, plots the learning curves against the reference controllers and an episode. Not part
 # of CI (on a 2-core machine: PPO 3 min per mode; SAC about an hour per mode, the two modes in
-# parallel, one torch thread each).
+# parallel, one torch thread each). With ray[rllib] installed (the `rllib` extra), also the
+# RLlib PPO run of docs/learning.md ("PPO on Ray RLlib"; about 17 min), its evaluation beside
+# the SB3 PPO and the two learning curves on one figure.
 #
 #   baselines/scripts/learn_vs_reference.sh [OUT_DIR]    (default: runs/)
 set -euo pipefail
@@ -28,6 +30,13 @@ python -m finstab evaluate --policy rbf-coop pid passive ppo_project/model.zip s
 python -m finstab evaluate --policy rbf-coop pid passive ppo_penalize/model.zip sac_penalize/model.zip \
   ppo_project/model.zip sac_project/model.zip --config realistic --constraint penalize --episodes 2 \
   --out eval_penalize | tee eval_penalize.log
+if python -c "import ray.rllib" 2>/dev/null; then
+  [ -f rllib_ppo_project/policy/policy.json ] || python -m finstab train --algo ppo --backend rllib --config train \
+    --constraint project --out rllib_ppo_project --no-progress > rllib_ppo_project.log 2>&1
+  python -m finstab curves ppo_project rllib_ppo_project --out learning_curves_rllib.png | tee curves_rllib.log
+  python -m finstab evaluate --policy rbf-coop pid passive ppo_project/model.zip rllib_ppo_project/policy \
+    --config realistic --episodes 2 --out eval_rllib | tee eval_rllib.log
+fi
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

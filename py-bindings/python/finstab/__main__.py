@@ -9,10 +9,13 @@
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
   (see ``finstab.experiments.bench``).
 - ``train --algo {ppo,sac,td3} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
-  SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``).
-- ``evaluate --policy NAME|PATH.zip [...] [--config PRESET] [--episodes N] [--out DIR]``: the
+  SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``);
+  ``--backend rllib [--num-env-runners K] [--envs-per-runner N] [--address auto|HOST:PORT]``
+  trains PPO or SAC with Ray RLlib instead, on this machine or a Ray cluster (see
+  ``finstab.rl.rllib``).
+- ``evaluate --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--episodes N] [--out DIR]``: the
   policies on the same held-out episodes, by sea state and speed, with and without obstacles.
-- ``plot --policy NAME|PATH.zip [...] [--config PRESET] [--seed S] --out FILE.png [--frames]``:
+- ``plot --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--seed S] --out FILE.png [--frames]``:
   one episode as time series (roll against the passive twin, fin angles with their allowed
   band, wave moment, obstacle windows); ``--frames`` also writes rgb_array frames of the
   first policy at the first obstacle warning, the first encounter and the largest roll.
@@ -140,8 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
     bq = sub.add_parser("bench", help="speed against Gymnasium, SB3 and EnvPool environments")
     bq.add_argument("--quick", action="store_true", help="a short smoke (for CI)")
     bq.add_argument("--json", default=None, help="also write the raw results to FILE ('-': stdout)")
-    t = sub.add_parser("train", help="train an SB3 agent")
+    t = sub.add_parser("train", help="train an SB3 agent (or an RLlib one: --backend rllib)")
     t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
+    t.add_argument("--backend", default="sb3", choices=("sb3", "rllib"),
+                   help="sb3 (default) or rllib (Ray RLlib: ppo or sac, on this machine or a Ray cluster)")
+    t.add_argument("--num-env-runners", type=int, default=None,
+                   help="rllib: EnvRunners (sampling processes; default: rllib.yml's; 0 = sample in the driver)")
+    t.add_argument("--envs-per-runner", type=int, default=None,
+                   help="rllib: envs in each EnvRunner's FinStabVectorEnv (default: rllib.yml's)")
+    t.add_argument("--address", default=None,
+                   help="rllib: a running Ray cluster to join ('auto' or HEAD_HOST:PORT; default: a local Ray on loopback)")
     t.add_argument("--timesteps", type=int, default=None, help="default: the hyperparameter file's")
     t.add_argument("--config", default="train", help="preset or file (default train)")
     t.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
@@ -154,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override entries of the hyperparameter file (values parsed as YAML)")
     e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
     e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
-                   help="rbf-coop, rbf-avoid, rbf, pid, passive or PATH.zip (several allowed)")
+                   help="rbf-coop, rbf-avoid, rbf, pid, passive, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed)")
     e.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     e.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     e.add_argument("--episodes", type=int, default=2, help="episodes per (sea state, speed, obstacles)")
@@ -162,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default="evaluation", help="output directory")
     pl = sub.add_parser("plot", help="one episode as time series (PNG)")
     pl.add_argument("--policy", nargs="+", default=["rbf-coop"],
-                    help="rbf-coop, rbf-avoid, rbf, pid, passive or PATH.zip (several allowed; the first one's fins are drawn)")
+                    help="rbf-coop, rbf-avoid, rbf, pid, passive, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
     pl.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     pl.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     pl.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
@@ -231,9 +242,22 @@ def main(argv: list[str] | None = None) -> int:
                 p.error(f"--hyperparams: {kv!r} is not KEY=VALUE")
             k, v = kv.split("=", 1)
             over[k] = yaml.safe_load(v)
-        info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed, constraint=args.constraint,
-                     eval_episodes=args.eval_episodes, progress_bar=not args.no_progress,
-                     tensorboard=not args.no_tensorboard, overrides=over)
+        if args.backend == "rllib":
+            from finstab.rl import rllib
+
+            if args.algo not in rllib.ALGOS:
+                p.error(f"--algo: {args.algo!r} is not offered by the rllib backend ({', '.join(rllib.ALGOS)})")
+            info = rllib.train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
+                               constraint=args.constraint, num_env_runners=args.num_env_runners,
+                               envs_per_runner=args.envs_per_runner, address=args.address,
+                               eval_episodes=args.eval_episodes, overrides=over, verbose=0 if args.no_progress else 1)
+        else:
+            for flag in ("num_env_runners", "envs_per_runner", "address"):
+                if getattr(args, flag) is not None:
+                    p.error(f"--{flag.replace('_', '-')}: only with --backend rllib")
+            info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed, constraint=args.constraint,
+                         eval_episodes=args.eval_episodes, progress_bar=not args.no_progress,
+                         tensorboard=not args.no_tensorboard, overrides=over)
         print(f"{args.algo}: {info['timesteps']} steps in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
         if info["eval_mean_return"]:
             print(f"held-out mean return: first {info['eval_mean_return'][0]:.1f}, last {info['eval_mean_return'][-1]:.1f}")

@@ -210,7 +210,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         obs, reward, terminated, truncated, info = self._core.step_single(a)
         return obs, reward, terminated, truncated, cast(dict[str, Any], info)
 
-    def render(self) -> np.ndarray | None:
+    def render(self) -> np.ndarray | None:  # type: ignore[override, unused-ignore]  # Gymnasium < 1.3: RenderFrame is a bare TypeVar
         """The frame of the current state (``render_mode="rgb_array"``): uint8 array
         (height, width, 3). With ``render_mode=None`` it warns and returns None, like
         Gymnasium's own envs."""
@@ -229,4 +229,6 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     def close(self) -> None:
         """Frees the simulation (memory and threads); later calls raise
         ``ClosedEnvironmentError``. Closing twice is fine."""
-        self._core.close()
+        core = getattr(self, "_core", None)  # None when the constructor raised before building it
+        if core is not None:
+            core.close()

@@ -1,7 +1,8 @@
 """Policies by name: the built-in reference controllers (``rbf-coop``, ``pid``, ``passive``
-…, see :func:`finstab.baselines.make_policy`) and saved stable-baselines3 models (the path
-of a ``.zip``, with the ``vecnormalize.pkl`` beside it applied), behind one function from
-observations to actions."""
+…, see :func:`finstab.baselines.make_policy`), saved stable-baselines3 models (the path
+of a ``.zip``, with the ``vecnormalize.pkl`` beside it applied) and policies of RLlib runs (a
+``policy/`` or ``best_policy/`` directory of ``train --backend rllib``, see
+:class:`finstab.rl.rllib.RLlibPolicy`), behind one function from observations to actions."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from finstab.baselines import POLICIES, make_policy
 
-__all__ = ["ALGOS", "POLICIES", "Predict", "algo_class", "load_model", "policy_label", "predictor"]
+__all__ = ["ALGOS", "POLICIES", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")
@@ -54,22 +55,34 @@ def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
     return model, (vn if vn.exists() else None), run
 
 
+def is_rllib_policy(name: str) -> bool:
+    """Whether ``name`` is the policy directory of an RLlib run (it holds ``policy.json``)."""
+    return name not in POLICIES and (Path(name) / "policy.json").is_file()
+
+
 def policy_label(name: str) -> str:
-    """A short label: the name, or ``dir/file.zip`` for a model."""
+    """A short label: the name, or ``dir/file.zip`` for a model, ``run/policy`` for an RLlib
+    policy directory."""
     p = Path(name)
-    return name if p.suffix != ".zip" else f"{p.parent.name}/{p.name}"
+    return f"{p.parent.name}/{p.name}" if p.suffix == ".zip" or is_rllib_policy(name) else name
 
 
 def predictor(name: str, config: Any, num_envs: int = 1) -> Predict:
     """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
-    policy ``name`` (a reference-policy name or an SB3 model path, with its ``VecNormalize``
-    statistics if saved beside it) on ``config``. Reference policies keep per-env state:
-    feed it the observations of one episode per env, in order."""
+    policy ``name`` (a reference-policy name, an SB3 model path, with its ``VecNormalize``
+    statistics if saved beside it, or an RLlib run's policy directory, behind its
+    observation filter) on ``config``. Reference policies keep per-env state: feed it the
+    observations of one episode per env, in order."""
     if name in POLICIES:
         pol = make_policy(name, num_envs, config)
         return lambda obs: np.asarray(pol.predict(obs)[0])
+    if is_rllib_policy(name):
+        from finstab.rl.rllib import RLlibPolicy
+
+        return RLlibPolicy(name)
     if not name.endswith(".zip"):
-        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES)} nor a model .zip")
+        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES)}, a model .zip nor an RLlib "
+                         "policy directory (OUT/policy of `train --backend rllib`)")
     model, vn_path, _ = load_model(name)
     if vn_path is None:
         return lambda obs: np.asarray(model.predict(obs, deterministic=True)[0])

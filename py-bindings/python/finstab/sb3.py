@@ -218,7 +218,9 @@ class FinStabVecEnv(CoreHandle, VecEnv):
     def close(self) -> None:
         """Frees the batch (memory and threads): later calls raise
         ``ClosedEnvironmentError``. Closing twice is fine."""
-        self._core.close()
+        core = getattr(self, "_core", None)  # None when the constructor raised before building it
+        if core is not None:
+            core.close()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         self._check_open()
@@ -256,7 +258,7 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         return out
 
     def env_is_wrapped(
-        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+        self, wrapper_class: type[gym.Wrapper[Any, Any, Any, Any]], indices: VecEnvIndices = None
     ) -> list[bool]:
         # The envs are not gymnasium.Env objects and carry no wrappers; their infos carry
         # Monitor's "episode" entry natively (see the class docs).

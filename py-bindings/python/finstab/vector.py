@@ -56,7 +56,7 @@ def _indices(indices: Any, n: int) -> list[int]:
     return [int(i) for i in seq]
 
 
-class FinStabVectorEnv(CoreHandle, VectorEnv):
+class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     """A batch of :class:`finstab.FinStabEnv` environments stepped together in Rust.
 
     It behaves exactly like ``gymnasium.vector.SyncVectorEnv`` over ``FinStabEnv`` envs with the
@@ -251,4 +251,6 @@ class FinStabVectorEnv(CoreHandle, VectorEnv):
     def close_extras(self, **kwargs: Any) -> None:
         """Frees the batch (memory and threads): later calls raise
         ``ClosedEnvironmentError``. ``close()`` (which calls this) may be called twice."""
-        self._core.close()
+        core = getattr(self, "_core", None)  # None when the constructor raised before building it
+        if core is not None:
+            core.close()

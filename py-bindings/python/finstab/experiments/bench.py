@@ -17,6 +17,12 @@ vectorization_mode="vector_entry_point")``), ``gymnasium.vector.SyncVectorEnv`` 
 ``n_steps`` × ``num_envs`` steps and one training phase) and the share of it spent inside the
 env's ``step``.
 
+RLlib (when ``ray[rllib]`` is installed): the sampling rate of RLlib's EnvRunners, each
+stepping one native ``FinStabVectorEnv`` (``train --backend rllib``'s setup: PPO, the
+observation filter on), with 1 and 2 EnvRunners × N envs, beside the rollout rate of SB3's PPO
+on ``FinStabVecEnv`` with the same envs in this process; and one whole RLlib PPO iteration
+(sampling + learning) with the share of it the env's ``step`` takes.
+
 Rendering: frames/s of ``FinStabEnv.render()`` and of ``FinStabVectorEnv.render_frames()``
 (batches of 8 and 64 on 1 and 2 threads) at 600 × 400, and, when moviepy is installed, the
 rate at which it encodes those frames to MP4 (what ``RecordVideo`` adds on top).
@@ -36,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["main", "ppo_cycle", "render_rates", "report", "run"]
+__all__ = ["main", "ppo_cycle", "render_rates", "report", "rllib_rates", "run"]
 
 BATCHES = (1, 16, 256, 1024, 4096)
 THREADS = (1, 2)
@@ -187,6 +193,86 @@ def ppo_cycle(num_envs: int = 16, n_steps: int = 256, cycles: int = 3) -> dict[s
     }
 
 
+def _sb3_rollout_rate(num_envs: int, n_steps: int, repeats: int) -> float:
+    """Env-steps/s of SB3 PPO's rollout collection (policy + env + buffer, no training) on
+    ``FinStabVecEnv(num_envs)`` behind ``VecNormalize``: the median of ``repeats`` rollouts."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
+    env = VecNormalize(FinStabVecEnv(num_envs, "train"))
+    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=min(512, n_steps * num_envs), seed=0, verbose=0,
+                device="cpu")
+    _, callback = model._setup_learn(n_steps * num_envs * (repeats + 1), callback=None)
+    callback.on_training_start(locals(), globals())
+    rates = []
+    for k in range(repeats + 1):
+        t = time.perf_counter()
+        model.collect_rollouts(env, callback, model.rollout_buffer, n_rollout_steps=n_steps)
+        if k:  # the first is a warm-up
+            rates.append(n_steps * num_envs / (time.perf_counter() - t))
+    env.close()
+    return statistics.median(rates)
+
+
+def rllib_rates(quick: bool = False, repeats: int = 3) -> dict[str, Any] | None:
+    """RLlib's sampling rate with 1 and 2 EnvRunners × N envs (each runner one native
+    ``FinStabVectorEnv``, PPO with the observation filter, as ``train --backend rllib``),
+    SB3's PPO rollout rate on ``FinStabVecEnv`` with the same envs in-process, and one RLlib
+    PPO iteration with the env's share of it. None without ``ray[rllib]``."""
+    try:
+        import ray
+        from ray.tune.registry import register_env
+    except ImportError:
+        return None
+    import torch
+
+    from finstab.rl import rllib
+
+    torch.set_num_threads(1)
+    n = 4 if quick else 16
+    steps = 256 if quick else 4096  # per runner and repeat
+    layouts = (1,) if quick else (1, 2)
+    rows: list[dict[str, Any]] = []
+    started = rllib._init_ray(None, max(layouts), 0)
+    try:
+        register_env(rllib.ENV_NAME, rllib.env_creator)
+        for k in layouts:
+            hp = rllib.hyperparams("ppo")
+            batch = 1024 if quick else 8192
+            hp["training"].update(train_batch_size_per_learner=batch, minibatch_size=min(512, batch))
+            algo = rllib.build_config("ppo", hp, {"config": "train", "seed": 0}, 0, k, n).build_algo()
+            try:
+                group = algo.env_runner_group
+                group.foreach_env_runner(lambda r: len(r.sample(num_timesteps=steps)), local_env_runner=False)
+                rates = []
+                for _ in range(repeats):
+                    t = time.perf_counter()
+                    group.foreach_env_runner(lambda r: len(r.sample(num_timesteps=steps)), local_env_runner=False)
+                    rates.append(k * steps / (time.perf_counter() - t))
+                before = group.foreach_env_runner(rllib._runner_report, local_env_runner=False)
+                t = time.perf_counter()
+                algo.train()
+                it_s = time.perf_counter() - t
+                after = group.foreach_env_runner(rllib._runner_report, local_env_runner=False)
+                env_s = sum(a["step_s"] - b["step_s"] for a, b in zip(after, before)) / k
+            finally:
+                algo.stop()
+            sb3 = _sb3_rollout_rate(k * n, max(8, steps // n), repeats)
+            rows.append({"env_runners": k, "envs_per_runner": n, "rllib_sample_steps_per_s": statistics.median(rates),
+                         "sb3_rollout_steps_per_s": sb3, "iteration_s": it_s, "iteration_env_steps": batch,
+                         "iteration_env_share": env_s / it_s})
+            r = rows[-1]
+            print(f"  RLlib {k} EnvRunner(s) × {n} envs: sampling {r['rllib_sample_steps_per_s']:,.0f} env-steps/s, "
+                  f"SB3 PPO rollout ({k * n} envs) {sb3:,.0f}; iteration {it_s:.1f} s, env {100 * r['iteration_env_share']:.1f} %",
+                  file=sys.stderr)
+    finally:
+        if started:
+            ray.shutdown()
+    return {"rows": rows, "ray_version": ray.__version__}
+
+
 def render_rates(quick: bool = False, seconds: float = 0.5, repeats: int = 3) -> dict[str, Any]:
     """Frames/s of the rgb_array renderer (600 × 400): one env, batches on 1 and 2 threads,
     and — when moviepy is installed — the MP4 encoding that recording adds."""
@@ -326,9 +412,11 @@ def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str
     ppo = ppo_cycle(num_envs=4 if quick else 16, n_steps=64 if quick else 256, cycles=1 if quick else 3)
     render = render_rates(quick)
     remote = remote_rates(quick)
+    rl = rllib_rates(quick)
     return {
         "rows": rows,
         "remote": remote,
+        "rllib": rl,
         "ppo": ppo,
         "render": render,
         "peak_memory_mb": _peak_mb(),
@@ -449,6 +537,16 @@ def report(res: dict[str, Any]) -> str:
         target(f"a {big_r['batch']}-env world ≥ 50 % of in-process (info=all)", 100 * big_r["ratio"], 50.0, "{:.0f} %")
         first = next(iter(rm["round_trip_s"].values()))
         out.append(f"| 1-env Step round trip ≤ 150 µs median | {1e6 * first:.0f} µs | {'yes' if first <= 150e-6 else 'no'} |")
+    rl = res.get("rllib")
+    if rl:
+        out += ["", f"RLlib (Ray {rl['ray_version']}; every EnvRunner one native FinStabVectorEnv; PPO, observation filter on) "
+                "beside SB3's PPO rollout on FinStabVecEnv with the same envs:", "",
+                "| EnvRunners × envs | RLlib sampling env-steps/s | SB3 PPO rollout env-steps/s | RLlib / SB3 | RLlib PPO iteration | env's share of it |",
+                "|---|---|---|---|---|---|"]
+        for r in rl["rows"]:
+            out.append(f"| {r['env_runners']} × {r['envs_per_runner']} | {r['rllib_sample_steps_per_s']:,.0f} | "
+                       f"{r['sb3_rollout_steps_per_s']:,.0f} | {r['rllib_sample_steps_per_s'] / r['sb3_rollout_steps_per_s']:.2f}× | "
+                       f"{r['iteration_s']:.1f} s ({r['iteration_env_steps']} steps) | {100 * r['iteration_env_share']:.1f} % |")
     out += ["", f"Peak memory of the benchmark process: {res['peak_memory_mb']:.0f} MB; finstab envs' resident-set growth: "
             + ", ".join(f"{r['batch']} envs {r['memory_mb']:.1f} MB" for r in rows if r["env"] == ours and r["threads"] == threads[0] and r["memory_mb"] is not None)]
     return "\n".join(out)

@@ -5,7 +5,9 @@
   :mod:`finstab.rl.grid` (``python -m finstab evaluate``);
 - :mod:`finstab.rl.report`: the tables, CSV, JSON and plots of an evaluation;
 - :mod:`finstab.rl.analysis`: learning curves (``python -m finstab curves``) and a policy as
-  a linear feedback.
+  a linear feedback;
+- :mod:`finstab.rl.rllib`: training with Ray RLlib (``train --backend rllib``, the ``rllib``
+  extra; imported on its own, not here).
 """
 
 from finstab.rl.analysis import feedback_fit, feedback_table, learning_curves, reference_returns

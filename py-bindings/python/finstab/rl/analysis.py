@@ -29,8 +29,8 @@ def reference_returns(config: dict[str, Any], episodes: int, names: Sequence[str
 
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
                     references: Sequence[str] = ("rbf-coop", "pid", "passive")) -> dict[str, Any]:
-    """Plots the held-out evaluation return of training runs (their ``evaluations.npz``)
-    against environment steps, one panel per constraint mode, with the return of the
+    """Plots the held-out evaluation return of training runs (their ``evaluations.npz``;
+    SB3 and RLlib runs alike, labelled with their backend) against environment steps, one panel per constraint mode, with the return of the
     ``references`` on the same episodes as horizontal lines. Returns, per run, the steps,
     the mean returns and the wall time, and per mode the reference returns."""
     from finstab.plots import grid_figure
@@ -41,7 +41,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
             raise ValueError(f"run_dirs: {d} has no evaluations.npz and run.json (not a finished `train` run)")
         ev = np.load(d / "evaluations.npz")
         run = json.loads((d / "run.json").read_text())
-        runs[d.name] = {"algo": run["algo"], "mode": run["config"]["constraint"]["mode"], "config": run["config"],
+        runs[d.name] = {"algo": run["algo"], "backend": run.get("backend", "sb3"), "mode": run["config"]["constraint"]["mode"], "config": run["config"],
                         "wall_s": run["wall_s"], "timesteps": run["timesteps"], "steps": ev["timesteps"].tolist(),
                         "mean_return": ev["results"].mean(axis=1).tolist(), "episodes": int(ev["results"].shape[1])}
     refs: dict[str, dict[str, float]] = {}
@@ -53,7 +53,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
         styles = ("--", ":", "-.", (0, (5, 1)))
         panels.append({
             "title": f"constraint mode {mode}: held-out return ({first['episodes']} episodes)",
-            "lines": [(np.array(r["steps"]), np.array(r["mean_return"]), f"{k} ({r['wall_s'] / 60:.0f} min)", "-o")
+            "lines": [(np.array(r["steps"]), np.array(r["mean_return"]), f"{k} ({r['backend']}, {r['wall_s'] / 60:.0f} min)", "-o")
                       for k, r in mine.items()],
             "hlines": [(v, n, styles[j % len(styles)]) for j, (n, v) in enumerate(refs[mode].items())],
         })

@@ -105,6 +105,87 @@ def test_hyperparameters_and_bad_arguments(tmp_path) -> None:
         main(["train", "--algo", "ppo", "--num-env-runners", "2", "--out", str(tmp_path)])  # sb3: no runners
     with pytest.raises(ValueError, match="RLlib"):
         rllib.RLlibPolicy(tmp_path)
+    # An address that is not HOST:PORT, or where nothing listens, is refused at once (Ray itself
+    # would retry for minutes), before any Ray starts.
+    import socket
+    import time
+
+    import ray
+
+    with pytest.raises(ValueError, match="address"):
+        rllib.train("ppo", 100, "train", tmp_path, address="no-port")
+    with socket.socket() as s:  # a free port on loopback, closed again: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t = time.perf_counter()
+    with pytest.raises(ConnectionError, match="address"):
+        rllib.train("ppo", 100, "train", tmp_path, address=f"127.0.0.1:{port}")
+    assert time.perf_counter() - t < rllib.CONNECT_TIMEOUT_S + 5
+    assert not ray.is_initialized()
+    assert main(["train", "--algo", "ppo", "--backend", "rllib", "--address", f"127.0.0.1:{port}",
+                 "--out", str(tmp_path)]) == 2  # the message, not a traceback
+
+
+def _filter(dim: int) -> Any:
+    from finstab.rl._rllib_filter import ExactMeanStdFilter
+
+    f = ExactMeanStdFilter()  # spaces after construction, as RLlib's pipelines set them
+    f.input_action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    f.input_observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+    f._init_new_filters()
+    return f
+
+
+def test_observation_filter_merges_env_runners_exactly() -> None:
+    """Two EnvRunners' filters, merged after every iteration and broadcast back as RLlib does:
+    the merged statistics are those of every observation seen (RLlib 2.61's own merge drifts
+    toward a zero mean)."""
+    rng = np.random.default_rng(0)
+    local, runners = _filter(3), [_filter(3), _filter(3)]
+    merged = local.merge_states([r.get_state() for r in runners])  # at setup: nothing seen yet
+    assert local._filters[None].running_stats.num_pushes == 0
+    seen = []
+    for it in range(5):
+        states = []
+        for k, r in enumerate(runners):
+            x = rng.normal([5.0, -1.0, 0.0], [2.0, 0.1, 30.0], (200 + 150 * it + 50 * k, 3)).astype(np.float32)
+            for row in x:
+                r._filters[None](row, update=True)
+            seen.append(x)
+            states.append(r.get_state())
+        merged = local.merge_states(states)
+        for r in runners:
+            r.set_state(merged)
+        everything = np.concatenate(seen).astype(np.float64)
+        rs = local._filters[None].running_stats
+        assert rs.num_pushes == len(everything)
+        np.testing.assert_allclose(rs.mean, everything.mean(0), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(rs.std, everything.std(0, ddof=1), rtol=1e-6)
+    # A restarted runner (fresh statistics) adds its samples whole.
+    fresh = _filter(3)
+    x = rng.normal(0.0, 1.0, (100, 3)).astype(np.float32)
+    for row in x:
+        fresh._filters[None](row, update=True)
+    local.merge_states([fresh.get_state()])
+    everything = np.concatenate(seen + [x]).astype(np.float64)
+    np.testing.assert_allclose(local._filters[None].running_stats.mean, everything.mean(0), rtol=1e-10, atol=1e-12)
+
+
+def test_policy_normalizes_as_the_filter_does() -> None:
+    """RLlibPolicy's normalisation of an observation (from the saved statistics) is the
+    filter's, bit for bit, clipping included."""
+    f = _filter(11)
+    obs = FinStabVectorEnv(64, "train").reset(seed=0)[0]
+    for row in obs:
+        f._filters[None](row, update=True)
+    stats = rllib.filter_stats(f)
+    assert stats is not None
+    stats = json.loads(json.dumps(stats))  # as policy.json keeps it
+    probe = np.concatenate([obs, 1e3 * obs[:4]])  # some beyond the clip
+    want = np.stack([f._filters[None](row, update=False) for row in probe])
+    got = rllib.normalize(probe, stats)
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+    assert np.abs(got).max() == 10.0
 
 
 @pytest.fixture(scope="module")
@@ -134,6 +215,10 @@ def test_cli_run_writes_what_an_sb3_run_writes(ppo_run, short_config) -> None:
     assert ev["results"].shape == (len(ev["timesteps"]), 4) and np.all(np.isfinite(ev["results"]))
     assert run["eval_mean_return"] == pytest.approx(ev["results"].mean(axis=1).tolist())
     assert all(np.isfinite(x["wall_s"]) for x in run["iteration_log"])
+    # finstab's episode statistics reach RLlib's metrics once episodes end (200-step episodes,
+    # 128 steps per env and iteration: none in the first).
+    rr = [x.get("roll_reduction") for x in run["iteration_log"]]
+    assert rr[0] is None and any(v is not None for v in rr) and all(v is None or v < 1 for v in rr), rr
     # The filter's statistics travel with the policy.
     meta = json.loads((ppo_run / "policy" / "policy.json").read_text())
     assert meta["obs_filter"]["count"] > 4096 // 2 and len(meta["obs_filter"]["mean"]) == 11

@@ -5,7 +5,7 @@
 # preset, plots the learning curves against the reference controllers and an episode. Not part
 # of CI (on a 2-core machine: PPO 3 min per mode; SAC about an hour per mode, the two modes in
 # parallel, one torch thread each). With ray[rllib] installed (the `rllib` extra), also the
-# RLlib PPO run of docs/learning.md ("PPO on Ray RLlib"; about 17 min), its evaluation beside
+# RLlib PPO run of docs/learning.md ("PPO on Ray RLlib"; about 18 min), its evaluation beside
 # the SB3 PPO and the two learning curves on one figure.
 #
 #   baselines/scripts/learn_vs_reference.sh [OUT_DIR]    (default: runs/)

@@ -247,10 +247,15 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.algo not in rllib.ALGOS:
                 p.error(f"--algo: {args.algo!r} is not offered by the rllib backend ({', '.join(rllib.ALGOS)})")
-            info = rllib.train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
-                               constraint=args.constraint, num_env_runners=args.num_env_runners,
-                               envs_per_runner=args.envs_per_runner, address=args.address,
-                               eval_episodes=args.eval_episodes, overrides=over, verbose=0 if args.no_progress else 1)
+            try:
+                info = rllib.train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
+                                   constraint=args.constraint, num_env_runners=args.num_env_runners,
+                                   envs_per_runner=args.envs_per_runner, address=args.address,
+                                   eval_episodes=args.eval_episodes, overrides=over,
+                                   verbose=0 if args.no_progress else 1)
+            except (ValueError, ConnectionError) as e:
+                print(f"finstab train: {e}", file=sys.stderr)
+                return 2
         else:
             for flag in ("num_env_runners", "envs_per_runner", "address"):
                 if getattr(args, flag) is not None:

@@ -43,15 +43,18 @@ from finstab.rl.grid import EVAL_SEED
 
 __all__ = [
     "ALGOS",
+    "CONNECT_TIMEOUT_S",
     "ENV_NAME",
     "RLlibPolicy",
     "RunnerSeeds",
     "build_config",
     "env_creator",
+    "filter_stats",
     "held_out_returns",
     "hyperparams",
     "hyperparams_file",
     "is_policy_dir",
+    "normalize",
     "runner_seeds",
     "train",
 ]
@@ -145,10 +148,12 @@ def env_creator(ctx: Mapping[str, Any]) -> gym.vector.VectorEnv[Any, Any, Any]:
 
 
 def _obs_filter(env: Any = None, spaces: Any = None, device: Any = None) -> Any:
-    """The env-to-module connector of a run with ``normalize_observations``."""
-    from ray.rllib.connectors.env_to_module import MeanStdFilter
+    """The env-to-module connector of a run with ``normalize_observations``: RLlib's
+    ``MeanStdFilter`` with an exact merge across EnvRunners
+    (:class:`finstab.rl._rllib_filter.ExactMeanStdFilter`; RLlib's own merge drifts)."""
+    from finstab.rl._rllib_filter import ExactMeanStdFilter
 
-    return MeanStdFilter()
+    return ExactMeanStdFilter()
 
 
 def _on_episode_end(*, episode: Any, metrics_logger: Any = None, **kwargs: Any) -> None:
@@ -260,21 +265,12 @@ class RLlibPolicy:
         #: ``policy.json``: algo, observation filter, the run's configuration.
         self.meta: dict[str, Any] = json.loads((path / POLICY_FILE).read_text())
         self.module = RLModule.from_checkpoint(str((path / "module").resolve()))
-        f = self.meta.get("obs_filter")
-        self._mean = None if f is None else np.asarray(f["mean"], dtype=np.float64)
-        self._std = None if f is None else np.asarray(f["std"], dtype=np.float64)
-        self._clip = None if f is None else f.get("clip")
+        self._stats: dict[str, Any] | None = self.meta.get("obs_filter")
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
-        """The observation as the module saw it in training (RLlib's MeanStdFilter without
-        updates: ``clip((obs − mean) / (std + 1e-6), ±clip)``, in float32)."""
-        x = np.asarray(obs, dtype=np.float32)
-        if self._mean is None or self._std is None:
-            return x
-        y = (x - self._mean) / (self._std + 1e-6)
-        if self._clip:
-            y = np.clip(y, -self._clip, self._clip)
-        return y.astype(np.float32)
+        """The observation as the module saw it in training (:func:`normalize` with the
+        saved filter statistics)."""
+        return normalize(obs, self._stats)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         import torch
@@ -283,8 +279,14 @@ class RLlibPolicy:
         batch = x.reshape(-1, x.shape[-1])
         with torch.no_grad():
             out = self.module.forward_inference({"obs": torch.from_numpy(batch)})
-            dist = self.module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
-            a = np.asarray(dist.to_deterministic().sample(), dtype=np.float32)
+            dist: Any = self.module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
+            if hasattr(dist, "low") and hasattr(dist, "high"):
+                # SAC's squashed Gaussian: its to_deterministic() returns the mean before the
+                # tanh; the deterministic action is the squashed mean, as in training.
+                t = torch.tanh(dist.loc)
+                a = np.asarray(((t + 1.0) / 2.0) * (dist.high - dist.low) + dist.low, dtype=np.float32)
+            else:
+                a = np.asarray(dist.to_deterministic().sample(), dtype=np.float32)
         actions: np.ndarray = np.clip(a, -1.0, 1.0).reshape(*x.shape[:-1], -1)
         return actions
 
@@ -307,13 +309,35 @@ def _filter_state(algo: Any) -> dict[str, Any] | None:
     pipeline = getattr(algo.env_runner, "_env_to_module", None)
     for c in getattr(pipeline, "connectors", []):
         if isinstance(c, MeanStdFilter):
-            if c._filters is None:
-                return None
-            f = c._filters[None]
-            rs = f.running_stats
-            return {"mean": np.asarray(rs.mean, np.float64).tolist(), "std": np.asarray(rs.std, np.float64).tolist(),
-                    "clip": f.clip, "count": int(rs.num_pushes)}
+            return filter_stats(c)
     return None
+
+
+def filter_stats(connector: Any) -> dict[str, Any] | None:
+    """The statistics of a ``MeanStdFilter`` connector as ``policy.json`` keeps them: mean
+    (float64), std (float32, as the filter uses it; exact in JSON), clip and count; None
+    before it has seen an observation."""
+    if connector._filters is None:
+        return None
+    f = connector._filters[None]
+    rs = f.running_stats
+    return {"mean": np.asarray(rs.mean, np.float64).tolist(),
+            "std": np.asarray(rs.std, np.float32).astype(np.float64).tolist(),
+            "clip": f.clip, "count": int(rs.num_pushes)}
+
+
+def normalize(obs: np.ndarray, stats: Mapping[str, Any] | None) -> np.ndarray:
+    """``obs`` as RLlib's ``MeanStdFilter`` with ``stats`` (:func:`filter_stats`) and no
+    update turns it, operation for operation and dtype for dtype: ``clip((obs − mean) / (std
+    + 1e-6), ±clip)`` with the mean in float64 and the std in float32, cast to float32."""
+    x = np.asarray(obs, dtype=np.float32)
+    if stats is None:
+        return x
+    y = (x - np.asarray(stats["mean"], np.float64)) / (np.asarray(stats["std"], np.float32) + 1e-6)
+    if stats.get("clip"):
+        y = np.clip(y, -stats["clip"], stats["clip"])
+    out: np.ndarray = y.astype(np.float32)
+    return out
 
 
 def _save_policy(algo: Any, path: Path, meta: dict[str, Any]) -> RLlibPolicy:
@@ -323,6 +347,9 @@ def _save_policy(algo: Any, path: Path, meta: dict[str, Any]) -> RLlibPolicy:
     if path.exists():
         shutil.rmtree(path)
     path.mkdir(parents=True)
+    # The local EnvRunner's module, with the learner's latest weights (synced again here so
+    # that what is saved is what the learner holds).
+    algo.env_runner_group.sync_weights(from_worker_or_learner_group=algo.learner_group, inference_only=True)
     algo.get_module().save_to_path(str((path / "module").resolve()))
     (path / POLICY_FILE).write_text(json.dumps({**meta, "obs_filter": _filter_state(algo)}, indent=1))
     return RLlibPolicy(path)
@@ -342,8 +369,32 @@ def _init_ray(address: str | None, num_env_runners: int, verbose: int) -> bool:
         ray.init(num_cpus=max(os.cpu_count() or 1, num_env_runners), include_dashboard=False,
                  _node_ip_address="127.0.0.1", **kw)
     else:
-        ray.init(address=address, **kw)
+        _check_reachable(address)
+        try:
+            ray.init(address=address, **kw)
+        except ConnectionError as e:
+            raise ConnectionError(f"address: cannot join the Ray cluster at {address!r} ({e})") from e
     return True
+
+
+#: Seconds :func:`train` waits for the TCP port of a cluster's head before giving up
+#: (Ray itself would retry for minutes).
+CONNECT_TIMEOUT_S = 10.0
+
+
+def _check_reachable(address: str) -> None:
+    """Refuses, within :data:`CONNECT_TIMEOUT_S`, a HOST:PORT address whose port does not
+    accept connections ("auto" is left to Ray, which fails at once without a cluster)."""
+    if address == "auto" or address.startswith("ray://"):
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"address: {address!r} is not 'auto' or HOST:PORT (the head's GCS port, 6379 by default)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        raise ConnectionError(f"address: nothing accepts connections at {address} within {CONNECT_TIMEOUT_S:g} s "
+                              f"(is `ray start --head` running there, and the port open?): {e}") from e
 
 
 def train(
@@ -371,7 +422,10 @@ def train(
     or HOST:PORT), else a local Ray is started on loopback. ``evaluations`` times during the
     run (and at its end) the policy is evaluated deterministically on the ``eval_episodes``
     held-out episodes of the SB3 runs (seeds ``EVAL_SEED + i``). ``overrides`` replace keys of
-    the hyperparameter file's ``training`` section (RLlib's names)."""
+    the hyperparameter file's ``training`` section (RLlib's names). The run ends at the first
+    iteration boundary at or after ``timesteps`` env steps (PPO: whole train batches).
+    Raises ``ValueError`` for a bad argument (naming it) and ``ConnectionError`` for a
+    cluster that cannot be reached (within :data:`CONNECT_TIMEOUT_S`)."""
     import ray
 
     hp = hyperparams(algo)
@@ -390,6 +444,9 @@ def train(
     total = int(timesteps if timesteps is not None else hp["n_timesteps"])
     if total < 1:
         raise ValueError(f"timesteps: {total} must be at least 1")
+    if seed < 0 or seed + (k_runners + 1) * n_envs > EVAL_SEED:
+        raise ValueError(f"seed: {seed} with {k_runners} EnvRunners x {n_envs} envs reaches the held-out evaluation "
+                         f"seeds (the training seeds run to seed + (K+1)·N - 1 and must stay below {EVAL_SEED})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = base_config(config, constraint)
@@ -438,7 +495,9 @@ def _set_log_std(trainer: Any, value: float | None) -> None:
     sends the weights to the EnvRunners."""
     if value is None:
         return
-    trainer.learner_group.foreach_learner(_log_std_setter(float(value)))
+    done = trainer.learner_group.foreach_learner(_log_std_setter(float(value)))
+    if not all(getattr(r, "get", lambda r=r: r)() for r in done):
+        raise ValueError("hyperparams: log_std_init needs the model's free log std (model: free_log_std: true)")
     trainer.env_runner_group.sync_weights(from_worker_or_learner_group=trainer.learner_group, inference_only=True)
 
 
@@ -449,9 +508,9 @@ def _loop(trainer: Any, algo: str, hp: dict[str, Any], cfg: dict[str, Any], out:
     import ray
 
     meta = {"backend": "rllib", "algo": algo, "config": cfg, "seed": seed}
-    batch = int(hp["training"].get("train_batch_size_per_learner", 0)) or n_envs * max(1, k_runners)
-    n_iters = max(1, math.ceil(total / batch)) if algo == "ppo" else None
-    every = max(1, (n_iters or 1) // max(1, evaluations)) if n_iters else None
+    # Evaluations after the iterations that cross each 1/evaluations of the budget, and at the end.
+    eval_every = max(1, total // max(1, evaluations))
+    next_eval = eval_every
     steps_hist: list[int] = []
     results: list[list[float]] = []
     lengths: list[list[int]] = []
@@ -460,20 +519,29 @@ def _loop(trainer: Any, algo: str, hp: dict[str, Any], cfg: dict[str, Any], out:
     sampled = 0
     t0 = time.perf_counter()
     it = 0
-    last_eval_t = t0
+    stalled = 0
     while sampled < total:
         ti = time.perf_counter()
         r = trainer.train()
         it += 1
         wall_i = time.perf_counter() - ti
-        sampled = int(r.get("env_runners", {}).get("num_env_steps_sampled_lifetime", sampled) or sampled)
-        fin = {k.split("/", 1)[1]: float(v) for k, v in r.get("env_runners", {}).items()
-               if isinstance(k, str) and k.startswith("finstab/") and isinstance(v, (int, float))}
+        before = sampled
+        runners_r = r.get("env_runners", {})
+        sampled = int(runners_r.get("num_env_steps_sampled_lifetime", sampled) or sampled)
+        stalled = stalled + 1 if sampled <= before else 0
+        if stalled >= 10:
+            raise RuntimeError(f"RLlib reported no new env steps in 10 iterations (at {sampled}): "
+                               "are the EnvRunners alive?")
+        # finstab's episode statistics (see _on_episode_end): nested or flat, by RLlib version.
+        nested = runners_r.get("finstab") if isinstance(runners_r.get("finstab"), Mapping) else {}
+        flat = {k.split("/", 1)[1]: v for k, v in runners_r.items() if isinstance(k, str) and k.startswith("finstab/")}
+        # (None in iterations in which no episode ended)
+        fin = {k: _num(v) for k, v in {**nested, **flat}.items() if isinstance(v, (int, float))}
         iters.append({"iteration": it, "env_steps": sampled, "wall_s": wall_i,
                       "episode_return_mean": _num(r.get("env_runners", {}).get("episode_return_mean")), **fin})
-        due = (every is not None and it % every == 0) or (every is None and time.perf_counter() - last_eval_t > 60.0)
-        if due or sampled >= total:
-            last_eval_t = time.perf_counter()
+        if sampled >= next_eval or sampled >= total:
+            while next_eval <= sampled:
+                next_eval += eval_every
             pol = _save_policy(trainer, out / "policy", meta)
             ret, length = held_out_returns(pol, cfg, eval_episodes)
             steps_hist.append(sampled)

@@ -6,8 +6,8 @@
 #   --num-env-runners / --envs-per-runner replace them); every EnvRunner steps one native
 #   FinStabVectorEnv of num_envs_per_env_runner envs.
 # - normalize_observations: RLlib's MeanStdFilter env-to-module connector (running mean and
-#   std, merged across EnvRunners after every iteration; clip 10), the counterpart of SB3's
-#   VecNormalize on observations. RLlib has no reward normalisation on its new API stack, so
+#   std, merged across EnvRunners after every iteration, with finstab's exact merge:
+#   finstab.rl._rllib_filter; clip 10), the counterpart of SB3's VecNormalize on observations. RLlib has no reward normalisation on its new API stack, so
 #   the rewards stay raw: vf_clip_param is set high enough not to clip the value loss of
 #   returns of this size (-10 .. -100), and vf_loss_coeff is SB3's vf_coef.
 # - log_std_init: the initial log std of PPO's Gaussian (a free parameter, as in SB3), -1 as in

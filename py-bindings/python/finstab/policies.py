@@ -56,8 +56,11 @@ def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
 
 
 def is_rllib_policy(name: str) -> bool:
-    """Whether ``name`` is the policy directory of an RLlib run (it holds ``policy.json``)."""
-    return name not in POLICIES and (Path(name) / "policy.json").is_file()
+    """Whether ``name`` is the policy directory of an RLlib run
+    (:func:`finstab.rl.rllib.is_policy_dir`)."""
+    from finstab.rl.rllib import is_policy_dir  # here: finstab.rl imports this module
+
+    return name not in POLICIES and is_policy_dir(name)
 
 
 def policy_label(name: str) -> str:

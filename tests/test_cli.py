@@ -13,15 +13,16 @@ def test_demo_prints_the_table_and_writes_the_plot(tmp_path, capsys) -> None:
     png = tmp_path / "demo.png"
     assert main(["demo", "--episodes", "2", "--png", str(png)]) == 0
     out = capsys.readouterr().out
-    for word in ("rbf-coop", "pid", "passive", "roll reduction", "violations"):
+    for word in ("rbf-coop", "pid", "passive", "bound", "roll reduction", "violations", "gap closed"):
         assert word in out
     assert png.stat().st_size > 10_000
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_demo_is_the_default_command(capsys) -> None:
-    assert main(["--episodes", "1", "--png", "none"]) == 0
-    assert "rbf-coop" in capsys.readouterr().out
+    assert main(["--episodes", "1", "--png", "none", "--no-bound"]) == 0
+    out = capsys.readouterr().out
+    assert "rbf-coop" in out and "bound" not in out
 
 
 @pytest.mark.slow

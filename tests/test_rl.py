@@ -100,12 +100,25 @@ def test_evaluate_every_builtin_policy_deterministically(short_config, tmp_path)
     a = evaluate(names, short_config, episodes=2, out=tmp_path)
     b = evaluate(names, short_config, episodes=2)
     assert a["rows"] == b["rows"], "the same numbers twice"
-    assert len(a["rows"]) == len(names) * 4 * 6 * 2
+    assert len(a["rows"]) == (len(names) + 1) * 4 * 6 * 2, "the bound joins as the yardstick"
+    # The bound is above every policy in every episode; the share of the gap is 0 for the
+    # reference and 1 for the bound, and passive closes a negative share.
+    by = {(r["policy"], r["sea_state"], r["speed_kn"], r["obstacles"]): r for r in a["rows"]}
+    for (p, ss, kn, ob), r in by.items():
+        bound_rr = by[("bound", ss, kn, ob)]["rr"]
+        assert all(x <= y + 1e-9 for x, y in zip(r["rr"], bound_rr)), (p, ss, kn, ob)
+        expect = {"rbf-coop": 0.0, "bound": 1.0}.get(p)
+        if expect is not None:
+            assert all(g is None or g == pytest.approx(expect) for g in r["gap_closed"]), (p, r["gap_closed"])
+    assert np.nanmean([g for r in a["rows"] if r["policy"] == "passive" for g in r["gap_closed"] if g is not None]) < 0
+    assert "gap closed" in (tmp_path / "summary.md").read_text()
+    no_bound = evaluate(["pid"], short_config, episodes=1, bound=False, obstacles=(False,))
+    assert {r["policy"] for r in no_bound["rows"]} == {"pid"} and "gap_closed" not in no_bound["rows"][0]
     for f in ("evaluation.md", "summary.md", "evaluation.csv", "evaluation.json", "evaluation_rr_by_sea_state.png",
               "evaluation_episode.png", "feedback_fit.md"):
         assert (tmp_path / f).stat().st_size > 100, f
     saved = json.loads((tmp_path / "evaluation.json").read_text())
-    assert saved["rows"] == json.loads(json.dumps(a["rows"])) and len(saved["summary"]) == len(names) * 2
+    assert saved["rows"] == json.loads(json.dumps(a["rows"])) and len(saved["summary"]) == (len(names) + 1) * 2
     rows = a["rows"]
     assert all(r["violation_steps"] == 0 for r in rows), "project mode: the shield"
     mean = {p: np.mean([np.mean(r["rr"]) for r in rows if r["policy"] == p]) for p in names}
@@ -119,8 +132,8 @@ def test_evaluate_every_builtin_policy_deterministically(short_config, tmp_path)
     assert mean["rbf-coop"] > mean["passive"] and mean["pid"] > mean["passive"]
     # Without the shield, mode 1 ignores obstacles and touches some.
     pen = evaluate(["rbf", "rbf-coop"], short_config, episodes=1, constraint="penalize", obstacles=(True,))
-    touched = {p: sum(r["violation_steps"] for r in pen["rows"] if r["policy"] == p) for p in ("rbf", "rbf-coop")}
-    assert touched["rbf-coop"] == 0
+    touched = {p: sum(r["violation_steps"] for r in pen["rows"] if r["policy"] == p) for p in ("rbf", "rbf-coop", "bound")}
+    assert touched["rbf-coop"] == 0 and touched["bound"] == 0, touched
 
 
 @pytest.mark.slow

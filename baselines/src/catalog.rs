@@ -1,9 +1,12 @@
-//! The built-in controllers by name: one parser for the kinds (`rbf`, `pid`, `passive`), the
-//! RBF modes, and the command-line names that combine them (`rbf-coop`, `rbf-avoid`, `rbf`,
-//! `pid`, `passive`), and [`AnyPolicy`], a built controller of any kind.
+//! The built-in controllers by name: one parser for the kinds (`rbf`, `pid`, `passive`,
+//! `bound`), the RBF modes, and the command-line names that combine them (`rbf-coop`,
+//! `rbf-avoid`, `rbf`, `pid`, `passive`: the feedback controllers of [`POLICY_NAMES`]; and
+//! [`BOUND_NAME`], the clairvoyant bound, which is not a feedback policy: it plays the
+//! solved commands of a seeded episode), and [`AnyPolicy`], a built controller of any kind.
 
 use finstab_core::Config;
 
+use crate::bound::{Bound, BoundOptions};
 use crate::gains::{GainRequest, Gains, GainsError};
 use crate::pid::{Pid, PidGains};
 use crate::rbf::{RbfSmc, RbfSmcGains};
@@ -18,18 +21,21 @@ pub enum Kind {
     Pid,
     /// Fins held at zero ([`Passive`]).
     Passive,
+    /// The clairvoyant bound ([`Bound`]).
+    Bound,
 }
 
 impl Kind {
     /// Every kind.
-    pub const ALL: [Kind; 3] = [Kind::Rbf, Kind::Pid, Kind::Passive];
+    pub const ALL: [Kind; 4] = [Kind::Rbf, Kind::Pid, Kind::Passive, Kind::Bound];
 
-    /// `"rbf"`, `"pid"` or `"passive"`.
+    /// `"rbf"`, `"pid"`, `"passive"` or `"bound"`.
     pub fn name(self) -> &'static str {
         match self {
             Kind::Rbf => "rbf",
             Kind::Pid => "pid",
             Kind::Passive => "passive",
+            Kind::Bound => "bound",
         }
     }
 
@@ -48,6 +54,9 @@ pub const POLICY_NAMES: [(&str, Kind, Mode); 5] = [
     ("passive", Kind::Passive, Mode::Rbf),
 ];
 
+/// The command-line name of the clairvoyant bound ([`Kind::Bound`]).
+pub const BOUND_NAME: &str = "bound";
+
 /// The kind and mode of a command-line policy name (see [`POLICY_NAMES`]).
 pub fn parse_policy_name(name: &str) -> Option<(Kind, Mode)> {
     POLICY_NAMES
@@ -65,6 +74,8 @@ pub enum AnyPolicy {
     Pid(Pid),
     /// Passive.
     Passive(Passive),
+    /// The clairvoyant bound (its options are its "gains").
+    Bound(Bound),
 }
 
 impl AnyPolicy {
@@ -85,6 +96,10 @@ impl AnyPolicy {
             )),
             Kind::Pid => AnyPolicy::Pid(Pid::new(configs, PidGains::resolve(gains, preset)?)),
             Kind::Passive => AnyPolicy::Passive(Passive::new(configs.len())),
+            Kind::Bound => {
+                let opts = BoundOptions::resolve(gains, preset)?;
+                AnyPolicy::Bound(Bound::new(configs, opts)?)
+            }
         })
     }
 
@@ -94,15 +109,18 @@ impl AnyPolicy {
             AnyPolicy::Rbf(_) => Kind::Rbf,
             AnyPolicy::Pid(_) => Kind::Pid,
             AnyPolicy::Passive(_) => Kind::Passive,
+            AnyPolicy::Bound(_) => Kind::Bound,
         }
     }
 
-    /// The gains as (key, value) pairs (none for passive).
+    /// The gains as (key, value) pairs (none for passive; the solver's options for the
+    /// bound).
     pub fn gains(&self) -> Vec<(&'static str, f64)> {
         match self {
             AnyPolicy::Rbf(p) => p.gains().table(),
             AnyPolicy::Pid(p) => p.gains().table(),
             AnyPolicy::Passive(_) => Vec::new(),
+            AnyPolicy::Bound(b) => b.options().table(),
         }
     }
 
@@ -112,6 +130,7 @@ impl AnyPolicy {
             AnyPolicy::Rbf(p) => p,
             AnyPolicy::Pid(p) => p,
             AnyPolicy::Passive(p) => p,
+            AnyPolicy::Bound(p) => p,
         }
     }
 }

@@ -113,7 +113,12 @@ pub trait Gains: Copy + Sized {
     }
 }
 
-fn check(key: &'static str, value: f64, ok: bool, valid: &'static str) -> Result<(), GainsError> {
+pub(crate) fn check(
+    key: &'static str,
+    value: f64,
+    ok: bool,
+    valid: &'static str,
+) -> Result<(), GainsError> {
     if ok {
         Ok(())
     } else {

@@ -14,6 +14,7 @@
 //! their keys and valid ranges: [`gains`]; the controllers by name: [`catalog`].
 #![warn(missing_docs)]
 
+pub mod bound;
 pub mod catalog;
 pub mod gains;
 pub mod nominal;

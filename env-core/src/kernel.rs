@@ -367,6 +367,13 @@ pub(crate) fn fill_slopes<const L: usize>(
     }
 }
 
+/// The phasor `re + i·im` times the rotation `rot_re + i·rot_im`, in the operations every
+/// phasor recursion of the env uses.
+#[inline(always)]
+pub(crate) fn rotate_phasor(re: f64, im: f64, rot_re: f64, rot_im: f64) -> (f64, f64) {
+    (re * rot_re - im * rot_im, re * rot_im + im * rot_re)
+}
+
 /// The uncertainty phasor rotated `M` times; f after each rotation.
 #[inline(always)]
 fn rotate_unc<const L: usize, const M: usize>(b: &mut Block<L>) -> [[f64; L]; M] {
@@ -374,11 +381,8 @@ fn rotate_unc<const L: usize, const M: usize>(b: &mut Block<L>) -> [[f64; L]; M]
     for l in 0..L {
         let (mut a, mut c) = (b.unc_re[l], b.unc_im[l]);
         for o in out.iter_mut() {
-            let nr = a * b.unc_rot_re[l] - c * b.unc_rot_im[l];
-            let ni = a * b.unc_rot_im[l] + c * b.unc_rot_re[l];
-            a = nr;
-            c = ni;
-            o[l] = ni;
+            (a, c) = rotate_phasor(a, c, b.unc_rot_re[l], b.unc_rot_im[l]);
+            o[l] = c;
         }
         b.unc_re[l] = a;
         b.unc_im[l] = c;

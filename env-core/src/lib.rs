@@ -38,6 +38,7 @@
 //! | observation layout and bounds | [`env::observation`] |
 //! | episode statistics (roll reduction …) | [`env::stats`] |
 //! | the info and the field lists every encoder uses | [`env::info`] |
+//! | an episode's exogenous inputs, recorded ahead (for the clairvoyant bound) | [`inputs`] |
 //! | the batch: API, autoreset, seeds | [`engine`] |
 //! | blocks of lanes, one pass over a chunk of envs | [`engine::lanes`] |
 //! | splitting a step over threads | [`engine::threads`] |
@@ -65,6 +66,7 @@ pub mod env;
 pub mod error;
 pub mod fins;
 pub mod geometry;
+pub mod inputs;
 pub mod kernel;
 pub mod obstacles;
 #[cfg(feature = "render")]

@@ -18,6 +18,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
+use finstab_baselines::bound::BoundError;
 use finstab_baselines::GainsError;
 use finstab_core::{ConfigError, EnvError};
 
@@ -50,6 +51,18 @@ pub(crate) fn config_err(e: ConfigError) -> PyErr {
         | ConfigError::Invalid { .. }
         | ConfigError::UnknownPreset { .. }
         | ConfigError::Io { .. } => PyValueError::new_err(e.to_string()),
+    }
+}
+
+/// The exception for an error of the clairvoyant bound: its recording or replay (the core's
+/// mapping), its options (`ValueError`), a bad argument (`ValueError`), a QP solver failure
+/// (`RuntimeError`).
+pub(crate) fn bound_err(e: BoundError) -> PyErr {
+    match e {
+        BoundError::Env(e) => env_err(e),
+        BoundError::Options(g) => gains_err(g),
+        BoundError::InvalidArgument { .. } => PyValueError::new_err(e.to_string()),
+        BoundError::Solver { .. } => PyRuntimeError::new_err(e.to_string()),
     }
 }
 

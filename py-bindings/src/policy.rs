@@ -1,5 +1,6 @@
 //! `CorePolicy`: the reference controllers of `finstab-baselines` and their Rust closed
-//! loops, for Python.
+//! loops, for Python; also the clairvoyant bound (kind `bound`), which is solved per seeded
+//! episode (`prepare`) before it plays.
 
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
@@ -29,7 +30,7 @@ fn opt_int(
 
 use crate::batch::int_arg;
 use crate::config::parse_configs;
-use crate::guard::{env_err, gains_err, Guard};
+use crate::guard::{bound_err, env_err, gains_err, Guard};
 use crate::info::{params_schema, stats_schema, Columns};
 
 /// The gains argument: None, a set's name, or a dict of overrides (None or ±inf = inf).
@@ -85,9 +86,10 @@ pub struct CorePolicy {
 
 #[pymethods]
 impl CorePolicy {
-    /// `kind`: "rbf", "pid" or "passive"; `configs`: one JSON config per env (the nominal
-    /// model and limits the controller knows); `mode` (rbf): "rbf", "avoid" or
-    /// "cooperative"; `gains`: None (the preset's), a set's name, or a dict of overrides.
+    /// `kind`: "rbf", "pid", "passive" or "bound"; `configs`: one JSON config per env (the
+    /// nominal model and limits the controller knows; the bound: the episodes it solves);
+    /// `mode` (rbf): "rbf", "avoid" or "cooperative"; `gains`: None (the preset's), a set's
+    /// name, or a dict of overrides (the bound: its solver options).
     #[new]
     #[pyo3(signature = (kind, configs, mode="cooperative", gains=None, index=None))]
     fn new(
@@ -99,7 +101,7 @@ impl CorePolicy {
     ) -> PyResult<Self> {
         let k = Kind::parse(kind).ok_or_else(|| {
             PyValueError::new_err(format!(
-                "kind: {kind:?} is not one of 'rbf', 'pid', 'passive'"
+                "kind: {kind:?} is not one of 'rbf', 'pid', 'passive', 'bound'"
             ))
         })?;
         let m = Mode::parse(mode).ok_or_else(|| {
@@ -147,7 +149,7 @@ impl CorePolicy {
         self.configs.len()
     }
 
-    /// "rbf", "pid" or "passive".
+    /// "rbf", "pid", "passive" or "bound".
     #[getter]
     fn kind(&self) -> &'static str {
         self.policy.kind().name()
@@ -230,16 +232,19 @@ impl CorePolicy {
             "controller",
             |e: PyErr| e,
             move || {
-                let p = p.policy();
                 if let Some(s) = &starts {
+                    let pol = p.policy();
                     for (i, r) in s.iter().enumerate() {
                         if *r {
-                            p.reset_env(i);
+                            pol.reset_env(i);
                         }
                     }
                 }
+                if let AnyPolicy::Bound(b) = p {
+                    b.check(&o).map_err(bound_err)?;
+                }
                 let mut a = vec![0.0f64; n * ACT_DIM];
-                p.act(&o, &mut a);
+                p.policy().act(&o, &mut a);
                 Ok(a)
             },
         )?;
@@ -275,6 +280,48 @@ impl CorePolicy {
         Ok(d)
     }
 
+    /// The bound only: solves the first episode of every env (env i seeded `seed + i`), so
+    /// that `predict` plays it; other kinds: TypeError.
+    fn prepare(&mut self, py: Python<'_>, seed: &Bound<'_, PyAny>) -> PyResult<()> {
+        let seed = int_arg(seed, "seed", 0, i128::from(u64::MAX))? as u64;
+        let AnyPolicy::Bound(b) = &mut self.policy else {
+            return Err(PyTypeError::new_err(format!(
+                "prepare: only the bound is solved per episode, not a {} policy",
+                self.policy.kind().name()
+            )));
+        };
+        self.guard
+            .call(py, "bound", bound_err, move || b.prepare(seed))
+    }
+
+    /// The bound only: per env, its solve's `objective`, `mean_square_roll_rad2`,
+    /// `initial_objective`, `iterations`, `converged`, `solve_s` and `seed` (empty arrays
+    /// before `prepare`); other kinds: TypeError.
+    fn bound_solutions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let AnyPolicy::Bound(b) = &self.policy else {
+            return Err(PyTypeError::new_err(format!(
+                "bound_solutions: a {} policy is not the bound",
+                self.policy.kind().name()
+            )));
+        };
+        let sols = b.solutions();
+        let f = |g: fn(&finstab_baselines::bound::BoundSolution) -> f64| {
+            PyArray1::from_vec(py, sols.iter().map(g).collect())
+        };
+        let d = PyDict::new(py);
+        d.set_item("objective", f(|s| s.objective))?;
+        d.set_item("mean_square_roll_rad2", f(|s| s.mean_square_roll_rad2))?;
+        d.set_item("initial_objective", f(|s| s.initial_objective))?;
+        d.set_item("iterations", f(|s| s.iterations as f64))?;
+        d.set_item("solve_s", f(|s| s.solve_s))?;
+        d.set_item(
+            "converged",
+            PyArray1::from_vec(py, sols.iter().map(|s| s.converged).collect()),
+        )?;
+        d.set_item("seed", b.seed())?;
+        Ok(d)
+    }
+
     /// Runs `episodes` episodes per env in Rust (env i seeded `seed + i`) on the policy's
     /// configs and returns per-episode arrays: `env`, `episode`, `terminated`, every
     /// episode statistic and every drawn episode parameter.
@@ -292,8 +339,23 @@ impl CorePolicy {
         let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
         let cfgs = &self.configs;
         let p = &mut self.policy;
-        let res = self.guard.call(py, "controller", env_err, move || {
-            runner::evaluate(cfgs, p.policy(), episodes, seed, num_threads)
+        if matches!(p, AnyPolicy::Bound(_)) && episodes != 1 {
+            return Err(PyValueError::new_err(format!(
+                "episodes: the bound solves each env's first episode from its seed; evaluate \
+                 one episode per env (got {episodes}), with more envs for more episodes"
+            )));
+        }
+        let res = self.guard.call(py, "controller", bound_err, move || {
+            if let AnyPolicy::Bound(b) = p {
+                b.prepare(seed)?;
+            }
+            Ok(runner::evaluate(
+                cfgs,
+                p.policy(),
+                episodes,
+                seed,
+                num_threads,
+            )?)
         })?;
         let d = PyDict::new(py);
         let env: Vec<i64> = res.iter().map(|e| e.env as i64).collect();
@@ -333,7 +395,7 @@ impl CorePolicy {
         runner::rollout_records(n, steps).map_err(env_err)?;
         let policy = &mut self.policy;
         let (traj, s_trace, w_trace): (Trajectory, Vec<f64>, Vec<f64>) =
-            self.guard.call(py, "controller", env_err, move || {
+            self.guard.call(py, "controller", bound_err, move || {
                 let (a, w) = ("steps", "the controller's signals");
                 let mut s_trace = try_vec(n * steps, 0.0, a, w)?;
                 let mut w_trace = try_vec(n * steps, 0.0, a, w)?;
@@ -352,6 +414,10 @@ impl CorePolicy {
                         runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
                     }
                     AnyPolicy::Passive(p) => {
+                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
+                    }
+                    AnyPolicy::Bound(p) => {
+                        p.prepare(seed)?;
                         runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
                     }
                 }?;

@@ -2,8 +2,9 @@
 ``python -m finstab ...``; ``finstab --version``).
 
 - ``demo`` (the default): the reference controller (adaptive RBF sliding mode, cooperative
-  mode) against PID and passive fins in the default sea: a table of roll reduction, roll RMS
-  and violations over seeded episodes, and a PNG of one episode.
+  mode) against PID and passive fins in the default sea, with the clairvoyant bound as the
+  yardstick: a table of roll reduction, roll RMS, violations and the share of the gap to the
+  bound closed over seeded episodes, and a PNG of one episode.
 - ``reproduce --out DIR [--quick]``: the paper's figures and tables regenerated on our model
   (see ``finstab.experiments.paper``).
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
@@ -39,22 +40,14 @@ DEMO_POLICIES = ("rbf-coop", "pid", "passive")
 
 
 def demo(args: argparse.Namespace) -> int:
+    from finstab.baselines import BOUND
+    from finstab.rl.evaluate import gap_closed
+
     t0 = time.perf_counter()
     n = args.episodes
     cfg = args.config
-    rows = []
-    for name in DEMO_POLICIES:
-        r = make_policy(name, n, cfg).evaluate(episodes=1, seed=args.seed)
-        rows.append(
-            (
-                name,
-                100 * r["roll_reduction"],
-                np.rad2deg(r["roll_rms_rad"]),
-                np.rad2deg(r["passive_roll_rms_rad"]),
-                np.rad2deg(r["max_abs_roll_rad"]),
-                int(r["violation_steps"].sum()),
-            )
-        )
+    names = DEMO_POLICIES + (() if args.no_bound else (BOUND,))
+    res = {name: make_policy(name, n, cfg).evaluate(episodes=1, seed=args.seed) for name in names}
     print(
         f"finstab {_core.__version__}: config '{cfg}', {n} episodes per policy, "
         f"seeds {args.seed}..{args.seed + n - 1} (the same seas for every policy)"
@@ -63,14 +56,23 @@ def demo(args: argparse.Namespace) -> int:
 
     warmup = base_config(cfg)["sim"]["warmup_s"]
     print(f"roll statistics after the {warmup:g} s warm-up; roll reduction = 1 - std(roll) / std(roll of the passive twin)")
-    head = f"{'policy':<10}{'roll reduction':>20}{'roll RMS':>12}{'twin RMS':>12}{'max |roll|':>12}{'violations':>12}"
+    if not args.no_bound:
+        print("bound: the clairvoyant optimum (the fins' best commands with the episode's waves known ahead); gap closed: "
+              "(RR - RR_rbf-coop) / (RR_bound - RR_rbf-coop) per episode")
+    head = (f"{'policy':<10}{'roll reduction':>20}{'roll RMS':>12}{'twin RMS':>12}{'max |roll|':>12}{'violations':>12}"
+            + ("" if args.no_bound else f"{'gap closed':>12}"))
     print(head)
     print("-" * len(head))
-    for name, rr, rms, prms, mx, viol in rows:
-        print(
-            f"{name:<10}{rr.mean():>12.1f}% ± {rr.std():>4.1f}{rms.mean():>10.2f}°"
-            f"{prms.mean():>11.2f}°{mx.mean():>11.2f}°{viol:>12d}"
-        )
+    for name in names:
+        r = res[name]
+        rr = 100 * r["roll_reduction"]
+        line = (f"{name:<10}{rr.mean():>12.1f}% ± {rr.std():>4.1f}{np.rad2deg(r['roll_rms_rad']).mean():>10.2f}°"
+                f"{np.rad2deg(r['passive_roll_rms_rad']).mean():>11.2f}°{np.rad2deg(r['max_abs_roll_rad']).mean():>11.2f}°"
+                f"{int(r['violation_steps'].sum()):>12d}")
+        if not args.no_bound:
+            share = gap_closed(r["roll_reduction"], res["rbf-coop"]["roll_reduction"], res[BOUND]["roll_reduction"])
+            line += f"{100 * np.nanmean(share):>11.0f}%"
+        print(line)
     if args.png != "none":
         try:
             from finstab.plots import plot_episode
@@ -136,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument("--episodes", type=int, default=16, help="episodes per policy (default 16)")
         q.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
         q.add_argument("--png", default="finstab_demo.png", help="episode plot to write, or 'none'")
+        q.add_argument("--no-bound", action="store_true",
+                       help="skip the clairvoyant bound (its solve takes a few seconds per episode)")
     r = sub.add_parser("reproduce", help="regenerate the paper's figures and tables")
     r.add_argument("--out", default="paper_reproduction", help="output directory")
     r.add_argument("--quick", action="store_true", help="a small subset (for CI)")
@@ -165,15 +169,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override entries of the hyperparameter file (values parsed as YAML)")
     e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
     e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
-                   help="rbf-coop, rbf-avoid, rbf, pid, passive, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed)")
+                   help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, PATH.zip (SB3) or RUN/policy (RLlib) (several "
+                        "allowed; the bound and rbf-coop always run, as the yardstick, unless --no-bound)")
     e.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     e.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     e.add_argument("--episodes", type=int, default=2, help="episodes per (sea state, speed, obstacles)")
     e.add_argument("--seed", type=int, default=None, help="first evaluation seed")
     e.add_argument("--out", default="evaluation", help="output directory")
+    e.add_argument("--no-bound", action="store_true", help="no clairvoyant bound and no gap-closed column")
     pl = sub.add_parser("plot", help="one episode as time series (PNG)")
     pl.add_argument("--policy", nargs="+", default=["rbf-coop"],
-                    help="rbf-coop, rbf-avoid, rbf, pid, passive, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
+                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
     pl.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     pl.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     pl.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
@@ -223,8 +229,12 @@ def main(argv: list[str] | None = None) -> int:
 
         res = learning_curves(args.runs, args.out)
         for k, r in res["runs"].items():
+            gap = ""
+            if r.get("gap_closed_last") is not None:
+                gap = (f"; share of the return gap rbf-coop -> bound closed: {100 * r['gap_closed_last']:.0f} % "
+                       f"(best {100 * r['gap_closed_best']:.0f} %)")
             print(f"{k}: {r['timesteps']} steps in {r['wall_s']:.0f} s; held-out return {r['mean_return'][0]:.1f} -> "
-                  f"{r['mean_return'][-1]:.1f} (best {max(r['mean_return']):.1f})")
+                  f"{r['mean_return'][-1]:.1f} (best {max(r['mean_return']):.1f}){gap}")
         for mode, refs in res["references"].items():
             print(f"{mode}: " + ", ".join(f"{n} {v:.1f}" for n, v in refs.items()))
         print(f"written {Path(args.out).resolve()}")
@@ -271,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
         from finstab.rl import EVAL_SEED, comparison, evaluate, table
 
         res = evaluate(args.policy, args.config, episodes=args.episodes,
-                       seed=EVAL_SEED if args.seed is None else args.seed, out=args.out, constraint=args.constraint)
+                       seed=EVAL_SEED if args.seed is None else args.seed, out=args.out, constraint=args.constraint,
+                       bound=not args.no_bound)
         print(table(res))
         print()
         print(comparison(res))

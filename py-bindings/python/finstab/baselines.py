@@ -4,7 +4,11 @@
   ``"rbf"``, ``"avoid"`` and ``"cooperative"``), with the paper's gains or gains tuned for the
   realistic presets;
 - :class:`PidPolicy` — a PID on the roll angle (the paper's comparison), tuned per preset;
-- :class:`PassivePolicy` — fins held at zero.
+- :class:`PassivePolicy` — fins held at zero;
+
+and :class:`BoundPolicy`, the clairvoyant bound: not a controller but the optimal commands of
+a seeded episode, solved with perfect knowledge of its waves (``finstab-baselines``'
+``bound``), the yardstick of how far any controller is from the best possible.
 
 All run in Rust (``finstab-baselines``). ``predict(observation, state=None,
 episode_start=None, deterministic=True) -> (actions, None)`` works with SB3's
@@ -26,7 +30,7 @@ from finstab import _core
 from finstab._config import resolve
 from finstab._frontend import check_num_envs
 
-__all__ = ["PassivePolicy", "PidPolicy", "RbfSmcPolicy", "make_policy"]
+__all__ = ["BOUND", "BoundPolicy", "PassivePolicy", "PidPolicy", "RbfSmcPolicy", "make_policy"]
 
 
 def _episode_steps(text: str) -> int:
@@ -174,12 +178,82 @@ class PassivePolicy(_Policy):
         super().__init__(num_envs, config, "cooperative", None, env_configs, overrides)
 
 
-#: Names of the built-in policies for the command line (``finstab-baselines``' catalog).
+class BoundPolicy(_Policy):
+    """The clairvoyant bound over ``num_envs`` envs: env i plays the optimal fin commands of
+    the first episode of its configuration reset with seed ``seed + i``.
+
+    For each episode the bound records the episode's future (the wave slope and the
+    uncertainty at every RK4 stage time, the hull of the episode, each pair's allowed
+    interval at every step: none of it depends on the actions) and solves for the commands
+    that minimise the mean square roll after the warm-up subject to the env's exact discrete
+    dynamics, the angle box, the rate limit and the allowed intervals (sequential quadratic
+    programming with Clarabel; see ``finstab_baselines::bound``). Its roll reduction is what
+    no controller of these fins can beat on that episode; ``(RR − RR_rbf-coop) / (RR_bound −
+    RR_rbf-coop)`` is a policy's share of the gap closed (:func:`finstab.rl.evaluate`).
+
+    It is not a feedback policy: :meth:`predict` plays the solved commands step by step and
+    checks each observed roll against the prediction (a ValueError if the env was not reset
+    with the bound's seed and configuration). :meth:`evaluate` and :meth:`rollout` take the
+    seed themselves (one episode per env).
+
+    Args:
+        num_envs: number of envs.
+        config: the envs' configuration (as for :class:`finstab.FinStabEnv`).
+        seed: solve now for the envs reset with this seed (else :meth:`prepare`,
+            :meth:`evaluate` or :meth:`rollout` do).
+        options: None, ``"default"`` or a dict of solver options: ``max_iterations``
+            (default 60), ``tolerance`` (relative decrease over 3 iterations at which it
+            stops, default 1e-6), ``regularization`` (weight of the mean square fin angle,
+            default 1e-7), ``num_threads`` (episodes solved at once, 0 = every core).
+        env_configs, overrides: as for :class:`finstab.FinStabVectorEnv`.
+    """
+
+    _kind = "bound"
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        seed: int | None = None,
+        options: str | Mapping[str, float | None] | None = None,
+        *,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__(num_envs, config, "cooperative", options, env_configs, overrides)
+        if seed is not None:
+            self.prepare(seed)
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The solver options in use."""
+        return self._core.gains()
+
+    def prepare(self, seed: int) -> None:
+        """Solves the first episode of every env (env i seeded ``seed + i``; a few seconds
+        per 200 s episode, on every core), so that :meth:`predict` plays them."""
+        self._core.prepare(seed)
+
+    def solutions(self) -> dict[str, np.ndarray]:
+        """Per env, the last solve's ``objective``, ``mean_square_roll_rad2``,
+        ``initial_objective``, ``iterations``, ``converged``, ``solve_s``, and the
+        ``seed`` it was solved for."""
+        return self._core.bound_solutions()
+
+
+#: Names of the built-in feedback policies for the command line (``finstab-baselines``'
+#: catalog).
 POLICIES: tuple[str, ...] = tuple(name for name, _, _ in _core.POLICY_CATALOG)
+
+#: The command-line name of the clairvoyant bound (:class:`BoundPolicy`).
+BOUND = "bound"
+
 
 def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) -> _Policy:
     """A built-in policy by its command-line name (``rbf-coop``, ``rbf-avoid``, ``rbf``,
-    ``pid``, ``passive``)."""
+    ``pid``, ``passive``), or the bound (``bound``: :class:`BoundPolicy`)."""
+    if name == BOUND:
+        return BoundPolicy(num_envs, config, **overrides)
     for n, kind, mode in _core.POLICY_CATALOG:
         if n == name:
             if kind == "rbf":
@@ -187,5 +261,5 @@ def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) 
             if kind == "pid":
                 return PidPolicy(num_envs, config, **overrides)
             return PassivePolicy(num_envs, config, **overrides)
-    raise ValueError(f"policy: {name!r} is not one of {', '.join(POLICIES)}")
+    raise ValueError(f"policy: {name!r} is not one of {', '.join(POLICIES + (BOUND,))}")
 

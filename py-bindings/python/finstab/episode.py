@@ -1,7 +1,7 @@
 """One episode of any policy, recorded step by step, with optional rgb_array frames.
 
 A *policy* is a reference-policy name (``"rbf-coop"``, ``"pid"``, ``"passive"`` …, see
-:func:`finstab.baselines.make_policy`) or the path of a saved SB3 model (``.zip``; its
+:func:`finstab.baselines.make_policy`; ``"bound"``, the clairvoyant bound of the episode) or the path of a saved SB3 model (``.zip``; its
 ``vecnormalize.pkl`` beside it is applied). The record has the layout of
 ``policy.rollout()`` (arrays of shape ``(1, steps[, k])``), so :mod:`finstab.plots` draws
 either.
@@ -43,7 +43,7 @@ def record(
 
     env = FinStabVectorEnv(1, config, autoreset_mode="disabled", info="all", num_threads=1,
                            render_width_px=render_size[0], render_height_px=render_size[1])
-    predict = predictor(policy, config) if isinstance(policy, str) else policy
+    predict = predictor(policy, config, seed=seed) if isinstance(policy, str) else policy
     n = env.max_episode_steps if steps is None else int(steps)
     rec: dict[str, Any] = {k: np.zeros((1, n)) for k in _KEYS_1}
     rec.update({k: np.zeros((1, n), bool) for k in _KEYS_B})

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from finstab.baselines import POLICIES, make_policy
+from finstab.baselines import BOUND, POLICIES, BoundPolicy, make_policy
 
-__all__ = ["ALGOS", "POLICIES", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
+__all__ = ["ALGOS", "BOUND", "POLICIES", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")
@@ -60,7 +60,7 @@ def is_rllib_policy(name: str) -> bool:
     (:func:`finstab.rl.rllib.is_policy_dir`)."""
     from finstab.rl.rllib import is_policy_dir  # here: finstab.rl imports this module
 
-    return name not in POLICIES and is_policy_dir(name)
+    return name not in POLICIES and name != BOUND and is_policy_dir(name)
 
 
 def policy_label(name: str) -> str:
@@ -70,12 +70,20 @@ def policy_label(name: str) -> str:
     return f"{p.parent.name}/{p.name}" if p.suffix == ".zip" or is_rllib_policy(name) else name
 
 
-def predictor(name: str, config: Any, num_envs: int = 1) -> Predict:
+def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None) -> Predict:
     """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
     policy ``name`` (a reference-policy name, an SB3 model path, with its ``VecNormalize``
     statistics if saved beside it, or an RLlib run's policy directory, behind its
     observation filter) on ``config``. Reference policies keep per-env state: feed it the
-    observations of one episode per env, in order."""
+    observations of one episode per env, in order. ``bound`` (:class:`BoundPolicy`) needs
+    the ``seed`` the envs are reset with (env i: ``seed + i``): it plays those episodes'
+    solved commands."""
+    if name == BOUND:
+        if seed is None:
+            raise ValueError("seed: the bound plays the solved commands of seeded episodes; give the seed the envs "
+                             "are reset with")
+        bound = BoundPolicy(num_envs, config, seed=seed)
+        return lambda obs: np.asarray(bound.predict(obs)[0])
     if name in POLICIES:
         pol = make_policy(name, num_envs, config)
         return lambda obs: np.asarray(pol.predict(obs)[0])
@@ -84,7 +92,7 @@ def predictor(name: str, config: Any, num_envs: int = 1) -> Predict:
 
         return RLlibPolicy(name)
     if not name.endswith(".zip"):
-        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES)}, a model .zip nor an RLlib "
+        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES + (BOUND,))}, a model .zip nor an RLlib "
                          "policy directory (OUT/policy of `train --backend rllib`)")
     model, vn_path, _ = load_model(name)
     if vn_path is None:

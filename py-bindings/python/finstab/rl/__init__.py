@@ -11,7 +11,7 @@
 """
 
 from finstab.rl.analysis import feedback_fit, feedback_table, learning_curves, reference_returns
-from finstab.rl.evaluate import evaluate
+from finstab.rl.evaluate import GAP_REFERENCE, evaluate, gap_closed
 from finstab.rl.grid import EVAL_SEED, SEA_STATES, SPEEDS_KN, conditions, env_configs
 from finstab.rl.report import comparison, group, summary, table, write
 from finstab.rl.train import ENV_ID, hyperparams, hyperparams_file, train
@@ -23,7 +23,9 @@ __all__ = [
     "comparison",
     "conditions",
     "env_configs",
+    "GAP_REFERENCE",
     "evaluate",
+    "gap_closed",
     "feedback_fit",
     "feedback_table",
     "group",

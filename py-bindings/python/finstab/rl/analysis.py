@@ -28,11 +28,16 @@ def reference_returns(config: dict[str, Any], episodes: int, names: Sequence[str
 
 
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
-                    references: Sequence[str] = ("rbf-coop", "pid", "passive")) -> dict[str, Any]:
+                    references: Sequence[str] = ("bound", "rbf-coop", "pid", "passive")) -> dict[str, Any]:
     """Plots the held-out evaluation return of training runs (their ``evaluations.npz``;
-    SB3 and RLlib runs alike, labelled with their backend) against environment steps, one panel per constraint mode, with the return of the
-    ``references`` on the same episodes as horizontal lines. Returns, per run, the steps,
-    the mean returns and the wall time, and per mode the reference returns."""
+    SB3 and RLlib runs alike, labelled with their backend) against environment steps, one
+    panel per constraint mode, with the return of the ``references`` on the same episodes as
+    horizontal lines (``bound``: the clairvoyant bound's commands, the best return these fins
+    can reach up to the small fin-rate term it does not weigh). Returns, per run, the steps,
+    the mean returns, the wall time and, with ``bound`` and ``rbf-coop`` among the
+    references, ``gap_closed_last``/``gap_closed_best``: the share of the return gap between
+    rbf-coop and the bound closed by the last and the best evaluation; per mode the
+    reference returns."""
     from finstab.plots import grid_figure
 
     runs: dict[str, dict[str, Any]] = {}
@@ -50,6 +55,12 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
         mine = {k: r for k, r in runs.items() if r["mode"] == mode}
         first = next(iter(mine.values()))
         refs[mode] = reference_returns(first["config"], first["episodes"], references)
+        if "bound" in refs[mode] and "rbf-coop" in refs[mode]:
+            lo, hi = refs[mode]["rbf-coop"], refs[mode]["bound"]
+            for r in mine.values():
+                gap = hi - lo
+                r["gap_closed_last"] = (r["mean_return"][-1] - lo) / gap if gap > 0 else None
+                r["gap_closed_best"] = (max(r["mean_return"]) - lo) / gap if gap > 0 else None
         styles = ("--", ":", "-.", (0, (5, 1)))
         panels.append({
             "title": f"constraint mode {mode}: held-out return ({first['episodes']} episodes)",

@@ -2,7 +2,9 @@
 
 Every policy (the built-in ones, run in Rust, or saved models) on the same held-out episodes:
 sea states 3–6 × speeds 8–18 kn × obstacles off/on; written as markdown tables, a CSV, JSON
-and plots (:mod:`finstab.rl.report`).
+and plots (:mod:`finstab.rl.report`). Beside them, on the same episodes, the clairvoyant
+bound (:class:`finstab.baselines.BoundPolicy`) and each policy's share of the gap between
+rbf-coop and the bound that it closes, episode by episode.
 """
 
 from __future__ import annotations
@@ -15,19 +17,19 @@ import numpy as np
 
 from finstab import _core
 from finstab._config import base_config, resolve_layers
-from finstab.baselines import POLICIES, make_policy
+from finstab.baselines import BOUND, POLICIES, make_policy
 from finstab.episode import record
 from finstab.policies import policy_label, predictor
 from finstab.rl.analysis import feedback_fit, feedback_table
 from finstab.rl.grid import EVAL_SEED, conditions, env_configs
 from finstab.rl.report import write
 
-__all__ = ["evaluate"]
+__all__ = ["GAP_REFERENCE", "evaluate", "gap_closed"]
 
 def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
     """One episode per env (env i seeded ``seed + i``): per-episode statistics."""
     n = len(env_cfgs)
-    if name in POLICIES:
+    if name in POLICIES or name == BOUND:
         r = make_policy(name, n, base, env_configs=env_cfgs).evaluate(episodes=1, seed=seed)
         order = np.argsort(r["env"], kind="stable")
         return {k: v[order] for k, v in r.items()}
@@ -50,6 +52,19 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
     return out
 
 
+#: The reference the share of the gap is measured from.
+GAP_REFERENCE = "rbf-coop"
+
+
+def gap_closed(rr: np.ndarray, rr_reference: np.ndarray, rr_bound: np.ndarray) -> np.ndarray:
+    """Per episode, the share of the gap between the reference and the bound that a policy
+    closes: ``(rr - rr_reference) / (rr_bound - rr_reference)`` (0: the reference's roll
+    reduction, 1: the bound's; NaN where the bound is not above the reference)."""
+    gap = np.asarray(rr_bound, float) - np.asarray(rr_reference, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(gap > 0, (np.asarray(rr, float) - rr_reference) / gap, np.nan)
+
+
 def evaluate(
     policies: Sequence[str],
     config: Any = "realistic",
@@ -58,51 +73,64 @@ def evaluate(
     out: str | Path | None = None,
     constraint: str | None = None,
     obstacles: Sequence[bool] = (False, True),
+    bound: bool = True,
 ) -> dict[str, Any]:
     """Evaluates every policy on the same episodes: ``episodes`` per (sea state, speed,
-    obstacles) condition. Writes ``evaluation.md``, ``summary.md`` (:func:`comparison`),
-    ``evaluation.csv``, ``evaluation.json``
-    (the rows with every episode's roll reduction, the configuration and :func:`summary`),
+    obstacles) condition. With ``bound`` (default) the clairvoyant bound and rbf-coop run
+    too (if not listed) and every row carries ``gap_closed``, each episode's share of the gap
+    between rbf-coop and the bound (:func:`gap_closed`). Writes ``evaluation.md``,
+    ``summary.md`` (:func:`comparison`), ``evaluation.csv``, ``evaluation.json`` (the rows
+    with every episode's roll reduction, the configuration and :func:`summary`),
     ``evaluation_rr_by_sea_state.png``, ``evaluation_episode.png`` and ``feedback_fit.md``
-    (:func:`feedback_fit` of every policy but passive) to ``out`` if given; returns the
-    per-condition rows."""
+    (:func:`feedback_fit` of every feedback policy but passive) to ``out`` if given; returns
+    the per-condition rows."""
     base = base_config(config, constraint)
     grid = conditions(obstacles)
     cfgs = env_configs(grid, episodes)
     dt = base["sim"]["dt_s"]
     rate = base["fins"]["max_rate_deg_s"]
+    names = list(dict.fromkeys(policies))
+    if bound:
+        names += [n for n in (GAP_REFERENCE, BOUND) if n not in names]
+    results = {name: _run_policy(name, base, cfgs, seed) for name in names}
     rows = []
-    for name in policies:
-        r = _run_policy(name, base, cfgs, seed)
+    for name in names:
+        r = results[name]
         label = policy_label(name)
         for c, (ss, kn, ob) in enumerate(grid):
             sl = slice(c * episodes, (c + 1) * episodes)
             length_s = r["episode_length"][sl] * dt
             travel_deg_s = np.rad2deg(r["fin_travel_rad"][sl]) / (2 * length_s)  # per pair
-            rows.append(
-                {
-                    "policy": label,
-                    "sea_state": ss,
-                    "speed_kn": kn,
-                    "obstacles": ob,
-                    "episodes": episodes,
-                    "rr": r["roll_reduction"][sl].tolist(),
-                    "roll_rms_deg": float(np.mean(np.rad2deg(r["roll_rms_rad"][sl]))),
-                    "max_roll_deg": float(np.max(np.rad2deg(r["max_abs_roll_rad"][sl]))),
-                    "fin_travel_deg_s": float(np.mean(travel_deg_s)),
-                    "rate_use": float(np.mean(travel_deg_s / rate)) if isinstance(rate, (int, float)) else float("nan"),
-                    "violation_steps": int(np.sum(r["violation_steps"][sl])),
-                    "clipped_steps": int(np.sum(r["clipped_steps"][sl])),
-                }
-            )
-    res = {"rows": rows, "config": base, "episodes": episodes, "seed": seed}
+            row = {
+                "policy": label,
+                "sea_state": ss,
+                "speed_kn": kn,
+                "obstacles": ob,
+                "episodes": episodes,
+                "rr": r["roll_reduction"][sl].tolist(),
+                "roll_rms_deg": float(np.mean(np.rad2deg(r["roll_rms_rad"][sl]))),
+                "max_roll_deg": float(np.max(np.rad2deg(r["max_abs_roll_rad"][sl]))),
+                "fin_travel_deg_s": float(np.mean(travel_deg_s)),
+                "rate_use": float(np.mean(travel_deg_s / rate)) if isinstance(rate, (int, float)) else float("nan"),
+                "violation_steps": int(np.sum(r["violation_steps"][sl])),
+                "clipped_steps": int(np.sum(r["clipped_steps"][sl])),
+            }
+            if bound:
+                share = gap_closed(r["roll_reduction"][sl], results[GAP_REFERENCE]["roll_reduction"][sl],
+                                   results[BOUND]["roll_reduction"][sl])
+                row["gap_closed"] = [None if np.isnan(x) else float(x) for x in share]
+            rows.append(row)
+    res = {"rows": rows, "config": base, "episodes": episodes, "seed": seed,
+           "gap_reference": GAP_REFERENCE if bound else None}
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         write(res, out)
         _plot_one(policies, base, grid, cfgs, episodes, seed, out / "evaluation_episode.png")
-        fits = {policy_label(name): feedback_fit(name, base, seed=seed) for name in policies if name != "passive"}
-        (out / "feedback_fit.md").write_text(feedback_table(fits) + "\n")
+        fits = {policy_label(name): feedback_fit(name, base, seed=seed) for name in policies
+                if name not in ("passive", BOUND)}
+        if fits:
+            (out / "feedback_fit.md").write_text(feedback_table(fits) + "\n")
     return res
 
 

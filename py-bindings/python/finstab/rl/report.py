@@ -1,6 +1,7 @@
 """Reports of an evaluation (:func:`finstab.rl.evaluate`): markdown tables by sea state and
-speed, the comparison with the reference controller episode by episode, CSV, JSON and the
-roll-reduction plot."""
+speed, the comparison with the reference controller episode by episode, each policy's share of
+the gap between the reference and the clairvoyant bound, CSV, JSON and the roll-reduction
+plot."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ def group(rows: list[dict[str, Any]], key: str | None) -> list[dict[str, Any]]:
     out = []
     for (policy, ob, *k), rs in groups.items():
         rr = np.concatenate([r["rr"] for r in rs])
+        gaps = [g for r in rs for g in r.get("gap_closed", []) if g is not None]
         out.append(
             {
                 "policy": policy,
@@ -36,9 +38,27 @@ def group(rows: list[dict[str, Any]], key: str | None) -> list[dict[str, Any]]:
                 "violation_steps": int(np.sum([r["violation_steps"] for r in rs])),
                 "clipped_steps": int(np.sum([r["clipped_steps"] for r in rs])),
                 "episodes": int(len(rr)),
+                "gap_closed_mean": float(np.mean(gaps)) if gaps else None,
+                "gap_closed_std": float(np.std(gaps)) if gaps else None,
             }
         )
     return out
+
+
+def _gap(g: dict[str, Any]) -> str:
+    """A "gap closed" cell: the mean share ± its spread over the episodes, in percent."""
+    if g.get("gap_closed_mean") is None:
+        return "—"
+    return f"{100 * g['gap_closed_mean']:.0f} ± {100 * g['gap_closed_std']:.0f} %"
+
+
+def _gap_note(res: dict[str, Any]) -> list[str]:
+    ref = res.get("gap_reference")
+    if not ref:
+        return []
+    return ["", f"Gap closed: each episode's (RR − RR_{ref}) / (RR_bound − RR_{ref}), the share of the distance "
+            f"from {ref} to the clairvoyant bound (the optimal commands with the episode's future known) that a "
+            "policy covers; 0 % is the reference, 100 % the bound."]
 
 
 def table(res: dict[str, Any]) -> str:
@@ -49,15 +69,16 @@ def table(res: dict[str, Any]) -> str:
              f"seeds {res['seed']}…; roll statistics after the {res['config']['sim']['warmup_s']:g} s warm-up.")
     for key, title, fmt in (("sea_state", "sea state", "{}"), ("speed_kn", "speed (kn)", "{:g}")):
         L += ["", f"By {title}:", "",
-              f"| policy | obstacles | {title} | roll reduction | roll RMS | max roll | fin travel (°/s) | rate use | violations | clipped |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              f"| policy | obstacles | {title} | roll reduction | gap closed | roll RMS | max roll | fin travel (°/s) | rate use | violations | clipped |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
         for g in group(res["rows"], key):
             L.append(
                 f"| {g['policy']} | {'on' if g['obstacles'] else 'off'} | {fmt.format(g[key])} | "
-                f"{100 * g['rr_mean']:.1f} ± {100 * g['rr_std']:.1f} % | {g['roll_rms_deg']:.2f}° | {g['max_roll_deg']:.1f}° | "
-                f"{g['fin_travel_deg_s']:.1f} | {g['rate_use']:.2f} | {g['violation_steps']} | {g['clipped_steps']} |"
+                f"{100 * g['rr_mean']:.1f} ± {100 * g['rr_std']:.1f} % | {_gap(g)} | {g['roll_rms_deg']:.2f}° | "
+                f"{g['max_roll_deg']:.1f}° | {g['fin_travel_deg_s']:.1f} | {g['rate_use']:.2f} | {g['violation_steps']} | "
+                f"{g['clipped_steps']} |"
             )
-    return "\n".join(L)
+    return "\n".join(L + _gap_note(res))
 
 
 def summary(res: dict[str, Any]) -> list[dict[str, Any]]:
@@ -74,11 +95,12 @@ def write(res: dict[str, Any], out: Path) -> None:
     with open(out / "evaluation.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy", "sea_state", "speed_kn", "obstacles", "episodes", "rr_mean", "rr_std", "roll_rms_deg",
-                    "max_roll_deg", "fin_travel_deg_s", "rate_use", "violation_steps", "clipped_steps"])
+                    "max_roll_deg", "fin_travel_deg_s", "rate_use", "violation_steps", "clipped_steps", "gap_closed_mean"])
         for r in res["rows"]:
             w.writerow([r["policy"], r["sea_state"], r["speed_kn"], r["obstacles"], r["episodes"], f"{np.mean(r['rr']):.5f}",
                         f"{np.std(r['rr']):.5f}", f"{r['roll_rms_deg']:.4f}", f"{r['max_roll_deg']:.3f}",
-                        f"{r['fin_travel_deg_s']:.3f}", f"{r['rate_use']:.4f}", r["violation_steps"], r["clipped_steps"]])
+                        f"{r['fin_travel_deg_s']:.3f}", f"{r['rate_use']:.4f}", r["violation_steps"], r["clipped_steps"],
+                        _csv_gap(r)])
     try:
         from finstab.plots import grid_figure
     except ImportError:  # pragma: no cover
@@ -95,15 +117,20 @@ def write(res: dict[str, Any], out: Path) -> None:
                 "roll reduction (%)", xlabel="sea state")
 
 
+def _csv_gap(row: dict[str, Any]) -> str:
+    gaps = [g for g in row.get("gap_closed", []) if g is not None]
+    return f"{np.mean(gaps):.5f}" if gaps else ""
+
+
 def comparison(res: dict[str, Any], reference: str = "rbf-coop") -> str:
     """Markdown: per policy and obstacle setting the overall statistics, the roll reduction
     by sea state and by speed, and each policy's roll reduction minus ``reference``'s, paired
     episode by episode (the same seas), if ``reference`` was evaluated."""
-    L = ["| policy | obstacles | roll reduction | roll RMS | max roll | fin travel (°/s per pair) | violation steps | "
-         "clipped commands |", "|---|---|---|---|---|---|---|---|"]
+    L = ["| policy | obstacles | roll reduction | gap closed | roll RMS | max roll | fin travel (°/s per pair) | "
+         "violation steps | clipped commands |", "|---|---|---|---|---|---|---|---|---|"]
     for g in summary(res):
         L.append(f"| {g['policy']} | {'on' if g['obstacles'] else 'off'} | {100 * g['rr_mean']:.1f} ± "
-                 f"{100 * g['rr_std']:.1f} % | {g['roll_rms_deg']:.2f}° | {g['max_roll_deg']:.1f}° | "
+                 f"{100 * g['rr_std']:.1f} % | {_gap(g)} | {g['roll_rms_deg']:.2f}° | {g['max_roll_deg']:.1f}° | "
                  f"{g['fin_travel_deg_s']:.1f} | {g['violation_steps']} | {g['clipped_steps']} |")
     policies = list(dict.fromkeys(r["policy"] for r in res["rows"]))
     for key, title, fmt in (("sea_state", "sea state", "SS{}"), ("speed_kn", "speed", "{:g} kn")):
@@ -126,4 +153,4 @@ def comparison(res: dict[str, Any], reference: str = "rbf-coop") -> str:
                 continue
             d = 100 * (np.array(v) - np.array(eps[(reference, ob)]))
             L.append(f"| {p} | {'on' if ob else 'off'} | {d.mean():+.1f} ± {d.std():.1f} | {(d > 0).sum()} / {len(d)} |")
-    return "\n".join(L)
+    return "\n".join(L + _gap_note(res))

@@ -2,7 +2,8 @@
 # Regenerates the README's "Learning against the reference": trains PPO and SAC with the
 # hyperparameters of py-bindings/python/finstab/data/hyperparams/*.yml on the `train` preset in both constraint modes, then
 # evaluates them beside rbf-coop, PID and passive on the held-out grid of the `realistic`
-# preset, plots the learning curves against the reference controllers and an episode. Not part
+# preset (with the clairvoyant bound and each policy's share of the gap to it), plots the learning
+# curves against the reference controllers and the bound, and an episode. Not part
 # of CI (on a 2-core machine: PPO 3 min per mode; SAC about an hour per mode, the two modes in
 # parallel, one torch thread each). With ray[rllib] installed (the `rllib` extra), also the
 # RLlib PPO run of docs/learning.md ("PPO on Ray RLlib"; about 18 min), its evaluation beside

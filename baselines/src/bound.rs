@@ -617,6 +617,26 @@ impl<'a> Problem<'a> {
     }
 }
 
+/// A float32 action `a` (as f64) whose command `a · max` lies in `[lo, hi]`: `a` itself, or
+/// the nearest float32 towards the interval (rounding to float32 may put a command on an
+/// interval's end a hair outside it, where the shield would move it).
+fn inside(a: f64, max: f64, (lo, hi): (f64, f64)) -> f64 {
+    let mut x = a as f32;
+    for _ in 0..16 {
+        // At least one float32 step (x.next_up/next_down need Rust 1.86).
+        let ulp = (x.abs() * f32::EPSILON).max(f32::MIN_POSITIVE);
+        let cmd = f64::from(x) * max;
+        if cmd < lo && x < 1.0 {
+            x = (x + ulp).min(1.0);
+        } else if cmd > hi && x > -1.0 {
+            x = (x - ulp).max(-1.0);
+        } else {
+            break;
+        }
+    }
+    f64::from(x)
+}
+
 /// The bound of one recorded episode, starting from `init` (pair angles per step, rad;
 /// made feasible; None: the fins at zero).
 pub fn solve_inputs(
@@ -685,10 +705,11 @@ pub fn solve_inputs(
     // The actions as a policy sends them (float32 fractions), and the roll they give.
     let actions: Vec<[f64; 2]> = u
         .iter()
-        .map(|c| {
+        .enumerate()
+        .map(|(k, c)| {
             let mut a = [0.0; 2];
             crate::write_action(*c, inputs.max_angle_rad, &mut a);
-            a
+            [0, 1].map(|p| inside(a[p], inputs.max_angle_rad, pb.boxes[k][p]))
         })
         .collect();
     let commands: Vec<[f64; 2]> = actions
@@ -868,4 +889,33 @@ pub fn evaluate(
     let mut b = Bound::new(configs, *opts)?;
     b.prepare(seed)?;
     Ok(runner::evaluate(configs, &mut b, 1, seed, num_threads)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn float32_actions_on_an_intervals_end_stay_inside_it() {
+        let max = 20f64.to_radians();
+        let mut outside = 0;
+        for i in 0..10_000 {
+            let lo = -max + 2.0 * max * (i as f64 * 0.618_034).fract();
+            let hi = (lo + 1e-6).min(max);
+            for end in [lo, hi] {
+                let plain = f64::from((end / max) as f32);
+                if plain * max < lo || plain * max > hi {
+                    outside += 1;
+                }
+                let a = inside(end / max, max, (lo, hi));
+                let cmd = a * max;
+                assert!(cmd >= lo && cmd <= hi, "{end}: {cmd} outside [{lo}, {hi}]");
+                assert!((a - plain).abs() <= 4.0 * f64::from(f32::EPSILON));
+            }
+        }
+        assert!(
+            outside > 0,
+            "no case where plain rounding leaves the interval"
+        );
+    }
 }

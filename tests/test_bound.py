@@ -1,0 +1,75 @@
+"""The clairvoyant bound from Python: BoundPolicy plays a seeded episode's solved commands
+(the Python loop equals the Rust rollout bit for bit), refuses an episode it did not solve,
+and joins evaluations as the yardstick."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import finstab
+from finstab.baselines import BOUND, BoundPolicy, make_policy
+from finstab.episode import record
+from finstab.policies import predictor
+
+SHORT = {"sim": {"episode_s": 40.0, "warmup_s": 10.0}}
+
+
+def test_predict_in_a_python_loop_is_the_rust_rollout() -> None:
+    b = BoundPolicy(3, SHORT, seed=7)
+    sol = b.solutions()
+    assert sol["seed"] == 7 and sol["converged"].all() and (sol["objective"] < sol["initial_objective"]).all()
+    env = finstab.FinStabVectorEnv(3, SHORT, autoreset_mode="disabled")
+    obs, _ = env.reset(seed=7)
+    rolls, violations = [], 0
+    for _ in range(env.max_episode_steps):
+        a, state = b.predict(obs)
+        assert state is None and a.dtype == np.float32 and a.shape == (3, 2)
+        obs, _, term, trunc, info = env.step(a)
+        rolls.append(info["roll_rad"].copy())
+        violations += int((info["violation_m"] > 0).sum())
+    assert trunc.all() and not term.any() and violations == 0
+    ro = b.rollout(seed=7)
+    assert np.array_equal(np.array(rolls).T, ro["roll_rad"])
+    ev = b.evaluate(episodes=1, seed=7)
+    rbf = make_policy("rbf-coop", 3, SHORT).evaluate(episodes=1, seed=7)
+    assert (ev["roll_reduction"] > rbf["roll_reduction"]).all()
+    assert (ev["clipped_steps"] == 0).all() and (ev["violation_steps"] == 0).all()
+    # The same episodes through predictor() and episode.record().
+    rec = record(BOUND, SHORT, seed=8)
+    assert np.array_equal(rec["roll_rad"][0], BoundPolicy(2, SHORT).rollout(seed=7)["roll_rad"][1])
+
+
+def test_a_different_episode_or_a_missing_seed_is_refused() -> None:
+    b = BoundPolicy(1, SHORT, seed=3)
+    env = finstab.FinStabVectorEnv(1, SHORT, autoreset_mode="disabled")
+    obs, _ = env.reset(seed=4)  # not the bound's episode
+    with pytest.raises(ValueError, match="seed 3"):
+        for _ in range(50):
+            a, _ = b.predict(obs)
+            obs, *_ = env.step(a)
+    with pytest.raises(ValueError, match="prepare"):
+        BoundPolicy(1, SHORT).predict(obs)
+    with pytest.raises(ValueError, match="seed"):
+        predictor(BOUND, SHORT)
+    with pytest.raises(ValueError, match="episodes"):
+        b.evaluate(episodes=2)
+    with pytest.raises(ValueError, match="tolerance"):
+        BoundPolicy(1, SHORT, options={"tolerance": 2.0})
+    with pytest.raises(ValueError, match="unknown key"):
+        BoundPolicy(1, SHORT, options={"tolerence": 1e-3})
+    with pytest.raises(TypeError, match="prepare"):
+        make_policy("pid", 1, SHORT)._core.prepare(0)
+    assert BoundPolicy(1, SHORT, options={"max_iterations": 5}).options["max_iterations"] == 5
+
+
+def test_the_evaluate_command_runs_the_bound_and_reports_the_gap(tmp_path, capsys) -> None:
+    from finstab.__main__ import main
+
+    cfg = tmp_path / "short.toml"
+    cfg.write_text('[sim]\nepisode_s = 20.0\nwarmup_s = 5.0\n')
+    assert main(["evaluate", "--policy", "bound", "pid", "--config", str(cfg), "--episodes", "1",
+                 "--out", str(tmp_path / "ev")]) == 0
+    out = capsys.readouterr().out
+    assert "gap closed" in out and "| bound | on |" in out and "| rbf-coop | off |" in out
+    assert (tmp_path / "ev" / "evaluation_episode.png").stat().st_size > 10_000

@@ -73,3 +73,30 @@ def test_the_evaluate_command_runs_the_bound_and_reports_the_gap(tmp_path, capsy
     out = capsys.readouterr().out
     assert "gap closed" in out and "| bound | on |" in out and "| rbf-coop | off |" in out
     assert (tmp_path / "ev" / "evaluation_episode.png").stat().st_size > 10_000
+
+
+def test_mpc_previews_the_waves_between_the_reference_and_the_bound() -> None:
+    from finstab.baselines import MpcPolicy
+
+    cfg = {"sim": {"episode_s": 40.0, "warmup_s": 10.0}, "obstacles": {"mean_gap_s": 10.0}}
+    m = MpcPolicy(2, cfg, seed=1, options={"horizon_s": 3.0})
+    assert m.options["horizon_s"] == 3.0
+    env = finstab.FinStabVectorEnv(2, cfg, autoreset_mode="disabled")
+    obs, _ = env.reset(seed=1)
+    rolls = []
+    for _ in range(env.max_episode_steps):
+        a, _ = m.predict(obs)
+        obs, _, _, _, info = env.step(a)
+        rolls.append(info["roll_rad"].copy())
+    assert np.array_equal(np.array(rolls).T, MpcPolicy(2, cfg, options={"horizon_s": 3.0}).rollout(seed=1)["roll_rad"])
+    r = MpcPolicy(2, cfg, options={"horizon_s": 3.0}).evaluate(episodes=1, seed=1)
+    ref = make_policy("rbf-coop", 2, cfg).evaluate(episodes=1, seed=1)
+    bound = make_policy(BOUND, 2, cfg).evaluate(episodes=1, seed=1)
+    assert (ref["roll_reduction"] < r["roll_reduction"]).all() and (r["roll_reduction"] <= bound["roll_reduction"]).all()
+    assert (r["violation_steps"] == 0).all()
+    with pytest.raises(ValueError, match="prepare"):
+        MpcPolicy(1, cfg).predict(obs[:1])
+    with pytest.raises(ValueError, match="horizon_s"):
+        MpcPolicy(1, cfg, options={"horizon_s": -1.0})
+    with pytest.raises(ValueError, match="seed"):
+        predictor("mpc", cfg)

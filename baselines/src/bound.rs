@@ -323,8 +323,18 @@ struct Trajectory {
 }
 
 /// The episode and the constants of its problem.
-struct Problem<'a> {
+pub(crate) struct Problem<'a> {
     inp: &'a EpisodeInputs,
+    /// The episode's step at which the problem's first step is (0 for the bound; the
+    /// current step for a receding horizon).
+    k0: usize,
+    /// Roll, rate, front and rear fin angle at the start of step `k0`.
+    start: [f64; 4],
+    /// Whether the roll at the end of each of the problem's steps is in the cost.
+    counted: Vec<bool>,
+    /// Weights of the squared roll (1/rad²) and roll rate (s²/rad²) at the last step's end
+    /// (0 for the bound; a receding horizon's terminal cost).
+    terminal: [f64; 2],
     /// 1/n of the counted steps.
     roll_weight: f64,
     /// ρ/N.
@@ -351,6 +361,10 @@ impl<'a> Problem<'a> {
         let boxes = inp.allowed_rad.clone();
         Ok(Problem {
             inp,
+            k0: 0,
+            start: [inp.initial_roll_rad, inp.initial_roll_rate_rad_s, 0.0, 0.0],
+            counted: (0..inp.steps).map(|k| inp.counts(k)).collect(),
+            terminal: [0.0; 2],
             roll_weight: 1.0 / n as f64,
             fin_weight: regularization / inp.steps as f64,
             max_move: if inp.rate_rad_s.is_finite() {
@@ -362,14 +376,42 @@ impl<'a> Problem<'a> {
         })
     }
 
+    /// The steps `k0 .. k0 + n` from `start` (every step counted, the fin term weighted
+    /// per step as in the whole episode's problem) with a terminal cost: a receding
+    /// horizon's problem.
+    pub(crate) fn window(
+        inp: &'a EpisodeInputs,
+        k0: usize,
+        n: usize,
+        start: [f64; 4],
+        terminal: [f64; 2],
+        regularization: f64,
+    ) -> Self {
+        Problem {
+            inp,
+            k0,
+            start,
+            counted: vec![true; n],
+            terminal,
+            roll_weight: 1.0 / n as f64,
+            fin_weight: regularization / n as f64,
+            max_move: if inp.rate_rad_s.is_finite() {
+                inp.rate_rad_s * inp.dt_s * (1.0 - 1e-9)
+            } else {
+                f64::INFINITY
+            },
+            boxes: inp.allowed_rad[k0..k0 + n].to_vec(),
+        }
+    }
+
     fn simulate(&self, u: &[[f64; 2]]) -> Trajectory {
         let inp = self.inp;
         let mut state = Vec::with_capacity(u.len() + 1);
-        let mut s = [inp.initial_roll_rad, inp.initial_roll_rate_rad_s, 0.0, 0.0];
+        let mut s = self.start;
         state.push(s);
         for (k, c) in u.iter().enumerate() {
             let start = [s[2], s[3]];
-            let (x, v) = inp.roll_step(k, (s[0], s[1]), start, *c);
+            let (x, v) = inp.roll_step(self.k0 + k, (s[0], s[1]), start, *c);
             let f = inp.fin_at(start, *c, inp.dt_s);
             s = [x, v, f[0], f[1]];
             state.push(s);
@@ -381,11 +423,14 @@ impl<'a> Problem<'a> {
     fn cost(&self, t: &Trajectory, u: &[[f64; 2]]) -> (f64, f64) {
         let mut roll = 0.0;
         for k in 0..u.len() {
-            if self.inp.counts(k) {
+            if self.counted[k] {
                 let x = t.state[k + 1][0];
                 roll += x * x;
             }
         }
+        let end = t.state[u.len()];
+        roll += (self.terminal[0] * end[0] * end[0] + self.terminal[1] * end[1] * end[1])
+            / self.roll_weight;
         let fins: f64 = u.iter().map(|c| c[0] * c[0] + c[1] * c[1]).sum();
         let ms = roll * self.roll_weight;
         (ms + fins * self.fin_weight, ms)
@@ -399,7 +444,7 @@ impl<'a> Problem<'a> {
         let v = Dual::seed(s[1], 1);
         let start = [Dual::seed(s[2], 2), Dual::seed(s[3], 3)];
         let cmd = [Dual::seed(c[0], 4), Dual::seed(c[1], 5)];
-        let (x1, v1) = inp.roll_step(k, (x, v), start, cmd);
+        let (x1, v1) = inp.roll_step(self.k0 + k, (x, v), start, cmd);
         let f = inp.fin_at(start, cmd, inp.dt_s);
         [x1.g, v1.g, f[0].g, f[1].g]
     }
@@ -416,7 +461,7 @@ impl<'a> Problem<'a> {
         let mut sens: [f64; 4] = std::array::from_fn(|i| j0[i][4]);
         let mut sum = 0.0;
         for k in k0 + 1..n {
-            if self.inp.counts(k - 1) {
+            if self.counted[k - 1] {
                 sum += self.roll_weight * sens[0] * sens[0];
             }
             let jk = self.jacobian(k, &t.state[k], &u[k]);
@@ -471,11 +516,21 @@ impl<'a> Problem<'a> {
             for p in 0..2 {
                 q[col_u(k, p)] = 2.0 * self.fin_weight * u[k][p];
             }
-            if self.inp.counts(k) {
+            if self.counted[k] {
                 pr.push(col_s(k, 0));
                 pc.push(col_s(k, 0));
                 pv.push(2.0 * self.roll_weight);
                 q[col_s(k, 0)] = 2.0 * self.roll_weight * t.state[k + 1][0];
+            }
+        }
+        // The terminal cost on the last state (repeated triplets are added).
+        let last = t.state[n_steps];
+        for i in 0..2 {
+            if self.terminal[i] > 0.0 {
+                pr.push(col_s(n_steps - 1, i));
+                pc.push(col_s(n_steps - 1, i));
+                pv.push(2.0 * self.terminal[i]);
+                q[col_s(n_steps - 1, i)] += 2.0 * self.terminal[i] * last[i];
             }
         }
         let p_mat = CscMatrix::new_from_triplets(nv, nv, pr, pc, pv);
@@ -527,7 +582,11 @@ impl<'a> Problem<'a> {
                     row += 1;
                 }
                 if self.max_move.is_finite() {
-                    let prev = if k > 0 { u[k - 1][p] } else { 0.0 };
+                    let prev = if k > 0 {
+                        u[k - 1][p]
+                    } else {
+                        self.start[2 + p]
+                    };
                     let diff = u[k][p] - prev;
                     for (sign, rhs) in [(1.0, self.max_move - diff), (-1.0, self.max_move + diff)] {
                         ri.push(row);
@@ -599,12 +658,13 @@ impl<'a> Problem<'a> {
     }
 
     /// A feasible start from any sequence: clamped into the intervals, then rate-limited
-    /// forward.
+    /// forward from the fins' start.
     fn feasible(&self, init: &[[f64; 2]]) -> Vec<[f64; 2]> {
-        let mut prev = [0.0; 2];
-        (0..self.inp.steps)
+        let mut prev = [self.start[2], self.start[3]];
+        (0..self.boxes.len())
             .map(|k| {
-                let want = init.get(k).copied().unwrap_or([0.0; 2]);
+                // Past the end of `init`, its last command held (none: zero).
+                let want = init.get(k).or(init.last()).copied().unwrap_or([0.0; 2]);
                 let c = [0, 1].map(|p| {
                     let (lo, hi) = self.boxes[k][p];
                     let m = (want[p] - prev[p]).clamp(-self.max_move, self.max_move);
@@ -620,7 +680,7 @@ impl<'a> Problem<'a> {
 /// A float32 action `a` (as f64) whose command `a · max` lies in `[lo, hi]`: `a` itself, or
 /// the nearest float32 towards the interval (rounding to float32 may put a command on an
 /// interval's end a hair outside it, where the shield would move it).
-fn inside(a: f64, max: f64, (lo, hi): (f64, f64)) -> f64 {
+pub(crate) fn inside(a: f64, max: f64, (lo, hi): (f64, f64)) -> f64 {
     let mut x = a as f32;
     for _ in 0..16 {
         // At least one float32 step (x.next_up/next_down need Rust 1.86).
@@ -637,17 +697,26 @@ fn inside(a: f64, max: f64, (lo, hi): (f64, f64)) -> f64 {
     f64::from(x)
 }
 
-/// The bound of one recorded episode, starting from `init` (pair angles per step, rad;
-/// made feasible; None: the fins at zero).
-pub fn solve_inputs(
-    inputs: &EpisodeInputs,
-    init: Option<&[[f64; 2]]>,
-    opts: &BoundOptions,
-) -> Result<BoundSolution, BoundError> {
-    Gains::validate(opts)?;
-    let t0 = Instant::now();
-    let pb = Problem::new(inputs, opts.regularization)?;
-    let mut u = pb.feasible(init.unwrap_or(&[]));
+/// What an SQP run ends with.
+pub(crate) struct SqpResult {
+    /// The commands, rad.
+    pub u: Vec<[f64; 2]>,
+    /// J at the (feasible) start.
+    pub initial: f64,
+    /// Iterations done.
+    pub iterations: usize,
+    /// Whether the stopping rule (rather than the iteration limit) ended it.
+    pub converged: bool,
+}
+
+/// The SQP of a problem from `init` (made feasible).
+pub(crate) fn sqp(
+    pb: &Problem<'_>,
+    init: &[[f64; 2]],
+    max_iterations: usize,
+    tolerance: f64,
+) -> Result<SqpResult, BoundError> {
+    let mut u = pb.feasible(init);
     let mut traj = pb.simulate(&u);
     let (mut j, _) = pb.cost(&traj, &u);
     let initial = j;
@@ -657,7 +726,7 @@ pub fn solve_inputs(
     let mut converged = false;
     // J after each iteration (failed ones repeat it), for the stopping rule.
     let mut history = vec![j];
-    while iterations < opts.max_iterations {
+    while iterations < max_iterations {
         iterations += 1;
         let du = pb.qp_step(&u, &traj, mu, iterations)?;
         // Backtracking on the true cost: any decrease (the QP's step is a descent
@@ -691,7 +760,7 @@ pub fn solve_inputs(
         }
         history.push(j);
         let h = history.len();
-        if h > STALL_WINDOW && (history[h - 1 - STALL_WINDOW] - j) <= opts.tolerance * j {
+        if h > STALL_WINDOW && (history[h - 1 - STALL_WINDOW] - j) <= tolerance * j {
             converged = true;
             break;
         }
@@ -702,6 +771,35 @@ pub fn solve_inputs(
             break;
         }
     }
+    Ok(SqpResult {
+        u,
+        initial,
+        iterations,
+        converged,
+    })
+}
+
+/// The bound of one recorded episode, starting from `init` (pair angles per step, rad;
+/// made feasible; None: the fins at zero).
+pub fn solve_inputs(
+    inputs: &EpisodeInputs,
+    init: Option<&[[f64; 2]]>,
+    opts: &BoundOptions,
+) -> Result<BoundSolution, BoundError> {
+    Gains::validate(opts)?;
+    let t0 = Instant::now();
+    let pb = Problem::new(inputs, opts.regularization)?;
+    let SqpResult {
+        u,
+        initial,
+        iterations,
+        converged,
+    } = sqp(
+        &pb,
+        init.unwrap_or(&[]),
+        opts.max_iterations,
+        opts.tolerance,
+    )?;
     // The actions as a policy sends them (float32 fractions), and the roll they give.
     let actions: Vec<[f64; 2]> = u
         .iter()

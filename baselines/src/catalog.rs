@@ -6,8 +6,9 @@
 
 use finstab_core::Config;
 
-use crate::bound::{Bound, BoundOptions};
+use crate::bound::{Bound, BoundError, BoundOptions};
 use crate::gains::{GainRequest, Gains, GainsError};
+use crate::mpc::{Mpc, MpcOptions};
 use crate::pid::{Pid, PidGains};
 use crate::rbf::{RbfSmc, RbfSmcGains};
 use crate::{Mode, Passive, Policy};
@@ -23,19 +24,22 @@ pub enum Kind {
     Passive,
     /// The clairvoyant bound ([`Bound`]).
     Bound,
+    /// The receding-horizon controller with wave preview ([`Mpc`]).
+    Mpc,
 }
 
 impl Kind {
     /// Every kind.
-    pub const ALL: [Kind; 4] = [Kind::Rbf, Kind::Pid, Kind::Passive, Kind::Bound];
+    pub const ALL: [Kind; 5] = [Kind::Rbf, Kind::Pid, Kind::Passive, Kind::Bound, Kind::Mpc];
 
-    /// `"rbf"`, `"pid"`, `"passive"` or `"bound"`.
+    /// `"rbf"`, `"pid"`, `"passive"`, `"bound"` or `"mpc"`.
     pub fn name(self) -> &'static str {
         match self {
             Kind::Rbf => "rbf",
             Kind::Pid => "pid",
             Kind::Passive => "passive",
             Kind::Bound => "bound",
+            Kind::Mpc => "mpc",
         }
     }
 
@@ -57,6 +61,9 @@ pub const POLICY_NAMES: [(&str, Kind, Mode); 5] = [
 /// The command-line name of the clairvoyant bound ([`Kind::Bound`]).
 pub const BOUND_NAME: &str = "bound";
 
+/// The command-line name of the receding-horizon controller with preview ([`Kind::Mpc`]).
+pub const MPC_NAME: &str = "mpc";
+
 /// The kind and mode of a command-line policy name (see [`POLICY_NAMES`]).
 pub fn parse_policy_name(name: &str) -> Option<(Kind, Mode)> {
     POLICY_NAMES
@@ -76,6 +83,8 @@ pub enum AnyPolicy {
     Passive(Passive),
     /// The clairvoyant bound (its options are its "gains").
     Bound(Bound),
+    /// The receding-horizon controller with preview (its options are its "gains").
+    Mpc(Mpc),
 }
 
 impl AnyPolicy {
@@ -100,6 +109,7 @@ impl AnyPolicy {
                 let opts = BoundOptions::resolve(gains, preset)?;
                 AnyPolicy::Bound(Bound::new(configs, opts)?)
             }
+            Kind::Mpc => AnyPolicy::Mpc(Mpc::new(configs, MpcOptions::resolve(gains, preset)?)?),
         })
     }
 
@@ -110,6 +120,7 @@ impl AnyPolicy {
             AnyPolicy::Pid(_) => Kind::Pid,
             AnyPolicy::Passive(_) => Kind::Passive,
             AnyPolicy::Bound(_) => Kind::Bound,
+            AnyPolicy::Mpc(_) => Kind::Mpc,
         }
     }
 
@@ -121,6 +132,7 @@ impl AnyPolicy {
             AnyPolicy::Pid(p) => p.gains().table(),
             AnyPolicy::Passive(_) => Vec::new(),
             AnyPolicy::Bound(b) => b.options().table(),
+            AnyPolicy::Mpc(m) => m.options().table(),
         }
     }
 
@@ -131,6 +143,23 @@ impl AnyPolicy {
             AnyPolicy::Pid(p) => p,
             AnyPolicy::Passive(p) => p,
             AnyPolicy::Bound(p) => p,
+            AnyPolicy::Mpc(p) => p,
+        }
+    }
+
+    /// Whether the policy plays seeded episodes (the bound, the MPC), which
+    /// [`AnyPolicy::prepare`] must record first.
+    pub fn is_seeded(&self) -> bool {
+        matches!(self, AnyPolicy::Bound(_) | AnyPolicy::Mpc(_))
+    }
+
+    /// The bound and the MPC: records (and, the bound, solves) the first episode of every
+    /// env (env i seeded `seed + i`); the feedback controllers: nothing.
+    pub fn prepare(&mut self, seed: u64) -> Result<(), BoundError> {
+        match self {
+            AnyPolicy::Bound(b) => b.prepare(seed),
+            AnyPolicy::Mpc(m) => m.prepare(seed),
+            _ => Ok(()),
         }
     }
 }

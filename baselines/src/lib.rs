@@ -17,6 +17,7 @@
 pub mod bound;
 pub mod catalog;
 pub mod gains;
+pub mod mpc;
 pub mod nominal;
 pub mod pid;
 pub mod rbf;

@@ -101,7 +101,7 @@ impl CorePolicy {
     ) -> PyResult<Self> {
         let k = Kind::parse(kind).ok_or_else(|| {
             PyValueError::new_err(format!(
-                "kind: {kind:?} is not one of 'rbf', 'pid', 'passive', 'bound'"
+                "kind: {kind:?} is not one of 'rbf', 'pid', 'passive', 'bound', 'mpc'"
             ))
         })?;
         let m = Mode::parse(mode).ok_or_else(|| {
@@ -149,7 +149,7 @@ impl CorePolicy {
         self.configs.len()
     }
 
-    /// "rbf", "pid", "passive" or "bound".
+    /// "rbf", "pid", "passive", "bound" or "mpc".
     #[getter]
     fn kind(&self) -> &'static str {
         self.policy.kind().name()
@@ -243,6 +243,14 @@ impl CorePolicy {
                 if let AnyPolicy::Bound(b) = p {
                     b.check(&o).map_err(bound_err)?;
                 }
+                if let AnyPolicy::Mpc(m) = p {
+                    if !m.is_prepared() {
+                        return Err(PyValueError::new_err(
+                            "seed: the mpc previews the waves of seeded episodes: prepare it \
+                             with the seed of the envs' reset (env i seeded seed + i) first",
+                        ));
+                    }
+                }
                 let mut a = vec![0.0f64; n * ACT_DIM];
                 p.policy().act(&o, &mut a);
                 Ok(a)
@@ -280,18 +288,19 @@ impl CorePolicy {
         Ok(d)
     }
 
-    /// The bound only: solves the first episode of every env (env i seeded `seed + i`), so
-    /// that `predict` plays it; other kinds: TypeError.
+    /// The bound and the mpc: records (the bound: and solves) the first episode of every env
+    /// (env i seeded `seed + i`), so that `predict` plays it; other kinds: TypeError.
     fn prepare(&mut self, py: Python<'_>, seed: &Bound<'_, PyAny>) -> PyResult<()> {
         let seed = int_arg(seed, "seed", 0, i128::from(u64::MAX))? as u64;
-        let AnyPolicy::Bound(b) = &mut self.policy else {
+        if !self.policy.is_seeded() {
             return Err(PyTypeError::new_err(format!(
-                "prepare: only the bound is solved per episode, not a {} policy",
+                "prepare: only the bound and the mpc play seeded episodes, not a {} policy",
                 self.policy.kind().name()
             )));
-        };
+        }
+        let p = &mut self.policy;
         self.guard
-            .call(py, "bound", bound_err, move || b.prepare(seed))
+            .call(py, "policy", bound_err, move || p.prepare(seed))
     }
 
     /// The bound only: per env, its solve's `objective`, `mean_square_roll_rad2`,
@@ -339,16 +348,15 @@ impl CorePolicy {
         let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
         let cfgs = &self.configs;
         let p = &mut self.policy;
-        if matches!(p, AnyPolicy::Bound(_)) && episodes != 1 {
+        if p.is_seeded() && episodes != 1 {
             return Err(PyValueError::new_err(format!(
-                "episodes: the bound solves each env's first episode from its seed; evaluate \
-                 one episode per env (got {episodes}), with more envs for more episodes"
+                "episodes: the {} plays each env's first episode, recorded from its seed; \
+                 evaluate one episode per env (got {episodes}), with more envs for more episodes",
+                p.kind().name()
             )));
         }
         let res = self.guard.call(py, "controller", bound_err, move || {
-            if let AnyPolicy::Bound(b) = p {
-                b.prepare(seed)?;
-            }
+            p.prepare(seed)?;
             Ok(runner::evaluate(
                 cfgs,
                 p.policy(),
@@ -417,6 +425,10 @@ impl CorePolicy {
                         runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
                     }
                     AnyPolicy::Bound(p) => {
+                        p.prepare(seed)?;
+                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
+                    }
+                    AnyPolicy::Mpc(p) => {
                         p.prepare(seed)?;
                         runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
                     }

@@ -8,7 +8,9 @@
 
 and :class:`BoundPolicy`, the clairvoyant bound: not a controller but the optimal commands of
 a seeded episode, solved with perfect knowledge of its waves (``finstab-baselines``'
-``bound``), the yardstick of how far any controller is from the best possible.
+``bound``), the yardstick of how far any controller is from the best possible;
+:class:`MpcPolicy`, a receding-horizon controller that previews a seeded episode's waves a few
+seconds ahead (an idealised wave radar): what preview buys.
 
 All run in Rust (``finstab-baselines``). ``predict(observation, state=None,
 episode_start=None, deterministic=True) -> (actions, None)`` works with SB3's
@@ -30,7 +32,8 @@ from finstab import _core
 from finstab._config import resolve
 from finstab._frontend import check_num_envs
 
-__all__ = ["BOUND", "BoundPolicy", "PassivePolicy", "PidPolicy", "RbfSmcPolicy", "make_policy"]
+__all__ = ["BOUND", "MPC", "SEEDED", "BoundPolicy", "MpcPolicy", "PassivePolicy", "PidPolicy", "RbfSmcPolicy",
+           "make_policy"]
 
 
 def _episode_steps(text: str) -> int:
@@ -241,6 +244,53 @@ class BoundPolicy(_Policy):
         return self._core.bound_solutions()
 
 
+class MpcPolicy(_Policy):
+    """A receding-horizon controller with wave preview over ``num_envs`` envs: env i runs the
+    first episode of its configuration reset with seed ``seed + i``, seeing that episode's
+    wave moment (and uncertainty) ``horizon_s`` seconds ahead, an idealised wave radar.
+
+    Every ``replan_steps`` steps it reads the ship's state from the observation and solves
+    the bound's problem (the env's exact model of the episode, the angle box, the allowed
+    intervals, the rate limit) over the next ``horizon_s`` seconds with a terminal cost on the
+    roll energy left at the horizon's end, warm-started from its previous plan, and plays the
+    plan until the next re-plan (``finstab_baselines::mpc``). With a long horizon it tends to
+    the bound; its share of the gap between rbf-coop and the bound is what preview buys.
+
+    Args:
+        num_envs, config, seed, env_configs, overrides: as for :class:`BoundPolicy`.
+        options: None, ``"default"`` or a dict: ``horizon_s`` (5), ``replan_steps`` (2),
+            ``max_iterations`` (SQP iterations per plan, 4), ``terminal_s`` (weight of the
+            terminal roll energy, in seconds of roll, 2), ``regularization`` (1e-7),
+            ``num_threads`` (envs planned at once, 0 = every core).
+    """
+
+    _kind = "mpc"
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        seed: int | None = None,
+        options: str | Mapping[str, float | None] | None = None,
+        *,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__(num_envs, config, "cooperative", options, env_configs, overrides)
+        if seed is not None:
+            self.prepare(seed)
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The options in use."""
+        return self._core.gains()
+
+    def prepare(self, seed: int) -> None:
+        """Records the first episode of every env (env i seeded ``seed + i``), whose waves it
+        previews; :meth:`predict` then controls envs reset with that seed."""
+        self._core.prepare(seed)
+
+
 #: Names of the built-in feedback policies for the command line (``finstab-baselines``'
 #: catalog).
 POLICIES: tuple[str, ...] = tuple(name for name, _, _ in _core.POLICY_CATALOG)
@@ -248,12 +298,21 @@ POLICIES: tuple[str, ...] = tuple(name for name, _, _ in _core.POLICY_CATALOG)
 #: The command-line name of the clairvoyant bound (:class:`BoundPolicy`).
 BOUND = "bound"
 
+#: The command-line name of the receding-horizon controller with preview (:class:`MpcPolicy`).
+MPC = "mpc"
+
+#: The policies that play seeded episodes (they need the seed of the envs' reset).
+SEEDED: tuple[str, ...] = (BOUND, MPC)
+
 
 def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) -> _Policy:
     """A built-in policy by its command-line name (``rbf-coop``, ``rbf-avoid``, ``rbf``,
-    ``pid``, ``passive``), or the bound (``bound``: :class:`BoundPolicy`)."""
+    ``pid``, ``passive``), the bound (``bound``: :class:`BoundPolicy`) or the controller with
+    preview (``mpc``: :class:`MpcPolicy`)."""
     if name == BOUND:
         return BoundPolicy(num_envs, config, **overrides)
+    if name == MPC:
+        return MpcPolicy(num_envs, config, **overrides)
     for n, kind, mode in _core.POLICY_CATALOG:
         if n == name:
             if kind == "rbf":
@@ -261,5 +320,5 @@ def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) 
             if kind == "pid":
                 return PidPolicy(num_envs, config, **overrides)
             return PassivePolicy(num_envs, config, **overrides)
-    raise ValueError(f"policy: {name!r} is not one of {', '.join(POLICIES + (BOUND,))}")
+    raise ValueError(f"policy: {name!r} is not one of {', '.join(POLICIES + SEEDED)}")
 

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from finstab.baselines import BOUND, POLICIES, BoundPolicy, make_policy
+from finstab.baselines import BOUND, POLICIES, SEEDED, make_policy
 
-__all__ = ["ALGOS", "BOUND", "POLICIES", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
+__all__ = ["ALGOS", "BOUND", "POLICIES", "SEEDED", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")
@@ -60,7 +60,7 @@ def is_rllib_policy(name: str) -> bool:
     (:func:`finstab.rl.rllib.is_policy_dir`)."""
     from finstab.rl.rllib import is_policy_dir  # here: finstab.rl imports this module
 
-    return name not in POLICIES and name != BOUND and is_policy_dir(name)
+    return name not in POLICIES and name not in SEEDED and is_policy_dir(name)
 
 
 def policy_label(name: str) -> str:
@@ -75,15 +75,14 @@ def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None
     policy ``name`` (a reference-policy name, an SB3 model path, with its ``VecNormalize``
     statistics if saved beside it, or an RLlib run's policy directory, behind its
     observation filter) on ``config``. Reference policies keep per-env state: feed it the
-    observations of one episode per env, in order. ``bound`` (:class:`BoundPolicy`) needs
-    the ``seed`` the envs are reset with (env i: ``seed + i``): it plays those episodes'
-    solved commands."""
-    if name == BOUND:
+    observations of one episode per env, in order. ``bound`` and ``mpc``
+    (:class:`~finstab.baselines.BoundPolicy`, :class:`~finstab.baselines.MpcPolicy`) need the
+    ``seed`` the envs are reset with (env i: ``seed + i``): they play those episodes."""
+    if name in SEEDED:
         if seed is None:
-            raise ValueError("seed: the bound plays the solved commands of seeded episodes; give the seed the envs "
-                             "are reset with")
-        bound = BoundPolicy(num_envs, config, seed=seed)
-        return lambda obs: np.asarray(bound.predict(obs)[0])
+            raise ValueError(f"seed: the {name} plays seeded episodes; give the seed the envs are reset with")
+        seeded = make_policy(name, num_envs, config, seed=seed)
+        return lambda obs: np.asarray(seeded.predict(obs)[0])
     if name in POLICIES:
         pol = make_policy(name, num_envs, config)
         return lambda obs: np.asarray(pol.predict(obs)[0])
@@ -92,7 +91,7 @@ def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None
 
         return RLlibPolicy(name)
     if not name.endswith(".zip"):
-        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES + (BOUND,))}, a model .zip nor an RLlib "
+        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES + SEEDED)}, a model .zip nor an RLlib "
                          "policy directory (OUT/policy of `train --backend rllib`)")
     model, vn_path, _ = load_model(name)
     if vn_path is None:

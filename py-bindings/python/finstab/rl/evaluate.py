@@ -17,7 +17,7 @@ import numpy as np
 
 from finstab import _core
 from finstab._config import base_config, resolve_layers
-from finstab.baselines import BOUND, POLICIES, make_policy
+from finstab.baselines import BOUND, POLICIES, SEEDED, make_policy
 from finstab.episode import record
 from finstab.policies import policy_label, predictor
 from finstab.rl.analysis import feedback_fit, feedback_table
@@ -29,7 +29,7 @@ __all__ = ["GAP_REFERENCE", "evaluate", "gap_closed"]
 def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
     """One episode per env (env i seeded ``seed + i``): per-episode statistics."""
     n = len(env_cfgs)
-    if name in POLICIES or name == BOUND:
+    if name in POLICIES or name in SEEDED:
         r = make_policy(name, n, base, env_configs=env_cfgs).evaluate(episodes=1, seed=seed)
         order = np.argsort(r["env"], kind="stable")
         return {k: v[order] for k, v in r.items()}
@@ -128,7 +128,7 @@ def evaluate(
         write(res, out)
         _plot_one(policies, base, grid, cfgs, episodes, seed, out / "evaluation_episode.png")
         fits = {policy_label(name): feedback_fit(name, base, seed=seed) for name in policies
-                if name not in ("passive", BOUND)}
+                if name != "passive" and name not in SEEDED}
         if fits:
             (out / "feedback_fit.md").write_text(feedback_table(fits) + "\n")
     return res

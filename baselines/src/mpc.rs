@@ -1,0 +1,287 @@
+//! A receding-horizon controller with wave preview: what knowing the next H seconds of the
+//! sea buys a controller of these fins.
+//!
+//! At every `replan_steps`-th step the controller reads the ship's state from the
+//! observation (roll, roll rate, the two pair angles), takes the wave slope α_m and the
+//! uncertainty f over the next `horizon_s` seconds from the episode's recorded inputs (an
+//! idealised wave radar: the exact coming wave moment, no further), and solves the bound's
+//! problem over that window ([`crate::bound`]: the env's exact dynamics, the angle box, the
+//! allowed intervals the shield will announce, the rate limit), with a terminal cost on the
+//! roll energy left at the horizon's end: J = mean square roll over the window +
+//! `terminal_s`/dt × (φ_N² + (φ̇_N/ω_n)²)/n, ω_n = √(C1/I) the natural roll frequency. It plays
+//! the plan's commands until the next re-plan, warm-starting each solve from the previous
+//! plan.
+//!
+//! It knows the episode's exact model (the hull with its spread) and its obstacle schedule,
+//! like the bound; unlike the bound it sees the waves only `horizon_s` ahead and closes the
+//! loop on the observed state. With an unbounded horizon it tends to the bound.
+
+use rayon::prelude::*;
+
+use finstab_core::inputs::{record, EpisodeInputs};
+use finstab_core::{obs, Config, OBS_DIM};
+
+use crate::bound::{inside, sqp, BoundError, Problem};
+use crate::gains::{check, Gains, GainsError};
+use crate::Policy;
+
+/// Options of [`Mpc`]; [`Default`] holds every default. Like the bound's, they are its
+/// "gains" for the command line and Python.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MpcOptions {
+    /// Preview horizon H, s. Default 5, valid (0, 60].
+    pub horizon_s: f64,
+    /// Steps between re-plans. Default 2, valid 1–100.
+    pub replan_steps: usize,
+    /// SQP iterations per plan (warm-started). Default 4, valid 1–100.
+    pub max_iterations: usize,
+    /// Weight of the roll energy at the horizon's end, as seconds of roll (see the
+    /// [module docs](self)). Default 2, valid [0, 600].
+    pub terminal_s: f64,
+    /// ρ of the bound's regulariser. Default 1e-7, valid [0, 1].
+    pub regularization: f64,
+    /// Threads planning a batch's envs (0 = rayon's default: every core). Default 0.
+    pub num_threads: usize,
+}
+
+impl Default for MpcOptions {
+    fn default() -> Self {
+        MpcOptions {
+            horizon_s: 5.0,
+            replan_steps: 2,
+            max_iterations: 4,
+            terminal_s: 2.0,
+            regularization: 1e-7,
+            num_threads: 0,
+        }
+    }
+}
+
+impl Gains for MpcOptions {
+    const SETS: &'static [&'static str] = &["default"];
+    const KEYS: &'static [&'static str] = &[
+        "horizon_s",
+        "replan_steps",
+        "max_iterations",
+        "terminal_s",
+        "regularization",
+        "num_threads",
+    ];
+
+    fn for_preset(_preset: &str) -> Self {
+        MpcOptions::default()
+    }
+
+    fn named(name: &str, _preset: &str) -> Option<Self> {
+        (name == "default").then(MpcOptions::default)
+    }
+
+    fn get(&self, key: &str) -> Option<f64> {
+        Some(match key {
+            "horizon_s" => self.horizon_s,
+            "replan_steps" => self.replan_steps as f64,
+            "max_iterations" => self.max_iterations as f64,
+            "terminal_s" => self.terminal_s,
+            "regularization" => self.regularization,
+            "num_threads" => self.num_threads as f64,
+            _ => return None,
+        })
+    }
+
+    fn set(&mut self, key: &str, value: f64) -> bool {
+        let count = |v: f64| {
+            if v.fract() == 0.0 && (0.0..=1e9).contains(&v) {
+                v as usize
+            } else {
+                usize::MAX
+            }
+        };
+        match key {
+            "horizon_s" => self.horizon_s = value,
+            "replan_steps" => self.replan_steps = count(value),
+            "max_iterations" => self.max_iterations = count(value),
+            "terminal_s" => self.terminal_s = value,
+            "regularization" => self.regularization = value,
+            "num_threads" => self.num_threads = count(value),
+            _ => return false,
+        }
+        true
+    }
+
+    fn validate(&self) -> Result<(), GainsError> {
+        let h = self.horizon_s;
+        check("horizon_s", h, h > 0.0 && h <= 60.0, "(0, 60] s")?;
+        let r = self.replan_steps;
+        check(
+            "replan_steps",
+            r as f64,
+            (1..=100).contains(&r),
+            "an integer in 1–100",
+        )?;
+        let m = self.max_iterations;
+        check(
+            "max_iterations",
+            m as f64,
+            (1..=100).contains(&m),
+            "an integer in 1–100",
+        )?;
+        let t = self.terminal_s;
+        check("terminal_s", t, (0.0..=600.0).contains(&t), "[0, 600] s")?;
+        let g = self.regularization;
+        check("regularization", g, (0.0..=1.0).contains(&g), "[0, 1]")?;
+        check(
+            "num_threads",
+            self.num_threads as f64,
+            self.num_threads <= finstab_core::MAX_THREADS,
+            "an integer in 0–1024 (0: every core)",
+        )
+    }
+}
+
+/// One env's controller state.
+#[derive(Clone, Debug, Default)]
+struct Lane {
+    inputs: Option<EpisodeInputs>,
+    /// The current plan: commands from step `from` on, rad.
+    from: usize,
+    plan: Vec<[f64; 2]>,
+    step: usize,
+    /// Plans whose solve failed (the previous plan was kept).
+    failures: usize,
+}
+
+/// The receding-horizon controller over a batch: env i runs the first episode of its config
+/// reset with seed `seed + i` ([`Mpc::prepare`]), with the waves previewed `horizon_s` ahead.
+#[derive(Clone, Debug)]
+pub struct Mpc {
+    configs: Vec<Config>,
+    opts: MpcOptions,
+    seed: Option<u64>,
+    lanes: Vec<Lane>,
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+}
+
+impl Mpc {
+    /// A controller over one env per config; nothing is recorded until [`Mpc::prepare`].
+    pub fn new(configs: &[Config], opts: MpcOptions) -> Result<Mpc, GainsError> {
+        Gains::validate(&opts)?;
+        Ok(Mpc {
+            configs: configs.to_vec(),
+            opts,
+            seed: None,
+            lanes: vec![Lane::default(); configs.len()],
+            pool: None,
+        })
+    }
+
+    /// Records the first episode of every env (env i seeded `seed + i`), whose waves it
+    /// previews.
+    pub fn prepare(&mut self, seed: u64) -> Result<(), BoundError> {
+        if self.opts.num_threads > 0 && self.pool.is_none() {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(self.opts.num_threads)
+                .build()
+                .map_err(|e| BoundError::InvalidArgument {
+                    argument: "num_threads",
+                    message: e.to_string(),
+                })?;
+            self.pool = Some(std::sync::Arc::new(pool));
+        }
+        for (i, (lane, cfg)) in self.lanes.iter_mut().zip(&self.configs).enumerate() {
+            *lane = Lane {
+                inputs: Some(record(cfg, seed.wrapping_add(i as u64))?),
+                ..Lane::default()
+            };
+        }
+        self.seed = Some(seed);
+        Ok(())
+    }
+
+    /// The seed of the prepared episodes.
+    pub fn seed(&self) -> Option<u64> {
+        self.seed
+    }
+
+    /// The options.
+    pub fn options(&self) -> &MpcOptions {
+        &self.opts
+    }
+
+    /// Plans that failed to solve (the previous plan was played), over every env.
+    pub fn failures(&self) -> usize {
+        self.lanes.iter().map(|l| l.failures).sum()
+    }
+
+    /// Whether [`Mpc::prepare`] was called.
+    pub fn is_prepared(&self) -> bool {
+        self.seed.is_some()
+    }
+
+    fn plan(opts: &MpcOptions, lane: &mut Lane, row: &[f32]) -> [f64; 2] {
+        let Some(inp) = lane.inputs.as_ref() else {
+            return [0.0; 2];
+        };
+        let k = lane.step;
+        lane.step += 1;
+        if k >= inp.steps {
+            return [0.0; 2];
+        }
+        let stale = lane.plan.is_empty() || k - lane.from >= opts.replan_steps.min(lane.plan.len());
+        if stale {
+            let n = ((opts.horizon_s / inp.dt_s).round() as usize).clamp(1, inp.steps - k);
+            let start = [obs::ROLL, obs::ROLL_RATE, obs::FIN_FRONT, obs::FIN_REAR]
+                .map(|j| f64::from(row[j]));
+            let omega2 = inp.c1 * inp.inv_inertia;
+            let w = opts.terminal_s / inp.dt_s / n as f64;
+            let terminal = [w, if omega2 > 0.0 { w / omega2 } else { 0.0 }];
+            let pb = Problem::window(inp, k, n, start, terminal, opts.regularization);
+            // Warm start: the rest of the previous plan, then its last command held.
+            let skip = k.saturating_sub(lane.from).min(lane.plan.len());
+            let init: Vec<[f64; 2]> = lane.plan[skip..].to_vec();
+            match sqp(&pb, &init, opts.max_iterations, 1e-6) {
+                Ok(r) => {
+                    lane.plan = r.u;
+                    lane.from = k;
+                }
+                Err(_) => lane.failures += 1,
+            }
+        }
+        let c = lane.plan.get(k - lane.from).copied().unwrap_or([
+            f64::from(row[obs::FIN_FRONT]),
+            f64::from(row[obs::FIN_REAR]),
+        ]);
+        let mut a = [0.0; 2];
+        crate::write_action(c, inp.max_angle_rad, &mut a);
+        [0, 1].map(|p| inside(a[p], inp.max_angle_rad, inp.allowed_rad[k][p]))
+    }
+}
+
+impl Policy for Mpc {
+    fn num_envs(&self) -> usize {
+        self.configs.len()
+    }
+    fn reset_env(&mut self, i: usize) {
+        let l = &mut self.lanes[i];
+        l.step = 0;
+        l.plan.clear();
+        l.from = 0;
+    }
+    fn act(&mut self, obs_rows: &[f32], actions: &mut [f64]) {
+        let opts = self.opts;
+        let lanes = &mut self.lanes;
+        let mut work = move || {
+            lanes
+                .par_iter_mut()
+                .zip(actions.par_chunks_mut(2))
+                .zip(obs_rows.par_chunks(OBS_DIM))
+                .for_each(|((lane, a), row)| {
+                    let c = Mpc::plan(&opts, lane, row);
+                    a.copy_from_slice(&c);
+                });
+        };
+        match &self.pool {
+            Some(p) => p.install(work),
+            None => work(),
+        }
+    }
+}

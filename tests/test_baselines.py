@@ -135,7 +135,7 @@ def test_controller_state_and_gains() -> None:
         (lambda: PidPolicy(1, gains={"kp": float("nan")}), ValueError, r"gains\.kp"),
         (lambda: PidPolicy(1, gains={"kp": float("inf")}), ValueError, r"gains\.kp"),
         (lambda: RbfSmcPolicy(0), ValueError, "num_envs"),
-        (lambda: make_policy("mpc", 1), ValueError, "policy"),
+        (lambda: make_policy("lqr", 1), ValueError, "policy"),
     ],
 )
 def test_bad_policy_arguments(make, exc, match) -> None:

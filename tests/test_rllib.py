@@ -272,7 +272,12 @@ def test_rllib_policy_loads_in_evaluate_plot_and_curves(ppo_run, short_config, t
     res = learning_curves([ppo_run, sb3], curves)
     assert curves.stat().st_size > 10_000
     assert res["runs"]["rllib_ppo"]["backend"] == "rllib" and res["runs"]["sb3_ppo"]["backend"] == "sb3"
-    assert set(res["references"]["project"]) == {"rbf-coop", "pid", "passive"}
+    refs = res["references"]["project"]
+    assert set(refs) == {"bound", "rbf-coop", "pid", "passive"}
+    assert refs["bound"] > refs["rbf-coop"] > refs["passive"], refs
+    for run in res["runs"].values():
+        gap = (run["mean_return"][-1] - refs["rbf-coop"]) / (refs["bound"] - refs["rbf-coop"])
+        assert run["gap_closed_last"] == pytest.approx(gap), run
 
 
 @pytest.mark.slow

@@ -28,12 +28,13 @@
 //! Sequential quadratic programming (Gauss–Newton with a Levenberg–Marquardt term): the
 //! dynamics are linearised about the current trajectory with exact Jacobians (forward-mode
 //! dual numbers through the env's own step function, so the derivatives are those of the
-//! arithmetic the env runs, kinks included), the QP in (δu, δstate) — sparse, banded, ~6
+//! arithmetic the env runs, kinks included), the QP in (δu, δstate) — sparse, banded, ~4
 //! variables per step — is solved by Clarabel (an interior-point solver), and the step is
 //! accepted by a backtracking line search on the true cost J (a new simulation). Every
 //! iterate is feasible: the constraints are linear in u and both ends of a line-search step
-//! satisfy them. The iteration stops when J decreases by less than a relative
-//! [`BoundOptions::tolerance`].
+//! satisfy them. The iteration stops when [`STALL_WINDOW`] iterations together lowered J by
+//! less than the relative [`BoundOptions::tolerance`], or at [`BoundOptions::max_iterations`].
+//! [`crate::mpc`] solves the same problem over a moving window.
 //!
 //! # What it is, and is not
 //! An upper bound on the roll reduction any causal controller can reach on this episode

@@ -61,14 +61,18 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
                 gap = hi - lo
                 r["gap_closed_last"] = (r["mean_return"][-1] - lo) / gap if gap > 0 else None
                 r["gap_closed_best"] = (max(r["mean_return"]) - lo) / gap if gap > 0 else None
-        styles = ("--", ":", "-.", (0, (5, 1)))
+        styles = (":", "-.", "--", (0, (5, 1)))
+        named = {"bound": (0, (3, 1, 1, 1, 1, 1))}  # the bound's dash-dot-dot stands apart
+        others = [(n, v) for n, v in refs[mode].items() if n not in named]
         panels.append({
             "title": f"constraint mode {mode}: held-out return ({first['episodes']} episodes)",
             "lines": [(np.array(r["steps"]), np.array(r["mean_return"]), f"{k} ({r['backend']}, {r['wall_s'] / 60:.0f} min)", "-o")
                       for k, r in mine.items()],
-            "hlines": [(v, n, styles[j % len(styles)]) for j, (n, v) in enumerate(refs[mode].items())],
+            "hlines": [(v, n, styles[j % len(styles)]) for j, (n, v) in enumerate(others)]
+                      + [(v, f"{n} (clairvoyant)", named[n]) for n, v in refs[mode].items() if n in named],
         })
-    grid_figure(panels, out, "Learning curves against the reference controllers", "mean episode return",
+    title = "Learning curves against the reference controllers" + (" and the bound" if "bound" in references else "")
+    grid_figure(panels, out, title, "mean episode return",
                 ncols=min(2, len(panels)), xlabel="environment steps")
     return {"runs": runs, "references": refs}
 

@@ -57,7 +57,7 @@ use rayon::prelude::*;
 use finstab_core::inputs::{record, EpisodeInputs, RollScalar};
 use finstab_core::{Config, EnvError, OBS_DIM};
 
-use crate::gains::{check, Gains, GainsError};
+use crate::gains::{check, count, Gains, GainsError};
 use crate::runner::{self, EpisodeRecord};
 use crate::Policy;
 
@@ -119,14 +119,6 @@ impl Gains for BoundOptions {
     }
 
     fn set(&mut self, key: &str, value: f64) -> bool {
-        // Counts: a non-integer or out-of-range value becomes one `validate` refuses.
-        let count = |v: f64| {
-            if v.fract() == 0.0 && (0.0..=1e9).contains(&v) {
-                v as usize
-            } else {
-                usize::MAX
-            }
-        };
         match key {
             "max_iterations" => self.max_iterations = count(value),
             "tolerance" => self.tolerance = value,

@@ -113,6 +113,16 @@ pub trait Gains: Copy + Sized {
     }
 }
 
+/// A count option read from a float: the integer if `value` is one in 0–10⁹, else a value
+/// (`usize::MAX`) that every range check refuses.
+pub(crate) fn count(value: f64) -> usize {
+    if value.fract() == 0.0 && (0.0..=1e9).contains(&value) {
+        value as usize
+    } else {
+        usize::MAX
+    }
+}
+
 pub(crate) fn check(
     key: &'static str,
     value: f64,

@@ -22,7 +22,7 @@ use finstab_core::inputs::{record, EpisodeInputs};
 use finstab_core::{obs, Config, OBS_DIM};
 
 use crate::bound::{inside, sqp, BoundError, Problem};
-use crate::gains::{check, Gains, GainsError};
+use crate::gains::{check, count, Gains, GainsError};
 use crate::Policy;
 
 /// Options of [`Mpc`]; [`Default`] holds every default. Like the bound's, they are its
@@ -89,13 +89,6 @@ impl Gains for MpcOptions {
     }
 
     fn set(&mut self, key: &str, value: f64) -> bool {
-        let count = |v: f64| {
-            if v.fract() == 0.0 && (0.0..=1e9).contains(&v) {
-                v as usize
-            } else {
-                usize::MAX
-            }
-        };
         match key {
             "horizon_s" => self.horizon_s = value,
             "replan_steps" => self.replan_steps = count(value),

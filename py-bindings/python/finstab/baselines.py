@@ -181,7 +181,37 @@ class PassivePolicy(_Policy):
         super().__init__(num_envs, config, "cooperative", None, env_configs, overrides)
 
 
-class BoundPolicy(_Policy):
+class _Seeded(_Policy):
+    """The machinery of the policies that play seeded episodes (:class:`BoundPolicy`,
+    :class:`MpcPolicy`): a seed to prepare for, options in place of gains."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: Any = None,
+        seed: int | None = None,
+        options: str | Mapping[str, float | None] | None = None,
+        *,
+        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__(num_envs, config, "cooperative", options, env_configs, overrides)
+        if seed is not None:
+            self.prepare(seed)
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The options in use."""
+        return self._core.gains()
+
+    def prepare(self, seed: int) -> None:
+        """Records the first episode of every env (env i seeded ``seed + i``) and, the bound,
+        solves it (a few seconds per 200 s episode, on every core), so that :meth:`predict`
+        plays it to envs reset with that seed."""
+        self._core.prepare(seed)
+
+
+class BoundPolicy(_Seeded):
     """The clairvoyant bound over ``num_envs`` envs: env i plays the optimal fin commands of
     the first episode of its configuration reset with seed ``seed + i``.
 
@@ -213,30 +243,6 @@ class BoundPolicy(_Policy):
 
     _kind = "bound"
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        config: Any = None,
-        seed: int | None = None,
-        options: str | Mapping[str, float | None] | None = None,
-        *,
-        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
-        **overrides: Any,
-    ) -> None:
-        super().__init__(num_envs, config, "cooperative", options, env_configs, overrides)
-        if seed is not None:
-            self.prepare(seed)
-
-    @property
-    def options(self) -> dict[str, Any]:
-        """The solver options in use."""
-        return self._core.gains()
-
-    def prepare(self, seed: int) -> None:
-        """Solves the first episode of every env (env i seeded ``seed + i``; a few seconds
-        per 200 s episode, on every core), so that :meth:`predict` plays them."""
-        self._core.prepare(seed)
-
     def solutions(self) -> dict[str, np.ndarray]:
         """Per env, the last solve's ``objective``, ``mean_square_roll_rad2``,
         ``initial_objective``, ``iterations``, ``converged``, ``solve_s``, and the
@@ -244,7 +250,7 @@ class BoundPolicy(_Policy):
         return self._core.bound_solutions()
 
 
-class MpcPolicy(_Policy):
+class MpcPolicy(_Seeded):
     """A receding-horizon controller with wave preview over ``num_envs`` envs: env i runs the
     first episode of its configuration reset with seed ``seed + i``, seeing that episode's
     wave moment (and uncertainty) ``horizon_s`` seconds ahead, an idealised wave radar.
@@ -265,30 +271,6 @@ class MpcPolicy(_Policy):
     """
 
     _kind = "mpc"
-
-    def __init__(
-        self,
-        num_envs: int = 1,
-        config: Any = None,
-        seed: int | None = None,
-        options: str | Mapping[str, float | None] | None = None,
-        *,
-        env_configs: Sequence[Mapping[str, Any] | None] | None = None,
-        **overrides: Any,
-    ) -> None:
-        super().__init__(num_envs, config, "cooperative", options, env_configs, overrides)
-        if seed is not None:
-            self.prepare(seed)
-
-    @property
-    def options(self) -> dict[str, Any]:
-        """The options in use."""
-        return self._core.gains()
-
-    def prepare(self, seed: int) -> None:
-        """Records the first episode of every env (env i seeded ``seed + i``), whose waves it
-        previews; :meth:`predict` then controls envs reset with that seed."""
-        self._core.prepare(seed)
 
 
 #: Names of the built-in feedback policies for the command line (``finstab-baselines``'

@@ -61,6 +61,8 @@ fn replaying_the_commands_in_the_env_gives_the_predicted_roll() {
             worst <= 1e-6,
             "seed {seed}: replay differs by {worst:e} rad"
         );
+        // In fact bit for bit: the prediction runs the env's own arithmetic.
+        assert_eq!(t.roll_rad, sol.roll_rad, "seed {seed}");
         assert!(t.valid.iter().all(|&v| v), "the episode ended early");
         assert!(t.violation_m.iter().all(|&v| v == 0.0));
         assert_eq!(t.fin_command_rad, sol.commands_rad);

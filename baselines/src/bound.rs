@@ -55,7 +55,7 @@ use clarabel::solver::{
 use rayon::prelude::*;
 
 use finstab_core::inputs::{record, EpisodeInputs, RollScalar};
-use finstab_core::{Config, EnvError, OBS_DIM};
+use finstab_core::{Config, EnvError};
 
 use crate::gains::{check, count, Gains, GainsError};
 use crate::runner::{self, EpisodeRecord};
@@ -349,24 +349,12 @@ impl<'a> Problem<'a> {
                     .into(),
             });
         }
-        // The allowed intervals in every constraint mode: the bound never touches an
-        // obstacle (in `penalize` and `terminate` modes the env would let it).
-        let boxes = inp.allowed_rad.clone();
-        Ok(Problem {
-            inp,
-            k0: 0,
-            start: [inp.initial_roll_rad, inp.initial_roll_rate_rad_s, 0.0, 0.0],
-            counted: (0..inp.steps).map(|k| inp.counts(k)).collect(),
-            terminal: [0.0; 2],
-            roll_weight: 1.0 / n as f64,
-            fin_weight: regularization / inp.steps as f64,
-            max_move: if inp.rate_rad_s.is_finite() {
-                inp.rate_rad_s * inp.dt_s * (1.0 - 1e-9)
-            } else {
-                f64::INFINITY
-            },
-            boxes,
-        })
+        // The whole episode from its start, only the steps after the warm-up counted.
+        let start = [inp.initial_roll_rad, inp.initial_roll_rate_rad_s, 0.0, 0.0];
+        let mut pb = Problem::window(inp, 0, inp.steps, start, [0.0; 2], regularization);
+        pb.counted = (0..inp.steps).map(|k| inp.counts(k)).collect();
+        pb.roll_weight = 1.0 / n as f64;
+        Ok(pb)
     }
 
     /// The steps `k0 .. k0 + n` from `start` (every step counted, the fin term weighted
@@ -393,6 +381,8 @@ impl<'a> Problem<'a> {
             } else {
                 f64::INFINITY
             },
+            // The allowed intervals in every constraint mode: the bound never touches an
+            // obstacle (in `penalize` and `terminate` modes the env would let it).
             boxes: inp.allowed_rad[k0..k0 + n].to_vec(),
         }
     }
@@ -601,6 +591,10 @@ impl<'a> Problem<'a> {
             SupportedConeT::ZeroConeT(n_eq),
             SupportedConeT::NonnegativeConeT(row - n_eq),
         ];
+        let failed = |status: &dyn std::fmt::Debug| BoundError::Solver {
+            status: format!("{status:?}"),
+            iteration,
+        };
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
             .max_iter(200)
@@ -608,26 +602,13 @@ impl<'a> Problem<'a> {
             .tol_gap_rel(1e-7)
             .tol_feas(1e-7)
             .build()
-            .map_err(|e| BoundError::Solver {
-                status: format!("{e:?}"),
-                iteration,
-            })?;
+            .map_err(|e| failed(&e))?;
         let mut solver =
-            DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).map_err(|e| {
-                BoundError::Solver {
-                    status: format!("{e:?}"),
-                    iteration,
-                }
-            })?;
+            DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).map_err(|e| failed(&e))?;
         solver.solve();
         match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
-            s => {
-                return Err(BoundError::Solver {
-                    status: format!("{s:?}"),
-                    iteration,
-                })
-            }
+            s => return Err(failed(&s)),
         }
         let z = &solver.solution.x;
         Ok((0..n_steps)
@@ -668,6 +649,14 @@ impl<'a> Problem<'a> {
             })
             .collect()
     }
+}
+
+/// The action (float32 fractions of `max`, as every policy sends them) for the pair-angle
+/// commands `c` (rad), each kept inside its pair's interval of `allowed` ([`inside`]).
+pub(crate) fn action_for(c: [f64; 2], max: f64, allowed: [(f64, f64); 2]) -> [f64; 2] {
+    let mut a = [0.0; 2];
+    crate::write_action(c, max, &mut a);
+    [0, 1].map(|p| inside(a[p], max, allowed[p]))
 }
 
 /// A float32 action `a` (as f64) whose command `a · max` lies in `[lo, hi]`: `a` itself, or
@@ -772,6 +761,21 @@ pub(crate) fn sqp(
     })
 }
 
+/// A pool of `num_threads` threads, or None for 0 (rayon's global pool: every core).
+pub(crate) fn thread_pool(num_threads: usize) -> Result<Option<rayon::ThreadPool>, BoundError> {
+    if num_threads == 0 {
+        return Ok(None);
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(num_threads)
+        .build()
+        .map(Some)
+        .map_err(|e| BoundError::InvalidArgument {
+            argument: "num_threads",
+            message: e.to_string(),
+        })
+}
+
 /// The bound of one recorded episode, starting from `init` (pair angles per step, rad;
 /// made feasible; None: the fins at zero).
 pub fn solve_inputs(
@@ -797,11 +801,7 @@ pub fn solve_inputs(
     let actions: Vec<[f64; 2]> = u
         .iter()
         .enumerate()
-        .map(|(k, c)| {
-            let mut a = [0.0; 2];
-            crate::write_action(*c, inputs.max_angle_rad, &mut a);
-            [0, 1].map(|p| inside(a[p], inputs.max_angle_rad, pb.boxes[k][p]))
-        })
+        .map(|(k, c)| action_for(*c, inputs.max_angle_rad, pb.boxes[k]))
         .collect();
     let commands: Vec<[f64; 2]> = actions
         .iter()
@@ -866,26 +866,16 @@ impl Bound {
         if self.seed == Some(seed) {
             return Ok(());
         }
-        let cfgs = &self.configs;
-        let opts = self.opts;
-        let opts = &opts;
+        let (cfgs, opts) = (&self.configs, &self.opts);
         let work = || -> Result<Vec<BoundSolution>, BoundError> {
             (0..cfgs.len())
                 .into_par_iter()
                 .map(|i| solve(&cfgs[i], seed.wrapping_add(i as u64), opts))
                 .collect()
         };
-        let sols = if opts.num_threads == 0 {
-            work()?
-        } else {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(opts.num_threads)
-                .build()
-                .map_err(|e| BoundError::InvalidArgument {
-                    argument: "num_threads",
-                    message: e.to_string(),
-                })?
-                .install(work)?
+        let sols = match thread_pool(opts.num_threads)? {
+            Some(pool) => pool.install(work)?,
+            None => work()?,
         };
         self.solutions = sols;
         self.seed = Some(seed);
@@ -927,7 +917,7 @@ impl Bound {
                 k if k <= sol.roll_rad.len() => Some(sol.roll_rad[k - 1]),
                 _ => None,
             };
-            let got = f64::from(obs[i * OBS_DIM + finstab_core::obs::ROLL]);
+            let got = f64::from(crate::row(obs, i)[finstab_core::obs::ROLL]);
             if let Some(e) = expect {
                 if (got - e).abs() > CHECK_TOLERANCE_RAD {
                     return Err(BoundError::InvalidArgument {

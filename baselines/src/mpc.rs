@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use finstab_core::inputs::{record, EpisodeInputs};
 use finstab_core::{obs, Config, OBS_DIM};
 
-use crate::bound::{inside, sqp, BoundError, Problem};
+use crate::bound::{action_for, sqp, thread_pool, BoundError, Problem};
 use crate::gains::{check, count, Gains, GainsError};
 use crate::Policy;
 
@@ -170,15 +170,8 @@ impl Mpc {
     /// Records the first episode of every env (env i seeded `seed + i`), whose waves it
     /// previews.
     pub fn prepare(&mut self, seed: u64) -> Result<(), BoundError> {
-        if self.opts.num_threads > 0 && self.pool.is_none() {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(self.opts.num_threads)
-                .build()
-                .map_err(|e| BoundError::InvalidArgument {
-                    argument: "num_threads",
-                    message: e.to_string(),
-                })?;
-            self.pool = Some(std::sync::Arc::new(pool));
+        if self.pool.is_none() {
+            self.pool = thread_pool(self.opts.num_threads)?.map(std::sync::Arc::new);
         }
         for (i, (lane, cfg)) in self.lanes.iter_mut().zip(&self.configs).enumerate() {
             *lane = Lane {
@@ -229,7 +222,7 @@ impl Mpc {
             let terminal = [w, if omega2 > 0.0 { w / omega2 } else { 0.0 }];
             let pb = Problem::window(inp, k, n, start, terminal, opts.regularization);
             // Warm start: the rest of the previous plan, then its last command held.
-            let skip = k.saturating_sub(lane.from).min(lane.plan.len());
+            let skip = (k - lane.from).min(lane.plan.len());
             let init: Vec<[f64; 2]> = lane.plan[skip..].to_vec();
             match sqp(&pb, &init, opts.max_iterations, 1e-6) {
                 Ok(r) => {
@@ -243,9 +236,7 @@ impl Mpc {
             f64::from(row[obs::FIN_FRONT]),
             f64::from(row[obs::FIN_REAR]),
         ]);
-        let mut a = [0.0; 2];
-        crate::write_action(c, inp.max_angle_rad, &mut a);
-        [0, 1].map(|p| inside(a[p], inp.max_angle_rad, inp.allowed_rad[k][p]))
+        action_for(c, inp.max_angle_rad, inp.allowed_rad[k])
     }
 }
 

@@ -418,19 +418,10 @@ impl CorePolicy {
                             }
                         })
                     }
-                    AnyPolicy::Pid(p) => {
-                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
-                    }
-                    AnyPolicy::Passive(p) => {
-                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
-                    }
-                    AnyPolicy::Bound(p) => {
-                        p.prepare(seed)?;
-                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
-                    }
-                    AnyPolicy::Mpc(p) => {
-                        p.prepare(seed)?;
-                        runner::rollout(cfgs, p, steps, seed, num_threads, |_, _| {})
+                    other => {
+                        // The bound and the mpc record (and solve) their episodes first.
+                        other.prepare(seed)?;
+                        runner::rollout(cfgs, other.policy(), steps, seed, num_threads, |_, _| {})
                     }
                 }?;
                 Ok((traj, s_trace, w_trace))

@@ -41,7 +41,7 @@ DEMO_POLICIES = ("rbf-coop", "pid", "passive")
 
 def demo(args: argparse.Namespace) -> int:
     from finstab.baselines import BOUND
-    from finstab.rl.evaluate import gap_closed
+    from finstab.rl.analysis import GAP_REFERENCE, gap_closed
 
     t0 = time.perf_counter()
     n = args.episodes
@@ -70,7 +70,7 @@ def demo(args: argparse.Namespace) -> int:
                 f"{np.rad2deg(r['passive_roll_rms_rad']).mean():>11.2f}°{np.rad2deg(r['max_abs_roll_rad']).mean():>11.2f}°"
                 f"{int(r['violation_steps'].sum()):>12d}")
         if not args.no_bound:
-            share = gap_closed(r["roll_reduction"], res["rbf-coop"]["roll_reduction"], res[BOUND]["roll_reduction"])
+            share = gap_closed(r["roll_reduction"], res[GAP_REFERENCE]["roll_reduction"], res[BOUND]["roll_reduction"])
             line += f"{100 * np.nanmean(share):>11.0f}%"
         print(line)
     if args.png != "none":

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from finstab.baselines import BOUND, POLICIES, SEEDED, make_policy
+from finstab.baselines import POLICIES, SEEDED, make_policy
 
-__all__ = ["ALGOS", "BOUND", "POLICIES", "SEEDED", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
+__all__ = ["ALGOS", "POLICIES", "SEEDED", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")

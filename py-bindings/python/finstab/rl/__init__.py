@@ -10,8 +10,8 @@
   extra; imported on its own, not here).
 """
 
-from finstab.rl.analysis import feedback_fit, feedback_table, learning_curves, reference_returns
-from finstab.rl.evaluate import GAP_REFERENCE, evaluate, gap_closed
+from finstab.rl.analysis import GAP_REFERENCE, feedback_fit, feedback_table, gap_closed, learning_curves, reference_returns
+from finstab.rl.evaluate import evaluate
 from finstab.rl.grid import EVAL_SEED, SEA_STATES, SPEEDS_KN, conditions, env_configs
 from finstab.rl.report import comparison, group, summary, table, write
 from finstab.rl.train import ENV_ID, hyperparams, hyperparams_file, train

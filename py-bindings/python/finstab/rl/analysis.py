@@ -15,7 +15,20 @@ from finstab.baselines import make_policy
 from finstab.policies import predictor
 from finstab.rl.grid import EVAL_SEED, SPEEDS_KN
 
-__all__ = ["feedback_fit", "feedback_table", "learning_curves", "reference_returns"]
+__all__ = ["GAP_REFERENCE", "feedback_fit", "feedback_table", "gap_closed", "learning_curves", "reference_returns"]
+
+#: The reference the share of the gap to the bound is measured from.
+GAP_REFERENCE = "rbf-coop"
+
+
+def gap_closed(value: Any, reference: Any, bound: Any) -> np.ndarray:
+    """The share of the gap between the reference and the bound that a policy closes,
+    elementwise: ``(value - reference) / (bound - reference)`` (0: the reference's, 1: the
+    bound's; NaN where the bound is not above the reference). For roll reductions episode by
+    episode (:func:`finstab.rl.evaluate`) or mean returns (:func:`learning_curves`)."""
+    gap = np.asarray(bound, float) - np.asarray(reference, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(gap > 0, (np.asarray(value, float) - reference) / gap, np.nan)
 
 
 def reference_returns(config: dict[str, Any], episodes: int, names: Sequence[str] = ("rbf-coop", "pid", "passive"),
@@ -55,12 +68,12 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
         mine = {k: r for k, r in runs.items() if r["mode"] == mode}
         first = next(iter(mine.values()))
         refs[mode] = reference_returns(first["config"], first["episodes"], references)
-        if "bound" in refs[mode] and "rbf-coop" in refs[mode]:
-            lo, hi = refs[mode]["rbf-coop"], refs[mode]["bound"]
+        if "bound" in refs[mode] and GAP_REFERENCE in refs[mode]:
+            lo, hi = refs[mode][GAP_REFERENCE], refs[mode]["bound"]
             for r in mine.values():
-                gap = hi - lo
-                r["gap_closed_last"] = (r["mean_return"][-1] - lo) / gap if gap > 0 else None
-                r["gap_closed_best"] = (max(r["mean_return"]) - lo) / gap if gap > 0 else None
+                for key, ret in (("gap_closed_last", r["mean_return"][-1]), ("gap_closed_best", max(r["mean_return"]))):
+                    share = float(gap_closed(ret, lo, hi))
+                    r[key] = None if np.isnan(share) else share
         styles = (":", "-.", "--", (0, (5, 1)))
         named = {"bound": (0, (3, 1, 1, 1, 1, 1))}  # the bound's dash-dot-dot stands apart
         others = [(n, v) for n, v in refs[mode].items() if n not in named]

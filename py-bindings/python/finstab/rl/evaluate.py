@@ -20,11 +20,11 @@ from finstab._config import base_config, resolve_layers
 from finstab.baselines import BOUND, POLICIES, SEEDED, make_policy
 from finstab.episode import record
 from finstab.policies import policy_label, predictor
-from finstab.rl.analysis import feedback_fit, feedback_table
+from finstab.rl.analysis import GAP_REFERENCE, feedback_fit, feedback_table, gap_closed
 from finstab.rl.grid import EVAL_SEED, conditions, env_configs
 from finstab.rl.report import write
 
-__all__ = ["GAP_REFERENCE", "evaluate", "gap_closed"]
+__all__ = ["evaluate"]
 
 def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
     """One episode per env (env i seeded ``seed + i``): per-episode statistics."""
@@ -50,19 +50,6 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
                 out[k][i] = infos[i][k]
         done |= dones
     return out
-
-
-#: The reference the share of the gap is measured from.
-GAP_REFERENCE = "rbf-coop"
-
-
-def gap_closed(rr: np.ndarray, rr_reference: np.ndarray, rr_bound: np.ndarray) -> np.ndarray:
-    """Per episode, the share of the gap between the reference and the bound that a policy
-    closes: ``(rr - rr_reference) / (rr_bound - rr_reference)`` (0: the reference's roll
-    reduction, 1: the bound's; NaN where the bound is not above the reference)."""
-    gap = np.asarray(rr_bound, float) - np.asarray(rr_reference, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(gap > 0, (np.asarray(rr, float) - rr_reference) / gap, np.nan)
 
 
 def evaluate(

@@ -538,7 +538,7 @@ def _loop(trainer: Any, algo: str, hp: dict[str, Any], cfg: dict[str, Any], out:
         # (None in iterations in which no episode ended)
         fin = {k: _num(v) for k, v in {**nested, **flat}.items() if isinstance(v, (int, float))}
         iters.append({"iteration": it, "env_steps": sampled, "wall_s": wall_i,
-                      "episode_return_mean": _num(r.get("env_runners", {}).get("episode_return_mean")), **fin})
+                      "episode_return_mean": _num(runners_r.get("episode_return_mean")), **fin})
         if sampled >= next_eval or sampled >= total:
             while next_eval <= sampled:
                 next_eval += eval_every

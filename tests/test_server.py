@@ -229,6 +229,25 @@ def test_vector_env_is_bit_identical_remotely(mode: str, info: str, num_envs: in
     remote.close()
 
 
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_sensors_are_served(num_envs: int) -> None:
+    cfg = busy_config()
+    cfg["observation"] = {"history_steps": 2, "wave_preview_s": 1.0}
+    local, remote = _pair(FinStabVectorEnv, num_envs, cfg, autoreset_mode="same_step")
+    assert remote.single_observation_space == local.single_observation_space
+    assert local.single_observation_space.shape == (3 * 11 + 3,)
+    o1, _ = local.reset(seed=4)
+    o2, _ = remote.reset(seed=4)
+    assert_array_identical(o1, o2, "reset obs")
+    for t, a in enumerate(action_sequence(num_envs, 120, seed=2).astype(np.float64)):
+        r1, r2 = local.step(a), remote.step(a)
+        for k, (x, y) in enumerate(zip(r1[:4], r2[:4])):
+            assert_array_identical(np.asarray(x), np.asarray(y), f"step {t} output {k}")
+        assert_info_equal(r1[4], r2[4], f"step {t} info")
+    local.close()
+    remote.close()
+
+
 def test_disabled_mode_and_reset_masks_match() -> None:
     local, remote = _pair(FinStabVectorEnv, 3, busy_config(), autoreset_mode="disabled")
     for env in (local, remote):

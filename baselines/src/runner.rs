@@ -84,7 +84,7 @@ pub fn evaluate_env(
     let mut params: Vec<EpisodeParams> = (0..n).map(|i| *env.episode_params(i)).collect();
     let mut done = vec![0usize; n];
     let mut actions = vec![0.0; n * ACT_DIM];
-    let mut obs = env.observations().to_vec();
+    let mut obs = env.plain_observations().to_vec();
     while done.iter().any(|&d| d < episodes) {
         policy.act(&obs, &mut actions);
         env.step(&actions)?;
@@ -106,7 +106,7 @@ pub fn evaluate_env(
                 policy.reset_env(i);
             }
         }
-        obs.copy_from_slice(env.observations());
+        obs.copy_from_slice(env.plain_observations());
     }
     Ok(out)
 }
@@ -180,7 +180,7 @@ pub fn rollout<P: Policy + ?Sized>(
     t.obstacle_warning = try_vec(len, false, a, w)?;
     t.valid = try_vec(len, false, a, w)?;
     let mut actions = vec![0.0; n * ACT_DIM];
-    let mut obs = env.observations().to_vec();
+    let mut obs = env.plain_observations().to_vec();
     let mut running = vec![true; n];
     for k in 0..steps {
         if !running.iter().any(|&r| r) {
@@ -217,7 +217,7 @@ pub fn rollout<P: Policy + ?Sized>(
                 *run = false;
             }
         }
-        obs.copy_from_slice(env.observations());
+        obs.copy_from_slice(env.plain_observations());
     }
     debug_assert_eq!(obs.len(), n * OBS_DIM);
     Ok(t)

@@ -493,12 +493,49 @@ pub struct ObservationConfig {
     /// Clip of the "time to the next encounter" entry, s; also its value when no encounter
     /// is announced. Default 10. Valid (0, 1e4].
     pub encounter_horizon_s: f64,
+    /// Past observations carried in each observation beside the current one (a frame stack
+    /// kept in Rust, newest first: see [`crate::env::sensors`]). Default 0 (off). Valid
+    /// 0–[`MAX_HISTORY_STEPS`].
+    pub history_steps: u32,
+    /// What fills the history after a reset: `reset` (copies of the reset observation, as
+    /// Gymnasium's `FrameStackObservation`) or `zero` (zeros, as SB3's `VecFrameStack`).
+    /// Default `reset`.
+    pub history_padding: HistoryPadding,
+    /// Wave preview: the effective wave slope α_m over the next `wave_preview_s` seconds,
+    /// sampled every `wave_preview_spacing_s` from now (an idealised wave radar, a
+    /// deterministic sea-wave prediction that is exact; off at 0), s. Default 0 (off). Valid
+    /// [0, [`MAX_WAVE_PREVIEW_S`]], a whole number of spacings.
+    pub wave_preview_s: f64,
+    /// Spacing of the wave preview's samples, s. Default 0.5. Valid (0, 10], a whole number
+    /// of control steps `sim.dt_s` (checked when the preview is on).
+    pub wave_preview_spacing_s: f64,
+}
+
+/// Most past observations [`ObservationConfig::history_steps`] may ask for.
+pub const MAX_HISTORY_STEPS: u32 = 64;
+
+/// Longest wave preview [`ObservationConfig::wave_preview_s`], s.
+pub const MAX_WAVE_PREVIEW_S: f64 = 60.0;
+
+/// What fills the observation history after a reset ([`ObservationConfig::history_padding`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HistoryPadding {
+    /// Copies of the reset observation (Gymnasium's `FrameStackObservation` default).
+    #[default]
+    Reset,
+    /// Zeros (SB3's `VecFrameStack`).
+    Zero,
 }
 
 impl Default for ObservationConfig {
     fn default() -> Self {
         ObservationConfig {
             encounter_horizon_s: 10.0,
+            history_steps: 0,
+            history_padding: HistoryPadding::Reset,
+            wave_preview_s: 0.0,
+            wave_preview_spacing_s: 0.5,
         }
     }
 }
@@ -1113,6 +1150,52 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         1e4,
         "s",
     )?;
+    let o = &c.observation;
+    if o.history_steps > MAX_HISTORY_STEPS {
+        return Err(ConfigError::invalid(
+            "observation.history_steps",
+            format!(
+                "{} is outside the valid range [0, {MAX_HISTORY_STEPS}]",
+                o.history_steps
+            ),
+        ));
+    }
+    check_num(
+        "observation.wave_preview_s",
+        o.wave_preview_s,
+        0.0,
+        MAX_WAVE_PREVIEW_S,
+        "s",
+    )?;
+    check_pos(
+        "observation.wave_preview_spacing_s",
+        o.wave_preview_spacing_s,
+        10.0,
+        "s",
+    )?;
+    if o.wave_preview_s > 0.0 {
+        let per_step = o.wave_preview_spacing_s / s.dt_s;
+        if (per_step - per_step.round()).abs() > 1e-6 * per_step.max(1.0) {
+            return Err(ConfigError::invalid(
+                "observation.wave_preview_spacing_s",
+                format!(
+                    "{} s is not a whole number of control steps of {} s",
+                    o.wave_preview_spacing_s, s.dt_s
+                ),
+            ));
+        }
+        let spacings = o.wave_preview_s / o.wave_preview_spacing_s;
+        if (spacings - spacings.round()).abs() > 1e-6 * spacings.max(1.0) {
+            return Err(ConfigError::invalid(
+                "observation.wave_preview_s",
+                format!(
+                    "{} s is not a whole number of spacings of {} s \
+                     (observation.wave_preview_spacing_s)",
+                    o.wave_preview_s, o.wave_preview_spacing_s
+                ),
+            ));
+        }
+    }
     Ok(())
 }
 

@@ -81,7 +81,8 @@ pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, M
 pub use env::columns::{Column, Columns};
 pub use env::episode::EpisodeParams;
 pub use env::info::{FieldKind, FieldSink, FieldSpec, FieldVisitor, Fields, FieldsMut, StepInfo};
-pub use env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
+pub use env::observation::{frame_bounds, obs, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
+pub use env::sensors::{observation_bounds, observation_dim, observation_names};
 pub use env::stats::EpisodeStats;
 pub use env::ACT_DIM;
 pub use error::{ConfigError, EnvError};
@@ -95,7 +96,8 @@ pub mod batch {
     pub use crate::engine::{AutoresetMode, BatchEnv, Seeds, LANES, MIN_PARALLEL_ENVS};
     pub use crate::env::episode::EpisodeParams;
     pub use crate::env::info::StepInfo;
-    pub use crate::env::observation::{obs, observation_bounds, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
+    pub use crate::env::observation::{frame_bounds, obs, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
+    pub use crate::env::sensors::{observation_bounds, observation_dim, observation_names};
     pub use crate::env::stats::EpisodeStats;
     pub use crate::env::ACT_DIM;
     pub use crate::shield::OBS_INTERVAL_MARGIN_RAD;

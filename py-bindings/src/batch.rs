@@ -10,8 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyInt, PyList, PyTuple};
 
 use finstab_core::{
-    AutoresetMode, BatchEnv, EnvError, Seeds, StepInfo, ACT_DIM, MAX_ENVS, MAX_THREADS, OBS_DIM,
-    OBS_NAMES,
+    AutoresetMode, BatchEnv, EnvError, Seeds, StepInfo, ACT_DIM, MAX_ENVS, MAX_THREADS,
 };
 
 use crate::config::parse_configs;
@@ -139,8 +138,9 @@ impl CoreBatch {
     fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let env = self.env()?;
         let n = env.num_envs();
-        let a = Array2::from_shape_vec((n, OBS_DIM), env.observations().to_vec())
-            .unwrap_or_else(|_| Array2::zeros((n, OBS_DIM)));
+        let d = env.obs_dim();
+        let a = Array2::from_shape_vec((n, d), env.observations().to_vec())
+            .unwrap_or_else(|_| Array2::zeros((n, d)));
         Ok(a.into_pyarray(py))
     }
 
@@ -253,10 +253,10 @@ impl CoreBatch {
         self.renderers.clear();
     }
 
-    /// Names of the observation entries.
-    #[staticmethod]
-    fn observation_names() -> Vec<&'static str> {
-        OBS_NAMES.to_vec()
+    /// Names of the observation entries (`OBS_NAMES`, then the sensors' history and
+    /// preview entries if the config has them).
+    fn observation_names(&self) -> PyResult<Vec<String>> {
+        Ok(self.env()?.observation_names())
     }
 
     /// `(low, high)` bounds of one observation, float32.
@@ -277,7 +277,7 @@ impl CoreBatch {
 
     /// Resets every env, or those selected by `mask` (bool array of length num_envs).
     /// `seed`: None (continue each env's stream), an int (env i gets seed + i) or a list of
-    /// int-or-None. Returns the observations of all envs, shape (num_envs, 11), float32.
+    /// int-or-None. Returns the observations of all envs, shape (num_envs, obs_dim), float32.
     #[pyo3(signature = (seed=None, mask=None))]
     fn reset<'py>(
         &mut self,

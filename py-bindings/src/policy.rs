@@ -202,13 +202,19 @@ impl CorePolicy {
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
         let n = self.configs.len();
         let v = obs.as_array();
-        if v.shape() != [n, OBS_DIM] {
+        // With sensors the observation is longer; its first OBS_DIM entries are the plain
+        // observation the controllers read.
+        let d = finstab_core::observation_dim(&self.configs[0]);
+        if v.shape() != [n, d] {
             return Err(PyValueError::new_err(format!(
-                "observation: expected shape ({n}, {OBS_DIM}), got {:?}",
+                "observation: expected shape ({n}, {d}), got {:?}",
                 v.shape()
             )));
         }
-        let o: Vec<f32> = v.iter().copied().collect();
+        let mut o: Vec<f32> = Vec::with_capacity(n * OBS_DIM);
+        for row in v.rows() {
+            o.extend(row.iter().take(OBS_DIM).copied());
+        }
         if let Some(k) = o.iter().position(|x| !x.is_finite()) {
             return Err(PyValueError::new_err(format!(
                 "observation[{}, {}] is not finite",

@@ -16,9 +16,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use tokio::sync::mpsc;
 
-use finstab_core::{
-    AutoresetMode, Config, EpisodeStats, FieldSink, FieldsMut, StepInfo, ACT_DIM, OBS_DIM,
-};
+use finstab_core::{AutoresetMode, Config, EpisodeStats, FieldSink, FieldsMut, StepInfo, ACT_DIM};
 use finstab_server::proto::dm_env_rpc::v1::environment_client::EnvironmentClient;
 use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
@@ -395,7 +393,7 @@ impl Source for Last {
     }
 }
 
-fn decode(s: &StepResponse, u: &Uids, n: usize) -> PyResult<Last> {
+fn decode(s: &StepResponse, u: &Uids, n: usize, obs_dim: usize) -> PyResult<Last> {
     let o = &s.observations;
     let bad = |what: &str| PyRuntimeError::new_err(format!("server: a malformed answer ({what})"));
     let floats = |uid: u64, w: usize, what: &str| -> PyResult<Vec<f32>> {
@@ -425,7 +423,7 @@ fn decode(s: &StepResponse, u: &Uids, n: usize) -> PyResult<Last> {
         (
             bools(u.final_present, "final.present")?,
             bools(u.final_episode_ended, "final.episode.ended")?,
-            floats(u.final_observation, OBS_DIM, "final.observation")?,
+            floats(u.final_observation, obs_dim, "final.observation")?,
         )
     } else {
         (vec![false; n], vec![false; n], Vec::new())
@@ -447,13 +445,13 @@ fn decode(s: &StepResponse, u: &Uids, n: usize) -> PyResult<Last> {
                 fill(&mut e, &fstats_cols, i)?;
                 fi.episode = Some(e);
             }
-            finals.push(Some((fobs[i * OBS_DIM..(i + 1) * OBS_DIM].to_vec(), fi)));
+            finals.push(Some((fobs[i * obs_dim..(i + 1) * obs_dim].to_vec(), fi)));
         } else {
             finals.push(None);
         }
     }
     Ok(Last {
-        obs: floats(u.observation, OBS_DIM, "observation")?,
+        obs: floats(u.observation, obs_dim, "observation")?,
         reward,
         terminated: bools(u.terminated, "terminated")?,
         truncated: bools(u.truncated, "truncated")?,
@@ -477,7 +475,8 @@ pub(crate) struct RemoteBatch {
     configs: Vec<Config>,
     index: Vec<u32>,
     mode: AutoresetMode,
-    bounds: ([f32; OBS_DIM], [f32; OBS_DIM]),
+    /// Observation bounds, one value per entry.
+    bounds: (Vec<f32>, Vec<f32>),
     last: Last,
     num_threads: usize,
     address: String,
@@ -524,13 +523,13 @@ impl RemoteBatch {
         let Resp::Step(s) = resp else {
             return Err(PyRuntimeError::new_err("server: not a step answer"));
         };
-        let uids = &self.uids;
-        self.last = py.detach(|| decode(&s, uids, n))?;
+        let (uids, obs_dim) = (&self.uids, self.bounds.0.len());
+        self.last = py.detach(|| decode(&s, uids, n, obs_dim))?;
         Ok(())
     }
 
     fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let a = Array2::from_shape_vec((self.n(), OBS_DIM), self.last.obs.clone())
+        let a = Array2::from_shape_vec((self.n(), self.bounds.0.len()), self.last.obs.clone())
             .map_err(|e| PyRuntimeError::new_err(format!("observation: {e}")))?;
         Ok(a.into_pyarray(py))
     }

@@ -21,9 +21,7 @@
 
 use std::collections::HashMap;
 
-use finstab_core::{
-    Column, EpisodeStats, FieldKind, FieldSpec, Fields, StepInfo, ACT_DIM, OBS_DIM,
-};
+use finstab_core::{Column, EpisodeStats, FieldKind, FieldSpec, Fields, StepInfo, ACT_DIM};
 
 use crate::proto::dm_env_rpc::v1::tensor::FloatArray;
 use crate::proto::dm_env_rpc::v1::tensor_spec::{value, Value};
@@ -110,8 +108,10 @@ fn kind_dtype(k: FieldKind) -> (DataType, usize) {
 }
 
 impl Catalog {
-    /// The catalog of a world of `n` envs with observation bounds `bounds`.
-    pub fn new(n: usize, bounds: &([f32; OBS_DIM], [f32; OBS_DIM])) -> Self {
+    /// The catalog of a world of `n` envs with observation bounds `bounds` (one value per
+    /// observation entry: [`finstab_core::OBS_DIM`] without sensors, more with them).
+    pub fn new(n: usize, bounds: &(Vec<f32>, Vec<f32>)) -> Self {
+        let obs_dim = bounds.0.len();
         let single = n == 1;
         let dims = |w: Option<usize>| -> Vec<i32> {
             let mut d = Vec::new();
@@ -133,10 +133,8 @@ impl Catalog {
         let info_fields = StepInfo::schema();
         let stats_fields = EpisodeStats::schema();
         let mut list: Vec<(Item, TensorSpec)> = Vec::new();
-        let tile = |row: &[f32; OBS_DIM]| -> Vec<f32> {
-            (0..n).flat_map(|_| row.iter().copied()).collect()
-        };
-        let mut obs = spec("observation".into(), DataType::Float, Some(OBS_DIM));
+        let tile = |row: &[f32]| -> Vec<f32> { (0..n).flat_map(|_| row.iter().copied()).collect() };
+        let mut obs = spec("observation".into(), DataType::Float, Some(obs_dim));
         obs.min = Some(Value {
             payload: Some(value::Payload::Floats(FloatArray {
                 array: tile(&bounds.0),
@@ -170,7 +168,7 @@ impl Catalog {
                 ));
                 list.push((
                     Item::FinalObservation,
-                    spec("final.observation".into(), DataType::Float, Some(OBS_DIM)),
+                    spec("final.observation".into(), DataType::Float, Some(obs_dim)),
                 ));
             }
             for (k, f) in info_fields.iter().enumerate() {
@@ -303,7 +301,10 @@ mod tests {
 
     #[test]
     fn names_are_unique_and_uids_dense() {
-        let b = ([-1.0f32; OBS_DIM], [1.0f32; OBS_DIM]);
+        let b = (
+            vec![-1.0f32; finstab_core::OBS_DIM],
+            vec![1.0f32; finstab_core::OBS_DIM],
+        );
         for n in [1, 3] {
             let c = Catalog::new(n, &b);
             let mut names: Vec<&str> = c.entries.iter().map(|e| e.spec.name.as_str()).collect();

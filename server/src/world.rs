@@ -584,10 +584,9 @@ impl World {
         let mut out = HashMap::with_capacity(uids.len());
         for (&uid, it) in uids.iter().zip(&items) {
             let t = match *it {
-                Item::Observation => tensor::floats(
-                    env.observations().to_vec(),
-                    &cat.dims(finstab_core::OBS_DIM),
-                ),
+                Item::Observation => {
+                    tensor::floats(env.observations().to_vec(), &cat.dims(env.obs_dim()))
+                }
                 Item::Reward => tensor::doubles((0..n).map(|i| env.reward(i)).collect(), &scalar),
                 Item::Discount => tensor::doubles(
                     (0..n)
@@ -606,14 +605,15 @@ impl World {
                         .is_some_and(|(_, fi)| fi.episode.is_some())
                 }),
                 Item::FinalObservation => {
-                    let mut v = Vec::with_capacity(n * finstab_core::OBS_DIM);
+                    let d = env.obs_dim();
+                    let mut v = Vec::with_capacity(n * d);
                     for i in 0..n {
                         match env.final_step(i) {
                             Some((o, _)) => v.extend_from_slice(o),
-                            None => v.extend_from_slice(&[0.0; finstab_core::OBS_DIM]),
+                            None => v.resize(v.len() + d, 0.0),
                         }
                     }
-                    tensor::floats(v, &cat.dims(finstab_core::OBS_DIM))
+                    tensor::floats(v, &cat.dims(d))
                 }
                 Item::Info(k) => info_cols.take(k, &cat).unwrap_or_default(),
                 Item::Episode(k) => stats_cols.take(k, &cat).unwrap_or_default(),

@@ -32,6 +32,7 @@ use crate::config::Config;
 use crate::env::episode::EpisodeParams;
 use crate::env::info::StepInfo;
 use crate::env::observation::OBS_DIM;
+use crate::env::sensors::{Event, Layout, Sensors};
 use crate::env::{Cold, Consts, Hot, ACT_DIM};
 use crate::error::{try_reserve, try_vec, EnvError};
 use crate::kernel::Simd;
@@ -120,7 +121,10 @@ pub struct BatchEnv {
     engine: Engine,
     hot: Vec<Hot>,
     cold: Vec<Cold>,
+    /// The plain observations, `n × OBS_DIM` (the whole ones without sensors).
     obs: Vec<f32>,
+    /// History and preview ([`crate::env::sensors`]), if the config asks for them.
+    sensors: Option<Sensors>,
     mode: AutoresetMode,
     components: usize,
     simd: Simd,
@@ -142,8 +146,9 @@ impl BatchEnv {
 
     /// One env per config (at most [`MAX_ENVS`]). The configs may differ in everything but
     /// the fields that fix array shapes and spaces: `sim.dt_s`, `sim.substeps`,
-    /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`,
-    /// `observation.encounter_horizon_s`.
+    /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`, and the `observation`
+    /// section (`encounter_horizon_s`, `history_steps`, `history_padding`, `wave_preview_s`,
+    /// `wave_preview_spacing_s`).
     ///
     /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
     /// [`MAX_THREADS`].
@@ -210,7 +215,8 @@ impl BatchEnv {
                 continue;
             }
             let c = &configs[k as usize];
-            let checks: [(&'static str, bool); 6] = [
+            let (o, o0) = (&c.observation, &c0.observation);
+            let checks: [(&'static str, bool); 10] = [
                 ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
                 ("sim.substeps", c.sim.substeps == c0.sim.substeps),
                 ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
@@ -224,7 +230,23 @@ impl BatchEnv {
                 ),
                 (
                     "observation.encounter_horizon_s",
-                    c.observation.encounter_horizon_s == c0.observation.encounter_horizon_s,
+                    o.encounter_horizon_s == o0.encounter_horizon_s,
+                ),
+                (
+                    "observation.history_steps",
+                    o.history_steps == o0.history_steps,
+                ),
+                (
+                    "observation.history_padding",
+                    o.history_padding == o0.history_padding,
+                ),
+                (
+                    "observation.wave_preview_s",
+                    o.wave_preview_s == o0.wave_preview_s,
+                ),
+                (
+                    "observation.wave_preview_spacing_s",
+                    o.wave_preview_spacing_s == o0.wave_preview_spacing_s,
                 ),
             ];
             if let Some((field, _)) = checks.iter().find(|(_, ok)| !ok) {
@@ -273,6 +295,7 @@ impl BatchEnv {
             hot,
             cold,
             obs: try_vec(n * OBS_DIM, 0.0, "num_envs", "the observations")?,
+            sensors: Sensors::new(n, Layout::of(c0))?,
             mode,
             components,
             simd: Simd::detect(),
@@ -330,9 +353,20 @@ impl BatchEnv {
         &self.consts_of(i).cfg
     }
 
-    /// Observation-space bounds (shared by all envs).
-    pub fn observation_bounds(&self) -> ([f32; OBS_DIM], [f32; OBS_DIM]) {
-        (self.consts[0].obs_low, self.consts[0].obs_high)
+    /// Observation-space bounds (shared by all envs), [`BatchEnv::obs_dim`] values each.
+    pub fn observation_bounds(&self) -> (Vec<f32>, Vec<f32>) {
+        crate::env::sensors::observation_bounds(&self.consts[0].cfg)
+    }
+
+    /// Length of one observation: [`OBS_DIM`] without sensors, more with a history or a
+    /// wave preview ([`crate::env::sensors`]).
+    pub fn obs_dim(&self) -> usize {
+        self.sensors.as_ref().map_or(OBS_DIM, |s| s.layout.dim())
+    }
+
+    /// The names of the observation's entries ([`crate::env::sensors::observation_names`]).
+    pub fn observation_names(&self) -> Vec<String> {
+        crate::env::sensors::observation_names(&self.consts[0].cfg)
     }
 
     /// Episode length in steps (truncation).
@@ -400,9 +434,45 @@ impl BatchEnv {
             hot.terminated = false;
             hot.truncated = false;
             hot.has_final = false;
+            if let Some(sensors) = &mut self.sensors {
+                let lay = sensors.layout;
+                let dt_s = self.consts[hot.consts_index as usize].dt;
+                let ev = Event {
+                    frame: &*row,
+                    reset: Some(&cold.components),
+                    final_frame: None,
+                    step: hot.step,
+                    dt_s,
+                };
+                sensors.env(i).update(&lay, &ev);
+            }
         }
         self.started = self.hot.iter().all(|s| s.started);
         Ok(())
+    }
+
+    /// Brings the sensors' rows up to date after a step, on the batch's threads.
+    fn sense_step(&mut self) {
+        let Some(sensors) = &mut self.sensors else {
+            return;
+        };
+        let lay = sensors.layout;
+        let (hot, cold, obs, consts) = (&self.hot, &self.cold, &self.obs, &self.consts);
+        let mut envs = sensors.envs();
+        self.threads.for_each_part(&mut envs, |first, part| {
+            for (j, e) in part.iter_mut().enumerate() {
+                let i = first + j;
+                let (h, c) = (&hot[i], &cold[i]);
+                let ev = Event {
+                    frame: &obs[i * OBS_DIM..(i + 1) * OBS_DIM],
+                    reset: h.was_reset.then_some(&c.components[..]),
+                    final_frame: h.has_final.then_some(&c.final_obs[..]),
+                    step: h.step,
+                    dt_s: consts[h.consts_index as usize].dt,
+                };
+                e.update(&lay, &ev);
+            }
+        });
     }
 
     /// Steps every env with `actions` (row-major, `num_envs × 2`, each in [-1, 1]; values
@@ -440,7 +510,7 @@ impl BatchEnv {
         };
         let (hot, cold, obs) = (&mut self.hot[..], &mut self.cold[..], &mut self.obs[..]);
         let threads = &mut self.threads;
-        match &mut self.engine {
+        let result = match &mut self.engine {
             Engine::One(l) => threads.step(
                 &sh,
                 Chunk {
@@ -469,17 +539,31 @@ impl BatchEnv {
                     actions,
                 },
             ),
+        };
+        // The envs that did not fail completed the step: their sensors follow.
+        self.sense_step();
+        result
+    }
+
+    /// Observations of all envs, row-major `num_envs × obs_dim` ([`BatchEnv::obs_dim`]; its
+    /// first [`OBS_DIM`] entries are always the plain observation).
+    pub fn observations(&self) -> &[f32] {
+        match &self.sensors {
+            Some(s) => &s.rows,
+            None => &self.obs,
         }
     }
 
-    /// Observations of all envs, row-major `num_envs × OBS_DIM`.
-    pub fn observations(&self) -> &[f32] {
-        &self.obs
+    /// Observation of env `i` ([`BatchEnv::obs_dim`] values).
+    pub fn observation(&self, i: usize) -> &[f32] {
+        let d = self.obs_dim();
+        &self.observations()[i * d..(i + 1) * d]
     }
 
-    /// Observation of env `i`.
-    pub fn observation(&self, i: usize) -> &[f32] {
-        &self.obs[i * OBS_DIM..(i + 1) * OBS_DIM]
+    /// The plain observations of all envs, row-major `num_envs × OBS_DIM` (without the
+    /// sensors' history and preview).
+    pub fn plain_observations(&self) -> &[f32] {
+        &self.obs
     }
 
     /// Reward of env `i` in the last step.
@@ -533,9 +617,14 @@ impl BatchEnv {
     /// last step.
     pub fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
         let c = &self.cold[i];
-        self.hot[i]
-            .has_final
-            .then_some((&c.final_obs[..], &c.final_info))
+        let obs = match &self.sensors {
+            Some(s) => {
+                let d = s.layout.dim();
+                &s.finals[i * d..(i + 1) * d]
+            }
+            None => &c.final_obs[..],
+        };
+        self.hot[i].has_final.then_some((obs, &c.final_info))
     }
 
     /// Whether env `i` has ended and awaits a reset (`NextStep`: it will reset on the next
@@ -599,6 +688,7 @@ impl BatchEnv {
             hot: self.hot.clone(),
             cold: self.cold.clone(),
             obs: self.obs.clone(),
+            sensors: self.sensors.clone(),
             mode: self.mode,
             components: self.components,
             simd: self.simd,
@@ -634,6 +724,7 @@ impl BatchEnv {
         self.hot = other.hot.clone();
         self.cold = other.cold.clone();
         self.obs = other.obs.clone();
+        self.sensors = other.sensors.clone();
         self.started = other.started;
         Ok(())
     }

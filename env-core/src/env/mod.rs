@@ -25,6 +25,7 @@ pub mod episode;
 pub mod info;
 pub mod observation;
 pub mod reward;
+pub mod sensors;
 pub mod stats;
 
 use rand_chacha::ChaCha8Rng;
@@ -84,7 +85,7 @@ impl Consts {
     /// From a validated config.
     pub fn new(cfg: &Config) -> Self {
         let f = &cfg.fins;
-        let (obs_low, obs_high) = observation::observation_bounds(cfg);
+        let (obs_low, obs_high) = observation::frame_bounds(cfg);
         Consts {
             cfg: cfg.clone(),
             dt: cfg.sim.dt_s,

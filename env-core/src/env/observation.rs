@@ -20,7 +20,8 @@
 use crate::config::{Config, KNOT_M_S};
 use crate::obstacles::Encounter;
 
-/// Length of one observation.
+/// Length of one plain observation (the whole observation without the sensors of
+/// [`super::sensors`]; with them, [`super::sensors::observation_dim`]).
 pub const OBS_DIM: usize = 11;
 
 /// Names of the observation entries, in order (units in the names; see [`obs`]).
@@ -72,8 +73,9 @@ pub mod obs {
 /// Largest speed the observation space allows, m/s (40 kn, the config's limit).
 pub const MAX_SPEED_M_S: f64 = 40.0 * KNOT_M_S;
 
-/// Bounds of the observation space of a config (see [`obs`]).
-pub fn observation_bounds(cfg: &Config) -> ([f32; OBS_DIM], [f32; OBS_DIM]) {
+/// Bounds of one plain observation of a config (see [`obs`]); the whole observation's, with
+/// the sensors, are [`super::sensors::observation_bounds`].
+pub fn frame_bounds(cfg: &Config) -> ([f32; OBS_DIM], [f32; OBS_DIM]) {
     let m = cfg.fins.max_angle_deg.to_radians() as f32;
     let pi = std::f32::consts::PI;
     let h = cfg.observation.encounter_horizon_s as f32;

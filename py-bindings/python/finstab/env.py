@@ -73,6 +73,15 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     max = ``fins.max_angle_deg`` in rad (0.349); horizon =
     ``observation.encounter_horizon_s`` (10 s).
 
+    Sensors (off by default; the first 11 entries stay the table above):
+    ``observation.history_steps = K`` appends the observations of the last K steps, newest
+    first (shape ``(11·(K+1),)``; ``observation.history_padding`` fills the history after a
+    reset with the reset observation, ``"reset"``, or zeros, ``"zero"``), and
+    ``observation.wave_preview_s = H`` appends the effective wave slope α_m (rad, bounds
+    ±π/2) now and every ``observation.wave_preview_spacing_s`` (0.5 s) up to H s ahead: an
+    idealised wave radar that knows the coming wave exactly. Report results with the preview
+    apart from those without.
+
     ## Rewards
 
     r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint term − capsize penalty,
@@ -139,7 +148,9 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     ## Version History
 
     - v0: initial version (registered without ``max_episode_steps`` since the hardening
-      release: episodes always have the configuration's length).
+      release: episodes always have the configuration's length). The sensors
+      (``observation.history_steps``, ``observation.wave_preview_s``) are off by default, so
+      the default observation is unchanged.
     """
 
     metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 10}

@@ -1,0 +1,301 @@
+//! The sensors (`observation.history_steps`, `observation.wave_preview_s`): the history is
+//! the plain env's past observations (newest first, padded as configured, through every
+//! autoreset mode, with the final observations of `SameStep`), the preview is the episode's
+//! wave ahead, both bit-identical for any thread count and batch split; the plain
+//! observation stays the first 11 entries; bad keys are refused by name.
+
+mod common;
+
+use common::{action, snapshot};
+use finstab_core::config::HistoryPadding;
+use finstab_core::waves::slope_at;
+use finstab_core::{
+    observation_bounds, observation_dim, observation_names, AutoresetMode, BatchEnv, Config,
+    EnvError, Sampled, Seeds, ACT_DIM, OBS_DIM,
+};
+
+/// Short episodes (many autoresets), some capsizes, obstacles often.
+fn busy() -> Config {
+    let mut c = Config::preset("train").unwrap();
+    c.sim.episode_s = 6.0;
+    c.obstacles.mean_gap_s = Sampled::Range(0.0, 5.0);
+    c.initial.roll_rad = Sampled::Range(-0.2, 0.2);
+    c.sim.capsize_deg = 15.0;
+    c.waves.sea_state = Some(finstab_core::SampledInt::Range(5, 6));
+    c.waves.slope_factor = Sampled::Range(1.0, 2.0);
+    c
+}
+
+fn with_sensors(mut c: Config, k: u32, padding: HistoryPadding, preview_s: f64) -> Config {
+    c.observation.history_steps = k;
+    c.observation.history_padding = padding;
+    c.observation.wave_preview_s = preview_s;
+    c
+}
+
+fn actions(n: usize, step: usize) -> Vec<f64> {
+    let mut a = vec![0.0; n * ACT_DIM];
+    for i in 0..n {
+        action(i, step, &mut a[i * ACT_DIM..(i + 1) * ACT_DIM]);
+    }
+    a
+}
+
+/// The history a frame stack over the plain env would hold, newest first: the last `k + 1`
+/// plain observations of the current episode, padded with the first one (`Reset`) or zeros.
+fn stacked(episode: &[Vec<f32>], k: usize, padding: HistoryPadding) -> Vec<f32> {
+    let mut out = Vec::new();
+    for back in 0..=k {
+        if back < episode.len() {
+            out.extend_from_slice(&episode[episode.len() - 1 - back]);
+        } else {
+            match padding {
+                HistoryPadding::Reset => out.extend_from_slice(&episode[0]),
+                HistoryPadding::Zero => out.extend(std::iter::repeat_n(0.0, OBS_DIM)),
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn history_is_the_plain_envs_past_in_every_autoreset_mode() {
+    let n = 5;
+    let k = 3;
+    for padding in [HistoryPadding::Reset, HistoryPadding::Zero] {
+        for mode in AutoresetMode::ALL {
+            let plain_cfg = busy();
+            let cfg = with_sensors(busy(), k as u32, padding, 0.0);
+            let mut plain = BatchEnv::new(n, &plain_cfg, mode, 1).unwrap();
+            let mut env = BatchEnv::new(n, &cfg, mode, 1).unwrap();
+            assert_eq!(env.obs_dim(), (k + 1) * OBS_DIM);
+            plain.reset(Seeds::Base(7), None).unwrap();
+            env.reset(Seeds::Base(7), None).unwrap();
+            let mut episodes: Vec<Vec<Vec<f32>>> = (0..n)
+                .map(|i| vec![plain.observation(i).to_vec()])
+                .collect();
+            let (mut ends, mut finals) = (0, 0);
+            for step in 0..400 {
+                if mode == AutoresetMode::Disabled {
+                    let ended: Vec<bool> = (0..n).map(|i| plain.needs_reset(i)).collect();
+                    if ended.iter().any(|&e| e) {
+                        plain.reset(Seeds::Continue, Some(&ended)).unwrap();
+                        env.reset(Seeds::Continue, Some(&ended)).unwrap();
+                        for i in (0..n).filter(|&i| ended[i]) {
+                            episodes[i] = vec![plain.observation(i).to_vec()];
+                        }
+                    }
+                }
+                let a = actions(n, step);
+                plain.step(&a).unwrap();
+                env.step(&a).unwrap();
+                for (i, episode) in episodes.iter_mut().enumerate() {
+                    let frame = plain.observation(i).to_vec();
+                    if let Some((fin, _)) = plain.final_step(i) {
+                        // SameStep: the old episode's last observation, then the new one's first.
+                        episode.push(fin.to_vec());
+                        let (got, _) = env.final_step(i).expect("a final observation");
+                        assert_eq!(got, stacked(episode, k, padding), "final, env {i}");
+                        finals += 1;
+                        *episode = vec![frame];
+                    } else if plain.was_reset(i) {
+                        *episode = vec![frame];
+                    } else {
+                        episode.push(frame);
+                    }
+                    if plain.terminated(i) || plain.truncated(i) {
+                        ends += 1;
+                    }
+                    assert_eq!(
+                        env.observation(i),
+                        &stacked(episode, k, padding)[..],
+                        "{mode:?} {padding:?} step {step} env {i}"
+                    );
+                    // Everything else is the plain env's.
+                    assert_eq!(env.reward(i).to_bits(), plain.reward(i).to_bits());
+                    assert_eq!(format!("{:?}", env.info(i)), format!("{:?}", plain.info(i)));
+                }
+            }
+            assert!(ends > 20, "{mode:?}: only {ends} episode ends");
+            assert_eq!(finals > 0, mode == AutoresetMode::SameStep);
+        }
+    }
+}
+
+#[test]
+fn preview_is_the_episodes_wave_ahead() {
+    let n = 3;
+    let mut cfg = with_sensors(busy(), 0, HistoryPadding::Reset, 5.0);
+    cfg.observation.wave_preview_spacing_s = 0.5;
+    for mode in [AutoresetMode::NextStep, AutoresetMode::SameStep] {
+        let mut env = BatchEnv::new(n, &cfg, mode, 1).unwrap();
+        assert_eq!(env.obs_dim(), OBS_DIM + 11);
+        env.reset(Seeds::Base(3), None).unwrap();
+        let mut worst: f64 = 0.0;
+        let mut checked = 0;
+        for step in 0..300 {
+            env.step(&actions(n, step)).unwrap();
+            for i in 0..n {
+                let row = env.observation(i);
+                let t = env.time_s(i);
+                let comps = env.wave_components(i);
+                for j in 0..11 {
+                    let want = slope_at(comps, t + j as f64 * 0.5) as f32;
+                    let got = row[OBS_DIM + j];
+                    // One float32 rounding apart at most.
+                    let tol = f32::EPSILON * want.abs().max(1e-6);
+                    worst = worst.max(((got - want).abs() / tol) as f64);
+                    assert!(
+                        (got - want).abs() <= tol,
+                        "step {step} env {i} +{j}: {got} vs {want}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 9000);
+        assert!(worst <= 1.0);
+        // The wave is a real sea (not zero).
+        let row = env.observation(0);
+        assert!(row[OBS_DIM..].iter().any(|v| v.abs() > 1e-3));
+    }
+}
+
+#[test]
+fn final_observation_equals_next_steps_last_one() {
+    // One env in SameStep and in NextStep mode with the same actions: NextStep shows the
+    // ended episode's last observation (history and preview included) and resets on the next
+    // step, ignoring its action; SameStep keeps that observation as the final one.
+    let mut cfg = with_sensors(busy(), 1, HistoryPadding::Reset, 2.0);
+    cfg.observation.wave_preview_spacing_s = 1.0;
+    let mut same = BatchEnv::new(1, &cfg, AutoresetMode::SameStep, 1).unwrap();
+    let mut next = BatchEnv::new(1, &cfg, AutoresetMode::NextStep, 1).unwrap();
+    same.reset(Seeds::Base(11), None).unwrap();
+    next.reset(Seeds::Base(11), None).unwrap();
+    let mut seen = 0;
+    for step in 0..400 {
+        let a = actions(1, step);
+        next.step(&a).unwrap();
+        if next.was_reset(0) {
+            // SameStep reset in the step before: both are at the new episode's start.
+            assert_eq!(same.observation(0), next.observation(0), "step {step}");
+            continue;
+        }
+        same.step(&a).unwrap();
+        match same.final_step(0) {
+            Some((fin, _)) => {
+                assert_eq!(fin, next.observation(0), "step {step}");
+                seen += 1;
+            }
+            None => assert_eq!(same.observation(0), next.observation(0), "step {step}"),
+        }
+    }
+    assert!(seen > 5, "{seen} episode ends");
+}
+
+#[test]
+fn identical_for_any_thread_count_and_batch_split() {
+    let cfg = with_sensors(busy(), 2, HistoryPadding::Zero, 3.0);
+    let n = 1024; // parallel sensors from 512 envs on
+    let run = |threads: usize, lo: usize, count: usize| {
+        let mut env = BatchEnv::new(count, &cfg, AutoresetMode::SameStep, threads).unwrap();
+        env.reset(Seeds::Base(100 + lo as u64), None).unwrap();
+        let mut out = Vec::new();
+        let mut a = vec![0.0; count * ACT_DIM];
+        for step in 0..120 {
+            for i in 0..count {
+                action(lo + i, step, &mut a[i * ACT_DIM..(i + 1) * ACT_DIM]);
+            }
+            env.step(&a).unwrap();
+            out.push(snapshot(&env, (count - 4)..count));
+        }
+        out
+    };
+    let want = run(1, 0, n);
+    assert!(want == run(2, 0, n), "2 threads differ");
+    assert!(want == run(0, 0, n), "all cores differ");
+    // The same envs as the tail of a batch of 600 starting at env 424.
+    assert!(want == run(2, n - 600, 600), "a batch split differs");
+}
+
+#[test]
+fn spaces_and_names_follow_the_config() {
+    let cfg = with_sensors(Config::default(), 4, HistoryPadding::Reset, 5.0);
+    let d = 5 * OBS_DIM + 11;
+    assert_eq!(observation_dim(&cfg), d);
+    assert_eq!(observation_names(&cfg).len(), d);
+    let env = BatchEnv::new(2, &cfg, AutoresetMode::NextStep, 1).unwrap();
+    assert_eq!(env.obs_dim(), d);
+    let (lo, hi) = env.observation_bounds();
+    assert_eq!((lo.len(), hi.len()), (d, d));
+    assert_eq!((lo.clone(), hi.clone()), observation_bounds(&cfg));
+    let mut env = env;
+    env.reset(Seeds::Base(0), None).unwrap();
+    for step in 0..300 {
+        env.step(&actions(2, step)).unwrap();
+        assert_eq!(env.observations().len(), 2 * d);
+        for (k, v) in env.observations().iter().enumerate() {
+            assert!(
+                *v >= lo[k % d] && *v <= hi[k % d],
+                "entry {} out of bounds",
+                k % d
+            );
+        }
+    }
+    // The plain layout is unchanged.
+    let plain = Config::default();
+    assert_eq!(observation_dim(&plain), OBS_DIM);
+    assert_eq!(observation_bounds(&plain).0.len(), OBS_DIM);
+}
+
+#[test]
+fn bad_sensor_keys_are_refused_by_name() {
+    let field_of = |c: &Config| match c.validate() {
+        Err(finstab_core::ConfigError::Invalid { field, .. }) => field,
+        other => panic!("expected an invalid field, got {other:?}"),
+    };
+    let mut c = Config::default();
+    c.observation.history_steps = 65;
+    assert_eq!(field_of(&c), "observation.history_steps");
+    let mut c = Config::default();
+    c.observation.wave_preview_s = -1.0;
+    assert_eq!(field_of(&c), "observation.wave_preview_s");
+    let mut c = Config::default();
+    c.observation.wave_preview_s = 5.0;
+    c.observation.wave_preview_spacing_s = 0.25; // 2.5 control steps
+    assert_eq!(field_of(&c), "observation.wave_preview_spacing_s");
+    let mut c = Config::default();
+    c.observation.wave_preview_s = 1.2; // 2.4 spacings
+    assert_eq!(field_of(&c), "observation.wave_preview_s");
+    // Spacing is not checked against dt while the preview is off.
+    let mut c = Config::default();
+    c.observation.wave_preview_spacing_s = 0.25;
+    assert!(c.validate().is_ok());
+    // Shapes must agree across a batch.
+    let a = Config::default();
+    let b = with_sensors(Config::default(), 1, HistoryPadding::Reset, 0.0);
+    match BatchEnv::with_configs(&[a, b], AutoresetMode::NextStep, 1) {
+        Err(EnvError::IncompatibleConfig { env, field }) => {
+            assert_eq!((env, field), (1, "observation.history_steps"));
+        }
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("accepted"),
+    }
+}
+
+#[test]
+fn snapshots_carry_the_sensors() {
+    let cfg = with_sensors(busy(), 2, HistoryPadding::Reset, 2.0);
+    let mut env = BatchEnv::new(3, &cfg, AutoresetMode::NextStep, 1).unwrap();
+    env.reset(Seeds::Base(5), None).unwrap();
+    for step in 0..30 {
+        env.step(&actions(3, step)).unwrap();
+    }
+    let mut copy = env.try_clone().unwrap();
+    for step in 30..90 {
+        let a = actions(3, step);
+        env.step(&a).unwrap();
+        copy.step(&a).unwrap();
+        assert!(snapshot(&env, 0..3) == snapshot(&copy, 0..3), "step {step}");
+    }
+}

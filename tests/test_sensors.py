@@ -1,0 +1,197 @@
+"""The sensors: ``observation.history_steps`` equals Gymnasium's ``FrameStackObservation``
+and SB3's ``VecFrameStack`` over the plain env (frames newest first, so reversed), the wave
+preview is the coming wave (each sample reappears exactly as time passes), spaces follow the
+config, the checkers pass, and the reference controllers read the plain part."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from gymnasium.wrappers import FrameStackObservation
+
+from conftest import action_sequence, busy_config
+from finstab import FinStabEnv, FinStabVectorEnv
+from finstab._core import OBS_DIM
+
+
+def with_sensors(**keys: Any) -> dict[str, Any]:
+    c = busy_config()
+    c["observation"] = dict(keys)
+    return c
+
+
+def newest_first(stacked: np.ndarray, frames: int) -> np.ndarray:
+    """A frame stack (oldest first, as Gymnasium and SB3 keep it) in finstab's order."""
+    lead = stacked.shape[:-1]
+    return stacked.reshape(*lead, frames, OBS_DIM)[..., ::-1, :].reshape(*lead, frames * OBS_DIM)
+
+
+def test_history_equals_frame_stack_observation() -> None:
+    k = 3
+    ours = FinStabEnv(config=with_sensors(history_steps=k))
+    theirs = FrameStackObservation(FinStabEnv(config=busy_config()), stack_size=k + 1)
+    assert ours.observation_space.shape == ((k + 1) * OBS_DIM,)
+    acts = action_sequence(1, 500, seed=3)[:, 0]
+    o1, _ = ours.reset(seed=5)
+    o2, _ = theirs.reset(seed=5)
+    resets = 0
+    for t, a in enumerate(acts):
+        np.testing.assert_array_equal(o1, newest_first(np.asarray(o2).reshape(-1), k + 1), f"step {t}")
+        assert o1 in ours.observation_space
+        o1, r1, te1, tr1, _ = ours.step(a)
+        o2, r2, te2, tr2, _ = theirs.step(a)
+        assert (r1, te1, tr1) == (r2, te2, tr2)
+        if te1 or tr1:
+            np.testing.assert_array_equal(o1, newest_first(np.asarray(o2).reshape(-1), k + 1))
+            o1, _ = ours.reset()
+            o2, _ = theirs.reset()
+            resets += 1
+    assert resets >= 5
+
+
+def test_history_equals_vec_frame_stack_with_zero_padding() -> None:
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from finstab.sb3 import FinStabVecEnv
+
+    n, k = 4, 2
+    ours = FinStabVecEnv(n, with_sensors(history_steps=k, history_padding="zero"))
+    theirs = VecFrameStack(FinStabVecEnv(n, busy_config()), n_stack=k + 1)
+    assert ours.observation_space.shape == ((k + 1) * OBS_DIM,)
+    ours.seed(9)
+    theirs.seed(9)
+    o1, o2 = ours.reset(), theirs.reset()
+    np.testing.assert_array_equal(o1, newest_first(o2, k + 1))
+    ends = 0
+    for t, a in enumerate(action_sequence(n, 300, seed=4)):
+        o1, r1, d1, i1 = ours.step(a)
+        o2, r2, d2, i2 = theirs.step(a)
+        np.testing.assert_array_equal(o1, newest_first(o2, k + 1), f"step {t}")
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for i in np.flatnonzero(d1):
+            np.testing.assert_array_equal(
+                i1[i]["terminal_observation"],
+                newest_first(i2[i]["terminal_observation"], k + 1),
+                f"terminal observation, step {t}, env {i}",
+            )
+            ends += 1
+    assert ends >= 10
+
+
+def test_vector_env_same_step_final_obs_carries_the_history() -> None:
+    k = 2
+    env = FinStabVectorEnv(
+        3, with_sensors(history_steps=k), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    plain = FinStabVectorEnv(
+        3, busy_config(), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    assert env.single_observation_space.shape == ((k + 1) * OBS_DIM,)
+    o, _ = env.reset(seed=1)
+    p, _ = plain.reset(seed=1)
+    past = [p, p, p]
+    finals = 0
+    for a in action_sequence(3, 200, seed=5):
+        o, *_, info = env.step(a)
+        p, *_, pinfo = plain.step(a)
+        np.testing.assert_array_equal(o[:, :OBS_DIM], p)
+        for i in range(3):
+            if pinfo.get("_final_obs", np.zeros(3, bool))[i]:
+                want = np.concatenate([pinfo["final_obs"][i], past[0][i], past[1][i]])
+                np.testing.assert_array_equal(info["final_obs"][i], want)
+                np.testing.assert_array_equal(o[i], np.tile(p[i], k + 1))
+                finals += 1
+            else:
+                want = np.concatenate([p[i], past[0][i], past[1][i]])
+                np.testing.assert_array_equal(o[i], want)
+        # The past of the next step: this step's observations (the new episode's first
+        # for envs that were reset, which then fills their whole history).
+        reset = pinfo.get("_final_obs", np.zeros(3, bool))
+        past = [p.copy(), np.where(reset[:, None], p, past[0])]
+    assert finals >= 3
+
+
+def test_preview_samples_reappear_as_time_passes() -> None:
+    h, spacing = 3.0, 0.5
+    env = FinStabVectorEnv(2, with_sensors(wave_preview_s=h, wave_preview_spacing_s=spacing))
+    p = int(h / spacing) + 1
+    assert env.single_observation_space.shape == (OBS_DIM + p,)
+    names = env._core.observation_names()
+    assert names[OBS_DIM:] == [f"wave_slope_rad[t+{j * spacing:g}s]" for j in range(p)]
+    obs, _ = env.reset(seed=2)
+    history, ended = [obs], [np.zeros(2, bool)]
+    for a in action_sequence(2, 150, seed=6):
+        obs, _, term, trunc, _ = env.step(a)
+        assert env.observation_space.contains(obs)
+        history.append(obs)
+        ended.append(term | trunc)
+    lag = int(spacing / 0.1)  # control steps per spacing
+    checked = 0
+    for t in range(len(history) - lag):
+        for i in range(2):
+            # Within one episode, the sample j·Δ ahead at t is the sample (j − 1)·Δ ahead
+            # at t + Δ, exactly (an episode that ends at u resets at u + 1).
+            if any(ended[u][i] for u in range(t, t + lag)):
+                continue
+            np.testing.assert_array_equal(
+                history[t][i, OBS_DIM + 1 :], history[t + lag][i, OBS_DIM : OBS_DIM + p - 1]
+            )
+            checked += 1
+    assert checked > 150
+    # A real sea, not zeros.
+    assert np.abs(np.stack(history)[..., OBS_DIM:]).max() > 1e-3
+
+
+def test_checkers_pass_with_sensors() -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    cfg = with_sensors(history_steps=2, wave_preview_s=2.0)
+    check_env(FinStabEnv(config=cfg), skip_render_check=True)
+    sb3_check_env(FinStabEnv(config=cfg), warn=True)
+
+
+def test_reference_controllers_read_the_plain_part() -> None:
+    from finstab.baselines import make_policy
+
+    cfg = with_sensors(history_steps=3, wave_preview_s=2.0)
+    env = FinStabVectorEnv(2, cfg)
+    plain = FinStabVectorEnv(2, busy_config())
+    pol = make_policy("rbf-coop", config=cfg, num_envs=2)
+    ref = make_policy("rbf-coop", config=busy_config(), num_envs=2)
+    o, _ = env.reset(seed=3)
+    p, _ = plain.reset(seed=3)
+    for _ in range(100):
+        a, _ = pol.predict(o)
+        b, _ = ref.predict(p)
+        np.testing.assert_array_equal(a, b)
+        o, *_ = env.step(a)
+        p, *_ = plain.step(b)
+        np.testing.assert_array_equal(o[:, :OBS_DIM], p)
+    with pytest.raises(ValueError, match="expected shape"):
+        pol.predict(p)
+
+
+@pytest.mark.parametrize(
+    ("keys", "field"),
+    [
+        ({"history_steps": 65}, "observation.history_steps"),
+        ({"history_padding": "edge"}, "observation.history_padding"),
+        ({"wave_preview_s": 5.0, "wave_preview_spacing_s": 0.25}, "observation.wave_preview_spacing_s"),
+        ({"wave_preview_s": 1.2}, "observation.wave_preview_s"),
+        ({"wave_preview_s": -1.0}, "observation.wave_preview_s"),
+    ],
+)
+def test_bad_sensor_keys_name_the_key(keys: dict[str, Any], field: str) -> None:
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        FinStabEnv(config={"observation": keys})
+
+
+def test_sensors_are_off_by_default() -> None:
+    env = FinStabEnv()
+    assert env.observation_space.shape == (OBS_DIM,)
+    assert len(env._core.observation_names()) == OBS_DIM

@@ -195,3 +195,69 @@ def test_sensors_are_off_by_default() -> None:
     env = FinStabEnv()
     assert env.observation_space.shape == (OBS_DIM,)
     assert len(env._core.observation_names()) == OBS_DIM
+
+
+# --- residual control -----------------------------------------------------------------------
+
+
+def residual_config(scale: float = 0.5) -> dict[str, Any]:
+    c = busy_config()
+    c["residual"] = {"policy": "rbf-coop", "action_scale": scale}
+    return c
+
+
+def test_residual_command_is_rbf_coop_plus_the_scaled_action() -> None:
+    from finstab.baselines import make_policy
+
+    n, scale = 3, 0.4
+    env = FinStabVectorEnv(n, residual_config(scale))
+    plain = FinStabVectorEnv(n, busy_config())
+    ref = make_policy("rbf-coop", config=busy_config(), num_envs=n)
+    o, _ = env.reset(seed=8)
+    p, _ = plain.reset(seed=8)
+    starts = np.ones(n, bool)
+    ends = 0
+    for a in action_sequence(n, 300, seed=9).clip(-1, 1):
+        u, _ = ref.predict(p, episode_start=starts)
+        command = u.astype(np.float64) + scale * a.astype(np.float64)
+        o, r, te, tr, info = env.step(a)
+        p, r2, te2, tr2, info2 = plain.step(command)
+        np.testing.assert_array_equal(o, p)
+        np.testing.assert_array_equal(r, r2)
+        np.testing.assert_array_equal(info["fin_command_rad"], info2["fin_command_rad"])
+        # NextStep: an env that ended resets on the next step, where its reference restarts.
+        starts = te | tr
+        ends += int(starts.sum())
+    assert ends >= 5
+
+
+def test_residual_zero_action_scores_like_rbf_coop() -> None:
+    from finstab.baselines import make_policy
+    from finstab.sb3 import FinStabVecEnv
+
+    cfg = residual_config()
+    cfg["sim"] = {"episode_s": 30.0}
+    env = FinStabVecEnv(2, cfg)
+    env.seed(4)
+    env.reset()
+    rr: dict[int, float] = {}
+    while len(rr) < 2:
+        _, _, done, infos = env.step(np.zeros((2, 2), np.float32))
+        for i in np.flatnonzero(done):
+            rr.setdefault(int(i), infos[i]["roll_reduction"])
+    base = busy_config()
+    base["sim"] = {"episode_s": 30.0}
+    want = make_policy("rbf-coop", config=base, num_envs=2).evaluate(episodes=1, seed=4)
+    for e, x in zip(want["env"], want["roll_reduction"]):
+        assert rr[int(e)] == x
+
+
+def test_residual_is_refused_by_the_server_and_validated() -> None:
+    with pytest.raises(ValueError, match=r"residual\.action_scale"):
+        FinStabEnv(config={"residual": {"policy": "rbf-coop", "action_scale": 0.0}})
+    with pytest.raises(ValueError, match=r"residual\.policy"):
+        FinStabEnv(config={"residual": {"policy": "pid"}})
+    env = FinStabEnv(config=residual_config(), residual_action_scale=1.0)
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    assert env.unwrapped.config["residual"] == {"policy": "rbf-coop", "action_scale": 1.0}

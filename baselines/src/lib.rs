@@ -8,6 +8,7 @@
 //!   `cooperative` (mode 3, (27));
 //! - [`pid::Pid`]: a PID on the roll angle (the paper's comparison);
 //! - [`Passive`]: fins held at zero;
+//! - [`residual`]: the reference controllers of residual control, attached to a batch;
 //!
 //! and a closed-loop [`runner`] that steps a [`finstab_core::BatchEnv`] under a policy without
 //! Python in the loop (evaluation, sweeps, trajectories for the paper's figures). Gain sets,
@@ -21,6 +22,7 @@ pub mod mpc;
 pub mod nominal;
 pub mod pid;
 pub mod rbf;
+pub mod residual;
 pub mod runner;
 
 pub use catalog::{AnyPolicy, Kind};

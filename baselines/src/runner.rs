@@ -62,6 +62,7 @@ pub fn evaluate(
     num_threads: usize,
 ) -> Result<Vec<EpisodeRecord>, EnvError> {
     let mut env = BatchEnv::with_configs(configs, AutoresetMode::SameStep, num_threads)?;
+    crate::residual::attach(&mut env)?;
     evaluate_env(&mut env, policy, episodes, seed)
 }
 
@@ -158,6 +159,7 @@ pub fn rollout<P: Policy + ?Sized>(
     check(policy, n)?;
     let len = records(n, steps, MAX_ROLLOUT_RECORDS, "steps")?;
     let mut env = BatchEnv::with_configs(configs, AutoresetMode::Disabled, num_threads)?;
+    crate::residual::attach(&mut env)?;
     env.reset(Seeds::Base(seed), None)?;
     for i in 0..n {
         policy.reset_env(i);

@@ -56,6 +56,8 @@ pub struct Config {
     pub reward: RewardConfig,
     /// Observation options.
     pub observation: ObservationConfig,
+    /// Residual control: the action corrects a reference controller's command.
+    pub residual: ResidualConfig,
 }
 
 /// Time stepping.
@@ -511,6 +513,44 @@ pub struct ObservationConfig {
     pub wave_preview_spacing_s: f64,
 }
 
+/// The reference controller of residual control ([`ResidualConfig::policy`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ResidualPolicy {
+    /// No reference: the action is the command (the default).
+    #[default]
+    #[serde(rename = "none")]
+    None,
+    /// The paper's cooperative RBF sliding-mode controller with its default gains
+    /// (`finstab_baselines`' `rbf-coop`).
+    #[serde(rename = "rbf-coop")]
+    RbfCoop,
+}
+
+/// Residual control: with a reference, the pair commands (as fractions of the mechanical
+/// limit) are the reference's command plus `action_scale` × the action, computed in the
+/// step (values beyond ±1 are clipped and flagged as any action's). The reference controller
+/// lives in `finstab_baselines` and is attached to the batch by the front ends
+/// (`finstab_baselines::residual::attach`); a [`crate::BatchEnv`] without one refuses to
+/// step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ResidualConfig {
+    /// The reference: `none` (off) or `rbf-coop`. Default `none`.
+    pub policy: ResidualPolicy,
+    /// Scale of the action added to the reference's command, fraction of the mechanical
+    /// limit per unit of action. Default 0.5. Valid (0, 2].
+    pub action_scale: f64,
+}
+
+impl Default for ResidualConfig {
+    fn default() -> Self {
+        ResidualConfig {
+            policy: ResidualPolicy::None,
+            action_scale: 0.5,
+        }
+    }
+}
+
 /// Most past observations [`ObservationConfig::history_steps`] may ask for.
 pub const MAX_HISTORY_STEPS: u32 = 64;
 
@@ -554,6 +594,7 @@ impl Default for Config {
             constraint: ConstraintConfig::default(),
             reward: RewardConfig::default(),
             observation: ObservationConfig::default(),
+            residual: ResidualConfig::default(),
         }
     }
 }
@@ -1173,6 +1214,7 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         10.0,
         "s",
     )?;
+    check_pos("residual.action_scale", c.residual.action_scale, 2.0, "")?;
     if o.wave_preview_s > 0.0 {
         let per_step = o.wave_preview_spacing_s / s.dt_s;
         if (per_step - per_step.round()).abs() > 1e-6 * per_step.max(1.0) {

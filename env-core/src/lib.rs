@@ -77,6 +77,7 @@ pub mod ship;
 pub mod waves;
 
 pub use config::{Config, PRESETS};
+pub use engine::residual::Reference;
 pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS};
 pub use env::columns::{Column, Columns};
 pub use env::episode::EpisodeParams;

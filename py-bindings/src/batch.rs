@@ -198,7 +198,11 @@ impl CoreBatch {
         };
         let cfgs = parse_configs(&configs)?;
         let env = unguarded_call(py, "core", || {
-            BatchEnv::with_shared_configs(&cfgs, &index, mode, threads).map_err(env_err)
+            let mut env =
+                BatchEnv::with_shared_configs(&cfgs, &index, mode, threads).map_err(env_err)?;
+            // Residual control's reference controller, computed in Rust inside each step.
+            finstab_baselines::residual::attach(&mut env).map_err(env_err)?;
+            Ok(env)
         })?;
         Ok(CoreBatch {
             env: Some(env),

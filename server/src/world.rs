@@ -230,6 +230,15 @@ impl World {
         let n = s.index.len();
         let threads = if n < MIN_PARALLEL_ENVS { 1 } else { threads };
         let mut env = BatchEnv::with_shared_configs(&s.configs, &s.index, s.mode, threads)?;
+        if env.residual_policy().is_some() {
+            // The reference controllers live in finstab-baselines, which the server does not
+            // link: refuse rather than step without one.
+            return Err(finstab_core::EnvError::InvalidArgument {
+                argument: "residual.policy",
+                message: "residual control is not served: run the env in-process".into(),
+            }
+            .into());
+        }
         let seeds = match s.seed {
             Some(b) => Seeds::Base(b),
             None => Seeds::Continue,

@@ -26,6 +26,7 @@
 //! batch equals single envs seeded `base + i` (see [`crate::env::episode`] for the streams).
 
 pub mod lanes;
+pub mod residual;
 pub mod threads;
 
 use crate::config::Config;
@@ -40,6 +41,7 @@ use crate::obstacles::Encounter;
 use crate::waves::WaveComponent;
 
 use lanes::{Chunk, Engine, Lanes, Shared};
+use residual::{Reference, Residual};
 use threads::Threads;
 pub use threads::{MAX_THREADS, MIN_PARALLEL_ENVS};
 
@@ -125,6 +127,8 @@ pub struct BatchEnv {
     obs: Vec<f32>,
     /// History and preview ([`crate::env::sensors`]), if the config asks for them.
     sensors: Option<Sensors>,
+    /// Residual control ([`residual`]), if the config asks for it.
+    residual: Option<Residual>,
     mode: AutoresetMode,
     components: usize,
     simd: Simd,
@@ -146,9 +150,9 @@ impl BatchEnv {
 
     /// One env per config (at most [`MAX_ENVS`]). The configs may differ in everything but
     /// the fields that fix array shapes and spaces: `sim.dt_s`, `sim.substeps`,
-    /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`, and the `observation`
+    /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`, the `observation`
     /// section (`encounter_horizon_s`, `history_steps`, `history_padding`, `wave_preview_s`,
-    /// `wave_preview_spacing_s`).
+    /// `wave_preview_spacing_s`) and `residual.policy`.
     ///
     /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
     /// [`MAX_THREADS`].
@@ -216,7 +220,7 @@ impl BatchEnv {
             }
             let c = &configs[k as usize];
             let (o, o0) = (&c.observation, &c0.observation);
-            let checks: [(&'static str, bool); 10] = [
+            let checks: [(&'static str, bool); 11] = [
                 ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
                 ("sim.substeps", c.sim.substeps == c0.sim.substeps),
                 ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
@@ -248,6 +252,7 @@ impl BatchEnv {
                     "observation.wave_preview_spacing_s",
                     o.wave_preview_spacing_s == o0.wave_preview_spacing_s,
                 ),
+                ("residual.policy", c.residual.policy == c0.residual.policy),
             ];
             if let Some((field, _)) = checks.iter().find(|(_, ok)| !ok) {
                 return Err(EnvError::IncompatibleConfig { env: i, field });
@@ -296,6 +301,18 @@ impl BatchEnv {
             cold,
             obs: try_vec(n * OBS_DIM, 0.0, "num_envs", "the observations")?,
             sensors: Sensors::new(n, Layout::of(c0))?,
+            residual: match c0.residual.policy {
+                crate::config::ResidualPolicy::None => None,
+                policy => Some(Residual {
+                    policy,
+                    scale: index
+                        .iter()
+                        .map(|&k| configs[k as usize].residual.action_scale)
+                        .collect(),
+                    reference: None,
+                    commands: try_vec(n * ACT_DIM, 0.0, "num_envs", "the residual commands")?,
+                }),
+            },
             mode,
             components,
             simd: Simd::detect(),
@@ -446,8 +463,49 @@ impl BatchEnv {
                 };
                 sensors.env(i).update(&lay, &ev);
             }
+            if let Some(r) = self.residual.as_mut().and_then(|r| r.reference.as_mut()) {
+                r.reset_env(i);
+            }
         }
         self.started = self.hot.iter().all(|s| s.started);
+        Ok(())
+    }
+
+    /// The reference policy of residual control (`residual.policy`), `None` when off.
+    pub fn residual_policy(&self) -> Option<crate::config::ResidualPolicy> {
+        self.residual.as_ref().map(|r| r.policy)
+    }
+
+    /// Whether residual control is on and its reference controller attached.
+    pub fn has_reference(&self) -> bool {
+        self.residual
+            .as_ref()
+            .is_some_and(|r| r.reference.is_some())
+    }
+
+    /// Attaches the reference controller of residual control (`finstab_baselines`'
+    /// `residual::attach` builds the one `residual.policy` names), replacing any before; its
+    /// state is reset for every env. Fails without any change if the config has no residual
+    /// control or the controller serves another number of envs.
+    pub fn set_reference(&mut self, mut reference: Box<dyn Reference>) -> Result<(), EnvError> {
+        let n = self.n;
+        let Some(r) = self.residual.as_mut() else {
+            return Err(EnvError::InvalidArgument {
+                argument: "reference",
+                message: "the config has no residual control (residual.policy is \"none\")".into(),
+            });
+        };
+        if reference.num_envs() != n {
+            return Err(EnvError::Length {
+                argument: "reference",
+                expected: n,
+                got: reference.num_envs(),
+            });
+        }
+        for i in 0..n {
+            reference.reset_env(i);
+        }
+        r.reference = Some(reference);
         Ok(())
     }
 
@@ -502,6 +560,35 @@ impl BatchEnv {
                 return Err(EnvError::EpisodeEnded { env: i });
             }
         }
+        if let Some(r) = &self.residual {
+            if r.reference.is_none() {
+                return Err(EnvError::InvalidArgument {
+                    argument: "residual.policy",
+                    message: "residual control needs its reference controller: attach it with \
+                              finstab_baselines::residual::attach (the Python, server and \
+                              baselines front ends do)"
+                        .into(),
+                });
+            }
+        }
+        // Residual control: the reference's commands plus the scaled actions.
+        let mut residual = self.residual.take();
+        let actions = match residual.as_mut() {
+            Some(r) => r.commands(&self.obs, actions),
+            None => actions,
+        };
+        let result = self.step_checked(actions);
+        if let Some(r) = residual.as_mut().and_then(|r| r.reference.as_mut()) {
+            for i in (0..self.n).filter(|&i| self.hot[i].was_reset) {
+                r.reset_env(i);
+            }
+        }
+        self.residual = residual;
+        result
+    }
+
+    /// [`BatchEnv::step`] after its checks, with the final commands.
+    fn step_checked(&mut self, actions: &[f64]) -> Result<(), EnvError> {
         let sh = Shared {
             consts: &self.consts,
             mode: self.mode,
@@ -689,6 +776,7 @@ impl BatchEnv {
             cold: self.cold.clone(),
             obs: self.obs.clone(),
             sensors: self.sensors.clone(),
+            residual: self.residual.clone(),
             mode: self.mode,
             components: self.components,
             simd: self.simd,
@@ -725,6 +813,7 @@ impl BatchEnv {
         self.cold = other.cold.clone();
         self.obs = other.obs.clone();
         self.sensors = other.sensors.clone();
+        self.residual = other.residual.clone();
         self.started = other.started;
         Ok(())
     }

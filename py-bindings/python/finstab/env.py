@@ -82,6 +82,10 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     idealised wave radar that knows the coming wave exactly. Report results with the preview
     apart from those without.
 
+    With ``residual.policy = "rbf-coop"`` the action corrects the reference controller: the
+    command is rbf-coop's (computed in Rust in the step) plus ``residual.action_scale`` (0.5)
+    times the action.
+
     ## Rewards
 
     r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint term − capsize penalty,

@@ -17,7 +17,7 @@ import numpy as np
 
 from finstab import _core
 from finstab._frontend import ALLOWED
-from finstab.policies import Predict, policy_label, predictor
+from finstab.policies import Predict, policy_config, policy_label, predictor
 
 __all__ = ["moments", "policy_label", "predictor", "record", "save_png"]
 
@@ -41,7 +41,8 @@ def record(
     (0-based; step -1 = after the reset)."""
     from finstab.vector import FinStabVectorEnv
 
-    env = FinStabVectorEnv(1, config, autoreset_mode="disabled", info="all", num_threads=1,
+    env_config = policy_config(policy, config) if isinstance(policy, str) else config  # its sensors
+    env = FinStabVectorEnv(1, env_config, autoreset_mode="disabled", info="all", num_threads=1,
                            render_width_px=render_size[0], render_height_px=render_size[1])
     predict = predictor(policy, config, seed=seed) if isinstance(policy, str) else policy
     n = env.max_episode_steps if steps is None else int(steps)

@@ -15,7 +15,12 @@ import numpy as np
 
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
-__all__ = ["ALGOS", "POLICIES", "SEEDED", "Predict", "algo_class", "is_rllib_policy", "load_model", "policy_label", "predictor"]
+__all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "is_rllib_policy", "load_model",
+           "policy_config", "policy_label", "predictor"]
+
+#: The ``observation`` keys that shape the observation (the sensors): a trained policy's env
+#: must have its training values.
+SENSOR_KEYS = ("history_steps", "history_padding", "wave_preview_s", "wave_preview_spacing_s")
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")
@@ -70,6 +75,32 @@ def policy_label(name: str) -> str:
     return f"{p.parent.name}/{p.name}" if p.suffix == ".zip" or is_rllib_policy(name) else name
 
 
+def policy_config(name: str, config: Any) -> Any:
+    """The configuration to run policy ``name`` on: ``config`` with the sensor keys
+    (:data:`SENSOR_KEYS`) and the ``residual`` section of the run a trained policy comes from
+    (its ``run.json``: beside an SB3 model, or above an RLlib ``policy/`` directory), so that
+    its observation has the shape it was trained on and its action the meaning; ``config``
+    itself for the reference policies and for runs with neither."""
+    if name in POLICIES or name in SEEDED:
+        return config
+    run_file = Path(name).parent / "run.json"
+    if not run_file.is_file():
+        return config
+    from finstab._config import base_config
+
+    trained = json.loads(run_file.read_text()).get("config", {})
+    default = base_config(None)
+    seen = trained.get("observation", {})
+    sensors = {k: seen[k] for k in SENSOR_KEYS if k in seen and seen[k] != default["observation"][k]}
+    residual = trained.get("residual", default["residual"])
+    if not sensors and residual == default["residual"]:
+        return config
+    out = base_config(config)
+    out["observation"].update(sensors)
+    out["residual"] = dict(residual)
+    return out
+
+
 def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None) -> Predict:
     """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
     policy ``name`` (a reference-policy name, an SB3 model path, with its ``VecNormalize``
@@ -100,6 +131,6 @@ def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None
 
     from finstab.sb3 import FinStabVecEnv
 
-    vn = VecNormalize.load(str(vn_path), FinStabVecEnv(num_envs, config))
+    vn = VecNormalize.load(str(vn_path), FinStabVecEnv(num_envs, policy_config(name, config)))
     vn.training = False
     return lambda obs: np.asarray(model.predict(vn.normalize_obs(obs), deterministic=True)[0])

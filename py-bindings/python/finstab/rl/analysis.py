@@ -12,7 +12,7 @@ import numpy as np
 
 from finstab._config import base_config
 from finstab.baselines import make_policy
-from finstab.policies import predictor
+from finstab.policies import policy_config, predictor
 from finstab.rl.grid import EVAL_SEED, SPEEDS_KN
 
 __all__ = ["GAP_REFERENCE", "feedback_fit", "feedback_table", "gap_closed", "learning_curves", "reference_returns"]
@@ -106,7 +106,7 @@ def feedback_fit(policy: str, config: Any = "realistic", speeds_kn: Sequence[flo
     grid = [(ss, kn) for ss in sea_states for kn in speeds_kn]
     env_cfgs = [{"waves": {"sea_state": ss}, "ship": {"speed_kn": float(kn)}} for ss, kn in grid]
     n = len(grid)
-    env = FinStabVectorEnv(n, base, autoreset_mode="disabled", env_configs=env_cfgs)
+    env = FinStabVectorEnv(n, policy_config(policy, base), autoreset_mode="disabled", env_configs=env_cfgs)
     predict = predictor(policy, base, num_envs=n)
     obs, _ = env.reset(seed=seed)
     skip = int(round(base["sim"]["warmup_s"] / base["sim"]["dt_s"]))

@@ -19,7 +19,7 @@ from finstab import _core
 from finstab._config import base_config, resolve_layers
 from finstab.baselines import BOUND, POLICIES, SEEDED, make_policy
 from finstab.episode import record
-from finstab.policies import policy_label, predictor
+from finstab.policies import policy_config, policy_label, predictor
 from finstab.rl.analysis import GAP_REFERENCE, feedback_fit, feedback_table, gap_closed
 from finstab.rl.grid import EVAL_SEED, conditions, env_configs
 from finstab.rl.report import write
@@ -36,7 +36,7 @@ def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]],
     from finstab.sb3 import FinStabVecEnv
 
     predict = predictor(name, base, num_envs=n)  # the model, behind its VecNormalize statistics
-    env = FinStabVecEnv(n, base, env_configs=env_cfgs)
+    env = FinStabVecEnv(n, policy_config(name, base), env_configs=env_cfgs)  # with its sensors
     env.seed(seed)
     obs: Any = env.reset()  # VecEnvObs: step() returns the wider type
     done = np.zeros(n, bool)

@@ -1,0 +1,54 @@
+//! Residual control ([`crate::config::ResidualConfig`]): the batch asks a reference
+//! controller for its commands from the plain observations, adds the scaled actions and steps
+//! with the sum. The controller is attached from outside the core (`finstab_baselines`'
+//! `residual::attach`), since the core knows no controller.
+
+use crate::config::ResidualPolicy;
+
+/// A reference controller the batch consults at every step of residual control: the
+/// shape of `finstab_baselines`' `Policy`, plus a copy for snapshots.
+pub trait Reference: Send + Sync {
+    /// Number of envs it serves (the batch's).
+    fn num_envs(&self) -> usize;
+    /// Forgets env `i`'s state: the batch calls it whenever env `i` starts an episode.
+    fn reset_env(&mut self, i: usize);
+    /// Commands of every env (row-major `num_envs × 2`, fractions of the mechanical limit in
+    /// [-1, 1]) from their plain observations (row-major `num_envs × OBS_DIM`).
+    fn act(&mut self, obs: &[f32], commands: &mut [f64]);
+    /// A copy with the same state (for [`super::BatchEnv::try_clone`]).
+    fn box_clone(&self) -> Box<dyn Reference>;
+}
+
+/// The residual part of a batch: its reference (once attached) and its command buffer.
+pub(crate) struct Residual {
+    pub policy: ResidualPolicy,
+    /// Action scale of each env's config.
+    pub scale: Vec<f64>,
+    pub reference: Option<Box<dyn Reference>>,
+    pub commands: Vec<f64>,
+}
+
+impl Clone for Residual {
+    fn clone(&self) -> Self {
+        Residual {
+            policy: self.policy,
+            scale: self.scale.clone(),
+            reference: self.reference.as_ref().map(|r| r.box_clone()),
+            commands: self.commands.clone(),
+        }
+    }
+}
+
+impl Residual {
+    /// The commands for `actions`: the reference's from `obs` plus the scaled actions (in
+    /// `self.commands`). The reference must be attached.
+    pub fn commands(&mut self, obs: &[f32], actions: &[f64]) -> &[f64] {
+        if let Some(r) = self.reference.as_mut() {
+            r.act(obs, &mut self.commands);
+        }
+        for (k, (c, a)) in self.commands.iter_mut().zip(actions).enumerate() {
+            *c += self.scale[k / crate::env::ACT_DIM] * a;
+        }
+        &self.commands
+    }
+}

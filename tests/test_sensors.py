@@ -261,3 +261,37 @@ def test_residual_is_refused_by_the_server_and_validated() -> None:
     env.reset(seed=0)
     env.step(np.zeros(2, np.float32))
     assert env.unwrapped.config["residual"] == {"policy": "rbf-coop", "action_scale": 1.0}
+
+
+def test_trained_policies_run_on_their_runs_sensors_and_residual(tmp_path: Any) -> None:
+    import json
+
+    from finstab._config import base_config
+    from finstab.policies import policy_config
+
+    run = tmp_path / "run"
+    run.mkdir()
+    trained = base_config("train")
+    trained["observation"]["history_steps"] = 4
+    trained["residual"]["policy"] = "rbf-coop"
+    (run / "run.json").write_text(json.dumps({"algo": "ppo", "config": trained}))
+    cfg = policy_config(str(run / "model.zip"), "realistic")
+    assert cfg["observation"]["history_steps"] == 4
+    assert cfg["residual"]["policy"] == "rbf-coop"
+    assert cfg["ship"] == base_config("realistic")["ship"]  # the rest is the evaluation's
+    # The reference policies and runs without sensors keep the configuration as given.
+    assert policy_config("rbf-coop", "realistic") == "realistic"
+    (run / "run.json").write_text(json.dumps({"algo": "ppo", "config": base_config("train")}))
+    assert policy_config(str(run / "model.zip"), "realistic") == "realistic"
+
+
+def test_evaluate_on_the_default_sea_only() -> None:
+    from finstab.rl import evaluate
+
+    res = evaluate(["pid"], "realistic", episodes=2, grid="default", bound=False)
+    assert [(r["policy"], r["sea_state"], r["speed_kn"], r["obstacles"]) for r in res["rows"]] == [
+        ("pid", 5, 12.0, False)
+    ]
+    assert len(res["rows"][0]["rr"]) == 2
+    with pytest.raises(ValueError, match="grid"):
+        evaluate(["pid"], "realistic", grid="coarse", bound=False)

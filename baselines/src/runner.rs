@@ -53,7 +53,9 @@ pub struct EpisodeRecord {
 }
 
 /// Runs `episodes` episodes on every env (env i seeded `seed + i`, later episodes continuing
-/// its stream) and returns them in the order they finished, then by env.
+/// its stream) and returns them in the order they finished, then by env. The policy's actions
+/// are the commands: a config's residual control is ignored (the built-in policies are the
+/// references a residual policy is compared with).
 pub fn evaluate(
     configs: &[Config],
     policy: &mut dyn Policy,
@@ -61,8 +63,8 @@ pub fn evaluate(
     seed: u64,
     num_threads: usize,
 ) -> Result<Vec<EpisodeRecord>, EnvError> {
-    let mut env = BatchEnv::with_configs(configs, AutoresetMode::SameStep, num_threads)?;
-    crate::residual::attach(&mut env)?;
+    let configs = commands_as_given(configs);
+    let mut env = BatchEnv::with_configs(&configs, AutoresetMode::SameStep, num_threads)?;
     evaluate_env(&mut env, policy, episodes, seed)
 }
 
@@ -145,7 +147,7 @@ pub struct Trajectory {
 }
 
 /// Runs every env for `steps` steps from a reset with `seed` (env i: `seed + i`) and records
-/// its signals. `on_step` is called after every step with the policy (to record controller
+/// its signals (residual control ignored, as in [`evaluate`]). `on_step` is called after every step with the policy (to record controller
 /// state).
 pub fn rollout<P: Policy + ?Sized>(
     configs: &[Config],
@@ -158,8 +160,8 @@ pub fn rollout<P: Policy + ?Sized>(
     let n = configs.len();
     check(policy, n)?;
     let len = records(n, steps, MAX_ROLLOUT_RECORDS, "steps")?;
-    let mut env = BatchEnv::with_configs(configs, AutoresetMode::Disabled, num_threads)?;
-    crate::residual::attach(&mut env)?;
+    let configs = commands_as_given(configs);
+    let mut env = BatchEnv::with_configs(&configs, AutoresetMode::Disabled, num_threads)?;
     env.reset(Seeds::Base(seed), None)?;
     for i in 0..n {
         policy.reset_env(i);
@@ -234,4 +236,18 @@ fn check<P: Policy + ?Sized>(policy: &P, n: usize) -> Result<(), EnvError> {
         });
     }
     Ok(())
+}
+
+/// `configs` without residual control: the runner plays a policy's actions as the commands
+/// (the built-in policies are the references; a residual config's `residual` section is
+/// ignored here, as is done for every reference row beside a residual-trained policy).
+fn commands_as_given(configs: &[Config]) -> Vec<Config> {
+    configs
+        .iter()
+        .map(|c| {
+            let mut c = c.clone();
+            c.residual.policy = finstab_core::config::ResidualPolicy::None;
+            c
+        })
+        .collect()
 }

@@ -89,6 +89,15 @@ fn zero_action_is_rbf_coop() {
     for (x, y) in with_zero.iter().zip(&direct) {
         assert_eq!(format!("{:?}", x.stats), format!("{:?}", y.stats));
     }
+    // The runner plays a built-in policy's actions as commands, residual section or not.
+    let gains = RbfSmcGains::resolve(&GainRequest::Preset, "train").unwrap();
+    let mut rbf = RbfSmc::new(&vec![busy(); n], Mode::Cooperative, gains);
+    let ignored =
+        finstab_baselines::runner::evaluate(&vec![residual_cfg(0.5); n], &mut rbf, 2, 5, 1)
+            .unwrap();
+    for (x, y) in ignored.iter().zip(&direct) {
+        assert_eq!(format!("{:?}", x.stats), format!("{:?}", y.stats));
+    }
 }
 
 #[test]

@@ -177,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=None, help="first evaluation seed")
     e.add_argument("--out", default="evaluation", help="output directory")
     e.add_argument("--no-bound", action="store_true", help="no clairvoyant bound and no gap-closed column")
+    e.add_argument("--grid", default="full", choices=("full", "default"),
+                   help="full: sea states 3-6 x 8-18 kn x obstacles off/on (default); default: the default sea only "
+                        "(SS5, 12 kn, obstacles off)")
     pl = sub.add_parser("plot", help="one episode as time series (PNG)")
     pl.add_argument("--policy", nargs="+", default=["rbf-coop"],
                     help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
@@ -282,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
 
         res = evaluate(args.policy, args.config, episodes=args.episodes,
                        seed=EVAL_SEED if args.seed is None else args.seed, out=args.out, constraint=args.constraint,
-                       bound=not args.no_bound)
+                       bound=not args.no_bound, grid=args.grid)
         print(table(res))
         print()
         print(comparison(res))

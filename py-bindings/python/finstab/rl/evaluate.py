@@ -24,7 +24,12 @@ from finstab.rl.analysis import GAP_REFERENCE, feedback_fit, feedback_table, gap
 from finstab.rl.grid import EVAL_SEED, conditions, env_configs
 from finstab.rl.report import write
 
-__all__ = ["evaluate"]
+__all__ = ["DEFAULT_SEA", "GRIDS", "evaluate"]
+
+#: The evaluation grids: the full one and the default sea alone.
+GRIDS = ("full", "default")
+#: The default sea's condition: (sea state, speed in kn, obstacles on).
+DEFAULT_SEA = (5, 12.0, False)
 
 def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
     """One episode per env (env i seeded ``seed + i``): per-episode statistics."""
@@ -61,6 +66,7 @@ def evaluate(
     constraint: str | None = None,
     obstacles: Sequence[bool] = (False, True),
     bound: bool = True,
+    grid: str = "full",
 ) -> dict[str, Any]:
     """Evaluates every policy on the same episodes: ``episodes`` per (sea state, speed,
     obstacles) condition. With ``bound`` (default) the clairvoyant bound and rbf-coop run
@@ -70,10 +76,13 @@ def evaluate(
     with every episode's roll reduction, the configuration and :func:`summary`),
     ``evaluation_rr_by_sea_state.png``, ``evaluation_episode.png`` and ``feedback_fit.md``
     (:func:`feedback_fit` of every feedback policy but passive) to ``out`` if given; returns
-    the per-condition rows."""
+    the per-condition rows. ``grid``: ``"full"`` (sea states 3–6 × 8–18 kn × ``obstacles``)
+    or ``"default"`` (the default sea only: sea state 5, 12 kn, obstacles off)."""
     base = base_config(config, constraint)
-    grid = conditions(obstacles)
-    cfgs = env_configs(grid, episodes)
+    if grid not in GRIDS:
+        raise ValueError(f"grid: {grid!r} is not one of {', '.join(GRIDS)}")
+    cells = conditions(obstacles) if grid == "full" else [DEFAULT_SEA]
+    cfgs = env_configs(cells, episodes)
     dt = base["sim"]["dt_s"]
     rate = base["fins"]["max_rate_deg_s"]
     names = list(dict.fromkeys(policies))
@@ -84,7 +93,7 @@ def evaluate(
     for name in names:
         r = results[name]
         label = policy_label(name)
-        for c, (ss, kn, ob) in enumerate(grid):
+        for c, (ss, kn, ob) in enumerate(cells):
             sl = slice(c * episodes, (c + 1) * episodes)
             length_s = r["episode_length"][sl] * dt
             travel_deg_s = np.rad2deg(r["fin_travel_rad"][sl]) / (2 * length_s)  # per pair
@@ -113,7 +122,7 @@ def evaluate(
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         write(res, out)
-        _plot_one(policies, base, grid, cfgs, episodes, seed, out / "evaluation_episode.png")
+        _plot_one(policies, base, cells, cfgs, episodes, seed, out / "evaluation_episode.png")
         fits = {policy_label(name): feedback_fit(name, base, seed=seed) for name in policies
                 if name != "passive" and name not in SEEDED}
         if fits:

@@ -462,7 +462,7 @@ impl Default for ConstraintConfig {
     }
 }
 
-/// Reward r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint and capsize terms.
+/// Reward r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint, capsize and shield terms.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
@@ -475,6 +475,11 @@ pub struct RewardConfig {
     pub fin_rate_weight: f64,
     /// One-off penalty when the ship capsizes. Default 100. Valid [0, 1e9].
     pub capsize_penalty: f64,
+    /// Weight of Σ_pairs ((a·δ_max − δ_cmd)/δ_max)², the squared distance the shield moved
+    /// each pair's command in `project` mode (normalised by the mechanical limit): teaches a
+    /// policy to command inside the allowed interval it observes. Default 0 (off). Valid
+    /// [0, 1e6].
+    pub shield_weight: f64,
 }
 
 impl Default for RewardConfig {
@@ -484,6 +489,7 @@ impl Default for RewardConfig {
             roll_weight: 1.0,
             fin_rate_weight: 0.01,
             capsize_penalty: 100.0,
+            shield_weight: 0.0,
         }
     }
 }
@@ -1185,6 +1191,7 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
     check_num("reward.roll_weight", r.roll_weight, 0.0, 1e6, "")?;
     check_num("reward.fin_rate_weight", r.fin_rate_weight, 0.0, 1e6, "")?;
     check_num("reward.capsize_penalty", r.capsize_penalty, 0.0, 1e9, "")?;
+    check_num("reward.shield_weight", r.shield_weight, 0.0, 1e6, "")?;
     check_pos(
         "observation.encounter_horizon_s",
         c.observation.encounter_horizon_s,

@@ -299,3 +299,44 @@ fn snapshots_carry_the_sensors() {
         assert!(snapshot(&env, 0..3) == snapshot(&copy, 0..3), "step {step}");
     }
 }
+
+#[test]
+fn shield_weight_penalises_how_far_the_shield_moved_the_command() {
+    let n = 4;
+    let plain_cfg = busy();
+    let mut cfg = busy();
+    cfg.reward.shield_weight = 10.0;
+    let mut plain = BatchEnv::new(n, &plain_cfg, AutoresetMode::NextStep, 1).unwrap();
+    let mut env = BatchEnv::new(n, &cfg, AutoresetMode::NextStep, 1).unwrap();
+    plain.reset(Seeds::Base(2), None).unwrap();
+    env.reset(Seeds::Base(2), None).unwrap();
+    let max = cfg.fins.max_angle_deg.to_radians();
+    let mut moved_steps = 0;
+    for step in 0..600 {
+        let a = actions(n, step);
+        plain.step(&a).unwrap();
+        env.step(&a).unwrap();
+        for i in 0..n {
+            assert_eq!(env.observation(i), plain.observation(i));
+            if env.was_reset(i) {
+                assert_eq!(env.reward(i), 0.0);
+                continue;
+            }
+            let cmd = env.info(i).fin_command_rad;
+            let mut excess = 0.0;
+            for p in 0..2 {
+                let m = (a[i * 2 + p].clamp(-1.0, 1.0) * max - cmd[p]) / max;
+                excess += m * m;
+            }
+            if excess > 0.0 {
+                moved_steps += 1;
+            }
+            let want = plain.reward(i) - 10.0 * excess;
+            assert!(
+                (env.reward(i) - want).abs() <= 1e-12 * want.abs().max(1.0),
+                "step {step} env {i}"
+            );
+        }
+    }
+    assert!(moved_steps > 50, "{moved_steps} steps with a projection");
+}

@@ -129,6 +129,8 @@ pub(crate) struct Hot {
     pub clipped: [bool; NUM_PAIRS],
     pub reward: f64,
     pub violation: f64,
+    /// Σ_pairs ((raw − command)/max)² of the last command: how far the shield moved it.
+    pub shield_excess: f64,
     /// Commands after clipping and the shield, rad.
     pub cmd: [f64; NUM_PAIRS],
     /// Shield interval of each pair for the next command, rad.
@@ -152,6 +154,7 @@ impl Hot {
             clipped: [false; NUM_PAIRS],
             reward: 0.0,
             violation: 0.0,
+            shield_excess: 0.0,
             cmd: [0.0; NUM_PAIRS],
             allowed: [(0.0, 0.0); NUM_PAIRS],
             encounter: None,
@@ -263,12 +266,16 @@ pub(crate) fn command<const L: usize>(
     hot: &mut Hot,
     action: &[f64],
 ) {
+    let mut excess = 0.0;
     for (p, &a) in action.iter().enumerate().take(NUM_PAIRS) {
         let (cmd, clipped) = shield::command(a, k.max_angle, hot.allowed[p], k.project);
         block.cmd[p][lane] = cmd;
         hot.clipped[p] = clipped;
         hot.cmd[p] = cmd;
+        let moved = (a.clamp(-1.0, 1.0) * k.max_angle - cmd) / k.max_angle;
+        excess += moved * moved;
     }
+    hot.shield_excess = excess;
 }
 
 /// Everything after the integration of a lane (env `env` of the batch): penetration,
@@ -313,7 +320,10 @@ pub(crate) fn finish_step<const L: usize>(
     };
     let fin = [b.fin[0][l], b.fin[1][l]];
     let fin_prev = [b.fin_prev[0][l], b.fin_prev[1][l]];
-    let o = reward::outcome(k, roll, fin, fin_prev, violation, hot.step);
+    let mut o = reward::outcome(k, roll, fin, fin_prev, violation, hot.step);
+    if k.cfg.reward.shield_weight > 0.0 {
+        o.reward -= k.cfg.reward.shield_weight * hot.shield_excess;
+    }
     hot.stats.push(&StepRecord {
         t_s: t,
         warmup_s: k.cfg.sim.warmup_s,

@@ -219,12 +219,13 @@ def test_residual_command_is_rbf_coop_plus_the_scaled_action() -> None:
     ends = 0
     for a in action_sequence(n, 300, seed=9).clip(-1, 1):
         u, _ = ref.predict(p, episode_start=starts)
-        command = u.astype(np.float64) + scale * a.astype(np.float64)
+        command = np.clip(u.astype(np.float64) + scale * a.astype(np.float64), -1.0, 1.0)
         o, r, te, tr, info = env.step(a)
         p, r2, te2, tr2, info2 = plain.step(command)
         np.testing.assert_array_equal(o, p)
         np.testing.assert_array_equal(r, r2)
         np.testing.assert_array_equal(info["fin_command_rad"], info2["fin_command_rad"])
+        np.testing.assert_array_equal(info["clipped"], info2["clipped"])
         # NextStep: an env that ended resets on the next step, where its reference restarts.
         starts = te | tr
         ends += int(starts.sum())

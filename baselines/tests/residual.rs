@@ -50,7 +50,7 @@ fn command_is_the_reference_plus_the_scaled_action() {
             }
             rbf.act(plain.observations(), &mut u);
             for (c, x) in u.iter_mut().zip(&a) {
-                *c += scale * x;
+                *c = (*c + scale * x).clamp(-1.0, 1.0);
             }
             env.step(&a).unwrap();
             plain.step(&u).unwrap();

@@ -534,7 +534,8 @@ pub enum ResidualPolicy {
 
 /// Residual control: with a reference, the pair commands (as fractions of the mechanical
 /// limit) are the reference's command plus `action_scale` × the action, computed in the
-/// step (values beyond ±1 are clipped and flagged as any action's). The reference controller
+/// step and saturated at ±1 (not flagged as `clipped`, which keeps counting the shield's
+/// projections). The reference controller
 /// lives in `finstab_baselines` and is attached to the batch by the front ends
 /// (`finstab_baselines::residual::attach`); a [`crate::BatchEnv`] without one refuses to
 /// step.

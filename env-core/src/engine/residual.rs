@@ -40,14 +40,15 @@ impl Clone for Residual {
 }
 
 impl Residual {
-    /// The commands for `actions`: the reference's from `obs` plus the scaled actions (in
-    /// `self.commands`). The reference must be attached.
+    /// The commands for `actions`: the reference's from `obs` plus the scaled actions,
+    /// saturated at the mechanical limit ±1 (in `self.commands`), so that the env's `clipped`
+    /// flag keeps meaning the shield's projections. The reference must be attached.
     pub fn commands(&mut self, obs: &[f32], actions: &[f64]) -> &[f64] {
         if let Some(r) = self.reference.as_mut() {
             r.act(obs, &mut self.commands);
         }
         for (k, (c, a)) in self.commands.iter_mut().zip(actions).enumerate() {
-            *c += self.scale[k / crate::env::ACT_DIM] * a;
+            *c = (*c + self.scale[k / crate::env::ACT_DIM] * a).clamp(-1.0, 1.0);
         }
         &self.commands
     }

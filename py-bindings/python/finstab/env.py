@@ -84,7 +84,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
 
     With ``residual.policy = "rbf-coop"`` the action corrects the reference controller: the
     command is rbf-coop's (computed in Rust in the step) plus ``residual.action_scale`` (0.5)
-    times the action.
+    times the action, saturated at the fin limit.
 
     ## Rewards
 

@@ -13,6 +13,7 @@ python -m finstab reproduce --out docs/paper
 if [ $# -ge 1 ]; then
   runs="$1"
   cp "$runs/learning_curves.png" docs/learning_curves.png
+  cp "$runs/learning_curves_sensors.png" docs/learning_curves_sensors.png
   cp "$runs/plot_ppo_project.png" docs/learned_episode.png
   cp "$runs/plot_penalize.png" docs/learned_penalize.png
 fi

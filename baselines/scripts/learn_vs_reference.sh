@@ -39,7 +39,8 @@ if python -c "import ray.rllib" 2>/dev/null; then
     --config realistic --episodes 2 --out eval_rllib | tee eval_rllib.log
 fi
 # Memory, preview and residual control (docs/learning.md): PPO with 16 past observations, with
-# the 5 s wave preview, on top of rbf-coop (residual), and preview + residual; two runs at a
+# the 5 s wave preview, on top of rbf-coop (residual), preview + residual, and with the shield
+# penalty; then the default sea with 256 wave components (the caveat); two runs at a
 # time with one torch thread each (about 10 min a pair here), then the default sea's 16
 # held-out episodes and the grid, every run beside the bound, and their curves.
 configs="$(cd "$(dirname "$0")" && pwd)/configs"
@@ -54,15 +55,18 @@ wait "$p1"; wait "$p2"
 run_cfg ppo_preview5 "$configs/preview5.toml" & p1=$!
 run_cfg ppo_preview5_residual "$configs/preview5_residual.toml" & p2=$!
 wait "$p1"; wait "$p2"
-sensors="ppo_project/model.zip ppo_history16/model.zip ppo_residual/model.zip ppo_preview5/model.zip ppo_preview5_residual/model.zip"
+run_cfg ppo_shield "$configs/shield_weight.toml"
+sensors="ppo_project/model.zip ppo_shield/model.zip ppo_history16/model.zip ppo_residual/model.zip ppo_preview5/model.zip ppo_preview5_residual/model.zip"
 # shellcheck disable=SC2086
 python -m finstab evaluate --policy pid $sensors --config realistic --grid default --episodes 16 \
   --out eval_sensors_default | tee eval_sensors_default.log
 # shellcheck disable=SC2086
 python -m finstab evaluate --policy pid $sensors --config realistic --episodes 2 --out eval_sensors \
   | tee eval_sensors.log
-python -m finstab curves ppo_project ppo_history16 ppo_residual ppo_preview5 ppo_preview5_residual \
+python -m finstab curves ppo_project ppo_shield ppo_history16 ppo_residual ppo_preview5 ppo_preview5_residual \
   --out learning_curves_sensors.png | tee curves_sensors.log
+python -m finstab evaluate --policy ppo_project/model.zip ppo_preview5/model.zip ppo_shield/model.zip \
+  --config "$configs/realistic256.toml" --grid default --episodes 16 --out eval_default_256 | tee eval_default_256.log
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

@@ -248,6 +248,13 @@ def test_sensors_are_served(num_envs: int) -> None:
     remote.close()
 
 
+def test_residual_control_is_refused_by_name() -> None:
+    cfg = busy_config()
+    cfg["residual"] = {"policy": "rbf-coop"}
+    with pytest.raises(ValueError, match=r"residual\.policy: residual control is not served"):
+        FinStabVectorEnv(2, cfg, address=server().address)
+
+
 def test_disabled_mode_and_reset_masks_match() -> None:
     local, remote = _pair(FinStabVectorEnv, 3, busy_config(), autoreset_mode="disabled")
     for env in (local, remote):

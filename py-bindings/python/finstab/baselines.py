@@ -78,7 +78,7 @@ class _Policy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
-        """Actions for a batch of observations (shape ``(num_envs, 11)``, or ``(11,)`` for one
+        """Actions for a batch of observations (shape ``(num_envs, obs_dim)``, or ``(obs_dim,)`` for one
         env), as float32 of shape ``(num_envs, 2)`` (``(2,)``). SB3's signature: ``state`` is
         unused (the controller keeps its own) and the policy is deterministic."""
         obs = np.asarray(observation, dtype=np.float32)

@@ -25,7 +25,7 @@ SENSOR_KEYS = ("history_steps", "history_padding", "wave_preview_s", "wave_previ
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")
 
-#: A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action.
+#: A function from a (num_envs, obs_dim) float32 observation (obs_dim = 11 without sensors) to a (num_envs, 2) action.
 Predict = Callable[[np.ndarray], np.ndarray]
 
 
@@ -102,7 +102,7 @@ def policy_config(name: str, config: Any) -> Any:
 
 
 def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None) -> Predict:
-    """A function from a (num_envs, 11) float32 observation to a (num_envs, 2) action for
+    """A function from a (num_envs, obs_dim) float32 observation to a (num_envs, 2) action for
     policy ``name`` (a reference-policy name, an SB3 model path, with its ``VecNormalize``
     statistics if saved beside it, or an RLlib run's policy directory, behind its
     observation filter) on ``config``. Reference policies keep per-env state: feed it the

@@ -2,7 +2,7 @@
 //!
 //! r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint term − capsize penalty
 //! − w_shield Σ_pairs ((a·δ_max − δ_cmd)/δ_max)² (`reward.*`; the last term, 0 by default,
-//! is added in [`super::finish_step`] from the command the shield moved), where Δδ is a
+//! is added in the step's finish from the command the shield moved), where Δδ is a
 //! pair's travel in the step. The constraint term is 0 in
 //! `project` mode, `constraint.penalty` × penetration depth (m) in `penalize` mode and
 //! `constraint.penalty` at a contact in `terminate` mode.

@@ -67,6 +67,19 @@ python -m finstab curves ppo_project ppo_shield ppo_history16 ppo_residual ppo_p
   --out learning_curves_sensors.png | tee curves_sensors.log
 python -m finstab evaluate --policy ppo_project/model.zip ppo_preview5/model.zip ppo_shield/model.zip \
   --config "$configs/realistic256.toml" --grid default --episodes 16 --out eval_default_256 | tee eval_default_256.log
+# The preview with a 128-128 network, 4 M steps; docs/learning.md reports its 2.4 M-step
+# checkpoint (the run of the table was stopped there for time).
+if [ ! -f ppo_preview5_wide/run.json ]; then
+  OMP_NUM_THREADS=1 python -m finstab train --algo ppo --config "$configs/preview5.toml" --timesteps 4000000 \
+    --hyperparams 'policy_kwargs=dict(log_std_init=-1.0, net_arch=dict(pi=[128, 128], vf=[128, 128]))' \
+    --out ppo_preview5_wide --no-progress > ppo_preview5_wide.log 2>&1
+fi
+mkdir -p ppo_preview5_wide_2m4
+cp ppo_preview5_wide/checkpoints/ppo_2400000_steps.zip ppo_preview5_wide_2m4/model.zip
+cp ppo_preview5_wide/checkpoints/ppo_vecnormalize_2400000_steps.pkl ppo_preview5_wide_2m4/vecnormalize.pkl
+python -m finstab evaluate --policy ppo_preview5_wide_2m4/model.zip ppo_preview5/model.zip \
+  --config "$configs/realistic_preview5.toml" --grid default --episodes 16 --out eval_default_preview_wide \
+  | tee eval_default_preview_wide.log
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

@@ -253,7 +253,7 @@ def test_residual_zero_action_scores_like_rbf_coop() -> None:
         assert rr[int(e)] == x
 
 
-def test_residual_is_refused_by_the_server_and_validated() -> None:
+def test_residual_keys_are_validated_and_read_from_kwargs() -> None:
     with pytest.raises(ValueError, match=r"residual\.action_scale"):
         FinStabEnv(config={"residual": {"policy": "rbf-coop", "action_scale": 0.0}})
     with pytest.raises(ValueError, match=r"residual\.policy"):

@@ -901,6 +901,19 @@ fn check_num(field: &str, v: f64, lo: f64, hi: f64, unit: &str) -> Result<(), Co
     }
 }
 
+/// `v` (s) must be a whole number of `unit` (s), to 1e-6 relative; `what` names the units in
+/// the message ("control steps of 0.1 s").
+fn check_whole(field: &str, v: f64, unit: f64, what: &str) -> Result<(), ConfigError> {
+    let count = v / unit;
+    if (count - count.round()).abs() > 1e-6 * count.max(1.0) {
+        return Err(ConfigError::invalid(
+            field,
+            format!("{v} s is not a whole number of {what}"),
+        ));
+    }
+    Ok(())
+}
+
 fn check_pos(field: &str, v: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 && v <= hi {
         Ok(())
@@ -933,16 +946,12 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         ));
     }
     check_num("sim.episode_s", s.episode_s, s.dt_s, 1e6, "s")?;
-    let steps = s.episode_s / s.dt_s;
-    if (steps - steps.round()).abs() > 1e-6 * steps.max(1.0) {
-        return Err(ConfigError::invalid(
-            "sim.episode_s",
-            format!(
-                "{} s is not a whole number of control steps of {} s",
-                s.episode_s, s.dt_s
-            ),
-        ));
-    }
+    check_whole(
+        "sim.episode_s",
+        s.episode_s,
+        s.dt_s,
+        &format!("control steps of {} s", s.dt_s),
+    )?;
     check_pos("sim.capsize_deg", s.capsize_deg, 90.0, "deg")?;
     check_num("sim.warmup_s", s.warmup_s, 0.0, 1e6, "s")?;
     check_num("sim.gravity_m_s2", s.gravity_m_s2, 9.0, 10.5, "m/s²")?;
@@ -1224,27 +1233,21 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
     )?;
     check_pos("residual.action_scale", c.residual.action_scale, 2.0, "")?;
     if o.wave_preview_s > 0.0 {
-        let per_step = o.wave_preview_spacing_s / s.dt_s;
-        if (per_step - per_step.round()).abs() > 1e-6 * per_step.max(1.0) {
-            return Err(ConfigError::invalid(
-                "observation.wave_preview_spacing_s",
-                format!(
-                    "{} s is not a whole number of control steps of {} s",
-                    o.wave_preview_spacing_s, s.dt_s
-                ),
-            ));
-        }
-        let spacings = o.wave_preview_s / o.wave_preview_spacing_s;
-        if (spacings - spacings.round()).abs() > 1e-6 * spacings.max(1.0) {
-            return Err(ConfigError::invalid(
-                "observation.wave_preview_s",
-                format!(
-                    "{} s is not a whole number of spacings of {} s \
-                     (observation.wave_preview_spacing_s)",
-                    o.wave_preview_s, o.wave_preview_spacing_s
-                ),
-            ));
-        }
+        check_whole(
+            "observation.wave_preview_spacing_s",
+            o.wave_preview_spacing_s,
+            s.dt_s,
+            &format!("control steps of {} s", s.dt_s),
+        )?;
+        check_whole(
+            "observation.wave_preview_s",
+            o.wave_preview_s,
+            o.wave_preview_spacing_s,
+            &format!(
+                "spacings of {} s (observation.wave_preview_spacing_s)",
+                o.wave_preview_spacing_s
+            ),
+        )?;
     }
     Ok(())
 }

@@ -303,8 +303,7 @@ impl BatchEnv {
             sensors: Sensors::new(n, Layout::of(c0))?,
             residual: match c0.residual.policy {
                 crate::config::ResidualPolicy::None => None,
-                policy => Some(Residual {
-                    policy,
+                crate::config::ResidualPolicy::RbfCoop => Some(Residual {
                     scale: index
                         .iter()
                         .map(|&k| configs[k as usize].residual.action_scale)
@@ -473,7 +472,10 @@ impl BatchEnv {
 
     /// The reference policy of residual control (`residual.policy`), `None` when off.
     pub fn residual_policy(&self) -> Option<crate::config::ResidualPolicy> {
-        self.residual.as_ref().map(|r| r.policy)
+        // The batch's configs agree on it (checked at construction).
+        self.residual
+            .as_ref()
+            .map(|_| self.consts[0].cfg.residual.policy)
     }
 
     /// Whether residual control is on and its reference controller attached.
@@ -565,8 +567,8 @@ impl BatchEnv {
                 return Err(EnvError::InvalidArgument {
                     argument: "residual.policy",
                     message: "residual control needs its reference controller: attach it with \
-                              finstab_baselines::residual::attach (the Python, server and \
-                              baselines front ends do)"
+                              finstab_baselines::residual::attach (the Python front ends \
+                              do; the server does not serve residual control)"
                         .into(),
                 });
             }

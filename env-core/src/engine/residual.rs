@@ -3,8 +3,6 @@
 //! with the sum. The controller is attached from outside the core (`finstab_baselines`'
 //! `residual::attach`), since the core knows no controller.
 
-use crate::config::ResidualPolicy;
-
 /// A reference controller the batch consults at every step of residual control: the
 /// shape of `finstab_baselines`' `Policy`, plus a copy for snapshots.
 pub trait Reference: Send + Sync {
@@ -21,7 +19,6 @@ pub trait Reference: Send + Sync {
 
 /// The residual part of a batch: its reference (once attached) and its command buffer.
 pub(crate) struct Residual {
-    pub policy: ResidualPolicy,
     /// Action scale of each env's config.
     pub scale: Vec<f64>,
     pub reference: Option<Box<dyn Reference>>,
@@ -31,7 +28,6 @@ pub(crate) struct Residual {
 impl Clone for Residual {
     fn clone(&self) -> Self {
         Residual {
-            policy: self.policy,
             scale: self.scale.clone(),
             reference: self.reference.as_ref().map(|r| r.box_clone()),
             commands: self.commands.clone(),

@@ -147,10 +147,42 @@ def test_preview_samples_reappear_as_time_passes() -> None:
     assert np.abs(np.stack(history)[..., OBS_DIM:]).max() > 1e-3
 
 
+def test_uncertainty_preview_is_f_at_the_previews_times() -> None:
+    h, spacing = 2.0, 0.5
+    cfg = with_sensors(wave_preview_s=h, uncertainty_preview=True)
+    cfg["uncertainty"]["amplitude_rad_s2"] = [0.01, 0.05]
+    env = FinStabVectorEnv(2, cfg)
+    p = int(h / spacing) + 1
+    assert env.single_observation_space.shape == (OBS_DIM + 2 * p,)
+    names = env._core.observation_names()
+    assert names[OBS_DIM + p :] == [f"uncertainty_rad_s2[t+{j * spacing:g}s]" for j in range(p)]
+    assert env.single_observation_space.high[-1] == 1.0
+    obs, _ = env.reset(seed=4)
+    omega, dt = 1.0, 0.1  # uncertainty.frequency_rad_s, sim.dt_s
+    steps, ended = np.zeros(2, int), np.zeros(2, bool)
+    amps = set()
+    for a in action_sequence(2, 200, seed=1):
+        obs, _, term, trunc, _ = env.step(a)
+        assert env.observation_space.contains(obs)
+        steps = np.where(ended, 0, steps + 1)  # NextStep: an ended episode resets next step
+        ended = term | trunc
+        for i in range(2):
+            amp = env._core.episode_params(i)["uncertainty_amplitude_rad_s2"]
+            amps.add(amp)
+            want = amp * np.sin(omega * (steps[i] * dt + spacing * np.arange(p)))
+            np.testing.assert_allclose(obs[i, OBS_DIM + p :], want.astype(np.float32), atol=2e-8)
+    assert len(amps) > 4  # every episode its own amplitude
+    # The wave preview is unchanged by it.
+    wave_only = FinStabVectorEnv(2, with_sensors(wave_preview_s=h))
+    o2, _ = wave_only.reset(seed=4)
+    o1, _ = env.reset(seed=4)
+    np.testing.assert_array_equal(o1[:, : OBS_DIM + p], o2)
+
+
 def test_checkers_pass_with_sensors() -> None:
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-    cfg = with_sensors(history_steps=2, wave_preview_s=2.0)
+    cfg = with_sensors(history_steps=2, wave_preview_s=2.0, uncertainty_preview=True)
     check_env(FinStabEnv(config=cfg), skip_render_check=True)
     sb3_check_env(FinStabEnv(config=cfg), warn=True)
 
@@ -184,6 +216,7 @@ def test_reference_controllers_read_the_plain_part() -> None:
         ({"wave_preview_s": 5.0, "wave_preview_spacing_s": 0.25}, "observation.wave_preview_spacing_s"),
         ({"wave_preview_s": 1.2}, "observation.wave_preview_s"),
         ({"wave_preview_s": -1.0}, "observation.wave_preview_s"),
+        ({"uncertainty_preview": True}, "observation.uncertainty_preview"),
     ],
 )
 def test_bad_sensor_keys_name_the_key(keys: dict[str, Any], field: str) -> None:

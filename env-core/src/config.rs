@@ -517,6 +517,12 @@ pub struct ObservationConfig {
     /// Spacing of the wave preview's samples, s. Default 0.5. Valid (0, 10], a whole number
     /// of control steps `sim.dt_s` (checked when the preview is on).
     pub wave_preview_spacing_s: f64,
+    /// Whether the preview also carries the model uncertainty f(t) (rad/s²) at the same
+    /// times as α_m: what the `mpc` controller and the bound know beside the waves. No
+    /// sensor measures it (f is the paper's model error, here a known function of time):
+    /// report results with it apart from those with the wave preview alone. Default false.
+    /// Needs `wave_preview_s` > 0.
+    pub uncertainty_preview: bool,
 }
 
 /// The reference controller of residual control ([`ResidualConfig::policy`]).
@@ -583,6 +589,7 @@ impl Default for ObservationConfig {
             history_padding: HistoryPadding::Reset,
             wave_preview_s: 0.0,
             wave_preview_spacing_s: 0.5,
+            uncertainty_preview: false,
         }
     }
 }
@@ -1232,6 +1239,13 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         "s",
     )?;
     check_pos("residual.action_scale", c.residual.action_scale, 2.0, "")?;
+    if o.uncertainty_preview && o.wave_preview_s <= 0.0 {
+        return Err(ConfigError::invalid(
+            "observation.uncertainty_preview",
+            "needs the wave preview on (observation.wave_preview_s > 0): it shares its times"
+                .to_string(),
+        ));
+    }
     if o.wave_preview_s > 0.0 {
         check_whole(
             "observation.wave_preview_spacing_s",

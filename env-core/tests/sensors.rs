@@ -340,3 +340,140 @@ fn shield_weight_penalises_how_far_the_shield_moved_the_command() {
     }
     assert!(moved_steps > 50, "{moved_steps} steps with a projection");
 }
+
+#[test]
+fn uncertainty_preview_is_the_kernels_uncertainty_ahead() {
+    // The recorded inputs hold f as the kernel integrates it (its phasor, at every half
+    // substep): the preview's samples are those values ahead, to float32 rounding.
+    let mut cfg = Config::preset("train").unwrap();
+    cfg.uncertainty.amplitude_rad_s2 = Sampled::Range(0.01, 0.05);
+    cfg.observation.wave_preview_s = 5.0;
+    cfg.observation.uncertainty_preview = true;
+    let (n, p) = (3, 11);
+    let mut env = BatchEnv::new(n, &cfg, AutoresetMode::NextStep, 1).unwrap();
+    assert_eq!(env.obs_dim(), OBS_DIM + 2 * p);
+    env.reset(Seeds::Base(40), None).unwrap();
+    let rec: Vec<_> = (0..n)
+        .map(|i| finstab_core::inputs::record(&cfg, 40 + i as u64).unwrap())
+        .collect();
+    let half = rec[0].half_steps();
+    let steps = env.max_episode_steps() as usize;
+    let mut checked = 0;
+    for step in 0..(steps - 60) {
+        if step > 0 {
+            env.step(&actions(n, step)).unwrap();
+        }
+        for (i, r) in rec.iter().enumerate() {
+            let s = env.elapsed_steps(i) as usize;
+            assert_eq!(s, step);
+            let row = env.observation(i);
+            for j in 0..p {
+                let want = r.uncertainty_rad_s2[(s + 5 * j) * half] as f32;
+                let got = row[OBS_DIM + p + j];
+                let tol = f32::EPSILON * want.abs().max(1e-6);
+                assert!(
+                    (got - want).abs() <= tol,
+                    "step {step} env {i} +{j}: {got} vs {want}"
+                );
+                checked += 1;
+            }
+            // The wave preview stays where it was.
+            let t = env.time_s(i);
+            let want = slope_at(env.wave_components(i), t + 0.5) as f32;
+            assert!((row[OBS_DIM + 1] - want).abs() <= f32::EPSILON * want.abs().max(1e-6));
+        }
+    }
+    assert!(checked > 50_000);
+    // Each episode has its own amplitude.
+    let amps: Vec<f64> = (0..n)
+        .map(|i| env.episode_params(i).uncertainty_amplitude_rad_s2)
+        .collect();
+    assert!(amps[0] != amps[1] && amps[1] != amps[2]);
+}
+
+#[test]
+fn uncertainty_preview_follows_every_episode() {
+    // Through autoresets (NextStep and SameStep, whose final observations keep the ended
+    // episode's uncertainty): f = A sin(ω t) at the preview's times, A the episode's own.
+    let mut cfg = with_sensors(busy(), 1, HistoryPadding::Reset, 2.0);
+    cfg.uncertainty.amplitude_rad_s2 = Sampled::Range(0.01, 0.05);
+    cfg.observation.uncertainty_preview = true;
+    let omega = cfg.uncertainty.frequency_rad_s;
+    let (n, p) = (3, 5);
+    let base = 2 * OBS_DIM + p;
+    for mode in [AutoresetMode::NextStep, AutoresetMode::SameStep] {
+        let mut env = BatchEnv::new(n, &cfg, mode, 1).unwrap();
+        env.reset(Seeds::Base(9), None).unwrap();
+        let mut amp = vec![0.0; n];
+        let (mut resets, mut finals) = (0, 0);
+        for step in 0..800 {
+            let before: Vec<(f64, f64)> = (0..n)
+                .map(|i| {
+                    (
+                        env.episode_params(i).uncertainty_amplitude_rad_s2,
+                        env.time_s(i),
+                    )
+                })
+                .collect();
+            env.step(&actions(n, step)).unwrap();
+            for i in 0..n {
+                let a = env.episode_params(i).uncertainty_amplitude_rad_s2;
+                if env.was_reset(i) {
+                    resets += 1;
+                    assert_ne!(a, amp[i], "a new episode draws its amplitude");
+                }
+                amp[i] = a;
+                let t = env.time_s(i);
+                for j in 0..p {
+                    let want = (a * (omega * (t + j as f64 * 0.5)).sin()) as f32;
+                    let got = env.observation(i)[base + j];
+                    assert!((got - want).abs() <= 2e-8, "step {step} env {i} +{j}");
+                }
+                if let Some((fin, _)) = env.final_step(i) {
+                    // The ended episode's last observation, one step after `before`.
+                    let (a0, t0) = before[i];
+                    let want = (a0 * (omega * (t0 + 0.1)).sin()) as f32;
+                    assert!(
+                        (fin[base] - want).abs() <= 2e-8,
+                        "final, step {step} env {i}"
+                    );
+                    finals += 1;
+                }
+            }
+        }
+        assert!(resets > 20, "{resets} resets");
+        assert_eq!(finals > 0, mode == AutoresetMode::SameStep);
+    }
+}
+
+#[test]
+fn uncertainty_preview_keys_names_and_bounds() {
+    let mut c = with_sensors(Config::default(), 0, HistoryPadding::Reset, 1.0);
+    c.observation.uncertainty_preview = true;
+    assert_eq!(observation_dim(&c), OBS_DIM + 6);
+    let names = observation_names(&c);
+    assert_eq!(names[OBS_DIM + 2], "wave_slope_rad[t+1s]");
+    assert_eq!(names[OBS_DIM + 3], "uncertainty_rad_s2[t+0s]");
+    assert_eq!(names[OBS_DIM + 5], "uncertainty_rad_s2[t+1s]");
+    let (lo, hi) = observation_bounds(&c);
+    assert_eq!(hi[OBS_DIM + 2], std::f32::consts::FRAC_PI_2);
+    assert_eq!((lo[OBS_DIM + 3], hi[OBS_DIM + 5]), (-1.0, 1.0));
+    // It needs the wave preview, and a batch's configs agree on it.
+    let mut off = Config::default();
+    off.observation.uncertainty_preview = true;
+    match off.validate() {
+        Err(finstab_core::ConfigError::Invalid { field, .. }) => {
+            assert_eq!(field, "observation.uncertainty_preview")
+        }
+        other => panic!("expected an invalid field, got {other:?}"),
+    }
+    let mut wave_only = c.clone();
+    wave_only.observation.uncertainty_preview = false;
+    match BatchEnv::with_configs(&[c, wave_only], AutoresetMode::NextStep, 1) {
+        Err(EnvError::IncompatibleConfig { env, field }) => {
+            assert_eq!((env, field), (1, "observation.uncertainty_preview"));
+        }
+        Err(e) => panic!("unexpected error {e}"),
+        Ok(_) => panic!("accepted"),
+    }
+}

@@ -152,7 +152,7 @@ impl BatchEnv {
     /// the fields that fix array shapes and spaces: `sim.dt_s`, `sim.substeps`,
     /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`, the `observation`
     /// section (`encounter_horizon_s`, `history_steps`, `history_padding`, `wave_preview_s`,
-    /// `wave_preview_spacing_s`) and `residual.policy`.
+    /// `wave_preview_spacing_s`, `uncertainty_preview`) and `residual.policy`.
     ///
     /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
     /// [`MAX_THREADS`].
@@ -220,7 +220,7 @@ impl BatchEnv {
             }
             let c = &configs[k as usize];
             let (o, o0) = (&c.observation, &c0.observation);
-            let checks: [(&'static str, bool); 11] = [
+            let checks: [(&'static str, bool); 12] = [
                 ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
                 ("sim.substeps", c.sim.substeps == c0.sim.substeps),
                 ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
@@ -251,6 +251,10 @@ impl BatchEnv {
                 (
                     "observation.wave_preview_spacing_s",
                     o.wave_preview_spacing_s == o0.wave_preview_spacing_s,
+                ),
+                (
+                    "observation.uncertainty_preview",
+                    o.uncertainty_preview == o0.uncertainty_preview,
                 ),
                 ("residual.policy", c.residual.policy == c0.residual.policy),
             ];
@@ -452,13 +456,17 @@ impl BatchEnv {
             hot.has_final = false;
             if let Some(sensors) = &mut self.sensors {
                 let lay = sensors.layout;
-                let dt_s = self.consts[hot.consts_index as usize].dt;
+                let k = &self.consts[hot.consts_index as usize];
                 let ev = Event {
                     frame: &*row,
                     reset: Some(&cold.components),
                     final_frame: None,
                     step: hot.step,
-                    dt_s,
+                    dt_s: k.dt,
+                    uncertainty: (
+                        cold.params.uncertainty_amplitude_rad_s2,
+                        k.cfg.uncertainty.frequency_rad_s,
+                    ),
                 };
                 sensors.env(i).update(&lay, &ev);
             }
@@ -523,12 +531,17 @@ impl BatchEnv {
             for (j, e) in part.iter_mut().enumerate() {
                 let i = first + j;
                 let (h, c) = (&hot[i], &cold[i]);
+                let k = &consts[h.consts_index as usize];
                 let ev = Event {
                     frame: &obs[i * OBS_DIM..(i + 1) * OBS_DIM],
                     reset: h.was_reset.then_some(&c.components[..]),
                     final_frame: h.has_final.then_some(&c.final_obs[..]),
                     step: h.step,
-                    dt_s: consts[h.consts_index as usize].dt,
+                    dt_s: k.dt,
+                    uncertainty: (
+                        c.params.uncertainty_amplitude_rad_s2,
+                        k.cfg.uncertainty.frequency_rad_s,
+                    ),
                 };
                 e.update(&lay, &ev);
             }

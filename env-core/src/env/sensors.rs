@@ -1,6 +1,7 @@
 //! Sensors beyond the plain observation, off by default: a history of past observations and
-//! a wave preview ([`crate::config::ObservationConfig`]'s `history_steps`,
-//! `wave_preview_s`).
+//! a wave preview, optionally with the uncertainty's preview
+//! ([`crate::config::ObservationConfig`]'s `history_steps`, `wave_preview_s`,
+//! `uncertainty_preview`).
 //!
 //! # Layout of an observation with sensors
 //! | entries | what |
@@ -8,6 +9,7 @@
 //! | `0 .. 11` | the current observation ([`super::observation`]), so that every controller reading the plain layout works unchanged |
 //! | `11·k .. 11·(k+1)`, k = 1..=K | the observation of k steps ago (newest first) |
 //! | `11·(K+1) + j`, j = 0..P−1 | α_m(t + j·Δ), rad: the effective wave slope now and every Δ = `wave_preview_spacing_s` up to `wave_preview_s` ahead |
+//! | `11·(K+1) + P + j`, j = 0..P−1 | f(t + j·Δ), rad/s²: the model uncertainty at the same times (`uncertainty_preview` only) |
 //!
 //! K = `history_steps`; P = `wave_preview_s / wave_preview_spacing_s + 1` when the preview is
 //! on, else 0. The frames are newest first, the reverse of Gymnasium's
@@ -25,6 +27,12 @@
 //! with direct evaluation ([`crate::waves::slope_at`]) to ~1e-15 rad before the rounding to
 //! float32 (tested). Results with it must be reported apart from those without: a real ship
 //! does not know its sea this well.
+//!
+//! With `uncertainty_preview` the preview also carries f(t) = A sin(ω t), the paper's model
+//! uncertainty, at the same times, evaluated directly (A the episode's amplitude, ω
+//! `uncertainty.frequency_rad_s`, t the episode's time). That is the rest of what the `mpc`
+//! controller previews and the bound knows; no sensor could measure it, so it is a yardstick
+//! of what the wave preview alone misses, reported apart again.
 
 use std::f64::consts::FRAC_PI_2;
 
@@ -38,13 +46,19 @@ use super::observation::{frame_bounds, OBS_DIM, OBS_NAMES};
 /// no meaning; real seas stay far inside).
 pub const PREVIEW_BOUND_RAD: f32 = FRAC_PI_2 as f32;
 
+/// Bound of every uncertainty-preview entry, rad/s²: the largest valid
+/// `uncertainty.amplitude_rad_s2`.
+pub const UNCERTAINTY_BOUND_RAD_S2: f32 = 1.0;
+
 /// The shape of a config's observation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Layout {
     /// Observations per row: the current one and `history_steps` past ones.
     pub frames: usize,
-    /// Preview samples per row (0 without a preview).
+    /// Preview samples per row and previewed signal (0 without a preview).
     pub preview: usize,
+    /// Whether the uncertainty f is previewed beside α_m.
+    pub uncertainty: bool,
     /// Control steps between two preview samples.
     pub spacing_steps: usize,
     /// What fills the history after a reset.
@@ -65,6 +79,7 @@ impl Layout {
         Layout {
             frames: 1 + o.history_steps as usize,
             preview,
+            uncertainty: o.uncertainty_preview && preview > 0,
             spacing_steps,
             padding: o.history_padding,
         }
@@ -72,7 +87,16 @@ impl Layout {
 
     /// Length of one observation.
     pub fn dim(&self) -> usize {
-        self.frames * OBS_DIM + self.preview
+        self.frames * OBS_DIM + self.preview_len()
+    }
+
+    /// Entries of the preview: P samples of α_m, and P of f with the uncertainty preview.
+    pub fn preview_len(&self) -> usize {
+        if self.uncertainty {
+            2 * self.preview
+        } else {
+            self.preview
+        }
     }
 
     /// Whether the observation is the plain one (no history, no preview).
@@ -93,7 +117,7 @@ pub fn observation_dim(cfg: &Config) -> usize {
 
 /// The names of a config's observation entries, in order: [`OBS_NAMES`], then
 /// `"<name>[t-k]"` for the history (k = 1..=K), then `"wave_slope_rad[t+<s>s]"` for the
-/// preview.
+/// preview and `"uncertainty_rad_s2[t+<s>s]"` for the uncertainty's.
 pub fn observation_names(cfg: &Config) -> Vec<String> {
     let lay = Layout::of(cfg);
     let mut out = Vec::with_capacity(lay.dim());
@@ -105,12 +129,17 @@ pub fn observation_names(cfg: &Config) -> Vec<String> {
     for j in 0..lay.preview {
         out.push(format!("wave_slope_rad[t+{}s]", j as f64 * spacing));
     }
+    if lay.uncertainty {
+        for j in 0..lay.preview {
+            out.push(format!("uncertainty_rad_s2[t+{}s]", j as f64 * spacing));
+        }
+    }
     out
 }
 
 /// Bounds of a config's observation space: the plain bounds
 /// ([`super::observation::frame_bounds`]) for every frame, ±[`PREVIEW_BOUND_RAD`] for the
-/// preview.
+/// wave preview, ±[`UNCERTAINTY_BOUND_RAD_S2`] for the uncertainty's.
 pub fn observation_bounds(cfg: &Config) -> (Vec<f32>, Vec<f32>) {
     let lay = Layout::of(cfg);
     let (lo, hi) = frame_bounds(cfg);
@@ -120,13 +149,16 @@ pub fn observation_bounds(cfg: &Config) -> (Vec<f32>, Vec<f32>) {
         low.extend_from_slice(&lo);
         high.extend_from_slice(&hi);
     }
-    low.resize(lay.dim(), -PREVIEW_BOUND_RAD);
-    high.resize(lay.dim(), PREVIEW_BOUND_RAD);
+    let waves = lay.frames * OBS_DIM + lay.preview;
+    low.resize(waves, -PREVIEW_BOUND_RAD);
+    high.resize(waves, PREVIEW_BOUND_RAD);
+    low.resize(lay.dim(), -UNCERTAINTY_BOUND_RAD_S2);
+    high.resize(lay.dim(), UNCERTAINTY_BOUND_RAD_S2);
     (low, high)
 }
 
 /// One env's wave preview: α_m at the next `lead + 1` control-step times, and the phasors
-/// `lead` steps ahead.
+/// `lead` steps ahead; the env's step and its uncertainty (for the uncertainty preview).
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Preview {
     /// α_m at steps `s, s + 1, …, s + lead` (s the env's step), from position `head` on.
@@ -138,16 +170,33 @@ pub(crate) struct Preview {
     im: Vec<f64>,
     rot_re: Vec<f64>,
     rot_im: Vec<f64>,
+    /// The env's step in its episode.
+    step: u64,
+    /// The episode's uncertainty f = A sin(ω t): (A rad/s², ω rad/s).
+    unc: (f64, f64),
+    /// Control step, s.
+    dt_s: f64,
 }
 
 impl Preview {
     /// Starts the preview of an episode whose wave is `components`, at step `step` (control
     /// step `dt_s`, s), `lead` steps ahead.
-    fn start(&mut self, components: &[WaveComponent], step: u64, dt_s: f64, lead: usize) {
+    /// `unc` = (A rad/s², ω rad/s) of its uncertainty f = A sin(ω t).
+    fn start(
+        &mut self,
+        components: &[WaveComponent],
+        unc: (f64, f64),
+        step: u64,
+        dt_s: f64,
+        lead: usize,
+    ) {
         self.ring.clear();
         self.ring
             .extend((0..=lead).map(|m| slope_at(components, (step + m as u64) as f64 * dt_s)));
         self.head = 0;
+        self.step = step;
+        self.unc = unc;
+        self.dt_s = dt_s;
         let t = (step + lead as u64) as f64 * dt_s;
         self.re.clear();
         self.im.clear();
@@ -175,6 +224,7 @@ impl Preview {
         let len = self.ring.len();
         self.ring[self.head] = sum;
         self.head = (self.head + 1) % len;
+        self.step += 1;
     }
 
     /// Writes the samples every `spacing` steps from now into `out` (float32, clipped).
@@ -183,6 +233,26 @@ impl Preview {
         for (j, o) in out.iter_mut().enumerate() {
             let x = self.ring[(self.head + j * spacing) % len] as f32;
             *o = x.clamp(-PREVIEW_BOUND_RAD, PREVIEW_BOUND_RAD);
+        }
+    }
+
+    /// Writes the episode's f = A sin(ω t) at the same times as [`Preview::write`]'s samples
+    /// into `out` (float32, clipped).
+    fn write_uncertainty(&self, out: &mut [f32], spacing: usize) {
+        let (amp, omega) = self.unc;
+        for (j, o) in out.iter_mut().enumerate() {
+            let t = (self.step + (j * spacing) as u64) as f64 * self.dt_s;
+            let x = (amp * (omega * t).sin()) as f32;
+            *o = x.clamp(-UNCERTAINTY_BOUND_RAD_S2, UNCERTAINTY_BOUND_RAD_S2);
+        }
+    }
+
+    /// Writes the preview's entries of a row (`out`: the row after its frames).
+    fn write_all(&self, out: &mut [f32], lay: &Layout) {
+        let (waves, rest) = out.split_at_mut(lay.preview);
+        self.write(waves, lay.spacing_steps);
+        if lay.uncertainty {
+            self.write_uncertainty(rest, lay.spacing_steps);
         }
     }
 }
@@ -200,6 +270,8 @@ pub(crate) struct Event<'a> {
     pub step: u64,
     /// Control step, s.
     pub dt_s: f64,
+    /// The (new) episode's uncertainty f = A sin(ω t): (A rad/s², ω rad/s), read at resets.
+    pub uncertainty: (f64, f64),
 }
 
 /// One env's sensor state and rows: its observation row, its final-observation row
@@ -221,10 +293,7 @@ impl EnvSensors<'_> {
             shift_in(self.final_row, lay, fin);
             if let Some(p) = self.preview.as_deref_mut() {
                 p.advance();
-                p.write(
-                    &mut self.final_row[lay.frames * OBS_DIM..],
-                    lay.spacing_steps,
-                );
+                p.write_all(&mut self.final_row[lay.frames * OBS_DIM..], lay);
             }
         }
         match ev.reset {
@@ -239,7 +308,13 @@ impl EnvSensors<'_> {
                     }
                 }
                 if let Some(p) = self.preview.as_deref_mut() {
-                    p.start(components, ev.step, ev.dt_s, lay.lead_steps());
+                    p.start(
+                        components,
+                        ev.uncertainty,
+                        ev.step,
+                        ev.dt_s,
+                        lay.lead_steps(),
+                    );
                 }
             }
             None => {
@@ -250,7 +325,7 @@ impl EnvSensors<'_> {
             }
         }
         if let Some(p) = self.preview.as_deref() {
-            p.write(&mut self.row[lay.frames * OBS_DIM..], lay.spacing_steps);
+            p.write_all(&mut self.row[lay.frames * OBS_DIM..], lay);
         }
     }
 }
@@ -373,7 +448,7 @@ mod tests {
             .collect();
         let (dt, lead) = (0.1, 50);
         let mut p = Preview::default();
-        p.start(&comps, 0, dt, lead);
+        p.start(&comps, (0.0, 1.0), 0, dt, lead);
         for s in 0..3000u64 {
             for m in [0usize, 1, 25, 50] {
                 let want = slope_at(&comps, (s + m as u64) as f64 * dt);

@@ -80,7 +80,9 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     ``observation.wave_preview_s = H`` appends the effective wave slope α_m (rad, bounds
     ±π/2) now and every ``observation.wave_preview_spacing_s`` (0.5 s) up to H s ahead: an
     idealised wave radar that knows the coming wave exactly. Report results with the preview
-    apart from those without.
+    apart from those without. ``observation.uncertainty_preview = True`` adds the model
+    uncertainty f (rad/s², bounds ±1) at the same times: what the ``mpc`` controller
+    previews, which no sensor measures (a yardstick, reported apart again).
 
     With ``residual.policy = "rbf-coop"`` the action corrects the reference controller: the
     command is rbf-coop's (computed in Rust in the step) plus ``residual.action_scale`` (0.5)

@@ -20,7 +20,13 @@ __all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class"
 
 #: The ``observation`` keys that shape the observation (the sensors): a trained policy's env
 #: must have its training values.
-SENSOR_KEYS = ("history_steps", "history_padding", "wave_preview_s", "wave_preview_spacing_s")
+SENSOR_KEYS = (
+    "history_steps",
+    "history_padding",
+    "wave_preview_s",
+    "wave_preview_spacing_s",
+    "uncertainty_preview",
+)
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as.
 ALGOS = ("ppo", "sac", "td3")

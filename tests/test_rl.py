@@ -26,10 +26,11 @@ def short_config(tmp_path_factory) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["ppo", "sac", "td3"])
+@pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "ppo_lstm"])
 def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
     out = tmp_path / algo
-    hp = ["n_envs=4"] + (["n_steps=256", "batch_size=256"] if algo == "ppo" else ["learning_starts=200", "buffer_size=5000"])
+    hp = ["n_envs=4"] + (["n_steps=256", "batch_size=256"] if algo.startswith("ppo")
+                         else ["learning_starts=200", "buffer_size=5000"])
     assert main(["train", "--algo", algo, "--timesteps", "2048", "--config", short_config, "--out", str(out),
                  "--no-progress", "--eval-episodes", "2", "--hyperparams", *hp]) == 0
     for f in ("model.zip", "best_model.zip", "vecnormalize.pkl", "run.json", "evaluations.npz"):
@@ -83,6 +84,41 @@ def test_learning_curve_references_are_the_callbacks_episodes(short_config, tmp_
         from finstab.rl import learning_curves
 
         learning_curves([tmp_path], tmp_path / "x.png")
+
+
+def test_recurrent_predictor_carries_the_lstm_state(short_config, tmp_path) -> None:
+    """A RecurrentPPO model's predictor threads its LSTM state through an episode exactly as
+    sb3-contrib's documented loop does (state and episode_start fed back), and the state
+    matters: predicting every step from a fresh state gives other actions."""
+    from finstab.policies import predictor
+    from finstab.rl import train
+    from finstab.sb3 import FinStabVecEnv
+
+    train("ppo_lstm", 128, short_config, tmp_path, eval_episodes=1, evaluations=1, progress_bar=False,
+          tensorboard=False, checkpoints=0, overrides={"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1})
+    model_path = str(tmp_path / "model.zip")
+    predict = predictor(model_path, short_config, num_envs=3)
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    model = RecurrentPPO.load(model_path, device="cpu")
+    vn = VecNormalize.load(str(tmp_path / "vecnormalize.pkl"), FinStabVecEnv(3, short_config))
+    vn.training = False
+    env = FinStabVecEnv(3, short_config)
+    env.seed(5)
+    obs = env.reset()
+    state, start = None, np.ones(3, bool)
+    fresh_differs = 0
+    for _ in range(60):
+        got = predict(obs)
+        want, state = model.predict(vn.normalize_obs(obs), state=state, episode_start=start, deterministic=True)
+        np.testing.assert_array_equal(got, want)
+        fresh, _ = model.predict(vn.normalize_obs(obs), state=None, episode_start=np.ones(3, bool),
+                                 deterministic=True)
+        fresh_differs += int(not np.array_equal(fresh, want))
+        start = np.zeros(3, bool)
+        obs, _, _, _ = env.step(got)
+    assert fresh_differs > 50
 
 
 def test_train_rejects_unknown_hyperparameters(tmp_path) -> None:

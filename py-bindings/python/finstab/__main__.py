@@ -9,8 +9,9 @@
   (see ``finstab.experiments.paper``).
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
   (see ``finstab.experiments.bench``).
-- ``train --algo {ppo,sac,td3} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
-  SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``);
+- ``train --algo {ppo,sac,td3,ppo_lstm} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
+  SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``;
+  ``ppo_lstm``: sb3-contrib's ``RecurrentPPO``);
   ``--backend rllib [--num-env-runners K] [--envs-per-runner N] [--address auto|HOST:PORT]``
   trains PPO or SAC with Ray RLlib instead, on this machine or a Ray cluster (see
   ``finstab.rl.rllib``).
@@ -148,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     bq.add_argument("--quick", action="store_true", help="a short smoke (for CI)")
     bq.add_argument("--json", default=None, help="also write the raw results to FILE ('-': stdout)")
     t = sub.add_parser("train", help="train an SB3 agent (or an RLlib one: --backend rllib)")
-    t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3"))
+    t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3", "ppo_lstm"),
+                   help="ppo_lstm: sb3-contrib's RecurrentPPO (an LSTM policy; sb3 backend only)")
     t.add_argument("--backend", default="sb3", choices=("sb3", "rllib"),
                    help="sb3 (default) or rllib (Ray RLlib: ppo or sac, on this machine or a Ray cluster)")
     t.add_argument("--num-env-runners", type=int, default=None,

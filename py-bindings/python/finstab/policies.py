@@ -16,7 +16,7 @@ import numpy as np
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
 __all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "is_rllib_policy", "load_model",
-           "policy_config", "policy_label", "predictor"]
+           "model_predictor", "policy_config", "policy_label", "predictor"]
 
 #: The ``observation`` keys that shape the observation (the sensors): a trained policy's env
 #: must have its training values.
@@ -28,21 +28,54 @@ SENSOR_KEYS = (
     "uncertainty_preview",
 )
 
-#: The SB3 algorithms ``train`` offers and saved models are loaded as.
-ALGOS = ("ppo", "sac", "td3")
+#: The SB3 algorithms ``train`` offers and saved models are loaded as (``ppo_lstm``:
+#: sb3-contrib's ``RecurrentPPO``, under RL Baselines3 Zoo's name).
+ALGOS = ("ppo", "sac", "td3", "ppo_lstm")
 
 #: A function from a (num_envs, obs_dim) float32 observation (obs_dim = 11 without sensors) to a (num_envs, 2) action.
 Predict = Callable[[np.ndarray], np.ndarray]
 
 
 def algo_class(algo: str) -> Any:
-    """The SB3 class of ``algo`` (one of :data:`ALGOS`)."""
+    """The SB3 class of ``algo`` (one of :data:`ALGOS`; ``ppo_lstm`` is sb3-contrib's
+    ``RecurrentPPO``)."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
+    if algo == "ppo_lstm":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO
     from stable_baselines3 import PPO, SAC, TD3
 
     classes: dict[str, Any] = {"ppo": PPO, "sac": SAC, "td3": TD3}
-    if algo not in classes:
-        raise ValueError(f"algo: {algo!r} is not one of {', '.join(ALGOS)}")
     return classes[algo]
+
+
+def model_predictor(model: Any, normalize: Callable[[Any], Any] | None = None) -> Predict:
+    """The deterministic :data:`Predict` of a loaded SB3 model, behind ``normalize`` (a
+    ``VecNormalize``'s ``normalize_obs``) if given. A recurrent model (``RecurrentPPO``)
+    carries its LSTM state from call to call, starting fresh at the first call: feed it one
+    episode per env from its start, in order (as the reference policies)."""
+    norm: Callable[[Any], Any] = normalize if normalize is not None else (lambda obs: obs)
+    if not _is_recurrent(model):
+        return lambda obs: np.asarray(model.predict(norm(obs), deterministic=True)[0])
+    memory: dict[str, Any] = {"state": None, "start": None}
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        n = np.asarray(obs).shape[0]
+        start = memory["start"] if memory["start"] is not None else np.ones(n, bool)
+        action, memory["state"] = model.predict(
+            norm(obs), state=memory["state"], episode_start=start, deterministic=True
+        )
+        memory["start"] = np.zeros(n, bool)
+        return np.asarray(action)
+
+    return predict
+
+
+def _is_recurrent(model: Any) -> bool:
+    """Whether a loaded model keeps a recurrent state (sb3-contrib's ``RecurrentPPO``)."""
+    return hasattr(model.policy, "lstm_actor")
 
 
 def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
@@ -61,7 +94,7 @@ def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
         except Exception as e:  # noqa: BLE001 - try the next class
             last = e
     else:
-        raise ValueError(f"policy: cannot load {path} as a PPO, SAC or TD3 model ({last})")
+        raise ValueError(f"policy: cannot load {path} as a PPO, SAC, TD3 or RecurrentPPO model ({last})")
     vn = path.with_name("vecnormalize.pkl")
     return model, (vn if vn.exists() else None), run
 
@@ -132,11 +165,11 @@ def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None
                          "policy directory (OUT/policy of `train --backend rllib`)")
     model, vn_path, _ = load_model(name)
     if vn_path is None:
-        return lambda obs: np.asarray(model.predict(obs, deterministic=True)[0])
+        return model_predictor(model)
     from stable_baselines3.common.vec_env import VecNormalize
 
     from finstab.sb3 import FinStabVecEnv
 
     vn = VecNormalize.load(str(vn_path), FinStabVecEnv(num_envs, policy_config(name, config)))
     vn.training = False
-    return lambda obs: np.asarray(model.predict(vn.normalize_obs(obs), deterministic=True)[0])
+    return model_predictor(model, vn.normalize_obs)

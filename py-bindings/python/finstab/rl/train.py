@@ -1,9 +1,9 @@
 """Training stable-baselines3 agents on finstab (``python -m finstab train``).
 
-SB3 (PPO, SAC or TD3) on :class:`finstab.sb3.FinStabVecEnv` with ``VecNormalize`` (saved with
+SB3 (PPO, SAC, TD3, or sb3-contrib's RecurrentPPO as ``ppo_lstm``) on :class:`finstab.sb3.FinStabVecEnv` with ``VecNormalize`` (saved with
 the model), an evaluation on held-out seeds (the same episodes at every evaluation) that keeps
 the best model, TensorBoard logs, SB3's progress bar and checkpoints. Hyperparameters:
-``finstab/data/hyperparams/{ppo,sac,td3}.yml`` (RL Baselines3 Zoo's format).
+``finstab/data/hyperparams/{ppo,sac,td3,ppo_lstm}.yml`` (RL Baselines3 Zoo's format).
 """
 
 from __future__ import annotations

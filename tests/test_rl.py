@@ -121,6 +121,18 @@ def test_recurrent_predictor_carries_the_lstm_state(short_config, tmp_path) -> N
     assert fresh_differs > 50
 
 
+def test_linear_schedules_read_as_rl_zoo_reads_them() -> None:
+    from finstab.rl.train import schedules
+
+    hp = schedules({"learning_rate": "lin_3e-4", "clip_range": 0.2, "n_steps": 8})
+    assert hp["learning_rate"](1.0) == pytest.approx(3e-4) and hp["learning_rate"](0.25) == pytest.approx(7.5e-5)
+    assert hp["clip_range"] == 0.2 and hp["n_steps"] == 8
+    with pytest.raises(ValueError, match="learning_rate 'cos_1e-3'"):
+        schedules({"learning_rate": "cos_1e-3"})
+    with pytest.raises(ValueError, match="clip_range 'lin_x'"):
+        schedules({"clip_range": "lin_x"})
+
+
 def test_train_rejects_unknown_hyperparameters(tmp_path) -> None:
     from finstab.rl import train
 

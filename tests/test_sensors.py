@@ -329,3 +329,16 @@ def test_evaluate_on_the_default_sea_only() -> None:
     assert len(res["rows"][0]["rr"]) == 2
     with pytest.raises(ValueError, match="grid"):
         evaluate(["pid"], "realistic", grid="coarse", bound=False)
+
+
+def test_the_shipped_experiment_configs_are_valid() -> None:
+    """Every config of baselines/scripts/configs (learn_vs_reference.sh's runs) builds an env."""
+    from pathlib import Path
+
+    configs = sorted((Path(__file__).parents[1] / "baselines" / "scripts" / "configs").glob("*.toml"))
+    assert len(configs) >= 10
+    for path in configs:
+        env = FinStabVectorEnv(1, str(path))
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (1, len(env._core.observation_names())), path.name
+        env.close()

@@ -19,7 +19,7 @@ from finstab._config import base_config
 from finstab.policies import ALGOS, algo_class
 from finstab.rl.grid import EVAL_SEED
 
-__all__ = ["ENV_ID", "hyperparams", "hyperparams_file", "train"]
+__all__ = ["ENV_ID", "SCHEDULED", "hyperparams", "hyperparams_file", "schedules", "train"]
 
 
 #: The env id under which the hyperparameter files hold their entry (RL Zoo's format).
@@ -42,6 +42,33 @@ def hyperparams(algo: str) -> dict[str, Any]:
 
     data = yaml.safe_load(hyperparams_file(algo).read_text())
     return dict(data[ENV_ID])
+
+
+#: The hyperparameters that may be RL Baselines3 Zoo's linear schedules, ``"lin_<value>"``.
+SCHEDULED = ("learning_rate", "clip_range", "clip_range_vf")
+
+
+def schedules(hp: dict[str, Any]) -> dict[str, Any]:
+    """``hp`` with RL Baselines3 Zoo's schedules made functions: ``"lin_<value>"`` for
+    :data:`SCHEDULED` keys decays linearly from ``value`` at the start to 0 at the end of
+    training (SB3's ``progress_remaining`` × value), as ``rl_zoo3.train`` reads the same
+    file."""
+    out = dict(hp)
+    for key in SCHEDULED:
+        v = out.get(key)
+        if isinstance(v, str):
+            if not v.startswith("lin_"):
+                raise ValueError(f"hyperparams: {key} {v!r} is neither a number nor 'lin_<value>'")
+            try:
+                start = float(v[len("lin_"):])
+            except ValueError:
+                raise ValueError(f"hyperparams: {key} {v!r}: 'lin_' must be followed by a number") from None
+
+            def linear(progress_remaining: float, start: float = start) -> float:
+                return progress_remaining * start
+
+            out[key] = linear
+    return out
 
 
 class _HeldOutEval:
@@ -125,7 +152,7 @@ def train(
         verbose=verbose,
         device="cpu",
         tensorboard_log=str(out / "tb") if tensorboard else None,
-        **hp,
+        **schedules(hp),
     )
     per_eval = max(1, total // max(1, evaluations) // n_envs)
     callbacks = [

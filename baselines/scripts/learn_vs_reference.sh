@@ -80,6 +80,39 @@ cp ppo_preview5_wide/checkpoints/ppo_vecnormalize_2400000_steps.pkl ppo_preview5
 python -m finstab evaluate --policy ppo_preview5_wide_2m4/model.zip ppo_preview5/model.zip \
   --config "$configs/realistic_preview5.toml" --grid default --episodes 16 --out eval_default_preview_wide \
   | tee eval_default_preview_wide.log
+# What the wave preview misses (docs/learning.md, "What the wave preview misses"): the
+# wave-preview policies on the default sea without the model uncertainty f; PPO with the
+# preview of f too (what mpc sees; a linear learning-rate decay), with the wave preview and 4
+# past observations (stopped at 1.65 M steps for time in the documented run), and
+# RecurrentPPO without preview (1.6 M steps, under an hour).
+python -m finstab evaluate --policy ppo_preview5_wide_2m4/model.zip ppo_preview5/model.zip \
+  --config "$configs/realistic_preview5_no_uncertainty.toml" --grid default --episodes 16 \
+  --out eval_default_no_uncertainty | tee eval_default_no_uncertainty.log
+wide='policy_kwargs=dict(log_std_init=-1.0, net_arch=dict(pi=[128, 128], vf=[128, 128]))'
+if [ ! -f ppo_preview5_unc_lin/model.zip ]; then
+  OMP_NUM_THREADS=1 python -m finstab train --algo ppo --config "$configs/preview5_unc.toml" --timesteps 3000000 \
+    --hyperparams "$wide" learning_rate=lin_3e-4 --out ppo_preview5_unc_lin --no-progress > ppo_preview5_unc_lin.log 2>&1 &
+  p1=$!
+fi
+if [ ! -f ppo_lstm/model.zip ]; then
+  OMP_NUM_THREADS=1 python -m finstab train --algo ppo_lstm --config train --timesteps 1600000 \
+    --out ppo_lstm --no-progress > ppo_lstm.log 2>&1 &
+  p2=$!
+fi
+wait ${p1:-} ${p2:-}
+if [ ! -f ppo_preview5_hist4/model.zip ]; then
+  OMP_NUM_THREADS=1 python -m finstab train --algo ppo --config "$configs/preview5_hist4.toml" --timesteps 3000000 \
+    --hyperparams "$wide" --out ppo_preview5_hist4 --no-progress > ppo_preview5_hist4.log 2>&1
+fi
+python -m finstab evaluate --policy ppo_preview5_unc_lin/model.zip --grid default --episodes 16 \
+  --out eval_default_preview_unc | tee eval_default_preview_unc.log
+python -m finstab evaluate --policy ppo_preview5_unc_lin/model.zip --episodes 2 --out eval_preview_unc \
+  | tee eval_preview_unc.log
+python -m finstab evaluate --policy ppo_lstm/model.zip ppo_project/model.zip --grid default --episodes 16 \
+  --out eval_default_lstm | tee eval_default_lstm.log
+python -m finstab evaluate --policy ppo_lstm/model.zip --episodes 2 --out eval_lstm | tee eval_lstm.log
+python -m finstab curves ppo_project ppo_lstm ppo_preview5 ppo_preview5_unc_lin \
+  --out learning_curves_memory.png | tee curves_memory.log
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

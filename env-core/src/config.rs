@@ -410,7 +410,8 @@ impl Default for ObstacleConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct UncertaintyConfig {
-    /// Amplitude of f, rad/s² (sampled). Default 0.02 (paper). Valid [0, 1].
+    /// Amplitude of f, rad/s² (sampled). Default 0.02 (paper). Valid [0,
+    /// [`MAX_UNCERTAINTY_RAD_S2`]].
     pub amplitude_rad_s2: Sampled,
     /// Angular frequency of f, rad/s. Default 1.0 (paper). Valid [0, 100].
     pub frequency_rad_s: f64,
@@ -566,6 +567,10 @@ impl Default for ResidualConfig {
 
 /// Most past observations [`ObservationConfig::history_steps`] may ask for.
 pub const MAX_HISTORY_STEPS: u32 = 64;
+
+/// Largest amplitude of the model uncertainty [`UncertaintyConfig::amplitude_rad_s2`],
+/// rad/s².
+pub const MAX_UNCERTAINTY_RAD_S2: f64 = 1.0;
 
 /// Longest wave preview [`ObservationConfig::wave_preview_s`], s.
 pub const MAX_WAVE_PREVIEW_S: f64 = 60.0;
@@ -1189,7 +1194,7 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         "uncertainty.amplitude_rad_s2",
         &u.amplitude_rad_s2,
         0.0,
-        1.0,
+        MAX_UNCERTAINTY_RAD_S2,
         "rad/s²",
     )?;
     check_num(

@@ -459,14 +459,10 @@ impl BatchEnv {
                 let k = &self.consts[hot.consts_index as usize];
                 let ev = Event {
                     frame: &*row,
-                    reset: Some(&cold.components),
+                    reset: Some((&cold.components, k.uncertainty(&cold.params))),
                     final_frame: None,
                     step: hot.step,
                     dt_s: k.dt,
-                    uncertainty: (
-                        cold.params.uncertainty_amplitude_rad_s2,
-                        k.cfg.uncertainty.frequency_rad_s,
-                    ),
                 };
                 sensors.env(i).update(&lay, &ev);
             }
@@ -534,14 +530,12 @@ impl BatchEnv {
                 let k = &consts[h.consts_index as usize];
                 let ev = Event {
                     frame: &obs[i * OBS_DIM..(i + 1) * OBS_DIM],
-                    reset: h.was_reset.then_some(&c.components[..]),
+                    reset: h
+                        .was_reset
+                        .then(|| (&c.components[..], k.uncertainty(&c.params))),
                     final_frame: h.has_final.then_some(&c.final_obs[..]),
                     step: h.step,
                     dt_s: k.dt,
-                    uncertainty: (
-                        c.params.uncertainty_amplitude_rad_s2,
-                        k.cfg.uncertainty.frequency_rad_s,
-                    ),
                 };
                 e.update(&lay, &ev);
             }

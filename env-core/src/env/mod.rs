@@ -82,6 +82,14 @@ pub(crate) struct Consts {
 }
 
 impl Consts {
+    /// The uncertainty f = A sin(ω t) of an episode drawn as `params`: (A rad/s², ω rad/s).
+    pub fn uncertainty(&self, params: &EpisodeParams) -> (f64, f64) {
+        (
+            params.uncertainty_amplitude_rad_s2,
+            self.cfg.uncertainty.frequency_rad_s,
+        )
+    }
+
     /// From a validated config.
     pub fn new(cfg: &Config) -> Self {
         let f = &cfg.fins;

@@ -47,8 +47,8 @@ use super::observation::{frame_bounds, OBS_DIM, OBS_NAMES};
 pub const PREVIEW_BOUND_RAD: f32 = FRAC_PI_2 as f32;
 
 /// Bound of every uncertainty-preview entry, rad/s²: the largest valid
-/// `uncertainty.amplitude_rad_s2`.
-pub const UNCERTAINTY_BOUND_RAD_S2: f32 = 1.0;
+/// `uncertainty.amplitude_rad_s2` ([`crate::config::MAX_UNCERTAINTY_RAD_S2`]).
+pub const UNCERTAINTY_BOUND_RAD_S2: f32 = crate::config::MAX_UNCERTAINTY_RAD_S2 as f32;
 
 /// The shape of a config's observation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -261,8 +261,9 @@ impl Preview {
 pub(crate) struct Event<'a> {
     /// The env's new plain observation.
     pub frame: &'a [f32],
-    /// The new episode's wave, if the env was reset (its step is then `step`).
-    pub reset: Option<&'a [WaveComponent]>,
+    /// The new episode's wave and its uncertainty f = A sin(ω t), (A rad/s², ω rad/s), if
+    /// the env was reset (its step is then `step`).
+    pub reset: Option<(&'a [WaveComponent], (f64, f64))>,
     /// The final plain observation of an episode that ended and was reset in this step
     /// (`SameStep` mode).
     pub final_frame: Option<&'a [f32]>,
@@ -270,8 +271,6 @@ pub(crate) struct Event<'a> {
     pub step: u64,
     /// Control step, s.
     pub dt_s: f64,
-    /// The (new) episode's uncertainty f = A sin(ω t): (A rad/s², ω rad/s), read at resets.
-    pub uncertainty: (f64, f64),
 }
 
 /// One env's sensor state and rows: its observation row, its final-observation row
@@ -297,7 +296,7 @@ impl EnvSensors<'_> {
             }
         }
         match ev.reset {
-            Some(components) => {
+            Some((components, uncertainty)) => {
                 let hist = &mut self.row[..lay.frames * OBS_DIM];
                 hist[..OBS_DIM].copy_from_slice(ev.frame);
                 for k in 1..lay.frames {
@@ -308,13 +307,7 @@ impl EnvSensors<'_> {
                     }
                 }
                 if let Some(p) = self.preview.as_deref_mut() {
-                    p.start(
-                        components,
-                        ev.uncertainty,
-                        ev.step,
-                        ev.dt_s,
-                        lay.lead_steps(),
-                    );
+                    p.start(components, uncertainty, ev.step, ev.dt_s, lay.lead_steps());
                 }
             }
             None => {

@@ -262,3 +262,90 @@ def test_info_episode_keeps_exactly_the_episode_part(mode) -> None:
     assert ends > n
     with pytest.raises(ValueError, match="info"):
         FinStabVectorEnv(1, info="some")
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_large_batch_info_is_built_on_threads_with_the_same_values(mode) -> None:
+    """From 512 envs on, the info columns are written on the batch's threads: the info is
+    the same on 1 and 2 threads, and each env's row equals its own info."""
+    n, steps = 600, 170
+    cfg = busy_config()
+    envs = [FinStabVectorEnv(n, cfg, autoreset_mode=mode, num_threads=t) for t in (1, 2)]
+    infos = [e.reset(seed=17)[1] for e in envs]
+    assert_info_equal(infos[0], infos[1], "reset")
+    actions = action_sequence(n, steps, seed=8)
+    ends = 0
+    for k in range(steps):
+        outs = [e.step(actions[k]) for e in envs]
+        assert_info_equal(outs[0][4], outs[1][4], f"step {k}")
+        ends += int(outs[0][2].sum() + outs[0][3].sum())
+        info = outs[1][4]
+        for i in (0, 299, 300, 301, n - 1):  # both threads' parts
+            own = envs[1]._core.env_info(i)
+            for key, v in own.items():
+                assert info[f"_{key}"][i]
+                assert np.array_equal(np.asarray(info[key][i]), np.asarray(v)), (k, i, key)
+    assert ends > 200  # autoresets in both threads' parts
+
+
+def test_large_batch_reset_mask_info_has_zeros_outside_the_mask() -> None:
+    n = 600
+    env = FinStabVectorEnv(n, busy_config(), autoreset_mode=AutoresetMode.DISABLED, num_threads=2)
+    env.reset(seed=2)
+    mask = np.zeros(n, dtype=bool)
+    mask[::7] = True
+    mask[400:420] = True
+    _, info = env.reset(options={"reset_mask": mask})
+    assert np.array_equal(info["_roll_rad"], mask)
+    assert np.all(info["roll_rad"][~mask] == 0.0)
+    for i in np.flatnonzero(mask)[::11]:
+        assert info["roll_rad"][i] == env._core.env_info(int(i))["roll_rad"]
+
+
+def test_float32_actions_are_read_as_their_float64_values() -> None:
+    """float32 (the action space's dtype) goes to the core without a copy in numpy; the
+    results equal those of the same actions widened to float64 first, also when the array
+    is not contiguous."""
+    n, steps = 5, 120
+    cfg = busy_config()
+    a32 = action_sequence(n, steps, seed=4)
+    runs = []
+    for kind in ("f32", "f64", "strided"):
+        env = FinStabVectorEnv(n, cfg)
+        env.reset(seed=6)
+        out = []
+        for k in range(steps):
+            if kind == "f32":
+                a = a32[k]
+            elif kind == "f64":
+                a = a32[k].astype(np.float64)
+            else:
+                a = np.repeat(a32[k], 2, axis=1)[:, ::2]
+                assert a.dtype == np.float32 and not a.flags.c_contiguous
+            out.append(env.step(a)[:4])
+        runs.append(out)
+    for k in range(steps):
+        for x, y, z in zip(*(r[k] for r in runs)):
+            assert_array_identical(x, y, f"step {k}")
+            assert_array_identical(x, z, f"step {k}")
+    one32, one64 = FinStabEnv(cfg), FinStabEnv(cfg)
+    one32.reset(seed=3)
+    one64.reset(seed=3)
+    for k in range(steps):
+        x = one32.step(a32[k][0])
+        y = one64.step(a32[k][0].astype(np.float64))
+        assert_array_identical(x[0], y[0], f"step {k}")
+        assert x[1:4] == y[1:4]
+        if x[2] or x[3]:
+            one32.reset()
+            one64.reset()
+    # The core itself names what it takes.
+    two = FinStabVectorEnv(2)
+    core = two._core
+    core.reset(0, None)
+    with pytest.raises(TypeError, match="float64 or float32"):
+        core.step(np.zeros((2, 2), dtype=np.int64))
+    with pytest.raises(TypeError, match="float64 or float32"):
+        core.step([[0.0, 0.0], [0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"actions: expected shape \(2, 2\)"):
+        core.step(np.zeros((3, 2), dtype=np.float32))

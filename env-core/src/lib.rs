@@ -79,7 +79,7 @@ pub mod waves;
 pub use config::{Config, PRESETS};
 pub use engine::residual::Reference;
 pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS};
-pub use env::columns::{Column, Columns};
+pub use env::columns::{Column, Columns, RowsMut};
 pub use env::episode::EpisodeParams;
 pub use env::info::{FieldKind, FieldSink, FieldSpec, FieldVisitor, Fields, FieldsMut, StepInfo};
 pub use env::observation::{frame_bounds, obs, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};

@@ -444,3 +444,56 @@ fn identical_for_every_instruction_set_level() {
         }
     }
 }
+
+/// `info_columns` on the batch's threads writes exactly what pushing `info(i)` row by row
+/// gives, for every thread count, with a selection and with chosen fields, through
+/// autoresets (episode ends in the rows of every thread's part).
+#[test]
+fn info_columns_equal_the_infos_row_by_row_on_any_thread_count() {
+    use finstab_core::{Columns, Fields, StepInfo, MIN_PARALLEL_ENVS};
+    let n = MIN_PARALLEL_ENVS + 37;
+    let fields = StepInfo::schema();
+    let select: Vec<bool> = (0..n).map(|i| i % 3 != 1).collect();
+    let wanted: Vec<bool> = (0..fields.len()).map(|k| k % 2 == 0).collect();
+    let mut envs: Vec<BatchEnv> = [1, 2, 3]
+        .iter()
+        .map(|&t| {
+            let mut e = BatchEnv::new(n, &busy(), AutoresetMode::NextStep, t).unwrap();
+            e.reset(Seeds::Base(21), None).unwrap();
+            e
+        })
+        .collect();
+    let mut a = vec![0.0; n * ACT_DIM];
+    let mut ended = 0;
+    for k in 0..120 {
+        for i in 0..n {
+            action(i, k, &mut a[i * ACT_DIM..(i + 1) * ACT_DIM]);
+        }
+        for e in envs.iter_mut() {
+            e.step(&a).unwrap();
+        }
+        let e0 = &envs[0];
+        ended += (0..n)
+            .filter(|&i| e0.terminated(i) || e0.truncated(i))
+            .count();
+        let mut all = Columns::new(&fields, None, n);
+        let mut some = Columns::new(&fields, Some(&wanted), n);
+        for (i, &sel) in select.iter().enumerate() {
+            let info = e0.info(i);
+            all.push(&info);
+            if sel {
+                some.push(&info);
+            } else {
+                some.push_zeros();
+            }
+        }
+        let (all, some) = (all.into_columns(), some.into_columns());
+        for e in &envs {
+            assert_eq!(e.info_columns(None, None).into_columns(), all, "step {k}");
+            let got = e.info_columns(Some(&select), Some(&wanted));
+            assert_eq!(got.rows(), n);
+            assert_eq!(got.into_columns(), some, "step {k}, selected");
+        }
+    }
+    assert!(ended > 20, "only {ended} episode ends");
+}

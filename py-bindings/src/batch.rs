@@ -2,20 +2,90 @@
 
 use numpy::ndarray::{Array1, Array2, Array4};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyReadonlyArray2,
-    PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArray2, PyArray4, PyArrayDescrMethods, PyReadonlyArray1,
+    PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyInt, PyList, PyTuple};
 
-use finstab_core::{
-    AutoresetMode, BatchEnv, EnvError, Seeds, StepInfo, ACT_DIM, MAX_ENVS, MAX_THREADS,
-};
+use finstab_core::{AutoresetMode, BatchEnv, EnvError, Seeds, ACT_DIM, MAX_ENVS, MAX_THREADS};
 
 use crate::config::parse_configs;
 use crate::guard::{env_err, unguarded_call, Guard};
 use crate::info::{batch_vector_info, params_schema, record_dict, step_info_dict};
+
+/// Actions from Python: a float64 or float32 numpy array (float32, the action space's dtype,
+/// widens to f64 exactly: the same values as converting it in numpy first).
+pub(crate) enum ActionArray<'py> {
+    /// float64.
+    F64(PyReadonlyArrayDyn<'py, f64>),
+    /// float32.
+    F32(PyReadonlyArrayDyn<'py, f32>),
+}
+
+impl<'a, 'py> FromPyObject<'a, 'py> for ActionArray<'py> {
+    type Error = PyErr;
+
+    // The dtype is looked at first: a failed typed extraction builds an error message,
+    // which costs more than a step of one env.
+    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
+        let py = obj.py();
+        if let Ok(arr) = obj.cast::<PyUntypedArray>() {
+            let dt = arr.dtype();
+            if dt.is_equiv_to(&numpy::dtype::<f64>(py)) {
+                return Ok(ActionArray::F64(obj.extract()?));
+            }
+            if dt.is_equiv_to(&numpy::dtype::<f32>(py)) {
+                return Ok(ActionArray::F32(obj.extract()?));
+            }
+            return Err(PyTypeError::new_err(format!(
+                "expected a float64 or float32 array, got dtype {dt}"
+            )));
+        }
+        Err(PyTypeError::new_err(format!(
+            "expected a float64 or float32 numpy array, got {}",
+            type_name(&obj.to_owned())
+        )))
+    }
+}
+
+impl ActionArray<'_> {
+    /// The values in C order, if the array has shape `shape` (else a ValueError naming
+    /// `what` and both shapes).
+    pub(crate) fn values(&self, shape: &[usize], what: &str) -> PyResult<Vec<f64>> {
+        let got = match self {
+            ActionArray::F64(a) => a.shape().to_vec(),
+            ActionArray::F32(a) => a.shape().to_vec(),
+        };
+        if got != shape {
+            let want = match shape {
+                [d] => format!("({d},)"),
+                _ => format!(
+                    "({})",
+                    shape
+                        .iter()
+                        .map(usize::to_string)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            };
+            return Err(PyValueError::new_err(format!(
+                "{what}: expected shape {want}, got {got:?}"
+            )));
+        }
+        Ok(match self {
+            ActionArray::F64(a) => match a.as_slice() {
+                Ok(s) => s.to_vec(),
+                Err(_) => a.as_array().iter().copied().collect(),
+            },
+            ActionArray::F32(a) => match a.as_slice() {
+                Ok(s) => s.iter().map(|&x| f64::from(x)).collect(),
+                Err(_) => a.as_array().iter().map(|&x| f64::from(x)).collect(),
+            },
+        })
+    }
+}
 
 /// Seeds from Python: None, an int (env i gets seed + i) or a list of int-or-None.
 pub(crate) enum PySeeds {
@@ -112,8 +182,6 @@ pub(crate) struct CoreBatch {
     guard: Guard,
     /// Renderers kept between `render` calls (one per thread).
     renderers: Vec<finstab_core::render::Renderer>,
-    /// The infos of the last call, computed on the batch's threads (kept between calls).
-    infos: Vec<StepInfo>,
 }
 
 fn closed_err() -> PyErr {
@@ -208,7 +276,6 @@ impl CoreBatch {
             env: Some(env),
             guard: Guard::default(),
             renderers: Vec::new(),
-            infos: Vec::new(),
         })
     }
 
@@ -302,13 +369,13 @@ impl CoreBatch {
         self.obs_array(py)
     }
 
-    /// Steps every env. `actions`: float64 array of shape (num_envs, 2). Returns
+    /// Steps every env. `actions`: float64 or float32 array of shape (num_envs, 2). Returns
     /// `(obs float32 (n, 11), rewards float64 (n,), terminated bool (n,), truncated bool (n,))`.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        actions: PyReadonlyArray2<'py, f64>,
+        actions: ActionArray<'py>,
     ) -> PyResult<(
         Bound<'py, PyArray2<f32>>,
         Bound<'py, PyArray1<f64>>,
@@ -316,17 +383,7 @@ impl CoreBatch {
         Bound<'py, PyArray1<bool>>,
     )> {
         let n = self.env()?.num_envs();
-        let view = actions.as_array();
-        if view.shape() != [n, ACT_DIM] {
-            return Err(PyValueError::new_err(format!(
-                "actions: expected shape ({n}, {ACT_DIM}), got {:?}",
-                view.shape()
-            )));
-        }
-        let a: Vec<f64> = match view.as_slice() {
-            Some(s) => s.to_vec(),
-            None => view.iter().copied().collect(),
-        };
+        let a = actions.values(&[n, ACT_DIM], "actions")?;
         self.call(py, move |env| env.step(&a))?;
         let obs = self.obs_array(py)?;
         let env = self.env()?;
@@ -348,13 +405,13 @@ impl CoreBatch {
         ))
     }
 
-    /// Steps a one-env batch. `action`: float64 array of shape (2,). Returns
+    /// Steps a one-env batch. `action`: float64 or float32 array of shape (2,). Returns
     /// `(obs float32 (11,), reward, terminated, truncated, info dict)`.
     #[allow(clippy::type_complexity)]
     fn step_single<'py>(
         &mut self,
         py: Python<'py>,
-        action: PyReadonlyArray1<'py, f64>,
+        action: ActionArray<'py>,
     ) -> PyResult<(
         Bound<'py, PyArray1<f32>>,
         f64,
@@ -367,14 +424,7 @@ impl CoreBatch {
                 "step_single: the batch has more than one env",
             ));
         }
-        let view = action.as_array();
-        if view.shape() != [ACT_DIM] {
-            return Err(PyValueError::new_err(format!(
-                "action: expected shape ({ACT_DIM},), got {:?}",
-                view.shape()
-            )));
-        }
-        let a = [view[0], view[1]];
+        let a = action.values(&[ACT_DIM], "action")?;
         self.call(py, move |env| env.step(&a))?;
         let env = self.env()?;
         let obs = PyArray1::from_slice(py, env.observation(0));
@@ -439,12 +489,8 @@ impl CoreBatch {
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let env = self.env.as_ref().ok_or_else(closed_err)?;
-        if per_step {
-            let infos = &mut self.infos;
-            py.detach(|| env.infos_into(infos));
-        }
         let sel: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        batch_vector_info(py, env, &self.infos, sel.as_deref(), per_step)
+        batch_vector_info(py, env, sel.as_deref(), per_step)
     }
 
     /// RGB frames of the envs `indices` (all if None): uint8 array (k, height, width, 3);
@@ -533,7 +579,6 @@ impl CoreBatch {
                 env: None,
                 guard: Guard::default(),
                 renderers: Vec::new(),
-                infos: Vec::new(),
             });
         };
         let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
@@ -541,7 +586,6 @@ impl CoreBatch {
             env: Some(copy),
             guard: Guard::default(),
             renderers: Vec::new(),
-            infos: Vec::new(),
         })
     }
 

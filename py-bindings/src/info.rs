@@ -161,6 +161,11 @@ impl Columns {
         }
     }
 
+    /// The core's columns `cols` of `rows` records of the schema `schema` (filled already).
+    pub fn filled(schema: &'static Schema, cols: finstab_core::Columns, rows: usize) -> Self {
+        Columns { schema, cols, rows }
+    }
+
     /// Appends the next row: `record`.
     pub fn push<T: Fields>(&mut self, record: &T) {
         self.cols.push(record);
@@ -180,10 +185,22 @@ impl Columns {
         // One mask array for every key: they are equal (Gymnasium makes one per key; the
         // values are what its users read).
         let mask = mask.map(|m| PyArray1::from_slice(py, m));
+        // Small columns are copied into arrays numpy allocates (cheaper than handing a
+        // vector over); large ones are handed over without a copy.
+        let small = n <= SMALL_ROWS;
         for (k, col) in self.cols.into_columns().into_iter().enumerate() {
             let Some(col) = col else { continue };
             let key = self.schema.names[k].bind(py);
             match col {
+                Column::Float { values, width: 1 } if small => {
+                    into.set_item(key, PyArray1::from_slice(py, &values))?
+                }
+                Column::Int(values) if small => {
+                    into.set_item(key, PyArray1::from_slice(py, &values))?
+                }
+                Column::Flag { values, width: 1 } if small => {
+                    into.set_item(key, PyArray1::from_slice(py, &values))?
+                }
                 Column::Float { values, width: 1 } => {
                     into.set_item(key, PyArray1::from_vec(py, values))?
                 }
@@ -205,6 +222,9 @@ impl Columns {
         Ok(())
     }
 }
+
+/// Up to this many rows, [`Columns::put`] copies the columns rather than handing them over.
+const SMALL_ROWS: usize = 64;
 
 fn to_2d<T>(v: Vec<T>, n: usize, w: usize) -> PyResult<Array2<T>> {
     Array2::from_shape_vec((n, w), v)
@@ -257,19 +277,32 @@ pub(crate) fn vector_info(
 
 /// What [`batch_vector_info`] reads of a batch: the in-process [`BatchEnv`], or the last
 /// answer of a world on a server (`remote.rs`).
-pub(crate) trait Source {
+pub(crate) trait Source: Sync {
     /// Number of envs.
     fn num_envs(&self) -> usize;
     /// The info of env `i` (computed on demand in-process).
     fn info(&self, i: usize) -> StepInfo;
+    /// Whether the info of env `i` holds the statistics of an episode that ended in the last
+    /// step (what `info(i).episode.is_some()` says).
+    fn has_episode(&self, i: usize) -> bool {
+        self.info(i).episode.is_some()
+    }
+    /// The per-step infos as columns: row `i` is env `i`'s info where `select[i]`, else
+    /// zeros.
+    fn info_columns(&self, select: &[bool]) -> finstab_core::Columns {
+        let n = self.num_envs();
+        let mut c = finstab_core::Columns::new(&StepInfo::schema(), None, n);
+        for i in 0..n {
+            if select.get(i).copied().unwrap_or(false) {
+                c.push(&self.info(i));
+            } else {
+                c.push_zeros();
+            }
+        }
+        c
+    }
     /// The final observation and info of env `i` (`same_step` mode).
     fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)>;
-    /// Whether env `i` terminated in the last step.
-    fn terminated(&self, i: usize) -> bool;
-    /// Whether env `i` was truncated in the last step.
-    fn truncated(&self, i: usize) -> bool;
-    /// Whether env `i` was reset by the last call.
-    fn was_reset(&self, i: usize) -> bool;
 }
 
 impl Source for BatchEnv {
@@ -279,27 +312,26 @@ impl Source for BatchEnv {
     fn info(&self, i: usize) -> StepInfo {
         BatchEnv::info(self, i)
     }
+    fn has_episode(&self, i: usize) -> bool {
+        (BatchEnv::terminated(self, i) || BatchEnv::truncated(self, i))
+            && !BatchEnv::was_reset(self, i)
+    }
+    fn info_columns(&self, select: &[bool]) -> finstab_core::Columns {
+        // On the batch's threads.
+        BatchEnv::info_columns(self, Some(select), None)
+    }
     fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
         BatchEnv::final_step(self, i)
-    }
-    fn terminated(&self, i: usize) -> bool {
-        BatchEnv::terminated(self, i)
-    }
-    fn truncated(&self, i: usize) -> bool {
-        BatchEnv::truncated(self, i)
-    }
-    fn was_reset(&self, i: usize) -> bool {
-        BatchEnv::was_reset(self, i)
     }
 }
 
 /// The Gymnasium vector info of a batch's last call for the envs selected by `mask` (all if
-/// None): `infos` are the per-step infos of every env (read only if `per_step`). In
-/// `same_step` mode it also holds `final_obs` and `final_info`.
+/// None); `per_step`: the per-step signals too (else only the episode statistics). In
+/// `same_step` mode it also holds `final_obs` and `final_info`. The per-step columns are
+/// written with the GIL released (on the batch's threads in-process).
 pub(crate) fn batch_vector_info<'py, S: Source>(
     py: Python<'py>,
     env: &S,
-    infos: &[StepInfo],
     mask: Option<&[bool]>,
     per_step: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
@@ -338,30 +370,26 @@ pub(crate) fn batch_vector_info<'py, S: Source>(
         d.set_item("final_info", fi)?;
         d.set_item("_final_info", PyArray1::from_slice(py, &fmask))?;
     }
-    let owned: Vec<Option<StepInfo>> = if per_step {
-        Vec::new()
-    } else {
-        // Only the envs whose episode just ended carry anything.
-        (0..n)
-            .map(|i| {
-                let ended = env.terminated(i) || env.truncated(i);
-                if sel[i] && ended && !env.was_reset(i) {
-                    Some(env.info(i))
-                } else {
-                    None
-                }
-            })
-            .collect()
-    };
-    let rows: Vec<Option<&StepInfo>> = if per_step {
-        infos
-            .iter()
-            .zip(&sel)
-            .map(|(info, &s)| s.then_some(info))
-            .collect()
-    } else {
-        owned.iter().map(Option::as_ref).collect()
-    };
-    vector_info(&rows, &d, per_step)?;
+    if per_step && sel.iter().any(|&s| s) {
+        // A small batch's columns take less time than releasing the GIL.
+        let cols = if n >= finstab_core::MIN_PARALLEL_ENVS {
+            py.detach(|| env.info_columns(&sel))
+        } else {
+            env.info_columns(&sel)
+        };
+        Columns::filled(info_schema(py), cols, n).put(&d, Some(&sel))?;
+    }
+    // The episode statistics: only where an episode just ended.
+    let ended: Vec<bool> = (0..n).map(|i| sel[i] && env.has_episode(i)).collect();
+    if ended.iter().any(|&e| e) {
+        let mut cols = Columns::new(stats_schema(py), n);
+        for (i, &e) in ended.iter().enumerate() {
+            match e.then(|| env.info(i).episode).flatten() {
+                Some(stats) => cols.push(&stats),
+                None => cols.push_zeros(),
+            }
+        }
+        cols.put(&d, Some(&ended))?;
+    }
     Ok(d)
 }

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use numpy::ndarray::{Array1, Array2};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1};
 use pyo3::exceptions::{
     PyConnectionError, PyLookupError, PyNotImplementedError, PyOSError, PyPermissionError,
     PyRuntimeError, PyTimeoutError, PyValueError,
@@ -24,7 +24,7 @@ use finstab_server::proto::dm_env_rpc::v1::tensor::Payload;
 use finstab_server::proto::dm_env_rpc::v1::*;
 use finstab_server::tensor as tz;
 
-use crate::batch::{parse_seeds, PySeeds};
+use crate::batch::{parse_seeds, ActionArray, PySeeds};
 use crate::config::parse_configs;
 use crate::info::{batch_vector_info, step_info_dict, Source};
 
@@ -382,14 +382,8 @@ impl Source for Last {
     fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
         self.finals[i].as_ref().map(|(o, f)| (&o[..], f))
     }
-    fn terminated(&self, i: usize) -> bool {
-        self.terminated[i]
-    }
-    fn truncated(&self, i: usize) -> bool {
-        self.truncated[i]
-    }
-    fn was_reset(&self, i: usize) -> bool {
-        self.was_reset[i]
+    fn has_episode(&self, i: usize) -> bool {
+        self.infos[i].episode.is_some()
     }
 }
 
@@ -780,7 +774,7 @@ impl RemoteBatch {
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        actions: PyReadonlyArray2<'py, f64>,
+        actions: ActionArray<'py>,
     ) -> PyResult<(
         Bound<'py, PyArray2<f32>>,
         Bound<'py, PyArray1<f64>>,
@@ -788,14 +782,7 @@ impl RemoteBatch {
         Bound<'py, PyArray1<bool>>,
     )> {
         let n = self.n();
-        let view = actions.as_array();
-        if view.shape() != [n, ACT_DIM] {
-            return Err(PyValueError::new_err(format!(
-                "actions: expected shape ({n}, {ACT_DIM}), got {:?}",
-                view.shape()
-            )));
-        }
-        let a: Vec<f64> = view.iter().copied().collect();
+        let a = actions.values(&[n, ACT_DIM], "actions")?;
         check_finite(&a)?;
         self.step_world(py, Some(a))?;
         let l = &self.last;
@@ -812,7 +799,7 @@ impl RemoteBatch {
     fn step_single<'py>(
         &mut self,
         py: Python<'py>,
-        action: PyReadonlyArray1<'py, f64>,
+        action: ActionArray<'py>,
     ) -> PyResult<(
         Bound<'py, PyArray1<f32>>,
         f64,
@@ -825,14 +812,7 @@ impl RemoteBatch {
                 "step_single: the batch has more than one env",
             ));
         }
-        let view = action.as_array();
-        if view.shape() != [ACT_DIM] {
-            return Err(PyValueError::new_err(format!(
-                "action: expected shape ({ACT_DIM},), got {:?}",
-                view.shape()
-            )));
-        }
-        let a = vec![view[0], view[1]];
+        let a = action.values(&[ACT_DIM], "action")?;
         check_finite(&a)?;
         if self.mode == AutoresetMode::Disabled && self.last.needs_reset.first() == Some(&true) {
             return Err(crate::guard::env_err(
@@ -892,7 +872,7 @@ impl RemoteBatch {
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let sel: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        batch_vector_info(py, &self.last, &self.last.infos, sel.as_deref(), per_step)
+        batch_vector_info(py, &self.last, sel.as_deref(), per_step)
     }
 
     /// Not served.

@@ -270,6 +270,11 @@ impl Columns {
         Columns(finstab_core::Columns::new(fields, Some(wanted), rows))
     }
 
+    /// Columns the core filled already (e.g. [`finstab_core::BatchEnv::info_columns`]).
+    pub fn filled(c: finstab_core::Columns) -> Self {
+        Columns(c)
+    }
+
     /// Whether no field is chosen.
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()

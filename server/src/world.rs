@@ -534,14 +534,11 @@ impl World {
                 _ => {}
             }
         }
-        let need_all = items.iter().any(|it| matches!(it, Item::Info(_)));
         let need_episodes = items
             .iter()
             .any(|it| matches!(it, Item::Episode(_) | Item::EpisodeEnded));
-        if need_all {
-            env.infos_into(&mut self.infos);
-        } else if need_episodes {
-            // Only the statistics: they exist only where an episode ended in this call.
+        if need_episodes {
+            // The statistics exist only where an episode ended in this call.
             self.infos.clear();
             self.infos.extend((0..n).map(|i| {
                 if env.terminated(i) || env.truncated(i) {
@@ -552,15 +549,15 @@ impl World {
             }));
         }
         let infos = &self.infos;
-        let mut info_cols = Columns::new(&cat.info_fields, &want_info, n);
+        // The per-step infos: computed and written on the batch's threads.
+        let mut info_cols = if want_info.iter().any(|&w| w) {
+            Columns::filled(env.info_columns(None, Some(&want_info)))
+        } else {
+            Columns::new(&cat.info_fields, &want_info, n)
+        };
         let mut stats_cols = Columns::new(&cat.stats_fields, &want_stats, n);
         let mut finfo_cols = Columns::new(&cat.info_fields, &want_finfo, n);
         let mut fstats_cols = Columns::new(&cat.stats_fields, &want_fstats, n);
-        if !info_cols.is_empty() {
-            for i in infos {
-                info_cols.push(i);
-            }
-        }
         if !stats_cols.is_empty() {
             for i in infos {
                 match &i.episode {

@@ -30,8 +30,9 @@ pub mod residual;
 pub mod threads;
 
 use crate::config::Config;
+use crate::env::columns::Columns;
 use crate::env::episode::EpisodeParams;
-use crate::env::info::StepInfo;
+use crate::env::info::{Fields, StepInfo};
 use crate::env::observation::OBS_DIM;
 use crate::env::sensors::{Event, Layout, Sensors};
 use crate::env::{Cold, Consts, Hot, ACT_DIM};
@@ -698,15 +699,25 @@ impl BatchEnv {
         }
     }
 
-    /// The infos of every env for the last call (what [`BatchEnv::info`] gives), into `out`
-    /// (resized to `num_envs`), computed on the batch's threads for large batches.
-    pub fn infos_into(&self, out: &mut Vec<StepInfo>) {
-        out.resize(self.n, StepInfo::default());
-        self.threads.for_each_part(out, |first, part| {
-            for (j, slot) in part.iter_mut().enumerate() {
-                *slot = self.info(first + j);
+    /// The infos of the last call as columns (one array per [`StepInfo`] field, or per
+    /// chosen field with `wanted`, one flag per field of [`StepInfo::schema`]): row `i` is
+    /// env `i`'s info if `select` is None or `select[i]`, else zeros. Computed and written on
+    /// the batch's threads for large batches: the same values as pushing
+    /// [`BatchEnv::info`] row by row.
+    pub fn info_columns(&self, select: Option<&[bool]>, wanted: Option<&[bool]>) -> Columns {
+        static SCHEMA: std::sync::OnceLock<Vec<crate::FieldSpec>> = std::sync::OnceLock::new();
+        let schema = SCHEMA.get_or_init(StepInfo::schema);
+        let mut cols = Columns::zeroed(schema, wanted, self.n);
+        let mut parts = cols.rows_mut(self.threads.part_len(self.n));
+        self.threads.run_parts(&mut parts, |w| {
+            for i in w.range() {
+                if select.is_none_or(|s| s.get(i).copied().unwrap_or(false)) {
+                    w.set(i, &self.info(i));
+                }
             }
         });
+        drop(parts);
+        cols
     }
 
     /// `SameStep` mode: the final observation and info of env `i` if its episode ended in the

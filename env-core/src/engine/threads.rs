@@ -114,6 +114,35 @@ impl Threads {
         });
     }
 
+    /// The part length [`Threads::for_each_part`] would cut `n` items into (`n` itself when
+    /// they stay on the calling thread).
+    pub fn part_len(&self, n: usize) -> usize {
+        match &self.pool {
+            Some(_) if n >= MIN_PARALLEL_ENVS => n.div_ceil(self.count),
+            _ => n,
+        }
+    }
+
+    /// Runs `f` on every part of `parts`, each on its own thread (the calling thread takes
+    /// the first), as cut by [`Threads::part_len`]: at most [`Threads::count`] parts.
+    pub fn run_parts<P: Send>(&self, parts: &mut [P], f: impl Fn(&mut P) + Sync) {
+        let pool = match &self.pool {
+            Some(p) if parts.len() > 1 => p,
+            _ => return parts.iter_mut().for_each(f),
+        };
+        let f = &f;
+        pool.in_place_scope(|scope| {
+            let mut it = parts.iter_mut();
+            let first = it.next();
+            for p in it {
+                scope.spawn(move |_| f(p));
+            }
+            if let Some(p) = first {
+                f(p);
+            }
+        });
+    }
+
     /// The worker pool, if any (the renderer draws on it).
     #[cfg(feature = "render")]
     pub fn pool(&self) -> Option<&rayon::ThreadPool> {

@@ -200,10 +200,19 @@ def resolve_layers(*layers: Mapping[str, Any]) -> dict[str, Any]:
     return loads(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
 
 
+_CORE_ACTION_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
+
+
 def as_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
-    """Actions as a C-contiguous float64 array of the given shape, or a clear error."""
-    if isinstance(actions, np.ndarray) and actions.dtype == np.float64 and actions.shape == shape:
-        return np.ascontiguousarray(actions)
+    """Actions as a float64 or float32 array of the given shape (what the core reads: it
+    widens float32 exactly, as numpy would), or a clear error. Other inputs are converted to
+    a C-contiguous float64 array."""
+    if (
+        isinstance(actions, np.ndarray)
+        and actions.dtype in _CORE_ACTION_DTYPES
+        and actions.shape == shape
+    ):
+        return actions
     try:
         arr = np.asarray(actions)
     except Exception as e:  # ragged lists and the like

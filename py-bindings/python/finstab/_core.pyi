@@ -220,7 +220,7 @@ class CoreBatch:
         mask: npt.NDArray[np.bool_] | None = None,
     ) -> npt.NDArray[np.float32]: ...
     def step(
-        self, actions: npt.NDArray[np.float64]
+        self, actions: npt.NDArray[np.float64] | npt.NDArray[np.float32]
     ) -> tuple[
         npt.NDArray[np.float32],
         npt.NDArray[np.float64],
@@ -228,7 +228,7 @@ class CoreBatch:
         npt.NDArray[np.bool_],
     ]: ...
     def step_single(
-        self, action: npt.NDArray[np.float64]
+        self, action: npt.NDArray[np.float64] | npt.NDArray[np.float32]
     ) -> tuple[npt.NDArray[np.float32], float, bool, bool, StepInfo]: ...
     def was_reset(self) -> npt.NDArray[np.bool_]: ...
     def needs_reset(self) -> npt.NDArray[np.bool_]: ...
@@ -291,7 +291,7 @@ class RemoteBatch:
         mask: npt.NDArray[np.bool_] | None = None,
     ) -> npt.NDArray[np.float32]: ...
     def step(
-        self, actions: npt.NDArray[np.float64]
+        self, actions: npt.NDArray[np.float64] | npt.NDArray[np.float32]
     ) -> tuple[
         npt.NDArray[np.float32],
         npt.NDArray[np.float64],
@@ -299,7 +299,7 @@ class RemoteBatch:
         npt.NDArray[np.bool_],
     ]: ...
     def step_single(
-        self, action: npt.NDArray[np.float64]
+        self, action: npt.NDArray[np.float64] | npt.NDArray[np.float32]
     ) -> tuple[npt.NDArray[np.float32], float, bool, bool, StepInfo]: ...
     def was_reset(self) -> npt.NDArray[np.bool_]: ...
     def needs_reset(self) -> npt.NDArray[np.bool_]: ...

@@ -17,8 +17,11 @@ def test_quick_benchmark_reports_rates_ratios_and_targets() -> None:
             "SyncVectorEnv[FinStabEnv]", "DummyVecEnv[FinStabEnv]", "FinStabEnv"} <= names
     assert all(r["steps_per_s"] > 0 for r in res["rows"])
     assert 0 < res["ppo"]["env_share"] < 1
+    sc = res["threads_paired"]
+    assert len(sc["ratios"]) == sc["pairs"] and all(r > 0 for r in sc["ratios"])
+    assert min(sc["ratios"]) <= sc["median"] <= max(sc["ratios"])
     text = report(res)
-    for heading in ("Env-steps/s", "Ratios", "Targets", "PPO cycle"):
+    for heading in ("Env-steps/s", "Ratios", "Targets", "PPO cycle", "paired rounds"):
         assert heading in text
     if importlib.util.find_spec("ray") is not None:  # the rllib extra (in the test extras)
         rl = res["rllib"]

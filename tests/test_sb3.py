@@ -73,6 +73,7 @@ def test_default_infos_hold_what_sb3_needs() -> None:
     for _ in range(120):
         obs, rew, dones, infos = env.step(np.zeros((3, 2), np.float32))
         assert rew.dtype == np.float32 and dones.dtype == bool
+        assert len({id(info) for info in infos}) == 3  # a dict of its own for every env
         for i, info in enumerate(infos):
             assert "TimeLimit.truncated" in info
             if dones[i]:

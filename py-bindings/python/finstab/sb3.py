@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
+from itertools import repeat
 from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
@@ -44,6 +45,8 @@ __all__ = ["FinStabVecEnv"]
 
 #: The episode statistics an info carries at an episode's end (the core's list).
 _EPISODE_KEYS: tuple[str, ...] = tuple(_core.EPISODE_KEYS)
+# The info of an env whose episode goes on (copied for each env and step).
+_NOT_TRUNCATED: dict[str, Any] = {"TimeLimit.truncated": False}
 
 
 class _EnvView:
@@ -189,12 +192,15 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         dones = terminated | truncated
         time_limit = truncated & ~terminated
         infos: list[dict[str, Any]]
+        # Every env gets TimeLimit.truncated = False here; those whose episode ended get a
+        # new dict below (one pass over the list, not a loop over numpy indices: half the
+        # time at 4096 envs).
         if self._step_info:
             infos = [cast(dict[str, Any], self._core.env_info(i)) for i in range(self.num_envs)]
+            for info in infos:
+                info["TimeLimit.truncated"] = False
         else:
-            infos = [{} for _ in range(self.num_envs)]
-        for j in np.flatnonzero(~dones):
-            infos[j]["TimeLimit.truncated"] = False
+            infos = list(map(dict.copy, repeat(_NOT_TRUNCATED, self.num_envs)))
         for i in map(int, np.flatnonzero(dones)):
             found = self._core.env_final(i)
             assert found is not None, "same-step autoreset keeps the final step"

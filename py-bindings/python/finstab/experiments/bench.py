@@ -76,6 +76,35 @@ def _rate(step: Callable[[], Any], batch: int, seconds: float, repeats: int) -> 
     return statistics.median(rates)
 
 
+def thread_scaling(n: int, seconds: float, pairs: int) -> dict[str, Any]:
+    """1 → 2 threads at ``n`` envs (info="all"), in paired rounds: both envs are built
+    first, then a round on 1 thread and a round on 2 alternate ``pairs`` times; the figure
+    is the median of the pairs' ratios. The VM's speed drifts by tens of percent between
+    the separate medians of the main table; adjacent rounds see nearly the same machine."""
+    (one, _), (two, _) = _finstab_vector(n, 1, "all"), _finstab_vector(n, 2, "all")
+    for _ in range(20):
+        one()
+        two()
+    t = time.perf_counter()
+    k = 0
+    while time.perf_counter() - t < seconds / 4:
+        one()
+        k += 1
+    per_round = max(1, int(4 * k))
+
+    def rate(step: Callable[[], Any]) -> float:
+        t = time.perf_counter()
+        for _ in range(per_round):
+            step()
+        return per_round * n / (time.perf_counter() - t)
+
+    ratios = []
+    for _ in range(pairs):
+        r1 = rate(one)
+        ratios.append(rate(two) / r1)
+    return {"batch": n, "pairs": pairs, "ratios": ratios, "median": statistics.median(ratios)}
+
+
 def _finstab_vector(n: int, threads: int, info: str) -> tuple[Callable[[], Any], float]:
     from finstab import FinStabVectorEnv
 
@@ -409,12 +438,14 @@ def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str
         if n <= (16 if quick else 256):
             add("SyncVectorEnv[FinStabEnv]", n, None, _sync(n))
             add("DummyVecEnv[FinStabEnv]", n, None, _dummy(n))
+    scaling = thread_scaling(256 if quick else max(batches), seconds, 3 if quick else 7)
     ppo = ppo_cycle(num_envs=4 if quick else 16, n_steps=64 if quick else 256, cycles=1 if quick else 3)
     render = render_rates(quick)
     remote = remote_rates(quick)
     rl = rllib_rates(quick)
     return {
         "rows": rows,
+        "threads_paired": scaling,
         "remote": remote,
         "rllib": rl,
         "ppo": ppo,
@@ -496,7 +527,7 @@ def report(res: dict[str, Any]) -> str:
 
     big = max(batches)
     target(f"≥ 10 M env-steps/s, FinStabVectorEnv.step, {big} envs, 2 threads (info=all)", _get(rows, ours, big, 2), 10e6, "{:,.0f}")
-    target(f"… the same with info='episode'", _get(rows, fast, big, 2), 10e6, "{:,.0f}")
+    target(f"≥ 14 M env-steps/s, the same with info='episode'", _get(rows, fast, big, 2), 14e6, "{:,.0f}")
     target("≥ 200 k env-steps/s, FinStabEnv.step", _get(rows, "FinStabEnv", 1, 1), 2e5, "{:,.0f}")
     target("≥ 200 k env-steps/s, 1-env FinStabVectorEnv (info=all)", best(ours, 1), 2e5, "{:,.0f}")
     target("… the same with info='episode'", best(fast, 1), 2e5, "{:,.0f}")
@@ -507,9 +538,15 @@ def report(res: dict[str, Any]) -> str:
     cp = best("Gymnasium CartPoleVectorEnv (numpy)", big)
     target(f"≥ 0.5× CartPoleVectorEnv at {big} envs (info=all)", None if cp is None else (best(ours, big) or 0) / cp, 0.5, "{:.2f}×")
     ep = best("EnvPool Pendulum-v1", big)
+    target(f"≥ 15× EnvPool Pendulum at {big} envs (info=all)", None if ep is None else (best(ours, big) or 0) / ep, 15.0, "{:.1f}×")
     target(f"≥ 30× EnvPool Pendulum at {big} envs (info=all)", None if ep is None else (best(ours, big) or 0) / ep, 30.0, "{:.1f}×")
     one, two = _get(rows, ours, big, 1), _get(rows, ours, big, 2)
-    target(f"≥ 1.8× from 1 to 2 threads at {big} envs (info=all)", None if not one or not two else two / one, 1.8, "{:.2f}×")
+    target(f"≥ 1.8× from 1 to 2 threads at {big} envs (info=all), the table's medians", None if not one or not two else two / one, 1.8, "{:.2f}×")
+    sc = res.get("threads_paired")
+    if sc:
+        spread = f"{min(sc['ratios']):.2f}–{max(sc['ratios']):.2f}×"
+        target(f"≥ 1.7× from 1 to 2 threads at {sc['batch']} envs (info=all), median of {sc['pairs']} paired rounds ({spread})",
+               sc["median"], 1.7, "{:.2f}×")
     p = res["ppo"]
     out.append(f"| env share of an SB3 PPO cycle < 5 % | {100 * p['env_share']:.1f} % ({p['num_envs']} envs × {p['n_steps']} steps, cycle {p['cycle_s']:.2f} s) | {'yes' if p['env_share'] < 0.05 else 'no'} |")
     rd = res.get("render")

@@ -7,7 +7,9 @@ median over ``repeats`` rounds, in env-steps per second (batch size × steps / t
 are constant (zero) so that the policy costs nothing; finstab runs with every physics
 feature on (the default preset: 64 wave components, passive twin, Poisson obstacles, the
 shield). Ratios are ours / comparator at the same batch size (and thread count where the
-comparator has threads). Memory: the resident-set growth while building and stepping each
+comparator has threads). The 1 → 2 thread scaling at the largest batch is also measured in
+paired rounds (1-thread and 2-thread rounds alternating; the median of the pairs' ratios),
+which the VM's drift between the table's separate medians does not bias. Memory: the resident-set growth while building and stepping each
 finstab env, and the process peak.
 
 Comparators: Gymnasium's numpy ``CartPoleVectorEnv`` (``make_vec("CartPole-v1",
@@ -175,7 +177,7 @@ def _envpool(n: int, threads: int) -> Callable[[], Any] | None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = envpool.make("Pendulum-v1", env_type="gymnasium", num_envs=n, num_threads=threads, batch_size=n)
-    env.reset()
+        env.reset()  # (its Box spaces warn about their float64 bounds)
     a = np.zeros((n, 1), np.float32)
     return lambda: env.step(a)
 

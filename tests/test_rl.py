@@ -224,3 +224,58 @@ def test_feedback_fit_recovers_the_pid_gains_and_the_rbf_gain_schedule() -> None
     assert rbf[1]["kd_s"] < 0.8 * rbf[0]["kd_s"], rbf
     text = feedback_table({"pid": pid, "rbf-coop": rbf})
     assert "| 8 | 16.0, +0.00, 1.00" in text and text.count("\n") == 5
+
+
+@pytest.mark.slow
+def test_training_continues_a_saved_model_and_checkpoints_evaluate(short_config, tmp_path) -> None:
+    """``trained_agent`` (RL Zoo's ``-i``) starts from a model's weights and normalisation
+    statistics: with a zero learning rate the weights come out unchanged while the
+    statistics keep counting. A checkpoint evaluates with the statistics saved with it."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.policies import model_files, policy_config, predictor
+    from finstab.rl import train
+    from finstab.sb3 import FinStabVecEnv
+
+    small = {"n_envs": 2, "n_steps": 64, "batch_size": 64, "n_epochs": 1}
+    first = tmp_path / "first"
+    train("ppo", 256, short_config, first, eval_episodes=1, evaluations=1, progress_bar=False, tensorboard=False,
+          checkpoints=2, overrides=small)
+    ckpt = sorted((first / "checkpoints").glob("ppo_*_steps.zip"))[-1]
+    vn_ckpt, run_ckpt = model_files(ckpt)
+    assert vn_ckpt is not None and vn_ckpt.name == ckpt.name.replace("ppo_", "ppo_vecnormalize_").replace(".zip", ".pkl")
+    assert run_ckpt == first / "run.json"
+    assert model_files(first / "model.zip") == (first / "vecnormalize.pkl", first / "run.json")
+    # The checkpoint's predictor applies the checkpoint's own statistics.
+    vn = VecNormalize.load(str(vn_ckpt), FinStabVecEnv(2, short_config))
+    vn.training = False
+    env = FinStabVecEnv(2, short_config)
+    env.seed(3)
+    obs = env.reset()
+    want, _ = PPO.load(ckpt, device="cpu").predict(vn.normalize_obs(obs), deterministic=True)
+    np.testing.assert_array_equal(predictor(str(ckpt), short_config, num_envs=2)(obs), want)
+    assert policy_config(str(ckpt), short_config) == short_config  # no sensors in that run
+
+    second = tmp_path / "second"
+    info = train("ppo", 256, short_config, second, eval_episodes=1, evaluations=1, progress_bar=False,
+                 tensorboard=False, checkpoints=0, overrides={**small, "learning_rate": 0.0},
+                 trained_agent=first / "model.zip")
+    assert info["trained_agent"] == str(first / "model.zip")
+    a = PPO.load(first / "model.zip", device="cpu").policy.state_dict()
+    b = PPO.load(second / "model.zip", device="cpu").policy.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    before = VecNormalize.load(str(first / "vecnormalize.pkl"), FinStabVecEnv(2, short_config)).obs_rms.count
+    after = VecNormalize.load(str(second / "vecnormalize.pkl"), FinStabVecEnv(2, short_config)).obs_rms.count
+    assert after >= before + 256
+    # Bad sources are refused by name.
+    with pytest.raises(ValueError, match="trained_agent: .* is not a saved model"):
+        train("ppo", 64, short_config, tmp_path / "x", trained_agent=tmp_path / "missing.zip")
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    (lonely / "model.zip").write_bytes((first / "model.zip").read_bytes())
+    with pytest.raises(ValueError, match="trained_agent: no VecNormalize statistics"):
+        train("ppo", 64, short_config, tmp_path / "y", trained_agent=lonely / "model.zip")
+    assert main(["train", "--algo", "sac", "--timesteps", "64", "--config", short_config, "--out",
+                 str(tmp_path / "z"), "--no-progress", "-i", str(first / "model.zip")]) == 2

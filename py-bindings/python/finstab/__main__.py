@@ -11,7 +11,7 @@
   (see ``finstab.experiments.bench``).
 - ``train --algo {ppo,sac,td3,ppo_lstm} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
   SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``;
-  ``ppo_lstm``: sb3-contrib's ``RecurrentPPO``);
+  ``ppo_lstm``: sb3-contrib's ``RecurrentPPO``; ``-i MODEL.zip`` continues a saved model);
   ``--backend rllib [--num-env-runners K] [--envs-per-runner N] [--address auto|HOST:PORT]``
   trains PPO or SAC with Ray RLlib instead, on this machine or a Ray cluster (see
   ``finstab.rl.rllib``).
@@ -169,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-tensorboard", action="store_true")
     t.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override entries of the hyperparameter file (values parsed as YAML)")
+    t.add_argument("-i", "--trained-agent", default=None, metavar="MODEL.zip",
+                   help="continue from a saved model of the same algo (its weights, architecture and VecNormalize "
+                        "statistics; RL Zoo's flag; sb3 backend only)")
     e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
     e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, PATH.zip (SB3) or RUN/policy (RLlib) (several "
@@ -260,6 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.backend == "rllib":
             from finstab.rl import rllib
 
+            if args.trained_agent is not None:
+                p.error("--trained-agent: only with --backend sb3")
             if args.algo not in rllib.ALGOS:
                 p.error(f"--algo: {args.algo!r} is not offered by the rllib backend ({', '.join(rllib.ALGOS)})")
             try:
@@ -275,9 +280,16 @@ def main(argv: list[str] | None = None) -> int:
             for flag in ("num_env_runners", "envs_per_runner", "address"):
                 if getattr(args, flag) is not None:
                     p.error(f"--{flag.replace('_', '-')}: only with --backend rllib")
-            info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed, constraint=args.constraint,
-                         eval_episodes=args.eval_episodes, progress_bar=not args.no_progress,
-                         tensorboard=not args.no_tensorboard, overrides=over)
+            try:
+                info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
+                             constraint=args.constraint, eval_episodes=args.eval_episodes,
+                             progress_bar=not args.no_progress, tensorboard=not args.no_tensorboard, overrides=over,
+                             trained_agent=args.trained_agent)
+            except ValueError as e:
+                if "trained_agent" not in str(e):
+                    raise
+                print(f"finstab train: {e}", file=sys.stderr)
+                return 2
         print(f"{args.algo}: {info['timesteps']} steps in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
         if info["eval_mean_return"]:
             print(f"held-out mean return: first {info['eval_mean_return'][0]:.1f}, last {info['eval_mean_return'][-1]:.1f}")

@@ -1,12 +1,14 @@
 """Policies by name: the built-in reference controllers (``rbf-coop``, ``pid``, ``passive``
 …, see :func:`finstab.baselines.make_policy`), saved stable-baselines3 models (the path
-of a ``.zip``, with the ``vecnormalize.pkl`` beside it applied) and policies of RLlib runs (a
+of a ``.zip``, with the ``vecnormalize.pkl`` beside it applied, or a checkpoint of ``train``
+with the statistics saved with it) and policies of RLlib runs (a
 ``policy/`` or ``best_policy/`` directory of ``train --backend rllib``, see
 :class:`finstab.rl.rllib.RLlibPolicy`), behind one function from observations to actions."""
 
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,7 +18,25 @@ import numpy as np
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
 __all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "is_rllib_policy", "load_model",
-           "model_predictor", "policy_config", "policy_label", "predictor"]
+           "model_files", "model_predictor", "policy_config", "policy_label", "predictor"]
+
+# A checkpoint of `train` (SB3's CheckpointCallback): OUT/checkpoints/PREFIX_N_steps.zip.
+_CHECKPOINT = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
+
+
+def model_files(path: str | Path) -> tuple[Path | None, Path | None]:
+    """The ``VecNormalize`` statistics and the ``run.json`` of a saved SB3 model (None where
+    there is none): beside it for ``model.zip`` and ``best_model.zip``; for a checkpoint of
+    ``train`` (``OUT/checkpoints/PREFIX_N_steps.zip``), the statistics saved with it
+    (``PREFIX_vecnormalize_N_steps.pkl``) and ``OUT/run.json`` (written when the run ends)."""
+    path = Path(path)
+    m = _CHECKPOINT.match(path.name)
+    if m:
+        vn = path.with_name(f"{m['prefix']}_vecnormalize_{m['steps']}_steps.pkl")
+        run = (path.parent.parent if path.parent.name == "checkpoints" else path.parent) / "run.json"
+    else:
+        vn, run = path.with_name("vecnormalize.pkl"), path.with_name("run.json")
+    return (vn if vn.is_file() else None), (run if run.is_file() else None)
 
 #: The ``observation`` keys that shape the observation (the sensors): a trained policy's env
 #: must have its training values.
@@ -79,11 +99,12 @@ def _is_recurrent(model: Any) -> bool:
 
 
 def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
-    """A saved model (``model.zip`` or ``best_model.zip``), the path of its ``VecNormalize``
-    statistics (``vecnormalize.pkl`` beside it, or None) and its ``run.json``."""
+    """A saved model (``model.zip``, ``best_model.zip`` or a checkpoint), the path of its
+    ``VecNormalize`` statistics (or None) and its ``run.json`` (or {}): see
+    :func:`model_files`."""
     path = Path(path)
-    run_file = path.with_name("run.json")
-    run = json.loads(run_file.read_text()) if run_file.exists() else {}
+    vn, run_file = model_files(path)
+    run = json.loads(run_file.read_text()) if run_file is not None else {}
     algo = run.get("algo")
     classes = [algo] if algo else list(ALGOS)
     last: Exception | None = None
@@ -95,8 +116,7 @@ def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
             last = e
     else:
         raise ValueError(f"policy: cannot load {path} as a PPO, SAC, TD3 or RecurrentPPO model ({last})")
-    vn = path.with_name("vecnormalize.pkl")
-    return model, (vn if vn.exists() else None), run
+    return model, vn, run
 
 
 def is_rllib_policy(name: str) -> bool:
@@ -117,13 +137,16 @@ def policy_label(name: str) -> str:
 def policy_config(name: str, config: Any) -> Any:
     """The configuration to run policy ``name`` on: ``config`` with the sensor keys
     (:data:`SENSOR_KEYS`) and the ``residual`` section of the run a trained policy comes from
-    (its ``run.json``: beside an SB3 model, or above an RLlib ``policy/`` directory), so that
+    (its ``run.json``: beside an SB3 model or above its ``checkpoints/``, or above an RLlib
+    ``policy/`` directory), so that
     its observation has the shape it was trained on and its action the meaning; ``config``
     itself for the reference policies and for runs with neither."""
     if name in POLICIES or name in SEEDED:
         return config
-    run_file = Path(name).parent / "run.json"
-    if not run_file.is_file():
+    run_file: Path | None = Path(name).parent / "run.json"
+    if name.endswith(".zip"):
+        run_file = model_files(name)[1]
+    if run_file is None or not run_file.is_file():
         return config
     from finstab._config import base_config
 

@@ -102,10 +102,18 @@ def train(
     checkpoints: int = 5,
     verbose: int = 0,
     overrides: dict[str, Any] | None = None,
+    trained_agent: str | Path | None = None,
 ) -> dict[str, Any]:
     """Trains ``algo`` and writes ``model.zip``, ``best_model.zip``, ``vecnormalize.pkl``,
     ``run.json`` (settings, wall time, final evaluation), ``evaluations.npz``, ``tb/`` and
-    ``checkpoints/`` to ``out``. ``overrides`` replace entries of the hyperparameter file."""
+    ``checkpoints/`` to ``out``. ``overrides`` replace entries of the hyperparameter file.
+
+    ``trained_agent``: continue from a saved model of the same algorithm (``model.zip``,
+    ``best_model.zip`` or a checkpoint, as RL Zoo's ``--trained-agent``): its weights and its
+    ``VecNormalize`` statistics (found by :func:`finstab.policies.model_files`; required when
+    normalising) are loaded, its network architecture is kept (``policy_kwargs`` is not
+    read), and the other hyperparameters, schedules included, apply afresh over
+    ``timesteps``. The config must give the observation the model was trained on."""
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
@@ -135,8 +143,28 @@ def train(
     env: Any = FinStabVecEnv(n_envs, cfg)
     env.seed(seed)
     eval_env: Any = FinStabVecEnv(eval_episodes, cfg)
+    src: Path | None = None
+    src_vn: Path | None = None
+    if trained_agent is not None:
+        from finstab.policies import model_files
+
+        src = Path(trained_agent)
+        if src.suffix != ".zip" or not src.is_file():
+            raise ValueError(f"trained_agent: {src} is not a saved model (.zip)")
+        src_vn, src_run = model_files(src)
+        trained_algo = json.loads(src_run.read_text()).get("algo") if src_run is not None else None
+        if trained_algo is not None and trained_algo != algo:
+            raise ValueError(f"trained_agent: {src} is a {trained_algo} model, not {algo}")
+        if normalize and src_vn is None:
+            raise ValueError(
+                f"trained_agent: no VecNormalize statistics for {src} (vecnormalize.pkl beside it, or "
+                "PREFIX_vecnormalize_N_steps.pkl beside a checkpoint); the hyperparameters normalise")
     if normalize:
-        env = VecNormalize(env, gamma=hp.get("gamma", 0.99))
+        if src is not None and src_vn is not None:
+            env = VecNormalize.load(str(src_vn), env)
+            env.training = True
+        else:
+            env = VecNormalize(env, gamma=hp.get("gamma", 0.99))
         eval_env = VecNormalize(eval_env, training=False, norm_reward=False)
     if noise_type is not None:
         if str(noise_type).strip() != "normal":
@@ -145,15 +173,21 @@ def train(
     if "learning_starts" in hp:
         hp["learning_starts"] = min(int(hp["learning_starts"]), max(0, total // 4))
     cls = algo_class(algo)
-    model = cls(
-        policy,
-        env,
-        seed=seed,
-        verbose=verbose,
-        device="cpu",
-        tensorboard_log=str(out / "tb") if tensorboard else None,
-        **schedules(hp),
-    )
+    common: dict[str, Any] = {
+        "seed": seed,
+        "verbose": verbose,
+        "device": "cpu",
+        "tensorboard_log": str(out / "tb") if tensorboard else None,
+    }
+    if src is None:
+        model = cls(policy, env, **common, **schedules(hp))
+    else:
+        # As RL Zoo: the saved architecture; the rest of the hyperparameters replace the saved.
+        kept = {k: v for k, v in schedules(hp).items() if k != "policy_kwargs"}
+        try:
+            model = cls.load(src, env=env, **common, **kept)
+        except Exception as e:  # noqa: BLE001 - SB3 raises whatever the mismatch trips over
+            raise ValueError(f"trained_agent: cannot continue {src} as {algo} on this config ({e})") from None
     per_eval = max(1, total // max(1, evaluations) // n_envs)
     callbacks = [
         _HeldOutEval.make(
@@ -192,6 +226,7 @@ def train(
         "config": cfg,
         "hyperparams": {k: (repr(v) if not isinstance(v, (int, float, str, bool)) else v) for k, v in hp.items()},
         "normalize": normalize,
+        "trained_agent": None if src is None else str(src),
         "eval_timesteps": [] if ev is None else ev["timesteps"].tolist(),
         "eval_mean_return": [] if ev is None else ev["results"].mean(axis=1).tolist(),
     }

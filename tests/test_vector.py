@@ -310,7 +310,7 @@ def test_float32_actions_are_read_as_their_float64_values() -> None:
     cfg = busy_config()
     a32 = action_sequence(n, steps, seed=4)
     runs = []
-    for kind in ("f32", "f64", "strided"):
+    for kind in ("f32", "f64", "strided", "unaligned"):
         env = FinStabVectorEnv(n, cfg)
         env.reset(seed=6)
         out = []
@@ -319,15 +319,18 @@ def test_float32_actions_are_read_as_their_float64_values() -> None:
                 a = a32[k]
             elif kind == "f64":
                 a = a32[k].astype(np.float64)
-            else:
+            elif kind == "strided":
                 a = np.repeat(a32[k], 2, axis=1)[:, ::2]
                 assert a.dtype == np.float32 and not a.flags.c_contiguous
+            else:
+                a = np.frombuffer(b"\0" + a32[k].tobytes(), np.float32, offset=1).reshape(n, 2)
+                assert not a.flags.aligned
             out.append(env.step(a)[:4])
         runs.append(out)
     for k in range(steps):
-        for x, y, z in zip(*(r[k] for r in runs)):
-            assert_array_identical(x, y, f"step {k}")
-            assert_array_identical(x, z, f"step {k}")
+        for x, *others in zip(*(r[k] for r in runs)):
+            for y in others:
+                assert_array_identical(x, y, f"step {k}")
     one32, one64 = FinStabEnv(cfg), FinStabEnv(cfg)
     one32.reset(seed=3)
     one64.reset(seed=3)

@@ -32,6 +32,14 @@ impl<'a, 'py> FromPyObject<'a, 'py> for ActionArray<'py> {
     fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
         let py = obj.py();
         if let Ok(arr) = obj.cast::<PyUntypedArray>() {
+            if !arr.is_aligned() {
+                // ndarray reads only aligned data: read an aligned copy (numpy's `copy`).
+                let copy = arr.call_method0("copy")?;
+                if copy.cast::<PyUntypedArray>().is_ok_and(|c| c.is_aligned()) {
+                    return ActionArray::extract(copy.as_borrowed());
+                }
+                return Err(PyTypeError::new_err("expected an aligned array"));
+            }
             let dt = arr.dtype();
             if dt.is_equiv_to(&numpy::dtype::<f64>(py)) {
                 return Ok(ActionArray::F64(obj.extract()?));

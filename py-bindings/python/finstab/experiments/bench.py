@@ -440,7 +440,8 @@ def run(quick: bool = False, seconds: float = 0.5, repeats: int = 5) -> dict[str
         if n <= (16 if quick else 256):
             add("SyncVectorEnv[FinStabEnv]", n, None, _sync(n))
             add("DummyVecEnv[FinStabEnv]", n, None, _dummy(n))
-    scaling = thread_scaling(256 if quick else max(batches), seconds, 3 if quick else 7)
+    # (1024 in the quick run: at least MIN_PARALLEL_ENVS, so that the second thread works)
+    scaling = thread_scaling(1024 if quick else max(batches), seconds, 3 if quick else 7)
     ppo = ppo_cycle(num_envs=4 if quick else 16, n_steps=64 if quick else 256, cycles=1 if quick else 3)
     render = render_rates(quick)
     remote = remote_rates(quick)

@@ -279,3 +279,39 @@ def test_training_continues_a_saved_model_and_checkpoints_evaluate(short_config,
         train("ppo", 64, short_config, tmp_path / "y", trained_agent=lonely / "model.zip")
     assert main(["train", "--algo", "sac", "--timesteps", "64", "--config", short_config, "--out",
                  str(tmp_path / "z"), "--no-progress", "-i", str(first / "model.zip")]) == 2
+
+
+@pytest.mark.slow
+def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> None:
+    """``imitate``: round 0 records mpc's own episodes, round 1 the fitted policy's, labelled
+    by mpc; the fit lowers the squared error; the result loads as a PPO model whose sensors
+    come from its run.json; a config without the wave preview is refused by name."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.policies import predictor
+    from finstab.sb3 import FinStabVecEnv
+
+    cfg = tmp_path / "preview.toml"
+    cfg.write_text(SHORT.replace('warmup_s = 5.0\n', 'warmup_s = 2.0\nepisode_s = 12.0\n', 1).replace(
+        'episode_s = 20.0\n', '', 1) + "[observation]\nwave_preview_s = 2.0\n")
+    out = tmp_path / "bc"
+    assert main(["imitate", "--config", str(cfg), "--out", str(out), "--episodes", "2", "--rounds", "2",
+                 "--horizon-s", "1", "--epochs", "8", "--hidden", "32", "32"]) == 0
+    run = json.loads((out / "run.json").read_text())
+    r0, r1 = run["rounds"]
+    assert (r0["driver"], r1["driver"]) == ("mpc", "policy")
+    assert r0["samples"] == 2 * 120 and r1["samples"] == 4 * 120  # 12 s of 0.1 s steps, aggregated
+    assert r0["loss_last"] < r0["loss_first"] and r1["loss_last"] < r1["loss_first"]
+    assert 0 < r0["roll_reduction_mean"] <= 1
+    # Loads like a trained PPO model, its preview restored from run.json onto a plain config.
+    predict = predictor(str(out / "model.zip"), "train", num_envs=2)
+    env = FinStabVecEnv(2, run["config"])
+    env.seed(4)
+    obs = env.reset()
+    assert obs.shape == (2, 11 + 5)  # the preview: 0, 0.5, ... 2 s
+    vn = VecNormalize.load(str(out / "vecnormalize.pkl"), FinStabVecEnv(2, run["config"]))
+    vn.training = False
+    want, _ = PPO.load(out / "model.zip", device="cpu").predict(vn.normalize_obs(obs), deterministic=True)
+    np.testing.assert_array_equal(predict(obs), want)
+    assert main(["imitate", "--config", "train", "--out", str(tmp_path / "no"), "--episodes", "1"]) == 2

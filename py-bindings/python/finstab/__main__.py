@@ -1,4 +1,4 @@
-"""Command line of finstab: ``finstab {demo,reproduce,bench,train,evaluate,plot,curves} ...`` (also
+"""Command line of finstab: ``finstab {demo,reproduce,bench,train,imitate,evaluate,plot,curves} ...`` (also
 ``python -m finstab ...``; ``finstab --version``).
 
 - ``demo`` (the default): the reference controller (adaptive RBF sliding mode, cooperative
@@ -15,6 +15,9 @@
   ``--backend rllib [--num-env-runners K] [--envs-per-runner N] [--address auto|HOST:PORT]``
   trains PPO or SAC with Ray RLlib instead, on this machine or a Ray cluster (see
   ``finstab.rl.rllib``).
+- ``imitate --config FILE --out DIR [--episodes N] [--rounds R] [--episode-s S]``: a policy
+  with the wave preview fitted to ``mpc``'s actions by DAgger (see ``finstab.rl.imitate``),
+  saved as a PPO model that ``evaluate``, ``plot`` and ``train -i`` take.
 - ``evaluate --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--episodes N] [--out DIR]``: the
   policies on the same held-out episodes, by sea state and speed, with and without obstacles.
 - ``plot --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--seed S] --out FILE.png [--frames]``:
@@ -211,6 +214,16 @@ def build_parser() -> argparse.ArgumentParser:
         sv.add_argument(flag, type=kind, default=None, help=f"{what} (default: the server's)")
     sv.add_argument("--tls-cert", default=None, help="PEM certificate chain (TLS, with --tls-key)")
     sv.add_argument("--tls-key", default=None, help="PEM private key (TLS, with --tls-cert)")
+    im = sub.add_parser("imitate", help="fit a policy with wave preview to mpc's actions (DAgger)")
+    im.add_argument("--config", required=True, help="preset or file, with observation.wave_preview_s > 0")
+    im.add_argument("--out", required=True, help="output directory")
+    im.add_argument("--episodes", type=int, default=32, help="episodes per round (default 32)")
+    im.add_argument("--rounds", type=int, default=3, help="rounds, the first driven by mpc (default 3)")
+    im.add_argument("--episode-s", type=float, default=None, help="episode length, s (default: the config's)")
+    im.add_argument("--horizon-s", type=float, default=None, help="mpc's preview horizon, s (default 5)")
+    im.add_argument("--epochs", type=int, default=40, help="passes over the data per fit (default 40)")
+    im.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layers (default 256 256)")
+    im.add_argument("--seed", type=int, default=0)
     lc = sub.add_parser("curves", help="learning curves of train runs against the reference controllers (PNG)")
     lc.add_argument("runs", nargs="+", help="output directories of `train`")
     lc.add_argument("--out", default="learning_curves.png", help="PNG to write")
@@ -232,6 +245,22 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, OSError) as e:
             print(f"finstab serve: {e}", file=sys.stderr)
             return 2
+    if args.cmd == "imitate":
+        from finstab._config import base_config
+        from finstab.rl.imitate import imitate
+
+        try:
+            cfg = base_config(args.config)
+            if args.episode_s is not None:
+                cfg["sim"]["episode_s"] = args.episode_s
+            opts = {} if args.horizon_s is None else {"horizon_s": args.horizon_s}
+            info = imitate(cfg, args.out, episodes=args.episodes, rounds=args.rounds, seed=args.seed,
+                           expert_options=opts, hidden=tuple(args.hidden), epochs=args.epochs)
+        except ValueError as e:
+            print(f"finstab imitate: {e}", file=sys.stderr)
+            return 2
+        print(f"{len(info['rounds'])} rounds in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
+        return 0
     if args.cmd == "curves":
         from finstab.rl import learning_curves
 

@@ -113,6 +113,22 @@ python -m finstab evaluate --policy ppo_lstm/model.zip ppo_project/model.zip --g
 python -m finstab evaluate --policy ppo_lstm/model.zip --episodes 2 --out eval_lstm | tee eval_lstm.log
 python -m finstab curves ppo_project ppo_lstm ppo_preview5 ppo_preview5_unc_lin \
   --out learning_curves_memory.png | tee curves_memory.log
+# Imitating mpc (docs/learning.md, "Imitating mpc: DAgger"): 4 rounds of 48 episodes of 60 s
+# on the train preset, with the preview of the wave and of f, and with the wave preview alone
+# (trained side by side, ~32 min each), then the default sea beside mpc itself.
+if [ ! -f dagger_unc/model.zip ]; then
+  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/preview5_unc.toml" --episode-s 60 \
+    --episodes 48 --rounds 4 --out dagger_unc > dagger_unc.log 2>&1 &
+  p3=$!
+fi
+if [ ! -f dagger_wave/model.zip ]; then
+  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/preview5.toml" --episode-s 60 \
+    --episodes 48 --rounds 4 --out dagger_wave > dagger_wave.log 2>&1 &
+  p4=$!
+fi
+wait ${p3:-} ${p4:-}
+python -m finstab evaluate --policy dagger_unc/model.zip dagger_wave/model.zip mpc --grid default --episodes 16 \
+  --out eval_default_dagger | tee eval_default_dagger.log
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

@@ -96,22 +96,16 @@ impl Threads {
     /// are fewer than [`MIN_PARALLEL_ENVS`] items or no workers. `first` is the index of the
     /// part's first item.
     pub fn for_each_part<T: Send>(&self, items: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
-        let pool = match &self.pool {
-            Some(p) if items.len() >= MIN_PARALLEL_ENVS => p,
-            _ => return f(0, items),
-        };
-        let per = items.len().div_ceil(self.count);
-        let f = &f;
-        pool.in_place_scope(|scope| {
-            let mut parts = items.chunks_mut(per).enumerate();
-            let first = parts.next();
-            for (k, part) in parts {
-                scope.spawn(move |_| f(k * per, part));
-            }
-            if let Some((_, part)) = first {
-                f(0, part);
-            }
-        });
+        let per = self.part_len(items.len());
+        if per >= items.len() {
+            return f(0, items);
+        }
+        let mut parts: Vec<(usize, &mut [T])> = items
+            .chunks_mut(per)
+            .enumerate()
+            .map(|(k, part)| (k * per, part))
+            .collect();
+        self.run_parts(&mut parts, |(first, part)| f(*first, part));
     }
 
     /// The part length [`Threads::for_each_part`] would cut `n` items into (`n` itself when

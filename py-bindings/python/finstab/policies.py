@@ -143,9 +143,7 @@ def policy_config(name: str, config: Any) -> Any:
     itself for the reference policies and for runs with neither."""
     if name in POLICIES or name in SEEDED:
         return config
-    run_file: Path | None = Path(name).parent / "run.json"
-    if name.endswith(".zip"):
-        run_file = model_files(name)[1]
+    run_file = model_files(name)[1] if name.endswith(".zip") else Path(name).parent / "run.json"
     if run_file is None or not run_file.is_file():
         return config
     from finstab._config import base_config

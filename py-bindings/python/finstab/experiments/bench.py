@@ -59,23 +59,29 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _rate(step: Callable[[], Any], batch: int, seconds: float, repeats: int) -> float:
-    for _ in range(20):
-        step()
-    # Steps per round so that a round lasts about `seconds`.
+def _round_steps(step: Callable[[], Any], seconds: float) -> int:
+    """Steps per round so that a round lasts about ``seconds``."""
     t = time.perf_counter()
     k = 0
     while time.perf_counter() - t < seconds / 4:
         step()
         k += 1
-    per_round = max(1, int(4 * k))
-    rates = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(per_round):
-            step()
-        rates.append(per_round * batch / (time.perf_counter() - t))
-    return statistics.median(rates)
+    return max(1, int(4 * k))
+
+
+def _timed_rate(step: Callable[[], Any], steps: int, batch: int) -> float:
+    """Env-steps/s of ``steps`` calls of ``step`` on ``batch`` envs."""
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return steps * batch / (time.perf_counter() - t)
+
+
+def _rate(step: Callable[[], Any], batch: int, seconds: float, repeats: int) -> float:
+    for _ in range(20):
+        step()
+    per_round = _round_steps(step, seconds)
+    return statistics.median(_timed_rate(step, per_round, batch) for _ in range(repeats))
 
 
 def thread_scaling(n: int, seconds: float, pairs: int) -> dict[str, Any]:
@@ -87,23 +93,11 @@ def thread_scaling(n: int, seconds: float, pairs: int) -> dict[str, Any]:
     for _ in range(20):
         one()
         two()
-    t = time.perf_counter()
-    k = 0
-    while time.perf_counter() - t < seconds / 4:
-        one()
-        k += 1
-    per_round = max(1, int(4 * k))
-
-    def rate(step: Callable[[], Any]) -> float:
-        t = time.perf_counter()
-        for _ in range(per_round):
-            step()
-        return per_round * n / (time.perf_counter() - t)
-
+    per_round = _round_steps(one, seconds)
     ratios = []
     for _ in range(pairs):
-        r1 = rate(one)
-        ratios.append(rate(two) / r1)
+        r1 = _timed_rate(one, per_round, n)
+        ratios.append(_timed_rate(two, per_round, n) / r1)
     return {"batch": n, "pairs": pairs, "ratios": ratios, "median": statistics.median(ratios)}
 
 

@@ -100,3 +100,34 @@ def test_mpc_previews_the_waves_between_the_reference_and_the_bound() -> None:
         MpcPolicy(1, cfg, options={"horizon_s": -1.0})
     with pytest.raises(ValueError, match="seed"):
         predictor("mpc", cfg)
+
+
+def test_mpc_wave_plans_with_the_wave_preview_alone() -> None:
+    """``mpc-wave`` is ``MpcPolicy`` with ``uncertainty_preview`` 0: its plans take f = 0, so
+    it falls below ``mpc`` where f is on and equals it bit for bit where f is 0; through the
+    predictor and the evaluation it is one more seeded policy."""
+    from finstab.baselines import MPC_WAVE, SEEDED, MpcPolicy
+
+    cfg = {"sim": {"episode_s": 40.0, "warmup_s": 10.0}}
+    assert MPC_WAVE in SEEDED
+    wave = make_policy(MPC_WAVE, 2, cfg)
+    assert wave.options["uncertainty_preview"] == 0 and MpcPolicy(2, cfg).options["uncertainty_preview"] == 1
+    r_wave = wave.evaluate(episodes=1, seed=2)["roll_reduction"]
+    assert np.array_equal(r_wave, MpcPolicy(2, cfg, options={"uncertainty_preview": 0}).evaluate(
+        episodes=1, seed=2)["roll_reduction"])
+    r_mpc = MpcPolicy(2, cfg).evaluate(episodes=1, seed=2)["roll_reduction"]
+    r_ref = make_policy("rbf-coop", 2, cfg).evaluate(episodes=1, seed=2)["roll_reduction"]
+    assert (r_ref < r_wave).all() and (r_wave < r_mpc).all()
+    calm = {**cfg, "uncertainty": {"amplitude_rad_s2": 0.0}}
+    a = make_policy(MPC_WAVE, 2, calm).rollout(seed=2)["roll_rad"]
+    assert np.array_equal(a, MpcPolicy(2, calm).rollout(seed=2)["roll_rad"])
+    # Its own options still apply, the flag is forced; a bad flag is refused by name.
+    assert make_policy(MPC_WAVE, 1, cfg, options={"horizon_s": 2.0}).options["horizon_s"] == 2.0
+    with pytest.raises(ValueError, match="uncertainty_preview"):
+        MpcPolicy(1, cfg, options={"uncertainty_preview": 0.5})
+    with pytest.raises(ValueError, match="options"):
+        make_policy(MPC_WAVE, 1, cfg, options=3)
+    predict = predictor(MPC_WAVE, cfg, num_envs=2, seed=2)
+    env = finstab.FinStabVectorEnv(2, cfg)
+    obs, _ = env.reset(seed=2)
+    assert predict(obs).shape == (2, 2)

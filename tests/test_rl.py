@@ -285,8 +285,11 @@ def test_training_continues_a_saved_model_and_checkpoints_evaluate(short_config,
 def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> None:
     """``imitate``: round 0 records mpc's own episodes, round 1 the fitted policy's, labelled
     by mpc; the fit lowers the squared error; the result loads as a PPO model whose sensors
-    come from its run.json; a config without the wave preview is refused by name."""
+    come from its run.json; a config with neither the wave preview nor a history is refused
+    by name."""
     from stable_baselines3 import PPO
+
+    from finstab.rl.imitate import imitate
     from stable_baselines3.common.vec_env import VecNormalize
 
     from finstab.policies import predictor
@@ -314,4 +317,17 @@ def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> Non
     vn.training = False
     want, _ = PPO.load(out / "model.zip", device="cpu").predict(vn.normalize_obs(obs), deterministic=True)
     np.testing.assert_array_equal(predict(obs), want)
+    # Neither the preview nor a memory: refused, naming both keys; a memory alone will do.
     assert main(["imitate", "--config", "train", "--out", str(tmp_path / "no"), "--episodes", "1"]) == 2
+    with pytest.raises(ValueError, match="wave_preview_s and observation.history_steps"):
+        imitate("train", tmp_path / "no")
+    assert not (tmp_path / "no").exists()
+    hist = tmp_path / "history.toml"
+    hist.write_text(cfg.read_text().replace("wave_preview_s = 2.0", "history_steps = 3"))
+    info = imitate(hist, tmp_path / "hist", episodes=1, rounds=1, expert="mpc-wave", expert_options={"horizon_s": 1.0},
+                   epochs=2, hidden=(8,), verbose=0)
+    assert info["rounds"][0]["samples"] == 120 and info["rounds"][0]["driver"] == "mpc-wave"
+    assert info["expert"] == "mpc-wave" and info["expert_options"]["uncertainty_preview"] == 0
+    with pytest.raises(ValueError, match="expert"):
+        imitate(hist, tmp_path / "bad", expert="pid")
+    assert PPO.load(tmp_path / "hist" / "model.zip", device="cpu").observation_space.shape == (11 * 4,)

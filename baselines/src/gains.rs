@@ -76,6 +76,12 @@ pub trait Gains: Copy + Sized {
     fn set(&mut self, key: &str, value: f64) -> bool;
     /// Checks every gain against its valid range.
     fn validate(&self) -> Result<(), GainsError>;
+    /// Checks a value before [`Gains::set`] stores it, for keys whose type cannot hold a
+    /// bad value for [`Gains::validate`] to find (a flag given as 0 or 1). Default: every
+    /// value passes.
+    fn check_value(_key: &str, _value: f64) -> Result<(), GainsError> {
+        Ok(())
+    }
 
     /// The gains a request asks for, validated.
     fn resolve(request: &GainRequest, preset: &str) -> Result<Self, GainsError> {
@@ -90,6 +96,7 @@ pub trait Gains: Copy + Sized {
             GainRequest::Overrides(over) => {
                 let mut g = Self::for_preset(preset);
                 for (k, v) in over {
+                    Self::check_value(k, *v)?;
                     if !g.set(k, *v) {
                         return Err(GainsError::UnknownKey {
                             key: k.clone(),

@@ -14,7 +14,10 @@
 //!
 //! It knows the episode's exact model (the hull with its spread) and its obstacle schedule,
 //! like the bound; unlike the bound it sees the waves only `horizon_s` ahead and closes the
-//! loop on the observed state. With an unbounded horizon it tends to the bound.
+//! loop on the observed state. With an unbounded horizon it tends to the bound. With
+//! [`MpcOptions::uncertainty_preview`] off it plans with f = 0 (the wave radar alone, what a
+//! policy with `observation.wave_preview_s` but not `observation.uncertainty_preview` sees)
+//! and meets the true f only through the states it observes.
 
 use rayon::prelude::*;
 
@@ -42,6 +45,10 @@ pub struct MpcOptions {
     pub regularization: f64,
     /// Threads planning a batch's envs (0 = rayon's default: every core). Default 0.
     pub num_threads: usize,
+    /// Whether the plans know the model uncertainty f over the horizon (true) or take f = 0
+    /// (false: the wave preview alone). Default true; `uncertainty_preview` 1 or 0 in the
+    /// gains.
+    pub uncertainty_preview: bool,
 }
 
 impl Default for MpcOptions {
@@ -53,6 +60,7 @@ impl Default for MpcOptions {
             terminal_s: 2.0,
             regularization: 1e-7,
             num_threads: 0,
+            uncertainty_preview: true,
         }
     }
 }
@@ -66,6 +74,7 @@ impl Gains for MpcOptions {
         "terminal_s",
         "regularization",
         "num_threads",
+        "uncertainty_preview",
     ];
 
     fn for_preset(_preset: &str) -> Self {
@@ -84,6 +93,7 @@ impl Gains for MpcOptions {
             "terminal_s" => self.terminal_s,
             "regularization" => self.regularization,
             "num_threads" => self.num_threads as f64,
+            "uncertainty_preview" => f64::from(u8::from(self.uncertainty_preview)),
             _ => return None,
         })
     }
@@ -96,9 +106,22 @@ impl Gains for MpcOptions {
             "terminal_s" => self.terminal_s = value,
             "regularization" => self.regularization = value,
             "num_threads" => self.num_threads = count(value),
+            "uncertainty_preview" => self.uncertainty_preview = value != 0.0,
             _ => return false,
         }
         true
+    }
+
+    fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
+        match key {
+            "uncertainty_preview" => check(
+                "uncertainty_preview",
+                value,
+                value == 0.0 || value == 1.0,
+                "0 (plan with f = 0) or 1 (preview f)",
+            ),
+            _ => Ok(()),
+        }
     }
 
     fn validate(&self) -> Result<(), GainsError> {
@@ -174,8 +197,13 @@ impl Mpc {
             self.pool = thread_pool(self.opts.num_threads)?.map(std::sync::Arc::new);
         }
         for (i, (lane, cfg)) in self.lanes.iter_mut().zip(&self.configs).enumerate() {
+            let mut inputs = record(cfg, seed.wrapping_add(i as u64))?;
+            if !self.opts.uncertainty_preview {
+                // The plans' model without f: the env still integrates it.
+                inputs.uncertainty_rad_s2.fill(0.0);
+            }
             *lane = Lane {
-                inputs: Some(record(cfg, seed.wrapping_add(i as u64))?),
+                inputs: Some(inputs),
                 ..Lane::default()
             };
         }

@@ -78,3 +78,69 @@ fn unprepared_or_bad_options_are_refused() {
     let m = Mpc::new(&cfgs, MpcOptions::default()).unwrap();
     assert!(!m.is_prepared() && m.seed().is_none());
 }
+
+#[test]
+fn without_the_uncertainty_preview_mpc_plans_with_f_zero() {
+    let cfgs = vec![short(); 2];
+    let seed = 31;
+    let run = |cfgs: &[Config], preview_f: bool| {
+        let opts = MpcOptions {
+            uncertainty_preview: preview_f,
+            ..MpcOptions::default()
+        };
+        let mut mpc = Mpc::new(cfgs, opts).unwrap();
+        mpc.prepare(seed).unwrap();
+        let recs = runner::evaluate(cfgs, &mut mpc, 1, seed, 1).unwrap();
+        assert_eq!(mpc.failures(), 0);
+        recs
+    };
+    let mut rbf =
+        AnyPolicy::new(Kind::Rbf, &cfgs, Mode::Cooperative, &GainRequest::Preset).unwrap();
+    let r_ref = rr(&runner::evaluate(&cfgs, rbf.policy(), 1, seed, 1).unwrap());
+    let with_f = rr(&run(&cfgs, true));
+    let without_f = rr(&run(&cfgs, false));
+    for i in 0..2 {
+        // f is a quarter of the wave's roll acceleration: not knowing it costs, the wave
+        // preview still pays.
+        assert!(
+            without_f[i] < with_f[i],
+            "env {i}: {without_f:?} vs {with_f:?}"
+        );
+        assert!(
+            without_f[i] > r_ref[i] + 0.05,
+            "env {i}: {without_f:?} vs {r_ref:?}"
+        );
+    }
+    // Where f is 0 anyway, the two plan the same episodes, bit for bit.
+    let mut calm = cfgs.clone();
+    for c in &mut calm {
+        c.uncertainty.amplitude_rad_s2 = Sampled::Fixed(0.0);
+    }
+    let a = run(&calm, true);
+    let b = run(&calm, false);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.stats, y.stats);
+    }
+}
+
+#[test]
+fn the_uncertainty_flag_is_zero_or_one() {
+    let ask = |v: f64| {
+        AnyPolicy::new(
+            Kind::Mpc,
+            &[short()],
+            Mode::Cooperative,
+            &GainRequest::Overrides(vec![("uncertainty_preview".into(), v)]),
+        )
+    };
+    for bad in [0.5, 2.0, f64::NAN] {
+        match ask(bad) {
+            Err(e) => assert!(e.to_string().contains("uncertainty_preview"), "{e}"),
+            Ok(_) => panic!("{bad} accepted"),
+        }
+    }
+    for good in [0.0, 1.0] {
+        let p = ask(good).unwrap();
+        assert!(p.gains().contains(&("uncertainty_preview", good)));
+    }
+}

@@ -15,8 +15,8 @@
   ``--backend rllib [--num-env-runners K] [--envs-per-runner N] [--address auto|HOST:PORT]``
   trains PPO or SAC with Ray RLlib instead, on this machine or a Ray cluster (see
   ``finstab.rl.rllib``).
-- ``imitate --config FILE --out DIR [--episodes N] [--rounds R] [--episode-s S]``: a policy
-  with the wave preview fitted to ``mpc``'s actions by DAgger (see ``finstab.rl.imitate``),
+- ``imitate --config FILE --out DIR [--episodes N] [--rounds R] [--episode-s S] [--expert mpc|mpc-wave]``: a policy
+  with the wave preview or a history fitted to ``mpc``'s actions by DAgger (see ``finstab.rl.imitate``),
   saved as a PPO model that ``evaluate``, ``plot`` and ``train -i`` take.
 - ``evaluate --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--episodes N] [--out DIR]``: the
   policies on the same held-out episodes, by sea state and speed, with and without obstacles.
@@ -214,13 +214,15 @@ def build_parser() -> argparse.ArgumentParser:
         sv.add_argument(flag, type=kind, default=None, help=f"{what} (default: the server's)")
     sv.add_argument("--tls-cert", default=None, help="PEM certificate chain (TLS, with --tls-key)")
     sv.add_argument("--tls-key", default=None, help="PEM private key (TLS, with --tls-cert)")
-    im = sub.add_parser("imitate", help="fit a policy with wave preview to mpc's actions (DAgger)")
-    im.add_argument("--config", required=True, help="preset or file, with observation.wave_preview_s > 0")
+    im = sub.add_parser("imitate", help="fit a policy with wave preview or memory to mpc's actions (DAgger)")
+    im.add_argument("--config", required=True, help="preset or file, with observation.wave_preview_s or history_steps > 0")
     im.add_argument("--out", required=True, help="output directory")
     im.add_argument("--episodes", type=int, default=32, help="episodes per round (default 32)")
     im.add_argument("--rounds", type=int, default=3, help="rounds, the first driven by mpc (default 3)")
     im.add_argument("--episode-s", type=float, default=None, help="episode length, s (default: the config's)")
     im.add_argument("--horizon-s", type=float, default=None, help="mpc's preview horizon, s (default 5)")
+    im.add_argument("--expert", choices=("mpc", "mpc-wave"), default="mpc",
+                    help="the teacher: mpc (previews the wave and f) or mpc-wave (the wave alone); default mpc")
     im.add_argument("--epochs", type=int, default=40, help="passes over the data per fit (default 40)")
     im.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layers (default 256 256)")
     im.add_argument("--seed", type=int, default=0)
@@ -255,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                 cfg["sim"]["episode_s"] = args.episode_s
             opts = {} if args.horizon_s is None else {"horizon_s": args.horizon_s}
             info = imitate(cfg, args.out, episodes=args.episodes, rounds=args.rounds, seed=args.seed,
-                           expert_options=opts, hidden=tuple(args.hidden), epochs=args.epochs)
+                           expert=args.expert, expert_options=opts, hidden=tuple(args.hidden), epochs=args.epochs)
         except ValueError as e:
             print(f"finstab imitate: {e}", file=sys.stderr)
             return 2

@@ -32,7 +32,7 @@ from finstab import _core
 from finstab._config import resolve
 from finstab._frontend import check_num_envs
 
-__all__ = ["BOUND", "MPC", "SEEDED", "BoundPolicy", "MpcPolicy", "PassivePolicy", "PidPolicy", "RbfSmcPolicy",
+__all__ = ["BOUND", "MPC", "MPC_WAVE", "SEEDED", "BoundPolicy", "MpcPolicy", "PassivePolicy", "PidPolicy", "RbfSmcPolicy",
            "make_policy"]
 
 
@@ -267,7 +267,9 @@ class MpcPolicy(_Seeded):
         options: None, ``"default"`` or a dict: ``horizon_s`` (5), ``replan_steps`` (2),
             ``max_iterations`` (SQP iterations per plan, 4), ``terminal_s`` (weight of the
             terminal roll energy, in seconds of roll, 2), ``regularization`` (1e-7),
-            ``num_threads`` (envs planned at once, 0 = every core).
+            ``num_threads`` (envs planned at once, 0 = every core), ``uncertainty_preview``
+            (1: the plans know the uncertainty f over the horizon; 0: they take f = 0, the
+            wave preview alone, as the policy name ``mpc-wave``).
     """
 
     _kind = "mpc"
@@ -283,18 +285,31 @@ BOUND = "bound"
 #: The command-line name of the receding-horizon controller with preview (:class:`MpcPolicy`).
 MPC = "mpc"
 
+#: The command-line name of :class:`MpcPolicy` planning with the wave preview alone (option
+#: ``uncertainty_preview`` 0: f taken as 0 in its plans), what an observation with
+#: ``observation.wave_preview_s`` but without ``observation.uncertainty_preview`` offers.
+MPC_WAVE = "mpc-wave"
+
 #: The policies that play seeded episodes (they need the seed of the envs' reset).
-SEEDED: tuple[str, ...] = (BOUND, MPC)
+SEEDED: tuple[str, ...] = (BOUND, MPC, MPC_WAVE)
 
 
 def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) -> _Policy:
     """A built-in policy by its command-line name (``rbf-coop``, ``rbf-avoid``, ``rbf``,
     ``pid``, ``passive``), the bound (``bound``: :class:`BoundPolicy`) or the controller with
-    preview (``mpc``: :class:`MpcPolicy`)."""
+    preview (``mpc``: :class:`MpcPolicy`; ``mpc-wave``: the same with the wave preview
+    alone)."""
     if name == BOUND:
         return BoundPolicy(num_envs, config, **overrides)
     if name == MPC:
         return MpcPolicy(num_envs, config, **overrides)
+    if name == MPC_WAVE:
+        options = overrides.pop("options", None)
+        if options in (None, "default"):
+            options = {}
+        if not isinstance(options, dict):
+            raise ValueError(f"options: {name} takes None, 'default' or a dict of MpcPolicy options, got {options!r}")
+        return MpcPolicy(num_envs, config, options={**options, "uncertainty_preview": 0}, **overrides)
     for n, kind, mode in _core.POLICY_CATALOG:
         if n == name:
             if kind == "rbf":

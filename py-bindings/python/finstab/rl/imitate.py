@@ -68,6 +68,7 @@ def imitate(
     episodes: int = 32,
     rounds: int = 3,
     seed: int = 0,
+    expert: str = "mpc",
     expert_options: dict[str, Any] | None = None,
     hidden: tuple[int, ...] = (256, 256),
     epochs: int = 40,
@@ -75,8 +76,13 @@ def imitate(
     learning_rate: float = 1e-3,
     verbose: int = 1,
 ) -> dict[str, Any]:
-    """DAgger with ``mpc`` as the expert on ``config`` (which must have the wave preview the
-    policy is to see; ``mpc`` previews the waves and the uncertainty itself). ``episodes``
+    """DAgger with ``mpc`` as the expert on ``config``, which must give the policy the wave
+    preview or a history (``observation.wave_preview_s`` or ``observation.history_steps``
+    > 0): ``mpc`` previews the waves and the uncertainty itself, and a policy without the
+    preview learns the expectation of ``mpc``'s action given the motion it remembers.
+    ``expert``: ``"mpc"``, or ``"mpc-wave"`` (``mpc`` planning with the wave preview alone,
+    f taken as 0: a teacher whose actions depend only on what a wave-preview policy sees).
+    ``episodes``
     per round, ``rounds`` rounds (the first the expert's own), ``expert_options``: the
     :class:`~finstab.baselines.MpcPolicy` options (default ``replan_steps`` 1: a fresh plan
     from every state). Writes ``model.zip``, ``vecnormalize.pkl`` and ``run.json`` (with the
@@ -94,9 +100,15 @@ def imitate(
         raise ValueError(f"episodes, rounds, epochs, batch_size: must be ≥ 1, got {episodes}, {rounds}, {epochs}, "
                          f"{batch_size}")
     cfg = base_config(config)
-    if not cfg["observation"]["wave_preview_s"]:
-        raise ValueError("config: observation.wave_preview_s is 0; the policy would not see what mpc previews")
-    opts = {"replan_steps": 1, **(expert_options or {})}
+    ob = cfg["observation"]
+    if not ob["wave_preview_s"] and not ob["history_steps"]:
+        raise ValueError("config: observation.wave_preview_s and observation.history_steps are both 0; the policy "
+                         "would neither see what mpc previews nor remember the motion to infer it from")
+    from finstab.baselines import MPC, MPC_WAVE
+
+    if expert not in (MPC, MPC_WAVE):
+        raise ValueError(f"expert: {expert!r} is neither {MPC!r} nor {MPC_WAVE!r}")
+    opts = {"replan_steps": 1, **(expert_options or {}), **({"uncertainty_preview": 0} if expert == MPC_WAVE else {})}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # a small network: one thread is fastest
@@ -148,7 +160,7 @@ def imitate(
                 opt.step()
                 total += loss.item() * len(idx)
             losses.append(total / len(xt))
-        rec = {"round": r, "driver": "mpc" if r == 0 else "policy", "samples": int(len(data_x)),
+        rec: dict[str, Any] = {"round": r, "driver": expert if r == 0 else "policy", "samples": int(len(data_x)),
                "roll_reduction_mean": float(np.nanmean(rr)), "rollout_s": rollout_s,
                "fit_s": time.perf_counter() - t, "loss_first": losses[0], "loss_last": losses[-1]}
         record.append(rec)
@@ -161,7 +173,7 @@ def imitate(
     info = {
         "algo": "ppo",
         "method": "dagger",
-        "expert": "mpc",
+        "expert": expert,
         "expert_options": opts,
         "episodes": episodes,
         "rounds": record,

@@ -331,3 +331,53 @@ def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> Non
     with pytest.raises(ValueError, match="expert"):
         imitate(hist, tmp_path / "bad", expert="pid")
     assert PPO.load(tmp_path / "hist" / "model.zip", device="cpu").observation_space.shape == (11 * 4,)
+
+
+def test_forecast_fold_turns_a_preview_policy_into_one_over_the_history(tmp_path) -> None:
+    """``baselines/scripts/forecast_fold.py``: a ridge forecast of the wave preview from the
+    history, folded into a preview policy's first layers, gives a PPO model over the history
+    alone that acts as forecast-then-preview-policy (the script checks that itself before it
+    saves) and loads like a trained model, its sensors from run.json."""
+    import subprocess
+    import sys
+
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab._config import base_config
+    from finstab.policies import predictor
+    from finstab.sb3 import FinStabVecEnv
+
+    root = Path(__file__).parents[1] / "baselines" / "scripts"
+    cfg = base_config(str(root / "configs" / "preview5.toml"))
+    src = tmp_path / "src"
+    src.mkdir()
+    venv = VecNormalize(FinStabVecEnv(2, cfg), gamma=0.98)
+    venv.reset()
+    for _ in range(50):  # statistics that are not the identity
+        venv.step(np.random.default_rng(0).uniform(-1, 1, (2, 2)).astype(np.float32))
+    PPO("MlpPolicy", venv, seed=0, device="cpu", policy_kwargs={"net_arch": {"pi": [16], "vf": [16]}}).save(
+        src / "model.zip")
+    venv.save(str(src / "vecnormalize.pkl"))
+    out = tmp_path / "fold"
+    res = subprocess.run([sys.executable, str(root / "forecast_fold.py"), str(src), str(out), "--history", "2",
+                          "--envs", "2", "--rounds", "2"], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "round 1" in res.stdout and "rms error of the forecast" in res.stdout
+    run = json.loads((out / "run.json").read_text())
+    assert run["fold_error"] < 1e-4 and run["config"]["observation"]["history_steps"] == 2
+    assert run["config"]["observation"]["wave_preview_s"] == 0.0
+    predict = predictor(str(out / "model.zip"), "train", num_envs=2)
+    env = FinStabVecEnv(2, run["config"])
+    obs = env.reset()
+    assert obs.shape == (2, 11 * 3)
+    assert predict(obs).shape == (2, 2)
+    # A source that was not trained on the preview is refused.
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    plain = VecNormalize(FinStabVecEnv(1, "train"))
+    PPO("MlpPolicy", plain, device="cpu").save(bad / "model.zip")
+    plain.save(str(bad / "vecnormalize.pkl"))
+    res = subprocess.run([sys.executable, str(root / "forecast_fold.py"), str(bad), str(tmp_path / "x")],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode != 0 and "preview5.toml" in res.stderr

@@ -116,19 +116,29 @@ python -m finstab curves ppo_project ppo_lstm ppo_preview5 ppo_preview5_unc_lin 
 # Imitating mpc (docs/learning.md, "Imitating mpc: DAgger"): 4 rounds of 48 episodes of 60 s
 # on the train preset, with the preview of the wave and of f, and with the wave preview alone
 # (trained side by side, ~32 min each), then the default sea beside mpc itself.
-if [ ! -f dagger_unc/model.zip ]; then
-  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/preview5_unc.toml" --episode-s 60 \
-    --episodes 48 --rounds 4 --out dagger_unc > dagger_unc.log 2>&1 &
-  p3=$!
-fi
-if [ ! -f dagger_wave/model.zip ]; then
-  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/preview5.toml" --episode-s 60 \
-    --episodes 48 --rounds 4 --out dagger_wave > dagger_wave.log 2>&1 &
-  p4=$!
-fi
-wait ${p3:-} ${p4:-}
+imitate() {  # out config rounds; keeps a finished run; 48 episodes of 60 s per round
+  [ -f "$1/model.zip" ] && return 0
+  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/$2" --episode-s 60 --episodes 48 \
+    --rounds "$3" --out "$1" > "$1.log" 2>&1
+}
+imitate dagger_unc preview5_unc.toml 4 & p3=$!
+imitate dagger_wave preview5.toml 4 & p4=$!
+wait "$p3"; wait "$p4"
 python -m finstab evaluate --policy dagger_unc/model.zip dagger_wave/model.zip mpc --grid default --episodes 16 \
   --out eval_default_dagger | tee eval_default_dagger.log
+# The wave preview alone, and memory (docs/learning.md): mpc planning with f = 0; DAgger of
+# mpc with the wave preview and 8 past observations, and with 32 past observations and no
+# preview (5 rounds each, side by side, ~45 min each); the wave forecaster from 64 past
+# observations folded into the 128-128 preview PPO (about a minute).
+python -m finstab evaluate --policy mpc-wave mpc --grid default --episodes 16 --out eval_mpc_wave | tee eval_mpc_wave.log
+imitate dagger_wave_hist8 preview5_hist8.toml 5 & p5=$!
+imitate dagger_hist32 history32.toml 5 & p6=$!
+wait "$p5"; wait "$p6"
+OMP_NUM_THREADS=1 python "$(dirname "$configs")/forecast_fold.py" ppo_preview5_wide_2m4 forecast64 | tee forecast64.log
+python -m finstab evaluate --policy dagger_wave_hist8/model.zip dagger_hist32/model.zip forecast64/model.zip \
+  --grid default --episodes 16 --out eval_default_memory | tee eval_default_memory.log
+python -m finstab evaluate --policy forecast64/model.zip --episodes 2 --out eval_grid_forecast64 \
+  | tee eval_grid_forecast64.log
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

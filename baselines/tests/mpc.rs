@@ -100,7 +100,7 @@ fn without_the_uncertainty_preview_mpc_plans_with_f_zero() {
     let with_f = rr(&run(&cfgs, true));
     let without_f = rr(&run(&cfgs, false));
     for i in 0..2 {
-        // f is a quarter of the wave's roll acceleration: not knowing it costs, the wave
+        // f is over a third of the wave's roll acceleration: not knowing it costs, the wave
         // preview still pays.
         assert!(
             without_f[i] < with_f[i],

@@ -177,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "statistics; RL Zoo's flag; sb3 backend only)")
     e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
     e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
-                   help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, PATH.zip (SB3) or RUN/policy (RLlib) (several "
+                   help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3) or RUN/policy (RLlib) (several "
                         "allowed; the bound and rbf-coop always run, as the yardstick, unless --no-bound)")
     e.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     e.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
@@ -190,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(SS5, 12 kn, obstacles off)")
     pl = sub.add_parser("plot", help="one episode as time series (PNG)")
     pl.add_argument("--policy", nargs="+", default=["rbf-coop"],
-                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
+                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
     pl.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     pl.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     pl.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")

@@ -127,7 +127,17 @@ def test_mpc_wave_plans_with_the_wave_preview_alone() -> None:
         MpcPolicy(1, cfg, options={"uncertainty_preview": 0.5})
     with pytest.raises(ValueError, match="options"):
         make_policy(MPC_WAVE, 1, cfg, options=3)
+    with pytest.raises(ValueError, match="options: mpc-wave plans with the wave alone"):
+        make_policy(MPC_WAVE, 1, cfg, options={"uncertainty_preview": 1})
     predict = predictor(MPC_WAVE, cfg, num_envs=2, seed=2)
     env = finstab.FinStabVectorEnv(2, cfg)
     obs, _ = env.reset(seed=2)
     assert predict(obs).shape == (2, 2)
+    # A reference line of `curves`: its return on the curve's held-out episodes.
+    from finstab._config import base_config
+    from finstab.rl import EVAL_SEED, reference_returns
+
+    full = base_config(cfg, None)
+    got = reference_returns(full, 2, (MPC_WAVE,))[MPC_WAVE]
+    want = np.mean(make_policy(MPC_WAVE, 2, full).evaluate(episodes=1, seed=EVAL_SEED)["episode_return"])
+    assert got == want

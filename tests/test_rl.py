@@ -330,6 +330,8 @@ def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> Non
     assert info["expert"] == "mpc-wave" and info["expert_options"]["uncertainty_preview"] == 0
     with pytest.raises(ValueError, match="expert"):
         imitate(hist, tmp_path / "bad", expert="pid")
+    with pytest.raises(ValueError, match="expert_options: uncertainty_preview"):
+        imitate(hist, tmp_path / "bad", expert_options={"uncertainty_preview": 0})
     assert PPO.load(tmp_path / "hist" / "model.zip", device="cpu").observation_space.shape == (11 * 4,)
 
 

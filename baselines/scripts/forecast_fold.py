@@ -11,7 +11,8 @@ observation, and so is the preview policy's VecNormalize, so the two fold exactl
 first layers of a PPO ``MlpPolicy`` over the history alone: the result is a ``model.zip``,
 ``vecnormalize.pkl`` and ``run.json`` that ``evaluate``, ``plot`` and ``train -i`` take like a
 trained model. The fold is checked against the composite (forecast, then the preview policy)
-on fresh observations before it is saved.
+over 8 fresh episodes before it is saved (exact up to float32 wherever the preview policy's
+own input clip does not act; the steps where it acts are counted).
 
     baselines/scripts/forecast_fold.py SOURCE_DIR OUT_DIR [--history 64] [--envs 128]
         [--rounds 4] [--ridge 1e-4] [--seed 50000]
@@ -126,8 +127,13 @@ def main() -> None:
     n = sxx[-1, -1]
     m = sxx[-1, :-1] / n
     v = np.maximum(np.diag(sxx[:-1, :-1]) / n - m ** 2, 0.0)
-    venv = VecNormalize(FinStabVecEnv(1, cfg_hist), gamma=src_vn.gamma)
+    # No clip on the history's normalisation: entries almost constant on the data (the
+    # allowed intervals, the encounter entries) would be clipped where the composite is not.
+    # The reward statistics are the source's, for a `train -i` from the fold.
+    venv = VecNormalize(FinStabVecEnv(1, cfg_hist), gamma=src_vn.gamma, clip_obs=np.inf,
+                        norm_reward=src_vn.norm_reward, clip_reward=src_vn.clip_reward)
     venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = m, v, n
+    venv.ret_rms = src_vn.ret_rms
     s = np.sqrt(v + venv.epsilon)
     mu, sigma = src_vn.obs_rms.mean, np.sqrt(src_vn.obs_rms.var + src_vn.epsilon)
     sel = np.zeros((dim, PLAIN + n_prev))
@@ -150,17 +156,30 @@ def main() -> None:
             state[k] = val.clone()
     model.policy.load_state_dict(state)
 
-    # The check: the folded policy against forecast-then-preview-policy on fresh states.
+    # The check: the folded policy against forecast-then-preview-policy over whole fresh
+    # episodes (obstacle encounters included), driven by the fold. The two differ only where
+    # the source's own clip of its normalised input (± clip_obs) acts: counted, not hidden.
     env = FinStabVectorEnv(8, cfg_data)
     obs, _ = env.reset(seed=a.seed - 1)
-    for _ in range(300):
-        obs, *_ = env.step(src_act(np.hstack([obs[:, :PLAIN], obs[:, dim:]])))
-    x1 = np.hstack([obs[:, :dim].astype(np.float64), np.ones((8, 1))])
-    want = src_act(np.hstack([obs[:, :PLAIN], x1 @ w]))
-    got = model.predict(venv.normalize_obs(obs[:, :dim]), deterministic=True)[0]
-    err = float(np.abs(want - got).max())
+    alive = np.ones(8, bool)
+    err, clipped, steps = 0.0, 0, 0
+    while alive.any():
+        x1 = np.hstack([obs[:, :dim].astype(np.float64), np.ones((8, 1))])
+        u = np.hstack([obs[:, :PLAIN], x1 @ w])
+        want = src_act(u)
+        got = model.predict(venv.normalize_obs(obs[:, :dim]), deterministic=True)[0]
+        at_clip = (np.abs((u - mu) / sigma) > src_vn.clip_obs).any(axis=1)
+        exact = alive & ~at_clip
+        if exact.any():
+            err = max(err, float(np.abs(want - got)[exact].max()))
+        clipped += int((alive & at_clip).sum())
+        steps += int(alive.sum())
+        obs, _, term, trunc, _ = env.step(got)
+        alive &= ~(term | trunc)
     if err > 1e-4:
         raise SystemExit(f"the fold does not reproduce the composite: max action error {err:.2e}")
+    print(f"fold check over {steps} steps of 8 episodes: max action error {err:.1e} where the source's input "
+          f"clip does not act; it acts in {clipped} steps ({100 * clipped / steps:.2f} %)")
     a.out.mkdir(parents=True, exist_ok=True)
     model.save(a.out / "model.zip")
     venv.save(str(a.out / "vecnormalize.pkl"))
@@ -168,8 +187,9 @@ def main() -> None:
     (a.out / "run.json").write_text(json.dumps({
         "algo": "ppo", "method": "forecast_fold", "source": str(a.source), "history_steps": a.history,
         "envs": a.envs, "rounds": a.rounds, "ridge": a.ridge, "seed": a.seed, "fold_error": err,
+        "fold_check_steps": steps, "fold_check_source_clipped_steps": clipped,
         "wall_s": time.perf_counter() - t0, "config": cfg_hist}, indent=1))
-    print(f"fold checked (max action error {err:.1e}); model in {a.out.resolve()}")
+    print(f"model in {a.out.resolve()}")
 
 
 if __name__ == "__main__":

@@ -112,18 +112,25 @@ python -m finstab evaluate --policy ppo_lstm/model.zip ppo_project/model.zip --g
   --out eval_default_lstm | tee eval_default_lstm.log
 python -m finstab evaluate --policy ppo_lstm/model.zip --episodes 2 --out eval_lstm | tee eval_lstm.log
 python -m finstab curves ppo_project ppo_lstm ppo_preview5 ppo_preview5_unc_lin \
-  --out learning_curves_memory.png | tee curves_memory.log
+  --references bound mpc mpc-wave rbf-coop pid passive --out learning_curves_memory.png | tee curves_memory.log
 # Imitating mpc (docs/learning.md, "Imitating mpc: DAgger"): 4 rounds of 48 episodes of 60 s
 # on the train preset, with the preview of the wave and of f, and with the wave preview alone
 # (trained side by side, ~32 min each), then the default sea beside mpc itself.
-imitate() {  # out config rounds; keeps a finished run; 48 episodes of 60 s per round
+imitate() {  # out config rounds; keeps a finished run; 48 episodes of 60 s per round, one core
   [ -f "$1/model.zip" ] && return 0
-  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/$2" --episode-s 60 --episodes 48 \
-    --rounds "$3" --out "$1" > "$1.log" 2>&1
+  rm -rf "$1"
+  OMP_NUM_THREADS=1 RAYON_NUM_THREADS=1 python -m finstab imitate --config "$configs/$2" --episode-s 60 \
+    --episodes 48 --rounds "$3" --out "$1" > "$1.log" 2>&1
+}
+both() {  # waits for two background jobs, then fails if either did
+  local rc=0
+  wait "$1" || rc=$?
+  wait "$2" || rc=$?
+  return "$rc"
 }
 imitate dagger_unc preview5_unc.toml 4 & p3=$!
 imitate dagger_wave preview5.toml 4 & p4=$!
-wait "$p3"; wait "$p4"
+both "$p3" "$p4"
 python -m finstab evaluate --policy dagger_unc/model.zip dagger_wave/model.zip mpc --grid default --episodes 16 \
   --out eval_default_dagger | tee eval_default_dagger.log
 # The wave preview alone, and memory (docs/learning.md): mpc planning with f = 0; DAgger of
@@ -133,7 +140,7 @@ python -m finstab evaluate --policy dagger_unc/model.zip dagger_wave/model.zip m
 python -m finstab evaluate --policy mpc-wave mpc --grid default --episodes 16 --out eval_mpc_wave | tee eval_mpc_wave.log
 imitate dagger_wave_hist8 preview5_hist8.toml 5 & p5=$!
 imitate dagger_hist32 history32.toml 5 & p6=$!
-wait "$p5"; wait "$p6"
+both "$p5" "$p6"
 OMP_NUM_THREADS=1 python "$(dirname "$configs")/forecast_fold.py" ppo_preview5_wide_2m4 forecast64 | tee forecast64.log
 python -m finstab evaluate --policy dagger_wave_hist8/model.zip dagger_hist32/model.zip forecast64/model.zip \
   --grid default --episodes 16 --out eval_default_memory | tee eval_default_memory.log

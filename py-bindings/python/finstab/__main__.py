@@ -24,7 +24,7 @@
   one episode as time series (roll against the passive twin, fin angles with their allowed
   band, wave moment, obstacle windows); ``--frames`` also writes rgb_array frames of the
   first policy at the first obstacle warning, the first encounter and the largest roll.
-- ``curves RUN_DIR [...] --out FILE.png``: the held-out evaluation return of ``train`` runs
+- ``curves RUN_DIR [...] --out FILE.png [--references POLICY ...]``: the held-out evaluation return of ``train`` runs
   against environment steps, with the reference controllers' return on the same episodes.
 """
 
@@ -229,6 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     lc = sub.add_parser("curves", help="learning curves of train runs against the reference controllers (PNG)")
     lc.add_argument("runs", nargs="+", help="output directories of `train`")
     lc.add_argument("--out", default="learning_curves.png", help="PNG to write")
+    lc.add_argument("--references", nargs="+", default=None, metavar="POLICY",
+                    help="the reference lines: built-in policy names, bound, mpc, mpc-wave (default: bound rbf-coop "
+                         "pid passive)")
     return p
 
 
@@ -266,7 +269,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "curves":
         from finstab.rl import learning_curves
 
-        res = learning_curves(args.runs, args.out)
+        try:
+            res = learning_curves(args.runs, args.out, **({} if args.references is None else
+                                                           {"references": tuple(args.references)}))
+        except ValueError as e:
+            print(f"finstab curves: {e}", file=sys.stderr)
+            return 2
         for k, r in res["runs"].items():
             gap = ""
             if r.get("gap_closed_last") is not None:

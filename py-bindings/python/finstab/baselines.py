@@ -305,10 +305,13 @@ def make_policy(name: str, num_envs: int, config: Any = None, **overrides: Any) 
         return MpcPolicy(num_envs, config, **overrides)
     if name == MPC_WAVE:
         options = overrides.pop("options", None)
-        if options in (None, "default"):
+        if options is None or (isinstance(options, str) and options == "default"):
             options = {}
-        if not isinstance(options, dict):
-            raise ValueError(f"options: {name} takes None, 'default' or a dict of MpcPolicy options, got {options!r}")
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options: {name} takes None, 'default' or a mapping of MpcPolicy options, got {options!r}")
+        if options.get("uncertainty_preview", 0) != 0:
+            raise ValueError(f"options: {name} plans with the wave alone (uncertainty_preview 0), got "
+                             f"uncertainty_preview {options['uncertainty_preview']!r}; use {MPC!r} to preview f")
         return MpcPolicy(num_envs, config, options={**options, "uncertainty_preview": 0}, **overrides)
     for n, kind, mode in _core.POLICY_CATALOG:
         if n == name:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from finstab._config import base_config
-from finstab.baselines import make_policy
+from finstab.baselines import POLICIES, SEEDED, make_policy
 from finstab.policies import policy_config, predictor
 from finstab.rl.grid import EVAL_SEED, SPEEDS_KN
 
@@ -45,14 +45,21 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
     """Plots the held-out evaluation return of training runs (their ``evaluations.npz``;
     SB3 and RLlib runs alike, labelled with their backend) against environment steps, one
     panel per constraint mode, with the return of the ``references`` on the same episodes as
-    horizontal lines (``bound``: the clairvoyant bound's commands, the best return these fins
-    can reach up to the small fin-rate term it does not weigh). Returns, per run, the steps,
+    horizontal lines (``bound``: the clairvoyant bound's commands, the least roll after the
+    warm-up; its return, which also counts the warm-up's roll that it leaves alone, is not
+    the best return: ``mpc`` returns more; ``mpc`` and ``mpc-wave``, the
+    receding-horizon controller with 5 s of preview, plan the same seeded episodes; any name
+    of :func:`finstab.baselines.make_policy`). Returns, per run, the steps,
     the mean returns, the wall time and, with ``bound`` and ``rbf-coop`` among the
     references, ``gap_closed_last``/``gap_closed_best``: the share of the return gap between
     rbf-coop and the bound closed by the last and the best evaluation; per mode the
     reference returns."""
     from finstab.plots import grid_figure
 
+    known = POLICIES + SEEDED
+    bad = [n for n in references if n not in known]
+    if bad:
+        raise ValueError(f"references: {', '.join(map(repr, bad))} not among {', '.join(known)}")
     runs: dict[str, dict[str, Any]] = {}
     for d in map(Path, run_dirs):
         if not (d / "evaluations.npz").exists() or not (d / "run.json").exists():
@@ -74,7 +81,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
                 for key, ret in (("gap_closed_last", r["mean_return"][-1]), ("gap_closed_best", max(r["mean_return"]))):
                     share = float(gap_closed(ret, lo, hi))
                     r[key] = None if np.isnan(share) else share
-        styles = (":", "-.", "--", (0, (5, 1)))
+        styles = (":", "-.", "--", (0, (5, 1)), (0, (1, 3)), (0, (8, 2, 1, 2)))
         named = {"bound": (0, (3, 1, 1, 1, 1, 1))}  # the bound's dash-dot-dot stands apart
         others = [(n, v) for n, v in refs[mode].items() if n not in named]
         panels.append({

@@ -108,6 +108,8 @@ def imitate(
 
     if expert not in (MPC, MPC_WAVE):
         raise ValueError(f"expert: {expert!r} is neither {MPC!r} nor {MPC_WAVE!r}")
+    if "uncertainty_preview" in (expert_options or {}):
+        raise ValueError("expert_options: uncertainty_preview is set by expert ('mpc' previews f, 'mpc-wave' not)")
     opts = {"replan_steps": 1, **(expert_options or {}), **({"uncertainty_preview": 0} if expert == MPC_WAVE else {})}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

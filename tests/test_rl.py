@@ -288,11 +288,10 @@ def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> Non
     come from its run.json; a config with neither the wave preview nor a history is refused
     by name."""
     from stable_baselines3 import PPO
-
-    from finstab.rl.imitate import imitate
     from stable_baselines3.common.vec_env import VecNormalize
 
     from finstab.policies import predictor
+    from finstab.rl.imitate import imitate
     from finstab.sb3 import FinStabVecEnv
 
     cfg = tmp_path / "preview.toml"

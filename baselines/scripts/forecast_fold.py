@@ -70,6 +70,10 @@ def main() -> None:
     def src_act(plain_and_preview: np.ndarray) -> np.ndarray:
         return src.predict(src_vn.normalize_obs(plain_and_preview.astype(np.float32)), deterministic=True)[0]
 
+    def design(obs: np.ndarray) -> np.ndarray:
+        """The forecaster's input: the history part of a row, then a constant 1."""
+        return np.hstack([obs[:, :dim].astype(np.float64), np.ones((len(obs), 1))])
+
     # Sums of [x, 1][x, 1]ᵀ and [x, 1] yᵀ over every round's samples, for the ridge fit.
     sxx = np.zeros((dim + 1, dim + 1))
     sxy = np.zeros((dim + 1, n_prev))
@@ -84,7 +88,7 @@ def main() -> None:
         count = 0
         bx, by = [], []
         while alive.any():
-            x1 = np.hstack([obs[:, :dim].astype(np.float64), np.ones((a.envs, 1))])
+            x1 = design(obs)
             y = obs[:, dim:].astype(np.float64)
             bx.append(x1[alive])
             by.append(y[alive])
@@ -104,7 +108,8 @@ def main() -> None:
         n = sxx[-1, -1]
         mean, ym = sxx[-1, :-1] / n, sxy[-1] / n
         cov = sxx[:-1, :-1] / n - np.outer(mean, mean)
-        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        var = np.maximum(np.diag(cov), 0.0)
+        sd = np.sqrt(var)
         keep = sd > 1e-9
         corr = cov[np.ix_(keep, keep)] / np.outer(sd[keep], sd[keep])
         cxy = (sxy[:-1] / n - np.outer(mean, ym))[keep] / sd[keep, None]
@@ -119,14 +124,12 @@ def main() -> None:
                      f"{rms.mean():.4f}): " + " ".join(f"{v:.4f}" for v in np.sqrt(sq_err / count)))
         print(line, flush=True)
     assert w is not None
+    m, v = mean, var  # the statistics of x over every round's samples (the last fit's)
 
     # The fold. The history policy normalises x by the data's statistics: x = m + s·z. The
     # preview policy's input is u = Sᵀx + s0 (the plain entries, then the forecast), normalised
     # as (u − μ) / σ, into its first layers A·(…) + c: so A' = (A / σ) Sᵀ diag(s) and
     # c' = c + (A / σ)(Sᵀ m + s0 − μ).
-    n = sxx[-1, -1]
-    m = sxx[-1, :-1] / n
-    v = np.maximum(np.diag(sxx[:-1, :-1]) / n - m ** 2, 0.0)
     # No clip on the history's normalisation: entries almost constant on the data (the
     # allowed intervals, the encounter entries) would be clipped where the composite is not.
     # The reward statistics are the source's, for a `train -i` from the fold.
@@ -144,13 +147,14 @@ def main() -> None:
     model = PPO("MlpPolicy", venv, device="cpu", seed=a.seed,
                 policy_kwargs={"log_std_init": -1.0, "net_arch": arch, "activation_fn": src.policy.activation_fn})
     state = model.policy.state_dict()
-    for k, val in src.policy.state_dict().items():
+    src_state = src.policy.state_dict()
+    for k, val in src_state.items():
         first = k in ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight")
         if first:
             big_a = val.double().numpy() / sigma
             bias = k.replace("weight", "bias")
             state[k] = torch.as_tensor((big_a @ sel.T) * s, dtype=torch.float32)
-            c = src.policy.state_dict()[bias].double().numpy()
+            c = src_state[bias].double().numpy()
             state[bias] = torch.as_tensor(c + big_a @ (sel.T @ m + s0 - mu), dtype=torch.float32)
         elif k not in ("mlp_extractor.policy_net.0.bias", "mlp_extractor.value_net.0.bias"):
             state[k] = val.clone()
@@ -164,8 +168,7 @@ def main() -> None:
     alive = np.ones(8, bool)
     err, clipped, steps = 0.0, 0, 0
     while alive.any():
-        x1 = np.hstack([obs[:, :dim].astype(np.float64), np.ones((8, 1))])
-        u = np.hstack([obs[:, :PLAIN], x1 @ w])
+        u = np.hstack([obs[:, :PLAIN], design(obs) @ w])
         want = src_act(u)
         got = model.predict(venv.normalize_obs(obs[:, :dim]), deterministic=True)[0]
         at_clip = (np.abs((u - mu) / sigma) > src_vn.clip_obs).any(axis=1)

@@ -20,7 +20,7 @@ use crate::error::ConfigError;
 use crate::sampled::{RateLimit, Sampled, SampledInt};
 
 mod parse;
-pub use parse::MAX_CONFIG_BYTES;
+pub use parse::{MAX_CONFIG_BYTES, MAX_CONFIG_ELEMENTS, MAX_KEY_BYTES};
 
 /// Standard gravity used by the `realistic` preset's conversion of the paper's kgf-based
 /// coefficients to SI, m/s².
@@ -781,17 +781,47 @@ pub fn json_value(text: &str) -> Result<Value, ConfigError> {
 }
 
 /// TOML text as a configuration layer (TOML itself refuses a key given twice), not yet
-/// merged into a preset or validated.
+/// merged into a preset or validated. As for JSON, a key over [`MAX_KEY_BYTES`] or more than
+/// [`MAX_CONFIG_ELEMENTS`] values are refused, and paths are built only for an error.
 pub fn toml_value(text: &str) -> Result<Value, ConfigError> {
     parse::check_text_size(text)?;
+    // TOML is parsed whole before its values can be counted, and the parser's work per byte
+    // is large for some shapes (tables, dotted keys: ~20 µs a line): a text with more
+    // structure than a configuration can use is refused before parsing. Every value but the
+    // first of a list needs a `,`, a key an `=`, a table a `[` or `{`, a dotted key or a
+    // float a `.`; at most MAX_CONFIG_ELEMENTS of these marks are read (a schedule entry as an
+    // inline table has about 22: thousands of entries fit).
+    let marks = text
+        .bytes()
+        .filter(|b| matches!(b, b',' | b'=' | b'[' | b'{' | b'.'))
+        .count();
+    if marks > MAX_CONFIG_ELEMENTS {
+        return Err(ConfigError::Parse {
+            field: String::new(),
+            message: format!(
+                "the TOML text has {marks} of the marks `,` `=` `[` `{{` `.`, more than \
+                 {MAX_CONFIG_ELEMENTS}: too much structure for a configuration (at most \
+                 {MAX_CONFIG_ELEMENTS} values)"
+            ),
+        });
+    }
     let v: toml::Value = toml::from_str(text).map_err(|e| ConfigError::Parse {
         field: String::new(),
         message: format!("invalid TOML: {}", e.message()),
     })?;
-    toml_to_json(&v, "")
+    toml_to_json(&v, &parse::At::Root, &parse::Budget::new())
 }
 
-fn toml_to_json(v: &toml::Value, path: &str) -> Result<Value, ConfigError> {
+fn toml_to_json(
+    v: &toml::Value,
+    at: &parse::At<'_>,
+    budget: &parse::Budget,
+) -> Result<Value, ConfigError> {
+    let refuse = |message: String| ConfigError::Parse {
+        field: String::new(),
+        message,
+    };
+    budget.count(at).map_err(refuse)?;
     Ok(match v {
         toml::Value::String(s) => Value::String(s.clone()),
         toml::Value::Integer(i) => Value::Number((*i).into()),
@@ -799,7 +829,7 @@ fn toml_to_json(v: &toml::Value, path: &str) -> Result<Value, ConfigError> {
             Some(n) => Value::Number(n),
             None => {
                 return Err(ConfigError::Parse {
-                    field: path.to_string(),
+                    field: at.render(),
                     message: format!("{f} is not a finite number"),
                 })
             }
@@ -809,21 +839,17 @@ fn toml_to_json(v: &toml::Value, path: &str) -> Result<Value, ConfigError> {
         toml::Value::Array(a) => Value::Array(
             a.iter()
                 .enumerate()
-                .map(|(i, x)| toml_to_json(x, &format!("{path}[{i}]")))
+                .map(|(i, x)| toml_to_json(x, &parse::At::Index(i, at), budget))
                 .collect::<Result<_, _>>()?,
         ),
-        toml::Value::Table(t) => Value::Object(
-            t.iter()
-                .map(|(k, x)| {
-                    let p = if path.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{path}.{k}")
-                    };
-                    toml_to_json(x, &p).map(|j| (k.clone(), j))
-                })
-                .collect::<Result<_, _>>()?,
-        ),
+        toml::Value::Table(t) => {
+            let mut out = serde_json::Map::new();
+            for (k, x) in t {
+                budget.key(k, at).map_err(refuse)?;
+                out.insert(k.clone(), toml_to_json(x, &parse::At::Key(k, at), budget)?);
+            }
+            Value::Object(out)
+        }
     })
 }
 

@@ -216,3 +216,93 @@ fn a_snapshot_continues_bit_for_bit() {
         Err(EnvError::IncompatibleState(_))
     ));
 }
+
+/// The texts that made reading superlinear (a long key over a long list; deep keys over a
+/// long list; TOML's slow shapes): each is refused, naming the limit, in far less than a
+/// second (it took 17 s before paths were built only on error).
+#[test]
+fn hostile_configuration_texts_are_refused_quickly_naming_the_limit() {
+    use finstab_core::config::{MAX_CONFIG_ELEMENTS, MAX_KEY_BYTES};
+    let mib = MAX_CONFIG_BYTES as usize;
+    let list = |prefix: &str, suffix: &str| {
+        let mut s = prefix.to_string();
+        while s.len() < mib - suffix.len() - 2 {
+            s.push_str("0,");
+        }
+        s.push('0');
+        s.push_str(suffix);
+        s
+    };
+    let long_key = "k".repeat(mib / 2);
+    let deep_key = "a".repeat(MAX_KEY_BYTES);
+    let mut deep_json = String::new();
+    for _ in 0..100 {
+        deep_json.push_str(&format!("{{\"{deep_key}\":"));
+    }
+    let deep_json = list(&format!("{deep_json}["), &format!("]{}", "}".repeat(100)));
+    let mut dotted = String::new();
+    while dotted.len() < mib - 40 {
+        dotted.push_str(&format!("k{}.a.b.c.d.e.f.g = 1\n", dotted.len()));
+    }
+    let cases: Vec<(&str, String, String)> = vec![
+        (
+            "json",
+            list(&format!("{{\"{long_key}\": ["), "]}"),
+            format!("keys are at most {MAX_KEY_BYTES} bytes"),
+        ),
+        (
+            "json",
+            deep_json,
+            format!("more than {MAX_CONFIG_ELEMENTS} values"),
+        ),
+        (
+            "json",
+            list("{\"sim\": {\"x\": [", "]}}"),
+            format!("more than {MAX_CONFIG_ELEMENTS} values"),
+        ),
+        (
+            "toml",
+            list(&format!("{long_key} = ["), "]\n"),
+            "too much structure".into(),
+        ),
+        ("toml", dotted, "too much structure".into()),
+        (
+            "toml",
+            format!(
+                "[{deep_key}b]\n{}",
+                (0..1000).map(|i| format!("z{i} = 1\n")).collect::<String>()
+            ),
+            format!("keys are at most {MAX_KEY_BYTES} bytes"),
+        ),
+    ];
+    for (kind, text, want) in cases {
+        assert!(text.len() as u64 <= MAX_CONFIG_BYTES);
+        let t0 = std::time::Instant::now();
+        let e = match kind {
+            "json" => Config::from_json_str(&text),
+            _ => Config::from_toml_str(&text),
+        }
+        .unwrap_err();
+        let dt = t0.elapsed().as_secs_f64();
+        let m = e.to_string();
+        assert!(m.contains(&want), "{kind}: {}", &m[..m.len().min(300)]);
+        assert!(m.len() < 1000, "{kind}: a {} byte message", m.len());
+        assert!(dt < 1.0, "{kind}: {dt} s to refuse {} bytes", text.len());
+    }
+}
+
+/// Large configurations that are legitimate still load: thousands of scheduled encounters,
+/// in JSON and in TOML.
+#[test]
+fn long_schedules_are_still_read() {
+    let n = 2000;
+    let entries: Vec<serde_json::Value> = (0..n)
+        .map(|i| json!({"start_s": 10.0 + 10.0 * i as f64, "duration_s": 3.5, "fin": 1, "radius_m": 0.25}))
+        .collect();
+    let v = json!({"sim": {"episode_s": 10.0 * (n + 2) as f64},
+                   "obstacles": {"arrivals": "schedule", "schedule": entries}});
+    let c = Config::from_json_str(&v.to_string()).unwrap();
+    assert_eq!(c.obstacles.schedule.len(), n);
+    let toml = c.to_toml_string();
+    assert_eq!(Config::from_toml_str(&toml).unwrap(), c);
+}

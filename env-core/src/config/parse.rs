@@ -62,12 +62,158 @@ pub(crate) fn check_text_size(text: &str) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// Parses JSON text into a value, refusing a key given twice in one table (with its path).
+/// Most values a configuration may hold (numbers, strings, booleans, nulls, lists and tables,
+/// each counted once): 100 000. A complete configuration holds about 150, an entry of
+/// `obstacles.schedule` about 12, so thousands of encounters fit; the bound keeps the work and
+/// memory of reading, merging and validating a text proportional to what a configuration can
+/// use, whatever its bytes hold.
+pub const MAX_CONFIG_ELEMENTS: usize = 100_000;
+
+/// Longest key of a configuration, bytes (128: the longest key finstab knows is under 40).
+pub const MAX_KEY_BYTES: usize = 128;
+
+/// Where a value sits in the text being read: a chain of keys and indices up to the root,
+/// rendered as a dotted path (`obstacles.schedule[2].start_s`) only when an error needs it, so
+/// that reading stays linear in the text however long its keys and lists are.
+#[derive(Clone, Copy)]
+pub(crate) enum At<'a> {
+    /// The top of the configuration.
+    Root,
+    /// The value of key `.0` of the table at `.1`.
+    Key(&'a str, &'a At<'a>),
+    /// Entry `.0` of the list at `.1`.
+    Index(usize, &'a At<'a>),
+}
+
+impl At<'_> {
+    /// The dotted path (`""` at the root).
+    pub(crate) fn render(&self) -> String {
+        let mut parts = Vec::new();
+        let mut at = self;
+        loop {
+            match at {
+                At::Root => break,
+                At::Key(k, up) => {
+                    parts.push(Part::Key(k));
+                    at = up;
+                }
+                At::Index(i, up) => {
+                    parts.push(Part::Index(*i));
+                    at = up;
+                }
+            }
+        }
+        let mut out = String::new();
+        for p in parts.iter().rev() {
+            match p {
+                Part::Key(k) => {
+                    if !out.is_empty() {
+                        out.push('.');
+                    }
+                    out.push_str(k);
+                }
+                Part::Index(i) => {
+                    out.push('[');
+                    out.push_str(&i.to_string());
+                    out.push(']');
+                }
+            }
+        }
+        out
+    }
+}
+
+enum Part<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+/// Counts the values read against [`MAX_CONFIG_ELEMENTS`] and checks key lengths: one per
+/// text.
+pub(crate) struct Budget {
+    elements: std::cell::Cell<usize>,
+}
+
+impl Budget {
+    pub(crate) fn new() -> Self {
+        Budget {
+            elements: std::cell::Cell::new(0),
+        }
+    }
+
+    /// Counts one value at `at`; refuses the text past the limit.
+    pub(crate) fn count(&self, at: &At<'_>) -> Result<(), String> {
+        let n = self.elements.get() + 1;
+        self.elements.set(n);
+        if n > MAX_CONFIG_ELEMENTS {
+            return Err(format!(
+                "{}: the configuration holds more than {MAX_CONFIG_ELEMENTS} values (the limit; \
+                 a complete configuration holds about 150)",
+                abridged(&at.render())
+            ));
+        }
+        Ok(())
+    }
+
+    /// Refuses a key longer than [`MAX_KEY_BYTES`] (at `at`, the table holding it).
+    pub(crate) fn key(&self, key: &str, at: &At<'_>) -> Result<(), String> {
+        if key.len() > MAX_KEY_BYTES {
+            let mut cut = 40;
+            while !key.is_char_boundary(cut) {
+                cut -= 1;
+            }
+            let place = at.render();
+            let place = if place.is_empty() {
+                "the top level".to_string()
+            } else {
+                format!("table `{}`", shown(&place))
+            };
+            return Err(format!(
+                "a key of {} bytes in {place} (`{}…`): keys are at most {MAX_KEY_BYTES} bytes",
+                key.len(),
+                &key[..cut]
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A long path as shown in a message: its first and last 60 bytes.
+fn abridged(path: &str) -> String {
+    const KEEP: usize = 60;
+    if path.len() <= 2 * KEEP + 20 {
+        return shown(path).to_string();
+    }
+    let mut a = KEEP;
+    while !path.is_char_boundary(a) {
+        a -= 1;
+    }
+    let mut b = path.len() - KEEP;
+    while !path.is_char_boundary(b) {
+        b += 1;
+    }
+    format!("{}…{} ({} bytes)", &path[..a], &path[b..], path.len())
+}
+
+/// A path as shown in a message: `(top level)` for the root.
+fn shown(path: &str) -> &str {
+    if path.is_empty() {
+        "(top level)"
+    } else {
+        path
+    }
+}
+
+/// Parses JSON text into a value, refusing a key given twice in one table (with its path), a
+/// key over [`MAX_KEY_BYTES`] and more than [`MAX_CONFIG_ELEMENTS`] values. Linear in the
+/// text: paths are built only for an error.
 pub(crate) fn json(text: &str) -> Result<Value, ConfigError> {
     check_text_size(text)?;
     let mut de = serde_json::Deserializer::from_str(text);
+    let budget = Budget::new();
     let v = Strict {
-        path: String::new(),
+        at: &At::Root,
+        budget: &budget,
     }
     .deserialize(&mut de)
     .and_then(|v| de.end().map(|()| v))
@@ -79,73 +225,96 @@ pub(crate) fn json(text: &str) -> Result<Value, ConfigError> {
 }
 
 /// A JSON value read with duplicate keys refused.
-struct Strict {
-    path: String,
+struct Strict<'a> {
+    at: &'a At<'a>,
+    budget: &'a Budget,
 }
 
-impl<'de> DeserializeSeed<'de> for Strict {
+impl<'de> DeserializeSeed<'de> for Strict<'_> {
     type Value = Value;
     fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
         d.deserialize_any(self)
     }
 }
 
-impl<'de> Visitor<'de> for Strict {
+impl Strict<'_> {
+    fn counted<E: de::Error>(&self, v: Value) -> Result<Value, E> {
+        self.budget.count(self.at).map_err(E::custom)?;
+        Ok(v)
+    }
+}
+
+impl<'de> Visitor<'de> for Strict<'_> {
     type Value = Value;
 
     fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
         f.write_str("a JSON value")
     }
     fn visit_bool<E: de::Error>(self, v: bool) -> Result<Value, E> {
-        Ok(Value::Bool(v))
+        self.counted(Value::Bool(v))
     }
     fn visit_i64<E: de::Error>(self, v: i64) -> Result<Value, E> {
-        Ok(Value::Number(v.into()))
+        self.counted(Value::Number(v.into()))
     }
     fn visit_u64<E: de::Error>(self, v: u64) -> Result<Value, E> {
-        Ok(Value::Number(v.into()))
+        self.counted(Value::Number(v.into()))
     }
     fn visit_f64<E: de::Error>(self, v: f64) -> Result<Value, E> {
-        Number::from_f64(v)
-            .map(Value::Number)
-            .ok_or_else(|| E::custom(format!("{}: {v} is not a finite number", self.path)))
+        match Number::from_f64(v) {
+            Some(n) => self.counted(Value::Number(n)),
+            None => Err(E::custom(format!(
+                "{}: {v} is not a finite number",
+                self.at.render()
+            ))),
+        }
     }
     fn visit_str<E: de::Error>(self, v: &str) -> Result<Value, E> {
-        Ok(Value::String(v.to_string()))
+        self.counted(Value::String(v.to_string()))
     }
     fn visit_string<E: de::Error>(self, v: String) -> Result<Value, E> {
-        Ok(Value::String(v))
+        self.counted(Value::String(v))
     }
     fn visit_unit<E: de::Error>(self) -> Result<Value, E> {
-        Ok(Value::Null)
+        self.counted(Value::Null)
     }
     fn visit_none<E: de::Error>(self) -> Result<Value, E> {
-        Ok(Value::Null)
+        self.counted(Value::Null)
     }
     fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Value, D::Error> {
         d.deserialize_any(self)
     }
     fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
+        self.budget.count(self.at).map_err(de::Error::custom)?;
         let mut out = Vec::new();
-        let mut i = 0;
-        while let Some(v) = seq.next_element_seed(Strict {
-            path: format!("{}[{i}]", self.path),
-        })? {
-            out.push(v);
-            i += 1;
+        loop {
+            let at = At::Index(out.len(), self.at);
+            let seed = Strict {
+                at: &at,
+                budget: self.budget,
+            };
+            match seq.next_element_seed(seed)? {
+                Some(v) => out.push(v),
+                None => break,
+            }
         }
         Ok(Value::Array(out))
     }
     fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Value, A::Error> {
+        self.budget.count(self.at).map_err(de::Error::custom)?;
         let mut out = Map::new();
         while let Some(k) = map.next_key::<String>()? {
-            let path = join(&self.path, &k);
+            self.budget.key(&k, self.at).map_err(de::Error::custom)?;
+            let at = At::Key(&k, self.at);
             if out.contains_key(&k) {
                 return Err(de::Error::custom(format!(
-                    "duplicate key `{path}` (each key may be given once)"
+                    "duplicate key `{}` (each key may be given once)",
+                    at.render()
                 )));
             }
-            let v = map.next_value_seed(Strict { path })?;
+            let v = map.next_value_seed(Strict {
+                at: &at,
+                budget: self.budget,
+            })?;
             out.insert(k, v);
         }
         Ok(Value::Object(out))

@@ -43,17 +43,91 @@ fn status_err(code: i32, message: &str) -> PyErr {
     }
 }
 
-fn tonic_err(s: tonic::Status) -> PyErr {
-    status_err(s.code() as i32, s.message())
+/// Most seconds a remote call may wait (`timeout_s`): about 31 years, beyond which
+/// `Duration` and the runtime's timers stop being meaningful.
+pub(crate) const MAX_TIMEOUT_S: f64 = 1e9;
+
+/// The exception for a status that ended a stream (not an answer of the protocol): the
+/// server's own (shutting down, an idle stream dropped, a limit) by its code, and a lost
+/// connection (h2 and transport failures, which arrive as UNKNOWN, INTERNAL or CANCELLED)
+/// as a `ConnectionError` that says so.
+fn stream_ended_err(s: &tonic::Status, address: &str) -> PyErr {
+    use tonic::Code as C;
+    let msg = s.message();
+    match s.code() {
+        C::Unknown | C::Internal | C::Cancelled | C::Aborted | C::DataLoss => {
+            PyConnectionError::new_err(format!(
+                "server: the connection to {address} was lost ({}: {msg})",
+                s.code().description()
+            ))
+        }
+        c => status_err(c as i32, msg),
+    }
 }
 
 /// One stream to a server, driven by a runtime of its own (calls block, with the GIL
-/// released by the caller).
+/// released by the caller, checking Python's signals every [`SIGNAL_CHECK`]).
+///
+/// A stream's answers come in the order of its requests, without identifiers: a request
+/// whose answer did not arrive (a timeout, an interrupt, a transport failure) leaves the
+/// stream out of step, so the stream is then **broken**: every later call is refused with
+/// the reason, and the caller closes it (the server frees its worlds). A stream is used only
+/// by the process that opened it: after `os.fork()` the child's calls are refused (the
+/// connection is the parent's) and the child never touches it, not even to close it.
 struct Stream {
+    /// None once broken (the connection is dropped at once, so the server frees its worlds).
+    io: Option<Io>,
+    timeout: Duration,
+    address: String,
+    pid: u32,
+    broken: Option<String>,
+}
+
+/// The connection of a [`Stream`].
+struct Io {
     rt: tokio::runtime::Runtime,
     tx: mpsc::Sender<EnvironmentRequest>,
     rx: tonic::Streaming<EnvironmentResponse>,
+}
+
+impl Drop for Stream {
+    fn drop(&mut self) {
+        if std::process::id() != self.pid {
+            // A forked child: the connection (the runtime's sockets) belongs to the parent.
+            // Leave it alone rather than close or write anything.
+            std::mem::forget(self.io.take());
+        }
+    }
+}
+
+/// Longest wait for the server when a batch is closed.
+const CLOSE_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// How often a waiting call checks Python's signals (Ctrl-C).
+const SIGNAL_CHECK: Duration = Duration::from_millis(100);
+
+/// Waits for `fut` at most `timeout`, checking Python's signals every [`SIGNAL_CHECK`]
+/// (from the main thread; elsewhere signals are the main thread's business). `Err(Some)`:
+/// a signal handler raised; `Err(None)`: the timeout passed.
+fn wait<F: std::future::Future>(
+    rt: &tokio::runtime::Runtime,
     timeout: Duration,
+    fut: F,
+) -> Result<F::Output, Option<PyErr>> {
+    let deadline = std::time::Instant::now() + timeout;
+    let mut fut = std::pin::pin!(fut);
+    loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        if left.is_zero() {
+            return Err(None);
+        }
+        let slice = left.min(SIGNAL_CHECK);
+        // The timer is made inside the runtime (it needs the runtime's clock).
+        match rt.block_on(async { tokio::time::timeout(slice, fut.as_mut()).await }) {
+            Ok(v) => return Ok(v),
+            Err(_) => Python::attach(|py| py.check_signals()).map_err(Some)?,
+        }
+    }
 }
 
 impl Stream {
@@ -94,65 +168,168 @@ impl Stream {
                 .tls_config(tls)
                 .map_err(|e| PyValueError::new_err(format!("tls_ca: {e}")))?;
         }
-        let token = token.map(|t| format!("Bearer {t}"));
-        let (tx, rx) = rt.block_on(async {
+        let token = match token {
+            Some(t) => Some(
+                format!("Bearer {t}")
+                    .parse::<tonic::metadata::MetadataValue<_>>()
+                    .map_err(|_| {
+                        PyValueError::new_err(
+                            "token: not printable ASCII (gRPC metadata carries visible ASCII only)",
+                        )
+                    })?,
+            ),
+            None => None,
+        };
+        let timed_out = || {
+            PyTimeoutError::new_err(format!("server: no answer from {address} in {timeout_s} s"))
+        };
+        let (tx, rx) = wait(&rt, timeout, async {
             let channel = ep.connect().await.map_err(|e| {
-                PyConnectionError::new_err(format!("address: cannot connect to {address} ({e})"))
+                PyConnectionError::new_err(format!(
+                    "address: cannot connect to {address} ({})",
+                    chain(&e)
+                ))
             })?;
             let mut client = EnvironmentClient::new(channel)
                 .max_decoding_message_size(usize::MAX)
                 .max_encoding_message_size(usize::MAX);
             let (tx, rx) = mpsc::channel::<EnvironmentRequest>(4);
             let mut req = tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx));
-            if let Some(t) = &token {
-                let v = t
-                    .parse()
-                    .map_err(|_| PyValueError::new_err("token: not printable ASCII"))?;
-                req.metadata_mut().insert("authorization", v);
+            if let Some(t) = token {
+                req.metadata_mut().insert("authorization", t);
             }
-            let resp = tokio::time::timeout(timeout, client.process(req))
+            let resp = client
+                .process(req)
                 .await
-                .map_err(|_| {
-                    PyTimeoutError::new_err(format!(
-                        "server: no answer from {address} in {timeout_s} s"
-                    ))
-                })?
-                .map_err(tonic_err)?;
+                .map_err(|s| stream_ended_err(&s, address))?;
             Ok::<_, PyErr>((tx, resp.into_inner()))
-        })?;
+        })
+        .map_err(|e| e.unwrap_or_else(timed_out))??;
         Ok(Stream {
-            rt,
-            tx,
-            rx,
+            io: Some(Io { rt, tx, rx }),
             timeout,
+            address: address.to_string(),
+            pid: std::process::id(),
+            broken: None,
         })
     }
 
-    /// Sends one request and waits for its answer.
+    /// Marks the stream broken (`why`) and drops its connection.
+    fn brake(&mut self, why: String) {
+        self.broken = Some(why);
+        self.io = None;
+    }
+
+    /// Whether the stream may still be used from this process (its reason if not).
+    fn usable(&self) -> PyResult<()> {
+        if std::process::id() != self.pid {
+            return Err(PyRuntimeError::new_err(format!(
+                "server: this batch's connection to {} belongs to process {} (it was created \
+                 before os.fork()): a forked child cannot use it; create a new env in the child",
+                self.address, self.pid
+            )));
+        }
+        match &self.broken {
+            Some(why) => Err(PyConnectionError::new_err(format!(
+                "server: this batch's stream to {} is closed: {why}; create a new batch",
+                self.address
+            ))),
+            None => Ok(()),
+        }
+    }
+
+    /// Sends one request and waits for its answer. A failure other than the server's
+    /// answer to the request (an error status in the stream, which keeps it in step)
+    /// breaks the stream (see [`Stream`]).
     fn call(&mut self, payload: Req) -> PyResult<Resp> {
-        let (tx, rx, timeout) = (&self.tx, &mut self.rx, self.timeout);
-        let r = self.rt.block_on(async {
+        self.usable()?;
+        let timeout = self.timeout;
+        let Some(Io { rt, tx, rx }) = self.io.as_mut() else {
+            return Err(PyConnectionError::new_err("server: the stream is closed"));
+        };
+        let address = self.address.clone();
+        let secs = timeout.as_secs_f64();
+        let r = wait(rt, timeout, async {
             tx.send(EnvironmentRequest {
                 payload: Some(payload),
             })
             .await
-            .map_err(|_| PyConnectionError::new_err("server: the stream is closed"))?;
-            match tokio::time::timeout(timeout, rx.message()).await {
-                Err(_) => Err(PyTimeoutError::new_err(format!(
-                    "server: no answer in {} s",
-                    timeout.as_secs_f64()
-                ))),
-                Ok(Err(s)) => Err(tonic_err(s)),
-                Ok(Ok(None)) => Err(PyConnectionError::new_err("server: the stream ended")),
-                Ok(Ok(Some(m))) => Ok(m),
+            .map_err(|_| {
+                (
+                    PyConnectionError::new_err(format!(
+                        "server: the stream to {address} is closed"
+                    )),
+                    "the server closed it".to_string(),
+                )
+            })?;
+            match rx.message().await {
+                Err(s) => Err((
+                    stream_ended_err(&s, &address),
+                    format!("it ended: {}", s.message()),
+                )),
+                Ok(None) => Err((
+                    PyConnectionError::new_err(format!("server: the stream to {address} ended")),
+                    "the server ended it".to_string(),
+                )),
+                Ok(Some(m)) => Ok(m),
             }
-        })?;
-        match r.payload {
+        });
+        let answer = match r {
+            Ok(Ok(m)) => m,
+            Ok(Err((e, why))) => {
+                self.brake(why);
+                return Err(e);
+            }
+            Err(Some(interrupt)) => {
+                self.brake(
+                    "a call was interrupted before its answer arrived (the stream would be out \
+                     of step)"
+                        .into(),
+                );
+                return Err(interrupt);
+            }
+            Err(None) => {
+                self.brake(format!(
+                    "no answer came in {secs} s (timeout_s): the request may have been carried \
+                     out, and a late answer would be taken for the next one's"
+                ));
+                return Err(PyTimeoutError::new_err(format!(
+                    "server: no answer from {address} in {secs} s (timeout_s); the batch's \
+                     stream is out of step, so it is closed and its world freed: create a new \
+                     batch"
+                )));
+            }
+        };
+        match answer.payload {
             Some(Resp::Error(s)) => Err(status_err(s.code, &s.message)),
             Some(p) => Ok(p),
-            None => Err(PyRuntimeError::new_err("server: an empty answer")),
+            None => {
+                self.brake("the server sent an empty answer".into());
+                Err(PyRuntimeError::new_err("server: an empty answer"))
+            }
         }
     }
+
+    /// Marks the stream broken by an answer of the wrong kind (a protocol violation).
+    fn wrong_answer(&mut self, want: &str) -> PyErr {
+        self.brake(format!(
+            "the server sent an answer that is not a {want} answer"
+        ));
+        PyRuntimeError::new_err(format!("server: not a {want} answer"))
+    }
+}
+
+/// An error with its sources, `a: b: c` (tonic's transport errors say only "transport
+/// error" on their own).
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(x) = src {
+        s.push_str(": ");
+        s.push_str(&x.to_string());
+        src = x.source();
+    }
+    s
 }
 
 /// The UIDs a client uses, found by name in the specs.
@@ -515,11 +692,20 @@ impl RemoteBatch {
         let stream = self.stream.as_mut().ok_or_else(closed_err)?;
         let resp = py.detach(|| stream.call(req))?;
         let Resp::Step(s) = resp else {
-            return Err(PyRuntimeError::new_err("server: not a step answer"));
+            return Err(stream.wrong_answer("Step"));
         };
         let (uids, obs_dim) = (&self.uids, self.bounds.0.len());
-        self.last = py.detach(|| decode(&s, uids, n, obs_dim))?;
-        Ok(())
+        match py.detach(|| decode(&s, uids, n, obs_dim)) {
+            Ok(last) => {
+                self.last = last;
+                Ok(())
+            }
+            Err(e) => {
+                // The world has moved on without this batch seeing where: out of step.
+                stream.brake("the server sent a malformed Step answer".into());
+                Err(e)
+            }
+        }
     }
 
     fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
@@ -601,9 +787,9 @@ impl RemoteBatch {
         timeout_s: f64,
     ) -> PyResult<Self> {
         let mode = AutoresetMode::parse(autoreset_mode).map_err(crate::guard::env_err)?;
-        if !(timeout_s.is_finite() && timeout_s > 0.0) {
+        if !(timeout_s.is_finite() && timeout_s > 0.0 && timeout_s <= MAX_TIMEOUT_S) {
             return Err(PyValueError::new_err(format!(
-                "timeout_s: {timeout_s} is not a positive number of seconds"
+                "timeout_s: {timeout_s} is not a number of seconds in (0, {MAX_TIMEOUT_S:e}]"
             )));
         }
         let index: Vec<u32> = match index {
@@ -638,7 +824,7 @@ impl RemoteBatch {
         let world =
             match py.detach(|| stream.call(Req::CreateWorld(CreateWorldRequest { settings })))? {
                 Resp::CreateWorld(c) => c.world_name,
-                _ => return Err(PyRuntimeError::new_err("server: not a CreateWorld answer")),
+                _ => return Err(stream.wrong_answer("CreateWorld")),
             };
         let join = Req::JoinWorld(JoinWorldRequest {
             world_name: world.clone(),
@@ -646,7 +832,7 @@ impl RemoteBatch {
         });
         let specs = match py.detach(|| stream.call(join))? {
             Resp::JoinWorld(j) => j.specs.unwrap_or_default(),
-            _ => return Err(PyRuntimeError::new_err("server: not a JoinWorld answer")),
+            _ => return Err(stream.wrong_answer("JoinWorld")),
         };
         let uids = Uids::new(&specs)?;
         let requested = uids.requested(per_step, mode == AutoresetMode::SameStep);
@@ -716,14 +902,24 @@ impl RemoteBatch {
         self.stream.is_none()
     }
 
-    /// Destroys the world and closes the stream; closing twice is fine.
-    fn close(&mut self, py: Python<'_>) {
+    /// Destroys the world and closes the stream; closing twice is fine. It waits at most
+    /// [`CLOSE_TIMEOUT`] for the server (closing the stream frees the world anyway); only
+    /// an interrupt (Ctrl-C) is raised.
+    fn close(&mut self, py: Python<'_>) -> PyResult<()> {
         if let Some(mut s) = self.stream.take() {
-            let req = Req::DestroyWorld(DestroyWorldRequest {
-                world_name: self.world.clone(),
-            });
-            let _ = py.detach(|| s.call(req));
+            if s.usable().is_ok() {
+                let req = Req::DestroyWorld(DestroyWorldRequest {
+                    world_name: self.world.clone(),
+                });
+                s.timeout = s.timeout.min(CLOSE_TIMEOUT);
+                if let Err(e) = py.detach(|| s.call(req)) {
+                    if e.is_instance_of::<pyo3::exceptions::PyKeyboardInterrupt>(py) {
+                        return Err(e);
+                    }
+                }
+            }
         }
+        Ok(())
     }
 
     /// `(low, high)` bounds of one observation, float32.
@@ -763,7 +959,7 @@ impl RemoteBatch {
         let stream = self.stream()?;
         match py.detach(|| stream.call(Req::Reset(ResetRequest { settings })))? {
             Resp::Reset(_) => {}
-            _ => return Err(PyRuntimeError::new_err("server: not a Reset answer")),
+            _ => return Err(stream.wrong_answer("Reset")),
         }
         self.step_world(py, None)?;
         self.obs_array(py)
@@ -943,7 +1139,7 @@ impl Server {
     /// Starts a server (the settings are `ServerConfig`'s fields; None = its default) and
     /// returns once it listens.
     #[new]
-    #[pyo3(signature = (address=None, token_file=None, max_envs=None, max_worlds_per_connection=None, max_worlds=None, max_envs_total=None, max_message_bytes=None, max_config_bytes=None, max_in_flight=None, idle_timeout_s=None, threads=None, tls_cert=None, tls_key=None, test_hooks=false))]
+    #[pyo3(signature = (address=None, token_file=None, max_envs=None, max_worlds_per_connection=None, max_worlds=None, max_envs_total=None, max_message_bytes=None, max_config_bytes=None, max_in_flight=None, max_queued_answer_bytes=None, max_streams=None, idle_timeout_s=None, max_concurrent_builds=None, max_queued_builds=None, build_timeout_s=None, threads=None, tls_cert=None, tls_key=None, test_hooks=false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -956,7 +1152,12 @@ impl Server {
         max_message_bytes: Option<usize>,
         max_config_bytes: Option<usize>,
         max_in_flight: Option<usize>,
+        max_queued_answer_bytes: Option<usize>,
+        max_streams: Option<usize>,
         idle_timeout_s: Option<f64>,
+        max_concurrent_builds: Option<usize>,
+        max_queued_builds: Option<usize>,
+        build_timeout_s: Option<f64>,
         threads: Option<usize>,
         tls_cert: Option<std::path::PathBuf>,
         tls_key: Option<std::path::PathBuf>,
@@ -974,7 +1175,12 @@ impl Server {
             max_message_bytes: max_message_bytes.unwrap_or(d.max_message_bytes),
             max_config_bytes: max_config_bytes.unwrap_or(d.max_config_bytes),
             max_in_flight: max_in_flight.unwrap_or(d.max_in_flight),
+            max_queued_answer_bytes: max_queued_answer_bytes.unwrap_or(d.max_queued_answer_bytes),
+            max_streams: max_streams.unwrap_or(d.max_streams),
             idle_timeout_s: idle_timeout_s.unwrap_or(d.idle_timeout_s),
+            max_concurrent_builds: max_concurrent_builds.unwrap_or(d.max_concurrent_builds),
+            max_queued_builds: max_queued_builds.unwrap_or(d.max_queued_builds),
+            build_timeout_s: build_timeout_s.unwrap_or(d.build_timeout_s),
             threads: threads.unwrap_or(d.threads),
             tls_cert,
             tls_key,
@@ -997,7 +1203,8 @@ impl Server {
             .ok_or_else(|| PyRuntimeError::new_err("the server is shut down"))
     }
 
-    /// Counts: worlds, envs, connections, unauthenticated (streams refused).
+    /// Counts: worlds, envs, connections (streams open), unauthenticated (streams refused
+    /// for their token), streams_refused (at `max_streams`).
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self
             .running
@@ -1009,6 +1216,7 @@ impl Server {
         d.set_item("envs", s.envs)?;
         d.set_item("connections", s.connections)?;
         d.set_item("unauthenticated", s.unauthenticated)?;
+        d.set_item("streams_refused", s.streams_refused)?;
         Ok(d)
     }
 

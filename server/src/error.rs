@@ -9,6 +9,9 @@ use thiserror::Error;
 pub enum Code {
     /// A request's content is malformed or out of range (`INVALID_ARGUMENT`, 3).
     InvalidArgument = 3,
+    /// A request waited longer than a limit allows, e.g. a CreateWorld for a builder
+    /// (`DEADLINE_EXCEEDED`, 4).
+    DeadlineExceeded = 4,
     /// An unknown world or UID (`NOT_FOUND`, 5).
     NotFound = 5,
     /// A world belongs to another connection (`PERMISSION_DENIED`, 7).

@@ -23,6 +23,7 @@
 pub mod catalog;
 pub mod config;
 pub mod error;
+pub mod inbound;
 pub mod serve;
 pub mod service;
 pub mod tensor;

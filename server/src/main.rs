@@ -38,9 +38,24 @@ struct Args {
     /// Answers queued per stream before the server stops reading it.
     #[arg(long, default_value_t = ServerConfig::default().max_in_flight)]
     max_in_flight: usize,
-    /// Drop a connection idle this long, s (0 = never).
+    /// Bytes of answers queued per stream before the server stops reading it.
+    #[arg(long, default_value_t = ServerConfig::default().max_queued_answer_bytes)]
+    max_queued_answer_bytes: usize,
+    /// Most streams open at once.
+    #[arg(long, default_value_t = ServerConfig::default().max_streams)]
+    max_streams: usize,
+    /// End a stream that makes no progress (no request, no answer read) this long, s (0 = never).
     #[arg(long, default_value_t = ServerConfig::default().idle_timeout_s)]
     idle_timeout_s: f64,
+    /// Worlds built at once, off the serving threads (0 = half the cores).
+    #[arg(long, default_value_t = ServerConfig::default().max_concurrent_builds)]
+    max_concurrent_builds: usize,
+    /// CreateWorld requests that may wait for a builder.
+    #[arg(long, default_value_t = ServerConfig::default().max_queued_builds)]
+    max_queued_builds: usize,
+    /// Longest wait for a builder plus build, s.
+    #[arg(long, default_value_t = ServerConfig::default().build_timeout_s)]
+    build_timeout_s: f64,
     /// Threads of a large world (0 = one per core).
     #[arg(long, default_value_t = ServerConfig::default().threads)]
     threads: usize,
@@ -64,7 +79,12 @@ fn main() -> ExitCode {
         max_message_bytes: a.max_message_bytes,
         max_config_bytes: a.max_config_bytes,
         max_in_flight: a.max_in_flight,
+        max_queued_answer_bytes: a.max_queued_answer_bytes,
+        max_streams: a.max_streams,
         idle_timeout_s: a.idle_timeout_s,
+        max_concurrent_builds: a.max_concurrent_builds,
+        max_queued_builds: a.max_queued_builds,
+        build_timeout_s: a.build_timeout_s,
         threads: a.threads,
         tls_cert: a.tls_cert,
         tls_key: a.tls_key,

@@ -12,15 +12,13 @@ use tokio_stream::StreamExt;
 
 use crate::config::ServerConfig;
 use crate::error::ServerError;
-use crate::proto::dm_env_rpc::v1::environment_server::EnvironmentServer;
-use crate::service::{Service, Shared, Stats};
+use crate::service::{EnvironmentService, Shared, Stats};
 
 /// A server that is serving (see [`start`]).
 pub struct Running {
     /// The address it listens on (the port it got, for port 0).
     pub local_addr: SocketAddr,
     shared: Arc<Shared>,
-    stop: Option<watch::Sender<bool>>,
     thread: Option<JoinHandle<Result<(), ServerError>>>,
 }
 
@@ -35,13 +33,11 @@ impl Running {
         self.thread.as_ref().is_some_and(|t| !t.is_finished())
     }
 
-    /// Stops accepting, ends the open streams, waits for the serving thread; the worlds
-    /// are freed. Connections that do not close within [`SHUTDOWN_GRACE_S`] (a client that
-    /// stalls a TLS handshake, say) are cut. Calling it twice is fine.
+    /// Stops accepting, ends the open streams (each with `UNAVAILABLE`: the server is
+    /// shutting down), waits for the serving thread; the worlds are freed. It returns within
+    /// [`SHUTDOWN_GRACE_S`]. Calling it twice is fine.
     pub fn shutdown(&mut self) -> Result<(), ServerError> {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(true);
-        }
+        self.shared.stop();
         match self.thread.take() {
             Some(t) => t
                 .join()
@@ -75,20 +71,83 @@ fn read(setting: &'static str, path: &std::path::Path) -> Result<Vec<u8>, Server
     })
 }
 
+/// Reads and checks the TLS certificate chain and key before serving, so that a bad file is
+/// refused at start naming the file and the cause (tonic's own check only says "transport
+/// error").
+fn tls_identity(
+    cert: &std::path::Path,
+    key: &std::path::Path,
+) -> Result<tonic::transport::Identity, ServerError> {
+    use rustls_pki_types::pem::PemObject;
+    use rustls_pki_types::{CertificateDer, PrivateKeyDer};
+    let (cert_pem, key_pem) = (read("--tls-cert", cert)?, read("--tls-key", key)?);
+    let invalid =
+        |setting: &'static str, path: &std::path::Path, what: String| ServerError::Invalid {
+            setting,
+            message: format!("{}: {what}", path.display()),
+        };
+    let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_slice_iter(&cert_pem)
+        .collect::<Result<_, _>>()
+        .map_err(|e| {
+            invalid(
+                "--tls-cert",
+                cert,
+                format!("not a PEM certificate chain ({e})"),
+            )
+        })?;
+    if certs.is_empty() {
+        return Err(invalid(
+            "--tls-cert",
+            cert,
+            "no certificate in it (expected PEM `-----BEGIN CERTIFICATE-----` sections)".into(),
+        ));
+    }
+    let private = PrivateKeyDer::from_pem_slice(&key_pem).map_err(|e| {
+        invalid(
+            "--tls-key",
+            key,
+            format!("no PEM private key in it (PKCS#8, PKCS#1 or SEC1) ({e})"),
+        )
+    })?;
+    // The key must load (ring, as tonic's TLS serves with) and belong to the chain's first
+    // certificate.
+    let signing = rustls::crypto::ring::sign::any_supported_type(&private).map_err(|e| {
+        invalid(
+            "--tls-key",
+            key,
+            format!("not a usable private key (RSA, ECDSA or Ed25519) ({e})"),
+        )
+    })?;
+    rustls::sign::CertifiedKey::new(certs, signing)
+        .keys_match()
+        .map_err(|e| {
+            invalid(
+                "--tls-key",
+                key,
+                format!(
+                    "does not belong to the first certificate of --tls-cert {} ({e})",
+                    cert.display()
+                ),
+            )
+        })?;
+    Ok(tonic::transport::Identity::from_pem(cert_pem, key_pem))
+}
+
 /// HTTP/2 flow-control window of a stream, bytes (the clients use the same).
 pub const STREAM_WINDOW_BYTES: u32 = 8 << 20;
 /// HTTP/2 flow-control window of a connection, bytes.
 pub const CONNECTION_WINDOW_BYTES: u32 = 16 << 20;
+/// Largest header block a client may send, bytes (its token is the only header of note).
+pub const MAX_HEADER_LIST_BYTES: u32 = 16 << 10;
 
-/// How long a graceful shutdown waits for open connections to close before it cuts them, s.
+/// How long a graceful shutdown may take, s: every stream is ended at once; connections that
+/// still have not closed (a client that stalls a TLS handshake, say) are cut after
+/// [`SHUTDOWN_GRACE_S`] − 0.5 s, and work still running on blocking threads (a build, a large
+/// step) is left to end with the process in the last 0.5 s.
 pub const SHUTDOWN_GRACE_S: f64 = 3.0;
 
 async fn stopped(mut rx: watch::Receiver<bool>) {
-    while !*rx.borrow() {
-        if rx.changed().await.is_err() {
-            return;
-        }
-    }
+    let _ = rx.wait_for(|&s| s).await;
 }
 
 /// Checks `cfg`, binds its address and starts serving in a background thread.
@@ -96,10 +155,7 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     let addr = cfg.check()?;
     let token = cfg.token()?;
     let tls = match (&cfg.tls_cert, &cfg.tls_key) {
-        (Some(c), Some(k)) => Some(tonic::transport::Identity::from_pem(
-            read("--tls-cert", c)?,
-            read("--tls-key", k)?,
-        )),
+        (Some(c), Some(k)) => Some(tls_identity(c, k)?),
         _ => None,
     };
     let listener = TcpListener::bind(addr).map_err(|source| ServerError::Bind {
@@ -112,31 +168,31 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     let local_addr = listener
         .local_addr()
         .map_err(|e| ServerError::Transport(e.to_string()))?;
-    // The transport's own limit is 4× the request limit, so that a request somewhat over
-    // the limit is read and refused with an error naming the limit (the stream stays usable).
-    let transport_limit = cfg.max_message_bytes.saturating_mul(4);
-    let shared = Arc::new(Shared::new(cfg, token)?);
-    let service = EnvironmentServer::new(Service {
-        shared: Arc::clone(&shared),
-    })
-    .max_decoding_message_size(transport_limit)
-    .max_encoding_message_size(usize::MAX);
+    let max_streams = u32::try_from(cfg.max_streams).unwrap_or(u32::MAX);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("finstab-server")
         .build()
         .map_err(|e| ServerError::Transport(format!("cannot start the runtime: {e}")))?;
+    // The builders' queue is a task of the serving runtime.
+    let shared = {
+        let _in_runtime = runtime.enter();
+        Arc::new(Shared::new(cfg, token)?)
+    };
+    let service = EnvironmentService::new(Arc::clone(&shared));
     // Large answers (a 4096-env world's infos are ~1 MB) must not wait for HTTP/2 window
     // updates: the windows are sized for them.
     let mut builder = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(STREAM_WINDOW_BYTES))
-        .initial_connection_window_size(Some(CONNECTION_WINDOW_BYTES));
+        .initial_connection_window_size(Some(CONNECTION_WINDOW_BYTES))
+        .http2_max_header_list_size(Some(MAX_HEADER_LIST_BYTES))
+        .max_concurrent_streams(Some(max_streams));
     if let Some(id) = tls {
         builder = builder
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
-            .map_err(|e| ServerError::Transport(format!("--tls-cert/--tls-key: {e}")))?;
+            .map_err(|e| ServerError::Transport(format!("--tls-cert/--tls-key: {}", chain(&e))))?;
     }
-    let (stop, stop_rx) = watch::channel(false);
+    let stop_rx = shared.stop_receiver();
     let thread = std::thread::Builder::new()
         .name("finstab-server".into())
         .spawn(move || {
@@ -155,22 +211,36 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
                     .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
                 let cut = async {
                     stopped(stop_rx).await;
-                    tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_GRACE_S)).await;
+                    tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_GRACE_S - 0.5))
+                        .await;
                 };
                 tokio::select! {
-                    r = serve => r.map_err(|e| ServerError::Transport(e.to_string())),
+                    r = serve => r.map_err(|e| ServerError::Transport(chain(&e))),
                     () = cut => Ok(()),
                 }
             });
-            // Tasks still running (connections that were cut) are dropped here.
-            runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+            // Tasks still running (connections that were cut, work on blocking threads)
+            // are dropped or left to the process.
+            runtime.shutdown_timeout(std::time::Duration::from_millis(500));
             r
         })
         .map_err(|e| ServerError::Transport(format!("cannot start the serving thread: {e}")))?;
     Ok(Running {
         local_addr,
         shared,
-        stop: Some(stop),
         thread: Some(thread),
     })
+}
+
+/// An error with its sources, `a: b: c` (tonic's transport errors say only "transport
+/// error" on their own).
+fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(x) = src {
+        s.push_str(": ");
+        s.push_str(&x.to_string());
+        src = x.source();
+    }
+    s
 }

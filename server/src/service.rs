@@ -1,8 +1,27 @@
 //! The `dm_env_rpc.v1.Environment` service: one task per stream, requests answered in
 //! order, worlds in a registry shared by every stream, each stream's worlds freed when it
 //! ends.
+//!
+//! What a stream may cost the others is bounded:
+//! - streams: at most `--max-streams` open at once (a semaphore's permits; tower's
+//!   concurrency limit counts request futures, which for a stream end when its answers
+//!   start, not when it closes);
+//! - the serving threads: a request's own work runs there only when it is small (a world of
+//!   at most [`crate::world::INLINE_ENVS`] envs); larger worlds step, reset and answer on blocking
+//!   threads, and every CreateWorld (its configurations parsed, its batch built) goes through
+//!   the builders: tower's load-shed, timeout, buffer and concurrency-limit layers in front of
+//!   blocking threads (`--max-concurrent-builds`, `--max-queued-builds`, `--build-timeout-s`);
+//! - memory: requests are checked before decoding ([`crate::inbound`]); answers queued for a
+//!   client that does not read them are bounded in number and bytes (`--max-in-flight`,
+//!   `--max-queued-answer-bytes`);
+//! - time: a stream that makes no progress — no request comes, or no answer is read — for
+//!   `--idle-timeout-s` is ended and its worlds freed;
+//! - shutdown: every stream is ended at once with `UNAVAILABLE` ("the server is shutting
+//!   down"), whatever it was waiting for.
 
 use std::collections::HashMap;
+use std::convert::Infallible;
+use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -10,54 +29,46 @@ use std::time::Duration;
 use prost::Message;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch, OwnedSemaphorePermit, Semaphore};
 use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
+use tower::util::{BoxCloneSyncService, ServiceExt};
+use tower::BoxError;
 
 use crate::config::ServerConfig;
 use crate::error::{Code, RequestError};
+use crate::inbound::{Inbound, Limits};
 use crate::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use crate::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
-use crate::proto::dm_env_rpc::v1::environment_server::Environment;
 use crate::proto::dm_env_rpc::v1::*;
 use crate::proto::google::rpc::Status as RpcStatus;
-use crate::world::{parse_create, World};
-
-/// Worlds below this many envs step on the stream's task; larger ones on a blocking thread
-/// (so that a long step does not hold up other streams' tasks).
-const INLINE_STEP_ENVS: usize = 64;
+use crate::world::{parse_create, Sequence, World, WorldHandle};
 
 /// Counts the server keeps (for tests and monitoring).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Stats {
     /// Worlds alive.
     pub worlds: usize,
-    /// Envs over all worlds.
+    /// Envs over all worlds (and those being built).
     pub envs: usize,
     /// Streams open.
     pub connections: usize,
     /// Streams refused for a missing or wrong token.
     pub unauthenticated: u64,
+    /// Streams refused at `--max-streams`.
+    pub streams_refused: u64,
 }
 
 struct Registry {
-    worlds: HashMap<String, Arc<Mutex<World>>>,
+    worlds: HashMap<String, Arc<WorldHandle>>,
     /// Envs of the worlds alive and of those being built.
     envs: usize,
     /// Worlds alive and being built.
     count: usize,
     connections: usize,
     unauthenticated: u64,
-}
-
-/// What every stream shares.
-pub struct Shared {
-    /// The settings.
-    pub cfg: ServerConfig,
-    token: Option<String>,
-    registry: Mutex<Registry>,
-    names: Mutex<ChaCha20Rng>,
-    next_conn: AtomicU64,
+    streams_refused: u64,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -66,24 +77,100 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// A world being built: its envs and its place count in the registry until it is added
+/// (`commit`) or dropped (the build failed, or nobody waits for it any more).
+pub struct Reservation {
+    registry: Arc<Mutex<Registry>>,
+    envs: usize,
+    committed: bool,
+}
+
+impl Reservation {
+    fn commit(mut self) {
+        self.committed = true;
+    }
+}
+
+impl Drop for Reservation {
+    fn drop(&mut self) {
+        if !self.committed {
+            let mut r = lock(&self.registry);
+            r.envs -= self.envs;
+            r.count -= 1;
+        }
+    }
+}
+
+/// A world built, with its reservation.
+pub struct Built {
+    world: World,
+    shared: bool,
+    reservation: Reservation,
+}
+
+/// A build: parse CreateWorld's settings, reserve the world's place, build it.
+pub struct Job(Box<dyn FnOnce() -> Result<Built, RequestError> + Send + 'static>);
+
+/// The builders (see the module docs).
+type Builders = BoxCloneSyncService<Job, Result<Built, RequestError>, BoxError>;
+
+fn builders(cfg: &ServerConfig) -> Builders {
+    let svc = tower::ServiceBuilder::new()
+        .load_shed()
+        .timeout(Duration::from_secs_f64(cfg.build_timeout_s))
+        .buffer(cfg.max_queued_builds)
+        .concurrency_limit(cfg.concurrent_builds())
+        .service_fn(|job: Job| async move {
+            Ok::<_, Infallible>(match tokio::task::spawn_blocking(job.0).await {
+                Ok(r) => r,
+                Err(e) => Err(RequestError::new(
+                    Code::Internal,
+                    format!("CreateWorld: the build failed ({e})"),
+                )),
+            })
+        });
+    BoxCloneSyncService::new(svc)
+}
+
+/// What every stream shares.
+pub struct Shared {
+    /// The settings.
+    pub cfg: ServerConfig,
+    /// What a request may hold.
+    pub limits: Arc<Limits>,
+    token: Option<String>,
+    registry: Arc<Mutex<Registry>>,
+    names: Mutex<ChaCha20Rng>,
+    next_conn: AtomicU64,
+    streams: Arc<Semaphore>,
+    builders: Builders,
+    stop: watch::Sender<bool>,
+}
+
 impl Shared {
-    /// The shared state of a server with settings `cfg` and token `token`.
+    /// The shared state of a server with settings `cfg` and token `token`. Must be called
+    /// inside the runtime that will serve (the builders' queue runs on it).
     pub fn new(cfg: ServerConfig, token: Option<String>) -> Result<Self, crate::ServerError> {
         let rng = ChaCha20Rng::try_from_rng(&mut rand::rngs::SysRng).map_err(|e| {
             crate::ServerError::Transport(format!("no entropy for world names: {e}"))
         })?;
         Ok(Shared {
-            cfg,
+            limits: Arc::new(Limits::new(&cfg)),
             token,
-            registry: Mutex::new(Registry {
+            registry: Arc::new(Mutex::new(Registry {
                 worlds: HashMap::new(),
                 envs: 0,
                 count: 0,
                 connections: 0,
                 unauthenticated: 0,
-            }),
+                streams_refused: 0,
+            })),
             names: Mutex::new(rng),
             next_conn: AtomicU64::new(1),
+            streams: Arc::new(Semaphore::new(cfg.max_streams)),
+            builders: builders(&cfg),
+            stop: watch::channel(false).0,
+            cfg,
         })
     }
 
@@ -95,7 +182,18 @@ impl Shared {
             envs: r.envs,
             connections: r.connections,
             unauthenticated: r.unauthenticated,
+            streams_refused: r.streams_refused,
         }
+    }
+
+    /// Tells every stream that the server is shutting down: each ends with `UNAVAILABLE`.
+    pub fn stop(&self) {
+        self.stop.send_replace(true);
+    }
+
+    /// A receiver of the stop signal (true once [`Shared::stop`] was called).
+    pub fn stop_receiver(&self) -> watch::Receiver<bool> {
+        self.stop.subscribe()
     }
 
     fn authorized<T>(&self, req: &Request<T>) -> bool {
@@ -122,27 +220,37 @@ impl Shared {
     }
 }
 
+/// The world a stream has joined, and its place in the world's sequence.
+struct Joined {
+    world: Arc<WorldHandle>,
+    seq: Sequence,
+}
+
 /// One stream's state: its id, the worlds it owns and the one it has joined. Dropping it
 /// (the stream ended, however) destroys its worlds.
 struct Conn {
     id: u64,
     shared: Arc<Shared>,
     owned: Vec<String>,
-    joined: Option<Arc<Mutex<World>>>,
+    joined: Option<Joined>,
 }
 
 impl Drop for Conn {
     fn drop(&mut self) {
         let mut r = lock(&self.shared.registry);
+        let mut gone = Vec::new();
         for name in self.owned.drain(..) {
             if let Some(w) = r.worlds.remove(&name) {
-                let n = lock(&w).num_envs();
-                r.envs -= n;
+                r.envs -= w.num_envs;
                 r.count -= 1;
-                lock(&w).poisoned = Some("destroyed: its owner's connection ended".into());
+                gone.push(w);
             }
         }
         r.connections -= 1;
+        drop(r);
+        for w in gone {
+            w.destroy("destroyed: its owner's connection ended");
+        }
     }
 }
 
@@ -156,8 +264,28 @@ fn error_response(e: RequestError) -> EnvironmentResponse {
     }
 }
 
+/// Runs `f` on the world of `h`: on the stream's task for a small world, on a blocking
+/// thread for a large one (whose lock may also be held for a while by another stream).
+async fn on_world<T: Send + 'static>(
+    h: Arc<WorldHandle>,
+    f: impl FnOnce(&mut World) -> Result<T, RequestError> + Send + 'static,
+) -> Result<T, RequestError> {
+    let big = h.big();
+    let run = move || {
+        let mut g = h.lock()?;
+        f(&mut g)
+    };
+    if big {
+        tokio::task::spawn_blocking(run)
+            .await
+            .map_err(|e| RequestError::new(Code::Internal, format!("world: {e}")))?
+    } else {
+        run()
+    }
+}
+
 impl Conn {
-    fn world(&self, name: &str) -> Result<Arc<Mutex<World>>, RequestError> {
+    fn world(&self, name: &str) -> Result<Arc<WorldHandle>, RequestError> {
         let r = lock(&self.shared.registry);
         let w = r
             .worlds
@@ -165,33 +293,22 @@ impl Conn {
             .cloned()
             .ok_or_else(|| RequestError::not_found(format!("world_name: no world {name:?}")))?;
         drop(r);
-        let g = lock(&w);
-        if g.owner != self.id && !g.shared {
+        if w.owner != self.id && !w.shared {
             // The same answer as for a world that does not exist: names are not probed.
             return Err(RequestError::not_found(format!(
                 "world_name: no world {name:?}"
             )));
         }
-        drop(g);
         Ok(w)
     }
 
-    fn joined(&self) -> Result<Arc<Mutex<World>>, RequestError> {
+    fn joined(&mut self) -> Result<&mut Joined, RequestError> {
         self.joined
-            .clone()
+            .as_mut()
             .ok_or_else(|| RequestError::precondition("no world joined: send JoinWorld first"))
     }
 
     async fn handle(&mut self, req: EnvironmentRequest) -> Result<Resp, RequestError> {
-        let cfg = &self.shared.cfg;
-        let len = req.encoded_len();
-        if len > cfg.max_message_bytes {
-            return Err(RequestError::limit(
-                &format!("request: {len} bytes"),
-                "--max-message-bytes",
-                cfg.max_message_bytes,
-            ));
-        }
         match req.payload {
             None => Err(RequestError::invalid("request: empty (no payload)")),
             Some(Req::CreateWorld(c)) => self.create(c).await.map(Resp::CreateWorld),
@@ -207,39 +324,36 @@ impl Conn {
                     ));
                 }
                 let w = self.world(&j.world_name)?;
-                let specs = {
-                    let mut g = lock(&w);
-                    g.check()?;
-                    g.start_sequence();
-                    g.catalog.specs.clone()
-                };
-                self.joined = Some(w);
+                let (specs, seq) = on_world(Arc::clone(&w), |g| {
+                    Ok((g.catalog.specs.clone(), Sequence::joined(g)))
+                })
+                .await?;
+                self.joined = Some(Joined { world: w, seq });
                 Ok(Resp::JoinWorld(JoinWorldResponse { specs: Some(specs) }))
             }
             Some(Req::Step(s)) => {
-                let w = self.joined()?;
-                let big = lock(&w).num_envs() > INLINE_STEP_ENVS;
-                let run = move || lock(&w).step(&s.actions, &s.requested_observations);
-                let r = if big {
-                    tokio::task::spawn_blocking(run)
-                        .await
-                        .map_err(|e| RequestError::new(Code::Internal, format!("step: {e}")))?
-                } else {
-                    run()
-                };
-                r.map(Resp::Step)
+                let j = self.joined()?;
+                let (mut seq, w) = (j.seq, Arc::clone(&j.world));
+                let (resp, seq) = on_world(w, move |g| {
+                    let r = g.step(&mut seq, &s.actions, &s.requested_observations)?;
+                    Ok((r, seq))
+                })
+                .await?;
+                self.joined()?.seq = seq;
+                Ok(Resp::Step(resp))
             }
             Some(Req::Reset(r)) => {
-                let w = self.joined()?;
-                let mut g = lock(&w);
-                g.reset(&r.settings)?;
-                Ok(Resp::Reset(ResetResponse {
-                    specs: Some(g.catalog.specs.clone()),
-                }))
+                let w = Arc::clone(&self.joined()?.world);
+                let specs = on_world(w, move |g| {
+                    g.reset(&r.settings)?;
+                    Ok(g.catalog.specs.clone())
+                })
+                .await?;
+                Ok(Resp::Reset(ResetResponse { specs: Some(specs) }))
             }
             Some(Req::ResetWorld(r)) => {
                 let w = self.world(&r.world_name)?;
-                lock(&w).reset(&r.settings)?;
+                on_world(w, move |g| g.reset(&r.settings)).await?;
                 Ok(Resp::ResetWorld(ResetWorldResponse {}))
             }
             Some(Req::LeaveWorld(_)) => {
@@ -248,24 +362,37 @@ impl Conn {
             }
             Some(Req::DestroyWorld(d)) => {
                 let w = self.world(&d.world_name)?;
-                if lock(&w).owner != self.id {
+                if w.owner != self.id {
                     return Err(RequestError::new(
                         Code::PermissionDenied,
                         format!("world_name: {:?} is shared with this stream but only its creator may destroy it", d.world_name),
                     ));
                 }
-                if self.joined.as_ref().is_some_and(|j| Arc::ptr_eq(j, &w)) {
+                if self
+                    .joined
+                    .as_ref()
+                    .is_some_and(|j| Arc::ptr_eq(&j.world, &w))
+                {
                     self.joined = None;
                 }
-                let mut r = lock(&self.shared.registry);
-                if r.worlds.remove(&d.world_name).is_some() {
-                    let mut g = lock(&w);
-                    r.envs -= g.num_envs();
-                    r.count -= 1;
-                    g.poisoned = Some("destroyed".into());
-                }
-                drop(r);
+                let removed = {
+                    let mut r = lock(&self.shared.registry);
+                    let removed = r.worlds.remove(&d.world_name).is_some();
+                    if removed {
+                        r.envs -= w.num_envs;
+                        r.count -= 1;
+                    }
+                    removed
+                };
                 self.owned.retain(|n| n != &d.world_name);
+                if removed {
+                    if w.big() {
+                        // Its memory is freed off the serving threads.
+                        let _ = tokio::task::spawn_blocking(move || w.destroy("destroyed")).await;
+                    } else {
+                        w.destroy("destroyed");
+                    }
+                }
                 Ok(Resp::DestroyWorld(DestroyWorldResponse {}))
             }
             Some(Req::Extension(_)) => Err(RequestError::new(
@@ -278,8 +405,6 @@ impl Conn {
     async fn create(&mut self, c: CreateWorldRequest) -> Result<CreateWorldResponse, RequestError> {
         let shared = Arc::clone(&self.shared);
         let cfg = &shared.cfg;
-        let s = parse_create(&c.settings, cfg)?;
-        let n = s.index.len();
         if self.owned.len() >= cfg.max_worlds_per_connection {
             return Err(RequestError::limit(
                 "CreateWorld: worlds of this connection",
@@ -287,126 +412,344 @@ impl Conn {
                 cfg.max_worlds_per_connection,
             ));
         }
-        {
-            let mut r = lock(&shared.registry);
-            if r.count >= cfg.max_worlds {
-                return Err(RequestError::limit(
-                    "CreateWorld: worlds on the server",
-                    "--max-worlds",
-                    cfg.max_worlds,
-                ));
-            }
-            if r.envs + n > cfg.max_envs_total {
-                return Err(RequestError::limit(
-                    &format!(
-                        "num_envs: {n} more envs beside the {} on the server",
-                        r.envs
-                    ),
-                    "--max-envs-total",
-                    cfg.max_envs_total,
-                ));
-            }
-            r.envs += n;
-            r.count += 1;
-        }
         let name = shared.new_name();
-        let (id, threads) = (self.id, cfg.threads);
-        let built = {
-            let name = name.clone();
-            tokio::task::spawn_blocking(move || World::new(name, id, s, threads))
-                .await
-                .map_err(|e| RequestError::new(Code::Internal, format!("CreateWorld: {e}")))
-                .and_then(|r| r)
+        let job = {
+            let (name, registry, cfg) = (name.clone(), Arc::clone(&shared.registry), cfg.clone());
+            Job(Box::new(move || {
+                // Parsing the configurations is part of the build: it never runs on the
+                // serving threads.
+                let s = parse_create(&c.settings, &cfg)?;
+                let n = s.index.len();
+                let reservation = {
+                    let mut r = lock(&registry);
+                    if r.count >= cfg.max_worlds {
+                        return Err(RequestError::limit(
+                            "CreateWorld: worlds on the server",
+                            "--max-worlds",
+                            cfg.max_worlds,
+                        ));
+                    }
+                    if r.envs + n > cfg.max_envs_total {
+                        return Err(RequestError::limit(
+                            &format!(
+                                "num_envs: {n} more envs beside the {} on the server",
+                                r.envs
+                            ),
+                            "--max-envs-total",
+                            cfg.max_envs_total,
+                        ));
+                    }
+                    r.envs += n;
+                    r.count += 1;
+                    Reservation {
+                        registry: Arc::clone(&registry),
+                        envs: n,
+                        committed: false,
+                    }
+                };
+                let shared_world = s.shared;
+                let world = World::new(name, s, cfg.threads)?;
+                Ok(Built {
+                    world,
+                    shared: shared_world,
+                    reservation,
+                })
+            }))
         };
-        let mut r = lock(&shared.registry);
-        match built {
-            Ok(w) => {
-                r.worlds.insert(name.clone(), Arc::new(Mutex::new(w)));
-                drop(r);
-                self.owned.push(name.clone());
-                Ok(CreateWorldResponse { world_name: name })
+        let built = match shared.builders.clone().oneshot(job).await {
+            Ok(r) => r?,
+            Err(e) if e.is::<tower::load_shed::error::Overloaded>() => {
+                return Err(RequestError::limit(
+                    "CreateWorld: world builds waiting for a builder",
+                    "--max-queued-builds",
+                    cfg.max_queued_builds,
+                ))
+            }
+            Err(e) if e.is::<tower::timeout::error::Elapsed>() => {
+                return Err(RequestError::new(
+                    Code::DeadlineExceeded,
+                    format!(
+                        "CreateWorld: not built within --build-timeout-s = {} s (the server's \
+                         {} builders are busy with other worlds)",
+                        cfg.build_timeout_s,
+                        cfg.concurrent_builds()
+                    ),
+                ))
             }
             Err(e) => {
-                r.envs -= n;
-                r.count -= 1;
-                Err(e)
+                return Err(RequestError::new(
+                    Code::Internal,
+                    format!("CreateWorld: {e}"),
+                ))
             }
-        }
+        };
+        let handle = Arc::new(WorldHandle::new(built.world, self.id, built.shared));
+        lock(&shared.registry).worlds.insert(name.clone(), handle);
+        built.reservation.commit();
+        self.owned.push(name.clone());
+        Ok(CreateWorldResponse { world_name: name })
     }
 }
 
-/// The service (cheap to clone: it holds the shared state).
-#[derive(Clone)]
-pub struct Service {
-    /// The state every stream shares.
-    pub shared: Arc<Shared>,
+/// An answer queued for the client, with the bytes it holds of the stream's budget.
+type Queued = (
+    Result<EnvironmentResponse, Status>,
+    Option<OwnedSemaphorePermit>,
+);
+
+/// The stream of answers: the budget an answer holds is released as tonic takes it.
+pub type Answers = Pin<Box<dyn Stream<Item = Result<EnvironmentResponse, Status>> + Send>>;
+
+/// What a stream's read ended with.
+enum Read {
+    Message(Inbound),
+    End,
+    Failed(Status),
+    Idle,
 }
 
-#[tonic::async_trait]
-impl Environment for Service {
-    type ProcessStream = ReceiverStream<Result<EnvironmentResponse, Status>>;
-
-    async fn process(
-        &self,
-        request: Request<Streaming<EnvironmentRequest>>,
-    ) -> Result<Response<Self::ProcessStream>, Status> {
-        let shared = Arc::clone(&self.shared);
-        if !shared.authorized(&request) {
-            lock(&shared.registry).unauthenticated += 1;
+impl Shared {
+    /// Serves one stream (see the module docs).
+    pub async fn process(
+        self: Arc<Self>,
+        request: Request<Streaming<Inbound>>,
+    ) -> Result<Response<Answers>, Status> {
+        if !self.authorized(&request) {
+            lock(&self.registry).unauthenticated += 1;
             return Err(Status::unauthenticated(
                 "authorization: missing or wrong token (send gRPC metadata \
                  'authorization: Bearer <token>')",
             ));
         }
-        let mut inbound = request.into_inner();
-        let (tx, rx) = mpsc::channel(shared.cfg.max_in_flight);
-        lock(&shared.registry).connections += 1;
-        let mut conn = Conn {
-            id: shared.next_conn.fetch_add(1, Ordering::Relaxed),
-            shared: Arc::clone(&shared),
+        let Ok(permit) = Arc::clone(&self.streams).try_acquire_owned() else {
+            lock(&self.registry).streams_refused += 1;
+            return Err(Status::resource_exhausted(format!(
+                "streams: {} streams are open: the limit --max-streams = {} is reached",
+                self.cfg.max_streams, self.cfg.max_streams
+            )));
+        };
+        let inbound = request.into_inner();
+        let (tx, rx) = mpsc::channel::<Queued>(self.cfg.max_in_flight);
+        lock(&self.registry).connections += 1;
+        let conn = Conn {
+            id: self.next_conn.fetch_add(1, Ordering::Relaxed),
+            shared: Arc::clone(&self),
             owned: Vec::new(),
             joined: None,
         };
-        let idle = shared.cfg.idle_timeout_s;
-        tokio::spawn(async move {
-            loop {
-                let next = if idle > 0.0 {
-                    match tokio::time::timeout(Duration::from_secs_f64(idle), inbound.message())
-                        .await
-                    {
-                        Ok(m) => m,
-                        Err(_) => {
-                            let _ = tx
-                                .send(Err(Status::deadline_exceeded(format!(
-                                    "idle: no request for {idle} s (--idle-timeout-s): the \
-                                     connection is dropped and its worlds freed"
-                                ))))
-                                .await;
-                            break;
-                        }
-                    }
-                } else {
-                    inbound.message().await
-                };
-                let req = match next {
-                    Ok(Some(r)) => r,
-                    Ok(None) => break,
-                    Err(status) => {
-                        // Undecodable or oversize beyond the transport's limit: the stream ends.
-                        let _ = tx.send(Err(status)).await;
+        tokio::spawn(serve_stream(conn, inbound, tx, permit));
+        let answers = ReceiverStream::new(rx).map(|(answer, _budget)| answer);
+        Ok(Response::new(Box::pin(answers)))
+    }
+}
+
+fn shutting_down() -> Status {
+    Status::unavailable(
+        "server: the server is shutting down: this stream is closed and its worlds are freed",
+    )
+}
+
+/// The stream's next message, or why there is none.
+async fn read_next(inbound: &mut Streaming<Inbound>, idle: Option<Duration>) -> Read {
+    let r = match idle {
+        Some(d) => match tokio::time::timeout(d, inbound.message()).await {
+            Ok(m) => m,
+            Err(_) => return Read::Idle,
+        },
+        None => inbound.message().await,
+    };
+    match r {
+        Ok(Some(m)) => Read::Message(m),
+        Ok(None) => Read::End,
+        Err(s) => Read::Failed(s),
+    }
+}
+
+/// Queues `resp` holding `size` bytes of `budget`; false if the client is gone or has read
+/// nothing for `idle`.
+async fn queue_answer(
+    tx: &mpsc::Sender<Queued>,
+    budget: Arc<Semaphore>,
+    resp: EnvironmentResponse,
+    size: u32,
+    idle: Option<Duration>,
+) -> bool {
+    let queue = async move {
+        let permit = budget.acquire_many_owned(size).await.ok();
+        tx.send((Ok(resp), permit)).await.is_ok()
+    };
+    match idle {
+        Some(d) => tokio::time::timeout(d, queue).await.unwrap_or(false),
+        None => queue.await,
+    }
+}
+
+async fn serve_stream(
+    mut conn: Conn,
+    mut inbound: Streaming<Inbound>,
+    tx: mpsc::Sender<Queued>,
+    _stream_permit: OwnedSemaphorePermit,
+) {
+    let shared = Arc::clone(&conn.shared);
+    let cfg = &shared.cfg;
+    let idle = (cfg.idle_timeout_s > 0.0).then(|| Duration::from_secs_f64(cfg.idle_timeout_s));
+    let budget = Arc::new(Semaphore::new(cfg.max_queued_answer_bytes));
+    // A receiver subscribed after `stop` was sent still sees the value.
+    let stop = shared.stop.subscribe();
+    let stopping = |stop: &watch::Receiver<bool>| {
+        let mut stop = stop.clone();
+        async move {
+            let _ = stop.wait_for(|&s| s).await;
+        }
+    };
+    loop {
+        let read = read_next(&mut inbound, idle);
+        let read = tokio::select! {
+            biased;
+            () = stopping(&stop) => {
+                let _ = tx.try_send((Err(shutting_down()), None));
+                break;
+            }
+            r = read => r,
+        };
+        let msg = match read {
+            Read::Message(m) => m,
+            Read::End => break,
+            Read::Failed(status) => {
+                // Beyond the transport's limit, or the transport failed: the stream ends.
+                let _ = tx.try_send((Err(status), None));
+                break;
+            }
+            Read::Idle => {
+                let _ = tx.try_send((
+                    Err(Status::deadline_exceeded(format!(
+                        "idle: no request for {} s (--idle-timeout-s): the stream is ended and \
+                         its worlds freed",
+                        cfg.idle_timeout_s
+                    ))),
+                    None,
+                ));
+                break;
+            }
+        };
+        let resp = match msg {
+            Inbound::Refused(e) => error_response(e),
+            Inbound::Request(req) => {
+                let handled = tokio::select! {
+                    biased;
+                    () = stopping(&stop) => {
+                        let _ = tx.try_send((Err(shutting_down()), None));
                         break;
                     }
+                    r = conn.handle(req) => r,
                 };
-                let resp = match conn.handle(req).await {
+                match handled {
                     Ok(p) => EnvironmentResponse { payload: Some(p) },
                     Err(e) => error_response(e),
-                };
-                if tx.send(Ok(resp)).await.is_err() {
-                    break; // the client is gone
                 }
             }
-            drop(conn);
-        });
-        Ok(Response::new(ReceiverStream::new(rx)))
+        };
+        // Queue the answer within the stream's budget; a client that reads nothing for the
+        // idle timeout loses the stream, as an idle one does.
+        let size = resp.encoded_len().clamp(1, cfg.max_queued_answer_bytes);
+        let size = u32::try_from(size).unwrap_or(u32::MAX);
+        let queued = queue_answer(&tx, Arc::clone(&budget), resp, size, idle);
+        let ok = tokio::select! {
+            biased;
+            () = stopping(&stop) => {
+                let _ = tx.try_send((Err(shutting_down()), None));
+                false
+            }
+            ok = queued => ok,
+        };
+        if !ok {
+            break; // the client is gone, reads nothing, or the server stops
+        }
+    }
+    drop(conn);
+}
+
+/// The service as tonic serves it: `/dm_env_rpc.v1.Environment/Process` with finstab's
+/// codec ([`crate::inbound::Codec`]), written out rather than generated because the
+/// generated server's codec must decode to `EnvironmentRequest` and ends a stream on any
+/// decoding error.
+#[derive(Clone)]
+pub struct EnvironmentService {
+    shared: Arc<Shared>,
+}
+
+impl EnvironmentService {
+    /// The service of `shared`.
+    pub fn new(shared: Arc<Shared>) -> Self {
+        EnvironmentService { shared }
+    }
+}
+
+/// The protocol's service name.
+pub const SERVICE_NAME: &str = "dm_env_rpc.v1.Environment";
+
+impl tonic::server::NamedService for EnvironmentService {
+    const NAME: &'static str = SERVICE_NAME;
+}
+
+struct ProcessSvc(Arc<Shared>);
+
+impl tonic::codegen::Service<Request<Streaming<Inbound>>> for ProcessSvc {
+    type Response = Response<Answers>;
+    type Error = Status;
+    type Future = tonic::codegen::BoxFuture<Response<Answers>, Status>;
+    fn poll_ready(
+        &mut self,
+        _cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Result<(), Status>> {
+        std::task::Poll::Ready(Ok(()))
+    }
+    fn call(&mut self, request: Request<Streaming<Inbound>>) -> Self::Future {
+        Box::pin(Arc::clone(&self.0).process(request))
+    }
+}
+
+impl<B> tonic::codegen::Service<tonic::codegen::http::Request<B>> for EnvironmentService
+where
+    B: tonic::codegen::Body + Send + 'static,
+    B::Error: Into<tonic::codegen::StdError> + Send + 'static,
+{
+    type Response = tonic::codegen::http::Response<tonic::body::Body>;
+    type Error = Infallible;
+    type Future = tonic::codegen::BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(
+        &mut self,
+        _cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Result<(), Self::Error>> {
+        std::task::Poll::Ready(Ok(()))
+    }
+
+    fn call(&mut self, req: tonic::codegen::http::Request<B>) -> Self::Future {
+        let shared = Arc::clone(&self.shared);
+        if req.uri().path() == "/dm_env_rpc.v1.Environment/Process" {
+            Box::pin(async move {
+                let limit = shared.cfg.transport_limit_bytes();
+                let codec = crate::inbound::Codec::new(Arc::clone(&shared.limits));
+                let mut grpc = tonic::server::Grpc::new(codec)
+                    .apply_max_message_size_config(Some(limit), Some(usize::MAX));
+                Ok(grpc.streaming(ProcessSvc(shared), req).await)
+            })
+        } else {
+            Box::pin(async move {
+                let mut response =
+                    tonic::codegen::http::Response::new(tonic::body::Body::default());
+                let headers = response.headers_mut();
+                headers.insert(
+                    Status::GRPC_STATUS,
+                    (tonic::Code::Unimplemented as i32).into(),
+                );
+                headers.insert(
+                    tonic::codegen::http::header::CONTENT_TYPE,
+                    tonic::metadata::GRPC_CONTENT_TYPE,
+                );
+                Ok(response)
+            })
+        }
     }
 }

@@ -1,9 +1,11 @@
 //! A world: one [`BatchEnv`] with its catalog, the settings it was created with, and the
-//! sequence rule of the protocol (the first step of a sequence ignores its actions).
+//! sequence rule of the protocol (the first step of a sequence ignores its actions). A
+//! stream's place in that sequence is its own [`Sequence`]; a [`WorldHandle`] is how the
+//! registry and the streams hold a world.
 
 use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
 use finstab_core::{AutoresetMode, BatchEnv, Config, Seeds, StepInfo, ACT_DIM, MIN_PARALLEL_ENVS};
 
@@ -95,7 +97,7 @@ pub fn parse_create(
     };
     let texts: Vec<String> = match settings.get("config") {
         None => vec!["realistic".to_string()],
-        Some(t) => tensor::string_values(t, "config")?.to_vec(),
+        Some(t) => tensor::string_values(t, "config", n)?.to_vec(),
     };
     if texts.is_empty() || texts.len() > n {
         return Err(RequestError::invalid(format!(
@@ -119,12 +121,7 @@ pub fn parse_create(
         .collect::<Result<Vec<_>, _>>()?;
     let index: Vec<u32> = match settings.get("config_index") {
         Some(t) => {
-            let (v, dims) = tensor::int_values(t, "config_index")?;
-            if dims.iter().product::<usize>() != n || v.len() != n {
-                return Err(RequestError::invalid(format!(
-                    "config_index: expected {n} values (one per env), got shape {dims:?}"
-                )));
-            }
+            let v = tensor::int_values(t, "config_index", n)?;
             v.iter()
                 .map(|&x| {
                     if (0..configs.len() as i128).contains(&x) {
@@ -161,10 +158,7 @@ pub fn parse_create(
     let mode = match settings.get("autoreset_mode") {
         None => AutoresetMode::NextStep,
         Some(t) => {
-            let v = tensor::string_values(t, "autoreset_mode")?;
-            let [m] = v else {
-                return Err(RequestError::invalid("autoreset_mode: expected one string"));
-            };
+            let m = tensor::string_scalar(t, "autoreset_mode")?;
             AutoresetMode::parse(m)
                 .map_err(|e| RequestError::invalid(format!("autoreset_mode: {e}")))?
         }
@@ -192,18 +186,13 @@ pub fn parse_create(
 pub struct World {
     /// Its name (unguessable: 128 random bits).
     pub name: String,
-    /// The connection that created it.
-    pub owner: u64,
-    /// Whether other connections may use it.
-    pub shared: bool,
     env: BatchEnv,
     /// The actions, observations and their specs.
     pub catalog: Arc<Catalog>,
     mode: AutoresetMode,
-    /// The next step starts a sequence (its actions are ignored).
-    first: bool,
-    /// A 1-env world whose last step ended an episode (state TERMINATED was sent).
-    terminated_sent: bool,
+    /// Counts the resets (Reset, ResetWorld): a stream whose [`Sequence`] saw an older
+    /// count starts a new sequence at its next step.
+    epoch: u64,
     infos: Vec<StepInfo>,
     actions: Vec<f64>,
     /// Set when a step panicked: every later request on the world is refused.
@@ -219,14 +208,112 @@ fn poisoned_err(name: &str, why: &str) -> RequestError {
     )
 }
 
+/// A stream's place in the sequence of a world it has joined: protocol state that belongs
+/// to the stream (another stream joining, stepping or resetting the same `shared` world
+/// never changes it, except that a reset starts a new sequence for every stream).
+#[derive(Clone, Copy, Debug)]
+pub struct Sequence {
+    /// The next step starts a sequence (its actions are ignored): after JoinWorld, and
+    /// after this stream was sent `TERMINATED`.
+    first: bool,
+    /// This stream was sent `TERMINATED` by a 1-env world (the dm_env rule).
+    terminated_sent: bool,
+    /// The world's reset count this stream has seen.
+    epoch: u64,
+}
+
+impl Sequence {
+    /// A stream that has just joined `w`: its next step starts a sequence.
+    pub fn joined(w: &World) -> Self {
+        Sequence {
+            first: true,
+            terminated_sent: false,
+            epoch: w.epoch,
+        }
+    }
+}
+
+/// Worlds of more envs than this are stepped, reset and built on blocking threads, never
+/// on the threads that serve requests; smaller ones (microseconds) on the stream's task.
+pub const INLINE_ENVS: usize = 64;
+
+/// How the registry and the streams hold a world: what any request may read without the
+/// world's lock (name, owner, size), whether it was destroyed, and the world under its lock.
+pub struct WorldHandle {
+    /// Its name.
+    pub name: String,
+    /// The stream that created it.
+    pub owner: u64,
+    /// Whether other streams may join, step and reset it.
+    pub shared: bool,
+    /// Number of envs.
+    pub num_envs: usize,
+    destroyed: OnceLock<String>,
+    world: Mutex<Option<World>>,
+}
+
+impl WorldHandle {
+    /// The handle of `w`, created by stream `owner`.
+    pub fn new(w: World, owner: u64, shared: bool) -> Self {
+        WorldHandle {
+            name: w.name.clone(),
+            owner,
+            shared,
+            num_envs: w.num_envs(),
+            destroyed: OnceLock::new(),
+            world: Mutex::new(Some(w)),
+        }
+    }
+
+    /// Whether its operations run on a blocking thread (more than [`INLINE_ENVS`] envs).
+    pub fn big(&self) -> bool {
+        self.num_envs > INLINE_ENVS
+    }
+
+    /// Marks it destroyed (`why`): every later request on it is refused. Its memory is
+    /// freed now if nobody is using it, else by the next request that finds it destroyed.
+    pub fn destroy(&self, why: &str) {
+        let _ = self.destroyed.set(why.to_string());
+        if let Ok(mut g) = self.world.try_lock() {
+            g.take();
+        }
+    }
+
+    /// The world, locked, if it is usable (not destroyed, not poisoned).
+    pub fn lock(&self) -> Result<WorldGuard<'_>, RequestError> {
+        let mut g = self.world.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(why) = self.destroyed.get() {
+            g.take();
+            return Err(poisoned_err(&self.name, why));
+        }
+        match g.as_ref() {
+            Some(w) => w.check()?,
+            None => return Err(poisoned_err(&self.name, "destroyed")),
+        }
+        Ok(WorldGuard(g))
+    }
+}
+
+/// A locked, usable world.
+pub struct WorldGuard<'a>(MutexGuard<'a, Option<World>>);
+
+impl std::ops::Deref for WorldGuard<'_> {
+    type Target = World;
+    fn deref(&self) -> &World {
+        // WorldHandle::lock returns a guard only over Some.
+        self.0.as_ref().unwrap_or_else(|| unreachable!())
+    }
+}
+
+impl std::ops::DerefMut for WorldGuard<'_> {
+    fn deref_mut(&mut self) -> &mut World {
+        self.0.as_mut().unwrap_or_else(|| unreachable!())
+    }
+}
+
 impl World {
     /// Builds the world of `s` (and resets it with its seed).
-    pub fn new(
-        name: String,
-        owner: u64,
-        s: WorldSettings,
-        threads: usize,
-    ) -> Result<Self, RequestError> {
+    pub fn new(name: String, s: WorldSettings, threads: usize) -> Result<Self, RequestError> {
         let n = s.index.len();
         let threads = if n < MIN_PARALLEL_ENVS { 1 } else { threads };
         let mut env = BatchEnv::with_shared_configs(&s.configs, &s.index, s.mode, threads)?;
@@ -247,13 +334,10 @@ impl World {
         let catalog = Arc::new(Catalog::new(n, &env.observation_bounds()));
         Ok(World {
             name,
-            owner,
-            shared: s.shared,
             env,
             catalog,
             mode: s.mode,
-            first: true,
-            terminated_sent: false,
+            epoch: 0,
             infos: Vec::new(),
             actions: vec![0.0; n * ACT_DIM],
             poisoned: None,
@@ -281,15 +365,10 @@ impl World {
         self.catalog.single && self.mode != AutoresetMode::SameStep
     }
 
-    /// Marks the start of a sequence (after JoinWorld): the next step ignores its actions.
-    pub fn start_sequence(&mut self) {
-        self.first = true;
-    }
-
     /// Reset / ResetWorld with `settings` (`seed`: one integer, env i gets seed + i;
     /// `seeds`: one per env, with `seeds_present` marking which are given; `reset_mask`:
-    /// the envs to reset). The next step ignores its actions and returns the reset's
-    /// observations.
+    /// the envs to reset). The next step of every stream joined to it ignores its actions
+    /// and returns the reset's observations.
     pub fn reset(&mut self, settings: &HashMap<String, Tensor>) -> Result<(), RequestError> {
         self.check()?;
         let n = self.num_envs();
@@ -304,37 +383,16 @@ impl World {
         }
         let mask = settings
             .get("reset_mask")
-            .map(|t| {
-                let m = tensor::bool_values(t, "reset_mask")?;
-                if m.len() != n {
-                    return Err(RequestError::invalid(format!(
-                        "reset_mask: expected {n} values, got {}",
-                        m.len()
-                    )));
-                }
-                Ok(m)
-            })
+            .map(|t| tensor::bool_values(t, "reset_mask", n))
             .transpose()?;
         let per_env: Option<Vec<Option<u64>>> = match settings.get("seeds") {
             None => None,
             Some(t) => {
-                let (v, _) = tensor::int_values(t, "seeds")?;
-                if v.len() != n {
-                    return Err(RequestError::invalid(format!(
-                        "seeds: expected {n} values, got {}",
-                        v.len()
-                    )));
-                }
+                let v = tensor::int_values(t, "seeds", n)?;
                 let present = match settings.get("seeds_present") {
-                    Some(p) => tensor::bool_values(p, "seeds_present")?,
+                    Some(p) => tensor::bool_values(p, "seeds_present", n)?,
                     None => vec![true; n],
                 };
-                if present.len() != n {
-                    return Err(RequestError::invalid(format!(
-                        "seeds_present: expected {n} values, got {}",
-                        present.len()
-                    )));
-                }
                 let mut out = Vec::with_capacity(n);
                 for (k, (&s, &p)) in v.iter().zip(&present).enumerate() {
                     out.push(if p {
@@ -363,8 +421,7 @@ impl World {
             (None, None) => Seeds::Continue,
         };
         self.guarded(|w| w.env.reset(seeds, mask.as_deref()))??;
-        self.first = true;
-        self.terminated_sent = false;
+        self.epoch += 1;
         Ok(())
     }
 
@@ -415,12 +472,7 @@ impl World {
             self.actions.fill(0.0);
             return Ok(());
         };
-        let (values, dims) = tensor::real_values(t, dt, name)?;
-        if dims != want_dims {
-            return Err(RequestError::invalid(format!(
-                "{name}: expected shape {want_dims:?}, got {dims:?}"
-            )));
-        }
+        let values = tensor::real_values(t, dt, name, &want_dims)?;
         debug_assert_eq!(values.len(), n * ACT_DIM);
         if let Some(k) = values.iter().position(|x| !x.is_finite()) {
             return Err(RequestError::invalid(format!(
@@ -445,30 +497,42 @@ impl World {
         Ok(())
     }
 
-    /// One Step: checks the request, advances the world (or starts a sequence) and encodes
-    /// the requested observations. On error the world is unchanged.
+    /// One Step of the stream whose place in the sequence is `seq`: checks the request,
+    /// advances the world (or starts the stream's sequence) and encodes the requested
+    /// observations. On error the world and `seq` are unchanged.
     pub fn step(
         &mut self,
+        seq: &mut Sequence,
         actions: &HashMap<u64, Tensor>,
         requested: &[u64],
     ) -> Result<StepResponse, RequestError> {
         self.check()?;
         // The requested UIDs first (deduplicated, in order), so a bad one changes nothing.
-        let mut uids: Vec<u64> = Vec::with_capacity(requested.len());
+        let mut uids: Vec<u64> =
+            Vec::with_capacity(requested.len().min(self.catalog.entries.len()));
+        let mut seen = vec![false; self.catalog.entries.len() + 1];
         for &uid in requested {
             if self.catalog.entry(uid).is_none() {
                 return Err(RequestError::not_found(format!(
                     "requested_observations: no observation has UID {uid}"
                 )));
             }
-            if !uids.contains(&uid) {
+            // UIDs are dense from 1 (the catalog's rule).
+            let k = uid as usize;
+            if !seen[k] {
+                seen[k] = true;
                 uids.push(uid);
             }
         }
-        if self.first {
-            self.first = false;
+        let mut next = *seq;
+        if next.epoch != self.epoch {
+            // A reset (by this stream or another) started a new sequence.
+            next = Sequence::joined(self);
+        }
+        if next.first {
+            next.first = false;
             let ended = self.env.needs_reset(0);
-            if self.sequence_rule() && self.terminated_sent && ended {
+            if self.sequence_rule() && next.terminated_sent && ended {
                 // A new sequence after an ended one.
                 match self.mode {
                     AutoresetMode::NextStep => {
@@ -481,7 +545,7 @@ impl World {
                     _ => self.guarded(|w| w.env.reset(Seeds::Continue, None))??,
                 }
             }
-            self.terminated_sent = false;
+            next.terminated_sent = false;
         } else {
             self.read_actions(actions)?;
             self.steps += 1;
@@ -499,9 +563,10 @@ impl World {
         let mut state = EnvironmentStateType::Running;
         if self.sequence_rule() && (self.env.terminated(0) || self.env.truncated(0)) {
             state = EnvironmentStateType::Terminated;
-            self.terminated_sent = true;
-            self.first = true;
+            next.terminated_sent = true;
+            next.first = true;
         }
+        *seq = next;
         let observations = self.encode(&uids);
         Ok(StepResponse {
             state: state as i32,

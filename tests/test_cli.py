@@ -1,4 +1,5 @@
-"""The command line: the demo (the README's first command) and the paper reproduction."""
+"""The command line: the demo (the README's first command), the paper reproduction, and every
+user mistake refused up front in one line naming the argument, exit status 2."""
 
 from __future__ import annotations
 
@@ -44,3 +45,194 @@ def test_reproduce_quick_writes_every_figure_and_table(tmp_path, capsys) -> None
     summary = (out / "summary.md").read_text()
     assert "Fig. 4" in summary and "99." in summary
     assert Path(out / "results.json").exists()
+
+
+# --- mistakes: one line naming the argument, exit status 2, no traceback ----------------------
+
+
+@pytest.fixture(scope="module")
+def wrong(tmp_path_factory) -> Path:
+    """Inputs a user gets wrong: a file and a directory where the other is expected, configs
+    with a bad key and bad TOML, zips that are no SB3 model, run directories that are no run."""
+    import json
+    import zipfile
+
+    import numpy as np
+
+    d = tmp_path_factory.mktemp("wrong")
+    (d / "afile").write_text("x")
+    (d / "adir").mkdir()
+    (d / "bad_key.toml").write_text("[sim]\nbogus = 1\n")
+    (d / "broken.toml").write_text("[sim\n")
+    (d / "corrupt.zip").write_bytes(b"not a zip")
+    with zipfile.ZipFile(d / "nodata.zip", "w") as z:
+        z.writestr("policy.pth", b"")
+    (d / "lonely").mkdir()  # a model zip (as far as a look inside goes) without its VecNormalize statistics
+    with zipfile.ZipFile(d / "lonely" / "model.zip", "w") as z:
+        z.writestr("data", "{}")
+    (d / "sac").mkdir()  # a SAC run's model
+    (d / "sac" / "model.zip").write_bytes((d / "lonely" / "model.zip").read_bytes())
+    (d / "sac" / "run.json").write_text(json.dumps({"algo": "sac"}))
+    (d / "sac" / "vecnormalize.pkl").write_bytes(b"")
+    (d / "badjson").mkdir()
+    (d / "badjson" / "run.json").write_text("{")
+    (d / "badjson" / "evaluations.npz").write_bytes(b"x")
+    run = {"algo": "ppo", "config": {"constraint": {"mode": "project"}}, "wall_s": 1.0, "timesteps": 8}
+    (d / "badnpz").mkdir()
+    (d / "badnpz" / "run.json").write_text(json.dumps(run))
+    (d / "badnpz" / "evaluations.npz").write_bytes(b"PK\x03\x04 truncated")
+    (d / "run").mkdir()  # a finished run, as far as curves reads it
+    (d / "run" / "run.json").write_text(json.dumps(run))
+    np.savez(d / "run" / "evaluations.npz", timesteps=np.array([4, 8]), results=np.zeros((2, 3)))
+    (d / "oldrun").mkdir()  # a run whose configuration has a key this version does not know
+    (d / "oldrun" / "run.json").write_text(json.dumps({**run, "config": {**run["config"], "sim": {"bogus": 1}}}))
+    np.savez(d / "oldrun" / "evaluations.npz", timesteps=np.array([4, 8]), results=np.zeros((2, 3)))
+    (d / "run" / "model.zip").write_bytes((d / "lonely" / "model.zip").read_bytes())
+    return d
+
+
+TRAIN = ["train", "--algo", "ppo", "--out", "{d}/out"]
+IMITATE = ["imitate", "--config", "train", "--out", "{d}/out"]
+MISTAKES = [
+    # demo (also the default command)
+    (["--episodes", "0"], "argument --episodes: 0 is not a positive integer"),
+    (["demo", "--episodes", "-5"], "argument --episodes: -5 is not a positive integer"),
+    (["demo", "--episodes", "two"], "argument --episodes: 'two' is not an integer"),
+    (["demo", "--episodes", "2000000"], "argument --episodes: 2000000 is above the maximum, 1048576"),
+    (["demo", "--seed", "-1"], "argument --seed: -1 is not a non-negative integer"),
+    (["demo", "--seed", str(2**64 - 2)], "--seed: 18446744073709551614 is too large"),
+    (["demo", "--config", "nosuch"], "--config: 'nosuch' is neither a preset"),
+    (["demo", "--config", "{d}/missing.toml"], "--config: cannot read config file `{d}/missing.toml`: No such file"),
+    (["demo", "--config", "{d}/adir"], "--config: cannot read config file `{d}/adir`: not a regular file"),
+    (["demo", "--config", "{d}/bad_key.toml"], "--config: {d}/bad_key.toml: unknown config key `sim.bogus`"),
+    (["demo", "--config", "{d}/broken.toml"], "--config: {d}/broken.toml: invalid TOML"),
+    (["demo", "--png", "{d}/adir"], "--png: {d}/adir is a directory, not a file"),
+    (["demo", "--png", "{d}/afile/demo.png"], "--png: cannot create {d}/afile/demo.png: {d}/afile is not a directory"),
+    (["demo", "--png", "{d}/demo.txt"], "--png: {d}/demo.txt: the file name must end in one of"),
+    # reproduce, bench
+    (["reproduce", "--out", "{d}/afile"], "--out: {d}/afile exists and is not a directory"),
+    (["reproduce", "--out", "{d}/afile/paper"], "--out: cannot create {d}/afile/paper: {d}/afile is not a directory"),
+    (["reproduce", "--seed", "-1"], "argument --seed: -1 is not a non-negative integer"),
+    (["bench", "--json", "{d}/adir"], "--json: {d}/adir is a directory, not a file"),
+    # train
+    (["train", "--algo", "dqn", "--out", "x"], "argument --algo: invalid choice: 'dqn'"),
+    (TRAIN + ["--timesteps", "0"], "argument --timesteps: 0 is not a positive integer"),
+    (TRAIN + ["--eval-episodes", "0"], "argument --eval-episodes: 0 is not a positive integer"),
+    (TRAIN + ["--seed", str(2**32)], "--seed: 4294967296 is too large: SB3 takes seeds below 2**32"),
+    (["train", "--algo", "ppo", "--out", "{d}/afile"], "--out: {d}/afile exists and is not a directory"),
+    (TRAIN + ["--config", "{d}/bad_key.toml"], "--config: {d}/bad_key.toml: unknown config key `sim.bogus`"),
+    (TRAIN + ["--hyperparams", "n_envs"], "--hyperparams: 'n_envs' is not KEY=VALUE"),
+    (TRAIN + ["--hyperparams", "n_envs=[4"], "--hyperparams: 'n_envs=[4': the value is not YAML"),
+    (TRAIN + ["--hyperparams", "learning_rat=1.0e-3"], "--hyperparams: 'learning_rat' is not a hyperparameter of ppo"),
+    (TRAIN + ["--hyperparams", "learning_starts=10"], "--hyperparams: 'learning_starts' is not a hyperparameter of ppo"),
+    (TRAIN + ["--hyperparams", "n_envs=0"], "--hyperparams: n_envs: 0 is not a positive integer"),
+    (TRAIN + ["--hyperparams", "learning_rate=3e-4"], "--hyperparams: learning_rate: '3e-4' is not a finite number (YAML"),
+    (TRAIN + ["--hyperparams", "learning_rate=.nan"], "--hyperparams: learning_rate: nan is not a finite number"),
+    (TRAIN + ["--hyperparams", "clip_range=lin_x"], "--hyperparams: clip_range 'lin_x': 'lin_' must be followed by"),
+    (TRAIN + ["--hyperparams", "normalize=3"], "--hyperparams: normalize: 3 is not a boolean"),
+    (TRAIN + ["--hyperparams", "policy_kwargs=dict(net_arch=[64"], "--hyperparams: policy_kwargs 'dict(net_arch=[64' is not"),
+    (["train", "--algo", "td3", "--out", "x", "--hyperparams", "noise_type=ou"], "--hyperparams: noise_type 'ou' is not"),
+    (TRAIN + ["-i", "{d}/x.zip"], "-i/--trained-agent: {d}/x.zip: no such file"),
+    (TRAIN + ["--trained-agent", "{d}/corrupt.zip"], "-i/--trained-agent: {d}/corrupt.zip: not a valid SB3 model zip"),
+    (TRAIN + ["-i", "{d}/nodata.zip"], "-i/--trained-agent: {d}/nodata.zip: not a valid SB3 model zip (no 'data'"),
+    (TRAIN + ["-i", "{d}/adir"], "-i/--trained-agent: {d}/adir is not a saved model (.zip)"),
+    (TRAIN + ["-i", "{d}/lonely/model.zip"], "-i/--trained-agent: no VecNormalize statistics for {d}/lonely/model.zip"),
+    (TRAIN + ["-i", "{d}/sac/model.zip"], "-i/--trained-agent: {d}/sac/model.zip is a sac model, not ppo"),
+    (TRAIN + ["--num-env-runners", "2"], "--num-env-runners: only with --backend rllib"),
+    (TRAIN + ["--backend", "rllib", "-i", "{d}/x.zip"], "-i/--trained-agent: only with --backend sb3"),
+    (["train", "--algo", "td3", "--backend", "rllib", "--out", "x"], "--algo: 'td3' is not offered by the rllib backend"),
+    (TRAIN + ["--backend", "rllib", "--num-env-runners", "-1"], "argument --num-env-runners: -1 is not a non-negative"),
+    (TRAIN + ["--backend", "rllib", "--envs-per-runner", "0"], "argument --envs-per-runner: 0 is not a positive integer"),
+    # imitate
+    (IMITATE + ["--episodes", "0"], "argument --episodes: 0 is not a positive integer"),
+    (IMITATE + ["--rounds", "0"], "argument --rounds: 0 is not a positive integer"),
+    (IMITATE + ["--epochs", "-1"], "argument --epochs: -1 is not a positive integer"),
+    (IMITATE + ["--hidden", "64", "0"], "argument --hidden: 0 is not a positive integer"),
+    (IMITATE + ["--episode-s", "nan"], "argument --episode-s: nan is not a finite number"),
+    (IMITATE + ["--episode-s", "-1"], "argument --episode-s: -1 is not a positive number"),
+    (IMITATE + ["--episode-s", "1e9"], "--episode-s: sim.episode_s: 1000000000 is outside the valid range"),
+    (IMITATE + ["--horizon-s", "inf"], "argument --horizon-s: inf is not a finite number"),
+    (IMITATE + ["--horizon-s", "100"], "--horizon-s: gains.horizon_s: 100 is out of range"),
+    (IMITATE + ["--seed", str(2**32)], "--seed: 4294967296 is too large"),
+    (IMITATE + ["--expert", "pid"], "argument --expert: invalid choice: 'pid'"),
+    (["imitate", "--config", "train", "--out", "{d}/afile"], "--out: {d}/afile exists and is not a directory"),
+    (["imitate", "--config", "{d}/missing.toml", "--out", "x"], "--config: cannot read config file"),
+    (IMITATE, "--config: observation.wave_preview_s and observation.history_steps are both 0"),  # found by imitate()
+    # evaluate
+    (["evaluate", "--episodes", "0"], "argument --episodes: 0 is not a positive integer"),
+    (["evaluate", "--episodes", "100000"], "--episodes: 100000 episodes per condition make 4800000 envs, above the maximum"),
+    (["evaluate", "--seed", "-1"], "argument --seed: -1 is not a non-negative integer"),
+    (["evaluate", "--out", "{d}/afile"], "--out: {d}/afile exists and is not a directory"),
+    (["evaluate", "--config", "{d}/bad_key.toml"], "--config: {d}/bad_key.toml: unknown config key `sim.bogus`"),
+    (["evaluate", "--grid", "all"], "argument --grid: invalid choice: 'all'"),
+    (["evaluate", "--policy", "rbf-coop", "{d}/x.zip"], "--policy: {d}/x.zip: no such file"),
+    (["evaluate", "--policy", "{d}/corrupt.zip"], "--policy: {d}/corrupt.zip: not a valid SB3 model zip"),
+    (["evaluate", "--policy", "{d}/adir.zip"], "--policy: {d}/adir.zip: no such file"),
+    (["evaluate", "--policy", "rbf_coop"], "--policy: 'rbf_coop' is neither one of rbf-coop"),
+    (["evaluate", "--policy", "{d}/run"], "an RLlib policy directory (OUT/policy of `train --backend rllib`); did you "
+                                          "mean {d}/run/model.zip?"),
+    # plot
+    (["plot", "--out", "{d}/adir"], "--out: {d}/adir is a directory, not a file"),
+    (["plot", "--out", "{d}/episode.txt"], "--out: {d}/episode.txt: the file name must end in one of"),
+    (["plot", "--window", "50", "10"], "--window: T0 50 is not below T1 10"),
+    (["plot", "--window", "nan", "10"], "argument --window: nan is not a finite number"),
+    (["plot", "--seed", "-3"], "argument --seed: -3 is not a non-negative integer"),
+    (["plot", "--policy", "{d}/x.zip"], "--policy: {d}/x.zip: no such file"),
+    (["plot", "--constraint", "shield"], "argument --constraint: invalid choice: 'shield'"),
+    # curves
+    (["curves", "{d}/missing"], "RUN_DIR: {d}/missing: no such directory"),
+    (["curves", "{d}/afile"], "RUN_DIR: {d}/afile: not a directory"),
+    (["curves", "{d}/adir"], "RUN_DIR: {d}/adir: no evaluations.npz and run.json (not a finished `train` run)"),
+    (["curves", "{d}/run", "{d}/badjson"], "RUN_DIR: {d}/badjson/run.json: not a readable run record"),
+    (["curves", "{d}/badnpz"], "RUN_DIR: {d}/badnpz/evaluations.npz: not a readable evaluations file"),
+    (["curves", "{d}/oldrun"], "RUN_DIR: {d}/oldrun/run.json: its config: unknown config key `sim.bogus`"),
+    (["curves", "{d}/run", "--out", "{d}/adir"], "--out: {d}/adir is a directory, not a file"),
+    (["curves", "{d}/run", "--references", "pid", "lqr"], "argument --references: invalid choice: 'lqr'"),
+]
+
+
+def _error_lines(err: str) -> list[str]:
+    """stderr without argparse's usage block (``usage: ...`` and its indented continuation)."""
+    lines, in_usage = [], False
+    for line in err.splitlines():
+        if line.startswith("usage:"):
+            in_usage = True
+        elif not (in_usage and line.startswith(" ")):
+            in_usage = False
+            lines.append(line)
+    return lines
+
+
+@pytest.mark.parametrize("argv, message", MISTAKES, ids=[" ".join(a) for a, _ in MISTAKES])
+def test_a_mistake_is_one_line_naming_the_argument_with_status_2(argv, message, wrong, capsys) -> None:
+    """Every mistake is refused up front (before any episode runs or anything is written):
+    exit status 2, one line on stderr (after argparse's usage line where argparse gives one)
+    that names the argument as typed and the cause, no traceback."""
+    if argv[0] == "train":
+        pytest.importorskip("yaml")
+    if any(a.endswith(".txt") for a in argv):
+        pytest.importorskip("matplotlib")  # the image formats come from matplotlib
+    argv = [a.format(d=wrong) for a in argv]
+    try:
+        code = main(argv)
+    except SystemExit as e:
+        code = e.code
+    captured = capsys.readouterr()
+    assert code == 2, captured
+    assert "Traceback" not in captured.err
+    lines = _error_lines(captured.err)
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith(f"finstab {argv[0] if not argv[0].startswith('-') else ''}".rstrip()), lines[0]
+    assert message.format(d=wrong) in lines[0]
+    assert not (wrong / "out").exists()
+
+
+def test_a_mistake_exits_2_from_the_shell(wrong) -> None:
+    """The same through ``python -m finstab``: exit status 2, the usage and one error line."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "finstab", "evaluate", "--policy", str(wrong / "x.zip")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert _error_lines(r.stderr) == [f"finstab evaluate: error: --policy: {wrong / 'x.zip'}: no such file"]

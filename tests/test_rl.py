@@ -270,15 +270,18 @@ def test_training_continues_a_saved_model_and_checkpoints_evaluate(short_config,
     after = VecNormalize.load(str(second / "vecnormalize.pkl"), FinStabVecEnv(2, short_config)).obs_rms.count
     assert after >= before + 256
     # Bad sources are refused by name.
-    with pytest.raises(ValueError, match="trained_agent: .* is not a saved model"):
+    with pytest.raises(ValueError, match="trained_agent: .*missing.zip: no such file"):
         train("ppo", 64, short_config, tmp_path / "x", trained_agent=tmp_path / "missing.zip")
+    assert not (tmp_path / "x").exists()  # refused before anything is written
     lonely = tmp_path / "lonely"
     lonely.mkdir()
     (lonely / "model.zip").write_bytes((first / "model.zip").read_bytes())
     with pytest.raises(ValueError, match="trained_agent: no VecNormalize statistics"):
         train("ppo", 64, short_config, tmp_path / "y", trained_agent=lonely / "model.zip")
-    assert main(["train", "--algo", "sac", "--timesteps", "64", "--config", short_config, "--out",
-                 str(tmp_path / "z"), "--no-progress", "-i", str(first / "model.zip")]) == 2
+    with pytest.raises(SystemExit) as exit_:  # refused up front, with the usage line
+        main(["train", "--algo", "sac", "--timesteps", "64", "--config", short_config, "--out",
+              str(tmp_path / "z"), "--no-progress", "-i", str(first / "model.zip")])
+    assert exit_.value.code == 2 and not (tmp_path / "z").exists()
 
 
 @pytest.mark.slow

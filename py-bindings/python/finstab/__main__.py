@@ -26,6 +26,10 @@
   first policy at the first obstacle warning, the first encounter and the largest roll.
 - ``curves RUN_DIR [...] --out FILE.png [--references POLICY ...]``: the held-out evaluation return of ``train`` runs
   against environment steps, with the reference controllers' return on the same episodes.
+
+A mistake in the arguments (a count that is not positive, a missing or corrupt input file, an
+output path that cannot be written …) is refused before any work starts: one line on stderr
+naming the flag and the cause, exit status 2.
 """
 
 from __future__ import annotations
@@ -33,12 +37,16 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from finstab import _core
-from finstab.baselines import make_policy
+from finstab._args import (bounded_int, check_output_dir, check_output_file, finite_float, non_negative_int,
+                           positive_float, positive_int)
+from finstab.baselines import POLICIES, SEEDED, make_policy
 
 DEMO_POLICIES = ("rbf-coop", "pid", "passive")
 
@@ -82,6 +90,7 @@ def demo(args: argparse.Namespace) -> int:
             from finstab.plots import plot_episode
 
             runs = {name: make_policy(name, 1, cfg).rollout(seed=args.seed) for name in DEMO_POLICIES}
+            Path(args.png).parent.mkdir(parents=True, exist_ok=True)
             path = plot_episode(runs, args.png, title=f"finstab demo: config '{cfg}', seed {args.seed}")
             print(f"episode plot: {Path(path).resolve()}")
         except ImportError as e:
@@ -137,17 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"finstab {_core.__version__}")
     sub = p.add_subparsers(dest="cmd")
     d = sub.add_parser("demo", help="reference controller vs PID vs passive (default)")
+    envs = bounded_int(1, _core.MAX_ENVS)  # a count of envs in one batch
     for q in (p, d):
         q.add_argument("--config", default="realistic", help="preset name or TOML/JSON file (default realistic)")
-        q.add_argument("--episodes", type=int, default=16, help="episodes per policy (default 16)")
-        q.add_argument("--seed", type=int, default=0, help="seed of the first episode (default 0)")
+        q.add_argument("--episodes", type=envs, default=16, help="episodes per policy (default 16)")
+        q.add_argument("--seed", type=non_negative_int, default=0, help="seed of the first episode (default 0)")
         q.add_argument("--png", default="finstab_demo.png", help="episode plot to write, or 'none'")
         q.add_argument("--no-bound", action="store_true",
                        help="skip the clairvoyant bound (its solve takes a few seconds per episode)")
     r = sub.add_parser("reproduce", help="regenerate the paper's figures and tables")
     r.add_argument("--out", default="paper_reproduction", help="output directory")
     r.add_argument("--quick", action="store_true", help="a small subset (for CI)")
-    r.add_argument("--seed", type=int, default=0, help="sea seed (default 0)")
+    r.add_argument("--seed", type=non_negative_int, default=0, help="sea seed (default 0)")
     bq = sub.add_parser("bench", help="speed against Gymnasium, SB3 and EnvPool environments")
     bq.add_argument("--quick", action="store_true", help="a short smoke (for CI)")
     bq.add_argument("--json", default=None, help="also write the raw results to FILE ('-': stdout)")
@@ -156,18 +166,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ppo_lstm: sb3-contrib's RecurrentPPO (an LSTM policy; sb3 backend only)")
     t.add_argument("--backend", default="sb3", choices=("sb3", "rllib"),
                    help="sb3 (default) or rllib (Ray RLlib: ppo or sac, on this machine or a Ray cluster)")
-    t.add_argument("--num-env-runners", type=int, default=None,
+    t.add_argument("--num-env-runners", type=non_negative_int, default=None,
                    help="rllib: EnvRunners (sampling processes; default: rllib.yml's; 0 = sample in the driver)")
-    t.add_argument("--envs-per-runner", type=int, default=None,
+    t.add_argument("--envs-per-runner", type=envs, default=None,
                    help="rllib: envs in each EnvRunner's FinStabVectorEnv (default: rllib.yml's)")
     t.add_argument("--address", default=None,
                    help="rllib: a running Ray cluster to join ('auto' or HEAD_HOST:PORT; default: a local Ray on loopback)")
-    t.add_argument("--timesteps", type=int, default=None, help="default: the hyperparameter file's")
+    t.add_argument("--timesteps", type=positive_int, default=None, help="default: the hyperparameter file's")
     t.add_argument("--config", default="train", help="preset or file (default train)")
     t.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     t.add_argument("--out", required=True, help="output directory")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--eval-episodes", type=int, default=16)
+    t.add_argument("--seed", type=non_negative_int, default=0)
+    t.add_argument("--eval-episodes", type=envs, default=16)
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--no-tensorboard", action="store_true")
     t.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY=VALUE",
@@ -181,8 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "allowed; the bound and rbf-coop always run, as the yardstick, unless --no-bound)")
     e.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     e.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
-    e.add_argument("--episodes", type=int, default=2, help="episodes per (sea state, speed, obstacles)")
-    e.add_argument("--seed", type=int, default=None, help="first evaluation seed")
+    e.add_argument("--episodes", type=positive_int, default=2, help="episodes per (sea state, speed, obstacles)")
+    e.add_argument("--seed", type=non_negative_int, default=None, help="first evaluation seed")
     e.add_argument("--out", default="evaluation", help="output directory")
     e.add_argument("--no-bound", action="store_true", help="no clairvoyant bound and no gap-closed column")
     e.add_argument("--grid", default="full", choices=("full", "default"),
@@ -193,9 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
     pl.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     pl.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
-    pl.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    pl.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (default 0)")
     pl.add_argument("--out", default="finstab_episode.png", help="PNG to write")
-    pl.add_argument("--window", nargs=2, type=float, default=None, metavar=("T0", "T1"), help="time window, s")
+    pl.add_argument("--window", nargs=2, type=finite_float, default=None, metavar=("T0", "T1"), help="time window, s")
     pl.add_argument("--frames", action="store_true", help="also write rgb_array frames beside the plot")
     sv = sub.add_parser("serve", help="serve environments over the network (dm_env_rpc on gRPC)")
     sv.add_argument("--address", default=None, help="HOST:PORT to listen on (default 127.0.0.1:50051; port 0 = a free port)")
@@ -217,22 +227,104 @@ def build_parser() -> argparse.ArgumentParser:
     im = sub.add_parser("imitate", help="fit a policy with wave preview or memory to mpc's actions (DAgger)")
     im.add_argument("--config", required=True, help="preset or file, with observation.wave_preview_s or history_steps > 0")
     im.add_argument("--out", required=True, help="output directory")
-    im.add_argument("--episodes", type=int, default=32, help="episodes per round (default 32)")
-    im.add_argument("--rounds", type=int, default=3, help="rounds, the first driven by mpc (default 3)")
-    im.add_argument("--episode-s", type=float, default=None, help="episode length, s (default: the config's)")
-    im.add_argument("--horizon-s", type=float, default=None, help="mpc's preview horizon, s (default 5)")
+    im.add_argument("--episodes", type=envs, default=32, help="episodes per round (default 32)")
+    im.add_argument("--rounds", type=positive_int, default=3, help="rounds, the first driven by mpc (default 3)")
+    im.add_argument("--episode-s", type=positive_float, default=None, help="episode length, s (default: the config's)")
+    im.add_argument("--horizon-s", type=positive_float, default=None, help="mpc's preview horizon, s (default 5)")
     im.add_argument("--expert", choices=("mpc", "mpc-wave"), default="mpc",
                     help="the teacher: mpc (previews the wave and f) or mpc-wave (the wave alone); default mpc")
-    im.add_argument("--epochs", type=int, default=40, help="passes over the data per fit (default 40)")
-    im.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layers (default 256 256)")
-    im.add_argument("--seed", type=int, default=0)
+    im.add_argument("--epochs", type=positive_int, default=40, help="passes over the data per fit (default 40)")
+    im.add_argument("--hidden", type=positive_int, nargs="+", default=[256, 256], help="hidden layers (default 256 256)")
+    im.add_argument("--seed", type=non_negative_int, default=0)
     lc = sub.add_parser("curves", help="learning curves of train runs against the reference controllers (PNG)")
-    lc.add_argument("runs", nargs="+", help="output directories of `train`")
+    lc.add_argument("runs", nargs="+", metavar="RUN_DIR", help="output directories of `train`")
     lc.add_argument("--out", default="learning_curves.png", help="PNG to write")
-    lc.add_argument("--references", nargs="+", default=None, metavar="POLICY",
+    lc.add_argument("--references", nargs="+", default=None, metavar="POLICY", choices=POLICIES + SEEDED,
                     help="the reference lines: built-in policy names, bound, mpc, mpc-wave (default: bound rbf-coop "
                          "pid passive)")
+    p.set_defaults(command_parser=p)
+    for q in sub.choices.values():
+        q.set_defaults(command_parser=q)  # its usage line in the errors of main()'s checks
     return p
+
+
+#: The arguments of finstab's functions, by the name their errors start with ("episodes: ..."), as the
+#: command line spells them.
+_FLAGS = {
+    "config": "--config", "constraint": "--constraint", "episodes": "--episodes", "seed": "--seed",
+    "policy": "--policy", "out": "--out", "grid": "--grid", "timesteps": "--timesteps",
+    "eval_episodes": "--eval-episodes", "num_env_runners": "--num-env-runners", "envs_per_runner": "--envs-per-runner",
+    "address": "--address", "hyperparams": "--hyperparams", "trained_agent": "-i/--trained-agent",
+    "rounds": "--rounds", "expert": "--expert", "epochs": "--epochs", "hidden": "--hidden", "run_dirs": "RUN_DIR",
+    "references": "--references",
+}
+#: Seeds SB3 takes (it seeds NumPy's global generator): below 2**32.
+_SB3_SEEDS = 2**32
+
+
+def _one_line(message: str) -> str:
+    return " ".join(message.split())
+
+
+def _argument_error(cmd: str, e: Exception) -> int:
+    """Reports an error raised by a command's work that names one of its arguments (its
+    message starts with the argument's name, as finstab's errors do) in one line, the name
+    as its flag, and returns the exit status 2; any other error is a bug: raised again."""
+    name, sep, rest = str(e).partition(": ")
+    if not sep or name not in _FLAGS:
+        raise e
+    print(f"finstab {cmd}: {_one_line(f'{_FLAGS[name]}: {rest}')}", file=sys.stderr)
+    return 2
+
+
+def _check(q: argparse.ArgumentParser, flag: str | None, check: Callable[..., Any], *values: Any) -> None:
+    """Runs ``check(*values)``; its ValueError becomes ``q``'s usage error (exit status 2),
+    its message after ``flag`` (None: the message names the flag itself)."""
+    try:
+        check(*values)
+    except ValueError as e:
+        q.error(_one_line(str(e) if flag is None else f"{flag}: {e}"))
+
+
+def _config(q: argparse.ArgumentParser, config: Any, constraint: str | None = None, flag: str = "--config") -> dict[str, Any]:
+    """The complete configuration of ``config`` (with ``constraint``), or ``q``'s usage error
+    naming ``flag`` and, for a file whose error does not, the file."""
+    from finstab._config import base_config
+
+    try:
+        return base_config(config, constraint)
+    except ValueError as e:
+        msg = str(e).removeprefix("config: ")
+        if isinstance(config, str) and config not in msg:
+            msg = f"{config}: {msg}"
+        q.error(_one_line(f"{flag}: {msg}"))
+
+
+def _check_seed(q: argparse.ArgumentParser, seed: int, count: int, limit: int = 2**64) -> None:
+    """``q``'s usage error naming ``--seed`` unless the ``count`` seeds from ``seed`` are below
+    ``limit`` (the envs' seeds: 2**64; SB3's: :data:`_SB3_SEEDS`)."""
+    if seed + count > limit:
+        seeds = f"the seeds {seed}..{seed + count - 1}" if count > 1 else "it"
+        why = "SB3 takes seeds below 2**32" if limit == _SB3_SEEDS else f"{seeds} must be below 2**64"
+        q.error(f"--seed: {seed} is too large: {why}")
+
+
+def _check_policies(q: argparse.ArgumentParser, names: list[str]) -> None:
+    """``q``'s usage error naming ``--policy`` unless every name is a policy (built-in, a
+    valid SB3 model zip, an RLlib policy directory): :func:`finstab.policies.check_policy`."""
+    from finstab.policies import check_policy
+
+    for name in names:
+        _check(q, None, check_policy, name, "--policy")
+
+
+def _image_formats() -> set[str] | None:
+    """The file extensions matplotlib writes (None without matplotlib)."""
+    try:
+        from matplotlib.backend_bases import FigureCanvasBase
+    except ImportError:
+        return None
+    return set(FigureCanvasBase.get_supported_filetypes())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -250,31 +342,46 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, OSError) as e:
             print(f"finstab serve: {e}", file=sys.stderr)
             return 2
-    if args.cmd == "imitate":
-        from finstab._config import base_config
+    q = args.command_parser  # the command's parser: its usage line heads the errors of the checks below
+    cmd = args.cmd or "demo"
+    if cmd == "imitate":
+        cfg = _config(q, args.config)
+        if args.episode_s is not None:
+            cfg["sim"]["episode_s"] = args.episode_s
+            cfg = _config(q, cfg, flag="--episode-s")
+        opts = {} if args.horizon_s is None else {"horizon_s": args.horizon_s}
+        if opts:
+            from finstab.baselines import MpcPolicy
+
+            try:
+                MpcPolicy(1, cfg, options=opts)
+            except ValueError as e:
+                q.error(f"--horizon-s: {e}")
+        _check_seed(q, args.seed, 1, _SB3_SEEDS)
+        _check(q, "--out", check_output_dir, args.out)
         from finstab.rl.imitate import imitate
 
         try:
-            cfg = base_config(args.config)
-            if args.episode_s is not None:
-                cfg["sim"]["episode_s"] = args.episode_s
-            opts = {} if args.horizon_s is None else {"horizon_s": args.horizon_s}
             info = imitate(cfg, args.out, episodes=args.episodes, rounds=args.rounds, seed=args.seed,
                            expert=args.expert, expert_options=opts, hidden=tuple(args.hidden), epochs=args.epochs)
         except ValueError as e:
-            print(f"finstab imitate: {e}", file=sys.stderr)
-            return 2
+            return _argument_error(cmd, e)
         print(f"{len(info['rounds'])} rounds in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
         return 0
-    if args.cmd == "curves":
+    if cmd == "curves":
+        from finstab.rl.analysis import read_run_dir
+
+        for run in args.runs:
+            _check(q, "RUN_DIR", read_run_dir, run)
+        _check(q, "--out", check_output_file, args.out, _image_formats())
         from finstab.rl import learning_curves
 
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         try:
             res = learning_curves(args.runs, args.out, **({} if args.references is None else
                                                            {"references": tuple(args.references)}))
         except ValueError as e:
-            print(f"finstab curves: {e}", file=sys.stderr)
-            return 2
+            return _argument_error(cmd, e)
         for k, r in res["runs"].items():
             gap = ""
             if r.get("gap_closed_last") is not None:
@@ -286,26 +393,49 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{mode}: " + ", ".join(f"{n} {v:.1f}" for n, v in refs.items()))
         print(f"written {Path(args.out).resolve()}")
         return 0
-    if args.cmd == "plot":
-        return plot(args)
-    if args.cmd == "train":
+    if cmd == "plot":
+        _check_policies(q, args.policy)
+        _config(q, args.config, args.constraint)
+        _check_seed(q, args.seed, 1)
+        if args.window and not args.window[0] < args.window[1]:
+            q.error(f"--window: T0 {args.window[0]:g} is not below T1 {args.window[1]:g}")
+        _check(q, "--out", check_output_file, args.out, _image_formats())
+        try:
+            return plot(args)
+        except ValueError as e:
+            return _argument_error(cmd, e)
+    if cmd == "train":
         import yaml
-
-        from finstab.rl import train
 
         over = {}
         for kv in args.hyperparams:
             if "=" not in kv:
-                p.error(f"--hyperparams: {kv!r} is not KEY=VALUE")
+                q.error(f"--hyperparams: {kv!r} is not KEY=VALUE")
             k, v = kv.split("=", 1)
-            over[k] = yaml.safe_load(v)
+            try:
+                over[k] = yaml.safe_load(v)
+            except yaml.YAMLError as e:
+                q.error(f"--hyperparams: {kv!r}: the value is not YAML ({getattr(e, 'problem', None) or e})")
         if args.backend == "rllib":
             from finstab.rl import rllib
 
             if args.trained_agent is not None:
-                p.error("--trained-agent: only with --backend sb3")
+                q.error("-i/--trained-agent: only with --backend sb3")
             if args.algo not in rllib.ALGOS:
-                p.error(f"--algo: {args.algo!r} is not offered by the rllib backend ({', '.join(rllib.ALGOS)})")
+                q.error(f"--algo: {args.algo!r} is not offered by the rllib backend ({', '.join(rllib.ALGOS)})")
+        else:
+            from finstab.rl.train import check_overrides, check_trained_agent
+
+            for flag in ("num_env_runners", "envs_per_runner", "address"):
+                if getattr(args, flag) is not None:
+                    q.error(f"--{flag.replace('_', '-')}: only with --backend rllib")
+            _check(q, None, check_overrides, args.algo, over, "--hyperparams")
+            _check_seed(q, args.seed, 1, _SB3_SEEDS)
+            if args.trained_agent is not None:
+                _check(q, None, check_trained_agent, args.trained_agent, args.algo, over, "-i/--trained-agent")
+        _config(q, args.config, args.constraint)
+        _check(q, "--out", check_output_dir, args.out)
+        if args.backend == "rllib":
             try:
                 info = rllib.train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
                                    constraint=args.constraint, num_env_runners=args.num_env_runners,
@@ -313,43 +443,60 @@ def main(argv: list[str] | None = None) -> int:
                                    eval_episodes=args.eval_episodes, overrides=over,
                                    verbose=0 if args.no_progress else 1)
             except (ValueError, ConnectionError) as e:
-                print(f"finstab train: {e}", file=sys.stderr)
-                return 2
+                return _argument_error(cmd, e)
         else:
-            for flag in ("num_env_runners", "envs_per_runner", "address"):
-                if getattr(args, flag) is not None:
-                    p.error(f"--{flag.replace('_', '-')}: only with --backend rllib")
+            from finstab.rl import train
+
             try:
                 info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
                              constraint=args.constraint, eval_episodes=args.eval_episodes,
                              progress_bar=not args.no_progress, tensorboard=not args.no_tensorboard, overrides=over,
                              trained_agent=args.trained_agent)
             except ValueError as e:
-                if "trained_agent" not in str(e):
-                    raise
-                print(f"finstab train: {e}", file=sys.stderr)
-                return 2
+                return _argument_error(cmd, e)
         print(f"{args.algo}: {info['timesteps']} steps in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
         if info["eval_mean_return"]:
             print(f"held-out mean return: first {info['eval_mean_return'][0]:.1f}, last {info['eval_mean_return'][-1]:.1f}")
         return 0
-    if args.cmd == "evaluate":
+    if cmd == "evaluate":
         from finstab.rl import EVAL_SEED, comparison, evaluate, table
+        from finstab.rl.grid import conditions
 
-        res = evaluate(args.policy, args.config, episodes=args.episodes,
-                       seed=EVAL_SEED if args.seed is None else args.seed, out=args.out, constraint=args.constraint,
-                       bound=not args.no_bound, grid=args.grid)
+        _check_policies(q, args.policy)
+        _config(q, args.config, args.constraint)
+        envs = args.episodes * (len(conditions()) if args.grid == "full" else 1)
+        if envs > _core.MAX_ENVS:
+            q.error(f"--episodes: {args.episodes} episodes per condition make {envs} envs, above the maximum, "
+                    f"{_core.MAX_ENVS}")
+        seed = EVAL_SEED if args.seed is None else args.seed
+        _check_seed(q, seed, envs)
+        _check(q, "--out", check_output_dir, args.out)
+        try:
+            res = evaluate(args.policy, args.config, episodes=args.episodes, seed=seed, out=args.out,
+                           constraint=args.constraint, bound=not args.no_bound, grid=args.grid)
+        except ValueError as e:
+            return _argument_error(cmd, e)
         print(table(res))
         print()
         print(comparison(res))
         print(f"written to {Path(args.out).resolve()}")
         return 0
-    if args.cmd == "reproduce":
+    if cmd == "reproduce":
+        _check_seed(q, args.seed, 1)
+        _check(q, "--out", check_output_dir, args.out)
         return reproduce(args)
-    if args.cmd == "bench":
+    if cmd == "bench":
+        if args.json is not None and args.json != "-":
+            _check(q, "--json", check_output_file, args.json)
         from finstab.experiments.bench import main as bench_main
 
         return bench_main(args.quick, args.json)
+    _config(q, args.config)
+    _check_seed(q, args.seed, args.episodes)
+    if args.png != "none":
+        formats = _image_formats()
+        if formats is not None:  # without matplotlib the demo prints its table alone
+            _check(q, "--png", check_output_file, args.png, formats)
     return demo(args)
 
 

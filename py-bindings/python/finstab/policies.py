@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -17,8 +18,9 @@ import numpy as np
 
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
-__all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "is_rllib_policy", "load_model",
-           "model_files", "model_predictor", "policy_config", "policy_label", "predictor"]
+__all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "check_model_zip", "check_policy",
+           "is_rllib_policy", "load_model", "model_files", "model_predictor", "policy_config", "policy_label", "predictor",
+           "read_run"]
 
 # A checkpoint of `train` (SB3's CheckpointCallback): OUT/checkpoints/PREFIX_N_steps.zip.
 _CHECKPOINT = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
@@ -37,6 +39,39 @@ def model_files(path: str | Path) -> tuple[Path | None, Path | None]:
     else:
         vn, run = path.with_name("vecnormalize.pkl"), path.with_name("run.json")
     return (vn if vn.is_file() else None), (run if run.is_file() else None)
+
+
+def check_model_zip(path: str | Path) -> Path:
+    """``path`` as a Path if it is a saved SB3 model: an existing file, a zip archive with
+    SB3's ``data`` entry (JSON); else a ValueError naming the file (``x.zip: no such file``,
+    ``x.zip: not a file``, ``x.zip: not a valid SB3 model zip (...)``). Checked before SB3's
+    ``load``, which tries ``x.zip.zip`` for a missing ``x.zip`` and names that."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: no such file")
+    if not path.is_file():
+        raise ValueError(f"{path}: not a file")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            if "data" not in archive.namelist():
+                raise ValueError(f"{path}: not a valid SB3 model zip (no 'data' entry)")
+            json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError, RuntimeError, NotImplementedError) as e:
+        raise ValueError(f"{path}: not a valid SB3 model zip ({e})") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror or e})") from None
+    return path
+
+
+def read_run(run_file: Path) -> dict[str, Any]:
+    """The ``run.json`` of a run as a dict, or a ValueError naming the file."""
+    try:
+        run = json.loads(run_file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{run_file}: not a readable run record ({e})") from None
+    if not isinstance(run, dict):
+        raise ValueError(f"{run_file}: not a run record (a JSON object)")
+    return run
 
 #: The ``observation`` keys that shape the observation (the sensors): a trained policy's env
 #: must have its training values.
@@ -102,9 +137,9 @@ def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
     """A saved model (``model.zip``, ``best_model.zip`` or a checkpoint), the path of its
     ``VecNormalize`` statistics (or None) and its ``run.json`` (or {}): see
     :func:`model_files`."""
-    path = Path(path)
+    path = check_model_zip(path)
     vn, run_file = model_files(path)
-    run = json.loads(run_file.read_text()) if run_file is not None else {}
+    run = read_run(run_file) if run_file is not None else {}
     algo = run.get("algo")
     classes = [algo] if algo else list(ALGOS)
     last: Exception | None = None
@@ -125,6 +160,29 @@ def is_rllib_policy(name: str) -> bool:
     from finstab.rl.rllib import is_policy_dir  # here: finstab.rl imports this module
 
     return name not in POLICIES and name not in SEEDED and is_policy_dir(name)
+
+
+def check_policy(name: str, what: str = "policy") -> None:
+    """A ValueError starting with ``what`` (the argument's name) unless ``name`` is a
+    policy :func:`predictor` takes: a built-in name, an RLlib policy directory or a saved
+    SB3 model (:func:`check_model_zip`, and its ``run.json`` if there is one, readable).
+    Quick: nothing is loaded."""
+    if name in POLICIES or name in SEEDED or is_rllib_policy(name):
+        return
+    if not name.endswith(".zip"):
+        hint = ""
+        if (Path(name) / "model.zip").is_file():
+            hint = f"; did you mean {Path(name) / 'model.zip'}?"
+        elif (Path(name) / "policy").is_dir():
+            hint = f"; did you mean {Path(name) / 'policy'}?"
+        raise ValueError(f"{what}: {name!r} is neither one of {', '.join(POLICIES + SEEDED)}, a model .zip nor an "
+                         f"RLlib policy directory (OUT/policy of `train --backend rllib`){hint}")
+    try:
+        run_file = model_files(check_model_zip(name))[1]
+        if run_file is not None:
+            read_run(run_file)
+    except ValueError as e:
+        raise ValueError(f"{what}: {e}") from None
 
 
 def policy_label(name: str) -> str:
@@ -148,7 +206,7 @@ def policy_config(name: str, config: Any) -> Any:
         return config
     from finstab._config import base_config
 
-    trained = json.loads(run_file.read_text()).get("config", {})
+    trained = read_run(run_file).get("config", {})
     default = base_config(None)
     seen = trained.get("observation", {})
     sensors = {k: seen[k] for k in SENSOR_KEYS if k in seen and seen[k] != default["observation"][k]}
@@ -181,9 +239,7 @@ def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None
         from finstab.rl.rllib import RLlibPolicy
 
         return RLlibPolicy(name)
-    if not name.endswith(".zip"):
-        raise ValueError(f"policy: {name!r} is neither one of {sorted(POLICIES + SEEDED)}, a model .zip nor an RLlib "
-                         "policy directory (OUT/policy of `train --backend rllib`)")
+    check_policy(name)
     model, vn_path, _ = load_model(name)
     if vn_path is None:
         return model_predictor(model)

@@ -596,6 +596,7 @@ def main(quick: bool, as_json: str | None) -> int:
         if as_json == "-":
             print(json.dumps(res, indent=1))
         else:
+            os.makedirs(os.path.dirname(as_json) or ".", exist_ok=True)
             with open(as_json, "w") as f:
                 json.dump(res, f, indent=1)
     return 0

@@ -3,7 +3,7 @@ policy's behaviour as a linear feedback (``python -m finstab curves``, ``evaluat
 
 from __future__ import annotations
 
-import json
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -12,10 +12,11 @@ import numpy as np
 
 from finstab._config import base_config
 from finstab.baselines import POLICIES, SEEDED, make_policy
-from finstab.policies import policy_config, predictor
+from finstab.policies import policy_config, predictor, read_run
 from finstab.rl.grid import EVAL_SEED, SPEEDS_KN
 
-__all__ = ["GAP_REFERENCE", "feedback_fit", "feedback_table", "gap_closed", "learning_curves", "reference_returns"]
+__all__ = ["GAP_REFERENCE", "feedback_fit", "feedback_table", "gap_closed", "learning_curves", "read_run_dir",
+           "reference_returns"]
 
 #: The reference the share of the gap to the bound is measured from.
 GAP_REFERENCE = "rbf-coop"
@@ -40,6 +41,39 @@ def reference_returns(config: dict[str, Any], episodes: int, names: Sequence[str
             for n in names}
 
 
+def read_run_dir(run_dir: str | Path) -> dict[str, Any]:
+    """What :func:`learning_curves` draws of a finished ``train`` run (SB3 or RLlib): its
+    ``run.json`` and ``evaluations.npz`` read, or a ValueError naming the directory or the
+    file and what is wrong with it (missing, not a directory, unreadable, not a run's)."""
+    d = Path(run_dir)
+    if not d.exists():
+        raise ValueError(f"{d}: no such directory")
+    if not d.is_dir():
+        raise ValueError(f"{d}: not a directory")
+    if not (d / "evaluations.npz").is_file() or not (d / "run.json").is_file():
+        raise ValueError(f"{d}: no evaluations.npz and run.json (not a finished `train` run)")
+    run = read_run(d / "run.json")
+    try:
+        mode = run["config"]["constraint"]["mode"]
+        fields = {"algo": run["algo"], "backend": run.get("backend", "sb3"), "mode": mode, "config": run["config"],
+                  "wall_s": float(run["wall_s"]), "timesteps": int(run["timesteps"])}
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{d / 'run.json'}: not a `train` run's record (its {e} is missing or wrong)") from None
+    try:
+        base_config(run["config"])  # the references run on it
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{d / 'run.json'}: its config: {e}") from None
+    try:
+        with np.load(d / "evaluations.npz") as ev:
+            steps, results = np.asarray(ev["timesteps"]), np.asarray(ev["results"], float)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{d / 'evaluations.npz'}: not a readable evaluations file ({type(e).__name__}: {e})") from None
+    if results.ndim != 2 or results.shape[0] != steps.shape[0] or results.size == 0:
+        raise ValueError(f"{d / 'evaluations.npz'}: no evaluations (results of shape {results.shape})")
+    return {**fields, "steps": steps.tolist(), "mean_return": results.mean(axis=1).tolist(),
+            "episodes": int(results.shape[1])}
+
+
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
                     references: Sequence[str] = ("bound", "rbf-coop", "pid", "passive")) -> dict[str, Any]:
     """Plots the held-out evaluation return of training runs (their ``evaluations.npz``;
@@ -62,13 +96,10 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path,
         raise ValueError(f"references: {', '.join(map(repr, bad))} not among {', '.join(known)}")
     runs: dict[str, dict[str, Any]] = {}
     for d in map(Path, run_dirs):
-        if not (d / "evaluations.npz").exists() or not (d / "run.json").exists():
-            raise ValueError(f"run_dirs: {d} has no evaluations.npz and run.json (not a finished `train` run)")
-        ev = np.load(d / "evaluations.npz")
-        run = json.loads((d / "run.json").read_text())
-        runs[d.name] = {"algo": run["algo"], "backend": run.get("backend", "sb3"), "mode": run["config"]["constraint"]["mode"], "config": run["config"],
-                        "wall_s": run["wall_s"], "timesteps": run["timesteps"], "steps": ev["timesteps"].tolist(),
-                        "mean_return": ev["results"].mean(axis=1).tolist(), "episodes": int(ev["results"].shape[1])}
+        try:
+            runs[d.name] = read_run_dir(d)
+        except ValueError as e:
+            raise ValueError(f"run_dirs: {e}") from None
     refs: dict[str, dict[str, float]] = {}
     panels = []
     for mode in dict.fromkeys(r["mode"] for r in runs.values()):

@@ -88,13 +88,7 @@ def imitate(
     from every state). Writes ``model.zip``, ``vecnormalize.pkl`` and ``run.json`` (with the
     per-round roll reductions of the rollouts: round 0 the expert's, then the policy's) to
     ``out`` and returns the run's record."""
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.running_mean_std import RunningMeanStd
-    from stable_baselines3.common.vec_env import VecNormalize
-
     from finstab._config import base_config
-    from finstab.sb3 import FinStabVecEnv
 
     if episodes < 1 or rounds < 1 or epochs < 1 or batch_size < 1:
         raise ValueError(f"episodes, rounds, epochs, batch_size: must be ≥ 1, got {episodes}, {rounds}, {epochs}, "
@@ -104,13 +98,21 @@ def imitate(
     if not ob["wave_preview_s"] and not ob["history_steps"]:
         raise ValueError("config: observation.wave_preview_s and observation.history_steps are both 0; the policy "
                          "would neither see what mpc previews nor remember the motion to infer it from")
-    from finstab.baselines import MPC, MPC_WAVE
+    from finstab.baselines import MPC, MPC_WAVE, MpcPolicy
 
     if expert not in (MPC, MPC_WAVE):
         raise ValueError(f"expert: {expert!r} is neither {MPC!r} nor {MPC_WAVE!r}")
     if "uncertainty_preview" in (expert_options or {}):
         raise ValueError("expert_options: uncertainty_preview is set by expert ('mpc' previews f, 'mpc-wave' not)")
     opts = {"replan_steps": 1, **(expert_options or {}), **({"uncertainty_preview": 0} if expert == MPC_WAVE else {})}
+    MpcPolicy(1, cfg, options=opts)  # its options checked (by name) before anything is imported or written
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from finstab.sb3 import FinStabVecEnv
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # a small network: one thread is fastest

@@ -9,6 +9,7 @@ the best model, TensorBoard logs, SB3's progress bar and checkpoints. Hyperparam
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,8 @@ from finstab._config import base_config
 from finstab.policies import ALGOS, algo_class
 from finstab.rl.grid import EVAL_SEED
 
-__all__ = ["ENV_ID", "SCHEDULED", "hyperparams", "hyperparams_file", "schedules", "train"]
+__all__ = ["ENV_ID", "EXTRA", "SCHEDULED", "check_overrides", "check_trained_agent", "hyperparams", "hyperparams_file",
+           "schedules", "train"]
 
 
 #: The env id under which the hyperparameter files hold their entry (RL Zoo's format).
@@ -69,6 +71,118 @@ def schedules(hp: dict[str, Any]) -> dict[str, Any]:
 
             out[key] = linear
     return out
+
+
+_OFF_POLICY = ("learning_starts", "train_freq", "gradient_steps", "n_steps", "batch_size")
+#: Per algorithm, the hyperparameters that may be overridden though its file leaves them at SB3's defaults.
+EXTRA: dict[str, tuple[str, ...]] = {"ppo": ("n_steps", "batch_size"), "ppo_lstm": ("n_steps", "batch_size"),
+                                     "sac": _OFF_POLICY, "td3": _OFF_POLICY}
+#: Hyperparameters that count something (at least 1).
+_COUNTS = ("n_envs", "n_timesteps", "n_steps", "batch_size", "n_epochs", "buffer_size", "train_freq")
+
+
+def _policy_kwargs(text: str) -> dict[str, Any]:
+    """RL Zoo's ``policy_kwargs`` string (``"dict(net_arch=[64, 64])"``) as a dict."""
+    try:
+        value = eval(text, {"dict": dict})  # RL-Zoo convention
+    except Exception as e:  # noqa: BLE001 - whatever the user's expression raises
+        raise ValueError(f"policy_kwargs {text!r} is not a dict(...) expression ({type(e).__name__}: {e})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"policy_kwargs {text!r} is not a dict(...) expression")
+    return value
+
+
+def _integral(v: Any) -> bool:
+    """Whether ``v`` is an integer (an int, or a float with an integer value; not a bool)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    return isinstance(v, int) or (math.isfinite(v) and v == int(v))
+
+
+def check_overrides(algo: str, overrides: dict[str, Any], what: str = "hyperparams") -> dict[str, Any]:
+    """``overrides`` of ``algo``'s hyperparameters, checked (integer values written as floats,
+    ``1.0e+6``, made ints), or a ValueError starting with ``what``: every key a
+    hyperparameter of the file (or of :data:`EXTRA` ``[algo]``), every value of the file's type (counts
+    positive integers, other integers integers, floats finite numbers or ``lin_<value>`` for
+    :data:`SCHEDULED`, flags booleans), ``policy_kwargs`` a ``dict(...)`` string or a dict,
+    ``noise_type`` ``normal``. Quick: nothing is built."""
+    from finstab import _core
+
+    hp = hyperparams(algo)
+    out = dict(overrides)
+    for k, v in overrides.items():
+        if k not in hp and k not in EXTRA[algo]:
+            raise ValueError(f"{what}: {k!r} is not a hyperparameter of {algo} ({', '.join(hp)})")
+        default = hp.get(k, 0)
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        hint = ""
+        if isinstance(v, str):
+            try:
+                float(v)
+                hint = f" (YAML reads {v} as text: write it with a decimal point, e.g. 1.0e-3)"
+            except ValueError:
+                pass
+        if k in _COUNTS or (isinstance(default, int) and not isinstance(default, bool)):
+            if not _integral(v) or (k in _COUNTS and v < 1):
+                kind = "a positive integer" if k in _COUNTS else "an integer"
+                raise ValueError(f"{what}: {k}: {v!r} is not {kind}{hint}")
+            if k == "n_envs" and v > _core.MAX_ENVS:
+                raise ValueError(f"{what}: n_envs: {v} is above the maximum, {_core.MAX_ENVS}")
+            out[k] = int(v)
+        elif k == "policy_kwargs":
+            if isinstance(v, str):
+                try:
+                    _policy_kwargs(v)
+                except ValueError as e:
+                    raise ValueError(f"{what}: {e}") from None
+            elif not isinstance(v, dict):
+                raise ValueError(f"{what}: policy_kwargs: {v!r} is neither a dict nor a dict(...) string")
+        elif k == "noise_type":
+            if str(v).strip() != "normal":
+                raise ValueError(f"{what}: noise_type {v!r} is not supported (only 'normal')")
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise ValueError(f"{what}: {k}: {v!r} is not a boolean (true or false)")
+        elif isinstance(default, float):
+            if k in SCHEDULED and isinstance(v, str) and not hint:
+                try:
+                    schedules({k: v})
+                except ValueError as e:
+                    raise ValueError(f"{what}: {str(e).removeprefix('hyperparams: ')}") from None
+            elif not number or not math.isfinite(v):
+                raise ValueError(f"{what}: {k}: {v!r} is not a finite number{hint}"
+                                 + (" or 'lin_<value>'" if k in SCHEDULED and not hint else ""))
+        elif isinstance(default, str) and not isinstance(v, str):
+            raise ValueError(f"{what}: {k}: {v!r} is not a string")
+    return out
+
+
+def check_trained_agent(trained_agent: str | Path, algo: str, overrides: dict[str, Any] | None = None,
+                        what: str = "trained_agent") -> tuple[Path, Path | None]:
+    """The saved model to continue as ``algo`` (``train``'s ``trained_agent``) and its
+    ``VecNormalize`` statistics (None where there are none), or a ValueError starting with
+    ``what``: a file that is not a valid SB3 model zip, a model of another algorithm (by its
+    ``run.json``), no statistics where the hyperparameters (with ``overrides``) normalise.
+    Quick: the model is not loaded."""
+    from finstab.policies import check_model_zip, model_files, read_run
+
+    src = Path(trained_agent)
+    try:
+        if src.suffix != ".zip":
+            raise ValueError(f"{src} is not a saved model (.zip)")
+        check_model_zip(src)
+        src_vn, src_run = model_files(src)
+        trained_algo = read_run(src_run).get("algo") if src_run is not None else None
+    except ValueError as e:
+        raise ValueError(f"{what}: {e}") from None
+    if trained_algo is not None and trained_algo != algo:
+        raise ValueError(f"{what}: {src} is a {trained_algo} model, not {algo}")
+    normalize = bool({**hyperparams(algo), **(overrides or {})}.get("normalize", True))
+    if normalize and src_vn is None:
+        raise ValueError(
+            f"{what}: no VecNormalize statistics for {src} (vecnormalize.pkl beside it, or "
+            "PREFIX_vecnormalize_N_steps.pkl beside a checkpoint); the hyperparameters normalise")
+    return src, src_vn
 
 
 class _HeldOutEval:
@@ -121,10 +235,15 @@ def train(
     from finstab.sb3 import FinStabVecEnv
 
     hp = hyperparams(algo)
-    for k, v in (overrides or {}).items():
-        if k not in hp and k not in ("learning_starts", "train_freq", "gradient_steps", "n_steps", "batch_size"):
-            raise ValueError(f"hyperparams: {k!r} is not a hyperparameter of {algo} ({', '.join(hp)})")
-        hp[k] = v
+    hp.update(check_overrides(algo, overrides or {}))
+    if timesteps is not None and timesteps < 1:
+        raise ValueError(f"timesteps: {timesteps} must be at least 1")
+    if eval_episodes < 1:
+        raise ValueError(f"eval_episodes: {eval_episodes} must be at least 1")
+    src: Path | None = None
+    src_vn: Path | None = None
+    if trained_agent is not None:
+        src, src_vn = check_trained_agent(trained_agent, algo, overrides)
     n_envs = int(hp.pop("n_envs"))
     total = int(timesteps if timesteps is not None else hp.pop("n_timesteps"))
     hp.pop("n_timesteps", None)
@@ -134,7 +253,7 @@ def train(
     hp.pop("env_kwargs", None)  # RL Zoo's env arguments: here `config` gives them
     policy = hp.pop("policy")
     if "policy_kwargs" in hp and isinstance(hp["policy_kwargs"], str):
-        hp["policy_kwargs"] = eval(hp["policy_kwargs"], {"dict": dict})  # RL-Zoo convention
+        hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = base_config(config, constraint)
@@ -143,22 +262,6 @@ def train(
     env: Any = FinStabVecEnv(n_envs, cfg)
     env.seed(seed)
     eval_env: Any = FinStabVecEnv(eval_episodes, cfg)
-    src: Path | None = None
-    src_vn: Path | None = None
-    if trained_agent is not None:
-        from finstab.policies import model_files
-
-        src = Path(trained_agent)
-        if src.suffix != ".zip" or not src.is_file():
-            raise ValueError(f"trained_agent: {src} is not a saved model (.zip)")
-        src_vn, src_run = model_files(src)
-        trained_algo = json.loads(src_run.read_text()).get("algo") if src_run is not None else None
-        if trained_algo is not None and trained_algo != algo:
-            raise ValueError(f"trained_agent: {src} is a {trained_algo} model, not {algo}")
-        if normalize and src_vn is None:
-            raise ValueError(
-                f"trained_agent: no VecNormalize statistics for {src} (vecnormalize.pkl beside it, or "
-                "PREFIX_vecnormalize_N_steps.pkl beside a checkpoint); the hyperparameters normalise")
     if normalize:
         if src is not None and src_vn is not None:
             env = VecNormalize.load(str(src_vn), env)

@@ -65,6 +65,7 @@ def wrong(tmp_path_factory) -> Path:
     (d / "bad_key.toml").write_text("[sim]\nbogus = 1\n")
     (d / "broken.toml").write_text("[sim\n")
     (d / "corrupt.zip").write_bytes(b"not a zip")
+    (d / "badtoken").write_text("jeton-sécurisé-0123456789\n")  # not ASCII: gRPC metadata cannot carry it
     with zipfile.ZipFile(d / "nodata.zip", "w") as z:
         z.writestr("policy.pth", b"")
     (d / "lonely").mkdir()  # a model zip (as far as a look inside goes) without its VecNormalize statistics
@@ -94,6 +95,19 @@ def wrong(tmp_path_factory) -> Path:
 TRAIN = ["train", "--algo", "ppo", "--out", "{d}/out"]
 IMITATE = ["imitate", "--config", "train", "--out", "{d}/out"]
 MISTAKES = [
+    # serve: argparse's checks, then the server's own (each naming its flag or file)
+    (["serve", "--max-envs", "-5"], "argument --max-envs: -5 is not a non-negative integer"),
+    (["serve", "--max-streams", "x"], "argument --max-streams: 'x' is not an integer"),
+    (["serve", "--max-envs", str(2**70)], "argument --max-envs: 1180591620717411303424 is above the maximum"),
+    (["serve", "--max-envs", "0"], "--max-envs: 0 is outside [1, 1048576]"),
+    (["serve", "--max-streams", "0"], "--max-streams: 0 is outside [1, 65536]"),
+    (["serve", "--idle-timeout-s", "nan"], "argument --idle-timeout-s: nan is not a finite number"),
+    (["serve", "--build-timeout-s", "0"], "argument --build-timeout-s: 0 is not a positive number"),
+    (["serve", "--address", "nowhere"], "--address: \"nowhere\" is not HOST:PORT"),
+    (["serve", "--token-file", "{d}/badtoken"], "--token-file: {d}/badtoken: character 'é' at byte 7 is not printable ASCII"),
+    (["serve", "--token-file", "{d}/missing"], "--token-file {d}/missing: No such file"),
+    (["serve", "--tls-cert", "{d}/afile", "--tls-key", "{d}/afile"], "--tls-cert: {d}/afile: no certificate in it"),
+    (["serve", "--tls-cert", "{d}/afile"], "--tls-cert: --tls-cert and --tls-key go together"),
     # demo (also the default command)
     (["--episodes", "0"], "argument --episodes: 0 is not a positive integer"),
     (["demo", "--episodes", "-5"], "argument --episodes: -5 is not a positive integer"),

@@ -644,3 +644,278 @@ def test_cli_serve_refuses_a_public_address_without_token() -> None:
         capture_output=True, text=True, timeout=60,
     )
     assert r.returncode == 2 and "--token-file" in r.stderr
+
+
+# --- the boundary: answers never reach the wrong request, the process around the client ------
+
+
+def _serve_process() -> tuple[subprocess.Popen[str], str]:
+    """``python -m finstab serve`` in a process of its own (so that it can be paused)."""
+    p = subprocess.Popen(
+        [sys.executable, "-m", "finstab", "serve", "--address", "127.0.0.1:0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    assert p.stdout is not None
+    line = p.stdout.readline().strip()
+    assert line.startswith("listening on 127.0.0.1:"), line
+    return p, line.split()[-1]
+
+
+def _pause(p: subprocess.Popen[str]) -> None:
+    """SIGSTOP, and wait until the process is stopped (the signal takes effect later)."""
+    p.send_signal(signal.SIGSTOP)
+
+    def stopped() -> bool:
+        with open(f"/proc/{p.pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "T"
+
+    wait_for(stopped, "the server to stop")
+
+
+def _stop(p: subprocess.Popen[str]) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGCONT)
+        p.kill()
+    p.wait(timeout=TIMEOUT_S)
+
+
+def _texts(num_envs: int) -> tuple[list[str], np.ndarray]:
+    import json
+
+    return [json.dumps(busy_config())], np.zeros(num_envs, np.uint32)
+
+
+def test_a_timeout_closes_the_stream_instead_of_pairing_a_late_answer() -> None:
+    """The issue's case: a server paused past ``timeout_s`` and resumed made every later
+    step return the previous step's answer. Now the timed-out call breaks the stream: every
+    later call says so (30 of 30), none returns an answer, and a new batch is in step."""
+    from finstab._core import CoreBatch, RemoteBatch
+
+    p, address = _serve_process()
+    try:
+        texts, index = _texts(4)
+        remote = RemoteBatch(address, texts, "next_step", index, timeout_s=1.0)
+        local = CoreBatch(texts, "next_step", 1, index)
+        assert_array_identical(remote.reset(seed=3), local.reset(seed=3))
+        acts = action_sequence(4, 40, seed=1).astype(np.float64)
+        for a in acts[:5]:
+            assert_array_identical(remote.step(a)[0], local.step(a)[0])
+        _pause(p)
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError, match="out of step, so it is closed"):
+            remote.step(acts[5])
+        assert 0.9 < time.monotonic() - t0 < 3.0
+        p.send_signal(signal.SIGCONT)
+        time.sleep(0.3)  # the late answer would arrive now
+        for a in acts[6:36]:
+            with pytest.raises(ConnectionError, match="no answer came in 1 s"):
+                remote.step(a)
+        with pytest.raises(ConnectionError, match="closed"):
+            remote.reset(seed=3)
+        remote.close()
+        fresh = RemoteBatch(address, texts, "next_step", index, timeout_s=1.0)
+        twin = CoreBatch(texts, "next_step", 1, index)
+        assert_array_identical(fresh.reset(seed=9), twin.reset(seed=9))
+        for a in acts[:10]:
+            for x, y in zip(fresh.step(a), twin.step(a)):
+                assert_array_identical(np.asarray(x), np.asarray(y))
+        fresh.close()
+    finally:
+        _stop(p)
+
+
+def test_timeout_s_is_checked() -> None:
+    from finstab._core import RemoteBatch
+
+    texts, index = _texts(1)
+    for bad in (1e20, 0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="timeout_s"):
+            RemoteBatch(server().address, texts, "next_step", index, timeout_s=bad)
+
+
+_CHILD_SCRIPT = """
+import os, sys
+import numpy as np
+from finstab import FinStabVectorEnv
+address = sys.argv[1]
+env = FinStabVectorEnv(4, "realistic", address=address)
+local = FinStabVectorEnv(4, "realistic")
+for e in (env, local):
+    e.reset(seed=1)
+    e.step(np.zeros((4, 2)))
+pid = os.fork()
+if pid == 0:
+    code = 4
+    try:
+        env.step(np.zeros((4, 2)))
+    except RuntimeError as e:
+        code = 0 if "os.fork()" in str(e) and "create a new env in the child" in str(e) else 3
+    env.close()  # never touches the parent's connection
+    child = FinStabVectorEnv(2, "realistic", address=address)  # a new env works in the child
+    child.reset(seed=0)
+    child.close()
+    os._exit(code)
+_, status = os.waitpid(pid, 0)
+assert os.waitstatus_to_exitcode(status) == 0, os.waitstatus_to_exitcode(status)
+for _ in range(20):
+    a = np.full((4, 2), 0.5)
+    r, l = env.step(a), local.step(a)
+    assert np.array_equal(r[0], l[0]) and np.array_equal(r[1], l[1])
+env.close()
+print("ok")
+"""
+
+
+def test_a_remote_env_is_refused_in_a_forked_child_and_the_parent_stays_in_step() -> None:
+    """After ``os.fork()`` the child's step used to advance the parent's world silently."""
+    r = subprocess.run([sys.executable, "-c", _CHILD_SCRIPT, server().address],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+
+
+_WAITING_SCRIPT = """
+import sys, time
+import numpy as np
+from finstab import FinStabVectorEnv
+env = FinStabVectorEnv(2, "realistic", address=sys.argv[1])
+env.reset(seed=0)
+print("ready", flush=True)
+sys.stdin.readline()  # the server is paused now
+try:
+    env.step(np.zeros((2, 2)))
+except KeyboardInterrupt:
+    print("interrupted", time.monotonic(), flush=True)
+try:
+    env.step(np.zeros((2, 2)))
+except ConnectionError as e:
+    print("closed" if "interrupted" in str(e) else f"other {e}", flush=True)
+"""
+
+
+def test_ctrl_c_interrupts_a_remote_call_waiting_on_a_stopped_server() -> None:
+    """A remote call waiting for a paused server (60 s before) ends within a second of
+    Ctrl-C, and the batch then says its stream was closed by the interrupt."""
+    p, address = _serve_process()
+    c = subprocess.Popen([sys.executable, "-c", _WAITING_SCRIPT, address], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert c.stdout is not None and c.stdin is not None
+        assert c.stdout.readline().strip() == "ready"
+        _pause(p)
+        c.stdin.write("go\n")
+        c.stdin.flush()
+        time.sleep(0.5)  # the step is waiting
+        sent = time.monotonic()
+        c.send_signal(signal.SIGINT)
+        out, err = c.communicate(timeout=TIMEOUT_S)
+        lines = out.split("\n")
+        assert lines[0].startswith("interrupted"), (out, err)
+        assert float(lines[0].split()[1]) - sent < 1.0
+        assert lines[1] == "closed", (out, err)
+    finally:
+        if c.poll() is None:
+            c.kill()
+        _stop(p)
+
+
+def test_a_server_shutting_down_tells_its_clients_so() -> None:
+    """Clients used to see "h2 protocol error"; now a ConnectionError saying the server is
+    shutting down, and the shutdown takes at most its documented 1 s, even with a client that
+    is not reading (it never answers HTTP/2's closing ping)."""
+    with Server(address="127.0.0.1:0") as s:
+        env = FinStabVectorEnv(2, address=s.address)
+        env.reset(seed=0)
+        env.step(np.zeros((2, 2)))
+        t0 = time.monotonic()
+        s.shutdown()
+        assert time.monotonic() - t0 < 1.2
+        with pytest.raises(ConnectionError, match="shutting down"):
+            env.step(np.zeros((2, 2)))
+        with pytest.raises(ConnectionError, match="closed"):
+            env.step(np.zeros((2, 2)))
+        env.close()
+
+
+def test_invalid_utf8_is_refused_by_name_and_the_stream_stays_usable() -> None:
+    """Invalid UTF-8 in a world name or a string setting used to end the whole stream with
+    INTERNAL; each is now refused with INVALID_ARGUMENT naming the field."""
+    channel = grpc.insecure_channel(server().address)
+    grpc.channel_ready_future(channel).result(timeout=TIMEOUT_S)
+    process = channel.stream_stream("/dm_env_rpc.v1.Environment/Process",
+                                    request_serializer=lambda b: b,
+                                    response_deserializer=pb.EnvironmentResponse.FromString)
+
+    def raw(req: pb.EnvironmentRequest, text: str) -> bytes:
+        b = req.SerializeToString()
+        assert text.encode() in b
+        return b.replace(text.encode(), b"\xff" * len(text.encode()))
+
+    bad_join = raw(pb.EnvironmentRequest(join_world=pb.JoinWorldRequest(world_name="world-é")), "é")
+    bad_config = raw(pb.EnvironmentRequest(create_world=pb.CreateWorldRequest(
+        settings={"config": tensor_utils.pack_tensor("réaliste")})), "é")
+    good = pb.EnvironmentRequest(create_world=pb.CreateWorldRequest()).SerializeToString()
+    answers = list(process(iter([bad_join, bad_config, good]), timeout=TIMEOUT_S))
+    assert [a.WhichOneof("payload") for a in answers] == ["error", "error", "create_world"]
+    assert answers[0].error.code == 3 and answers[0].error.message.startswith(
+        "join_world.world_name: not valid UTF-8"), answers[0].error.message
+    assert answers[1].error.code == 3 and answers[1].error.message.startswith(
+        "config: string 0: not valid UTF-8"), answers[1].error.message
+    channel.close()
+
+
+def test_a_second_streams_join_does_not_drop_the_first_streams_action() -> None:
+    """Protocol state belongs to the stream: another stream's JoinWorld on a ``shared``
+    world used to reset the first stream's "first step ignores its actions" flag."""
+    a, b, c = connect(), connect(), connect()
+    w = a.send(pb.CreateWorldRequest(settings=settings(seed=5, shared=True))).world_name
+    twin = c.send(pb.CreateWorldRequest(settings=settings(seed=5))).world_name
+    specs = a.send(pb.JoinWorldRequest(world_name=w)).specs
+    c.send(pb.JoinWorldRequest(world_name=twin))
+    obs = next(u for u, s in specs.observations.items() if s.name == "observation")
+    act = next(u for u, s in specs.actions.items() if s.name == "action")
+
+    def step(conn: dm_connection.Connection, x: float) -> np.ndarray:
+        t = tensor_utils.pack_tensor(np.array([x, -x], np.float32))
+        r = conn.send(pb.StepRequest(actions={act: t}, requested_observations=[obs]))
+        return tensor_utils.unpack_tensor(r.observations[obs])
+
+    for x in (0.0, 0.5):  # the first step of each sequence ignores its action
+        assert np.array_equal(step(a, x), step(c, x))
+    b.send(pb.JoinWorldRequest(world_name=w))  # joins the world a is stepping
+    for x in (0.9, -0.7, 0.3):
+        assert np.array_equal(step(a, x), step(c, x))
+    for conn in (a, b, c):
+        conn.close()
+
+
+def test_bad_tls_files_and_tokens_are_refused_at_start_by_name(tmp_path: Any) -> None:
+    """A bad TLS file used to fail with a bare "transport error"; a token that gRPC metadata
+    cannot carry used to be accepted at start."""
+    junk = tmp_path / "junk.pem"
+    junk.write_text("not a certificate\n")
+    with pytest.raises(ValueError, match="--tls-cert: .*junk.pem: no certificate in it"):
+        Server(address="127.0.0.1:0", tls_cert=str(junk), tls_key=str(junk))
+    # A key that does not match its certificate: server/tests/boundary.rs (rcgen).
+    token = tmp_path / "token"
+    token.write_text("ключ-доступа-0123456789")
+    with pytest.raises(ValueError, match="--token-file: .*printable ASCII"):
+        Server(address="127.0.0.1:0", token_file=str(token))
+
+
+def test_streams_are_capped_by_name() -> None:
+    with Server(address="127.0.0.1:0", max_streams=2) as s:
+        a, b = connect(s.address), connect(s.address)
+        a.send(pb.CreateWorldRequest())
+        b.send(pb.CreateWorldRequest())
+        c = connect(s.address)
+        with pytest.raises(grpc.RpcError) as e:
+            c.send(pb.CreateWorldRequest())
+        assert e.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert "--max-streams = 2" in e.value.details()
+        assert s.stats()["streams_refused"] == 1
+        a.close()
+        wait_for(lambda: s.stats()["connections"] == 1, "the closed stream to be counted out")
+        d = connect(s.address)
+        d.send(pb.CreateWorldRequest())
+        for x in (b, c, d):
+            x.close()

@@ -81,6 +81,8 @@ struct Stream {
     address: String,
     pid: u32,
     broken: Option<String>,
+    /// The last call was interrupted by a signal (its error is the signal handler's).
+    interrupted: bool,
 }
 
 /// The connection of a [`Stream`].
@@ -211,6 +213,7 @@ impl Stream {
             address: address.to_string(),
             pid: std::process::id(),
             broken: None,
+            interrupted: false,
         })
     }
 
@@ -281,6 +284,7 @@ impl Stream {
                 return Err(e);
             }
             Err(Some(interrupt)) => {
+                self.interrupted = true;
                 self.brake(
                     "a call was interrupted before its answer arrived (the stream would be out \
                      of step)"
@@ -912,8 +916,10 @@ impl RemoteBatch {
                     world_name: self.world.clone(),
                 });
                 s.timeout = s.timeout.min(CLOSE_TIMEOUT);
+                // Only an interrupt is raised (told apart without touching the error: close
+                // also runs while the interpreter finalizes).
                 if let Err(e) = py.detach(|| s.call(req)) {
-                    if e.is_instance_of::<pyo3::exceptions::PyKeyboardInterrupt>(py) {
+                    if s.interrupted {
                         return Err(e);
                     }
                 }

@@ -140,11 +140,17 @@ pub const CONNECTION_WINDOW_BYTES: u32 = 16 << 20;
 /// Largest header block a client may send, bytes (its token is the only header of note).
 pub const MAX_HEADER_LIST_BYTES: u32 = 16 << 10;
 
-/// How long a graceful shutdown may take, s: every stream is ended at once; connections that
-/// still have not closed (a client that stalls a TLS handshake, say) are cut after
-/// [`SHUTDOWN_GRACE_S`] − 0.5 s, and work still running on blocking threads (a build, a large
-/// step) is left to end with the process in the last 0.5 s.
-pub const SHUTDOWN_GRACE_S: f64 = 3.0;
+/// How long a graceful shutdown may take, s. Every stream is ended at once (with
+/// `UNAVAILABLE`: the server is shutting down); connections are given
+/// [`SHUTDOWN_DRAIN_S`] to close, then cut (a synchronous client that is not reading never
+/// answers HTTP/2's closing ping; a client may be stalling a TLS handshake); work still
+/// running on blocking threads (a build, a large step) is given the rest, then left to end
+/// with the process.
+pub const SHUTDOWN_GRACE_S: f64 = 1.0;
+
+/// How long connections are given to close after their streams ended, s (see
+/// [`SHUTDOWN_GRACE_S`]).
+pub const SHUTDOWN_DRAIN_S: f64 = 0.5;
 
 async fn stopped(mut rx: watch::Receiver<bool>) {
     let _ = rx.wait_for(|&s| s).await;
@@ -168,7 +174,6 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     let local_addr = listener
         .local_addr()
         .map_err(|e| ServerError::Transport(e.to_string()))?;
-    let max_streams = u32::try_from(cfg.max_streams).unwrap_or(u32::MAX);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("finstab-server")
@@ -185,8 +190,7 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     let mut builder = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(STREAM_WINDOW_BYTES))
         .initial_connection_window_size(Some(CONNECTION_WINDOW_BYTES))
-        .http2_max_header_list_size(Some(MAX_HEADER_LIST_BYTES))
-        .max_concurrent_streams(Some(max_streams));
+        .http2_max_header_list_size(Some(MAX_HEADER_LIST_BYTES));
     if let Some(id) = tls {
         builder = builder
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
@@ -211,8 +215,7 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
                     .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
                 let cut = async {
                     stopped(stop_rx).await;
-                    tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_GRACE_S - 0.5))
-                        .await;
+                    tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_DRAIN_S)).await;
                 };
                 tokio::select! {
                     r = serve => r.map_err(|e| ServerError::Transport(chain(&e))),
@@ -221,7 +224,9 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
             });
             // Tasks still running (connections that were cut, work on blocking threads)
             // are dropped or left to the process.
-            runtime.shutdown_timeout(std::time::Duration::from_millis(500));
+            runtime.shutdown_timeout(std::time::Duration::from_secs_f64(
+                SHUTDOWN_GRACE_S - SHUTDOWN_DRAIN_S,
+            ));
             r
         })
         .map_err(|e| ServerError::Transport(format!("cannot start the serving thread: {e}")))?;

@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 
 from finstab import _core
-from finstab._args import (bounded_int, check_output_dir, check_output_file, finite_float, non_negative_int,
-                           positive_float, positive_int)
+from finstab._args import (bounded_int, check_output_dir, check_output_file, finite_float, non_negative_float,
+                           non_negative_int, positive_float, positive_int)
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
 DEMO_POLICIES = ("rbf-coop", "pid", "passive")
@@ -210,16 +210,23 @@ def build_parser() -> argparse.ArgumentParser:
     sv = sub.add_parser("serve", help="serve environments over the network (dm_env_rpc on gRPC)")
     sv.add_argument("--address", default=None, help="HOST:PORT to listen on (default 127.0.0.1:50051; port 0 = a free port)")
     sv.add_argument("--token-file", default=None, help="file holding the token clients must send (needed off loopback)")
+    count = bounded_int(0, 2**63)  # the server checks each setting's own range, naming its flag
     for flag, kind, what in (
-        ("--max-envs", int, "most envs in one world"),
-        ("--max-worlds", int, "most worlds on the server"),
-        ("--max-worlds-per-connection", int, "most worlds one connection may own"),
-        ("--max-envs-total", int, "most envs over all worlds"),
-        ("--max-message-bytes", int, "largest request, bytes"),
-        ("--max-config-bytes", int, "largest configuration text, bytes"),
-        ("--max-in-flight", int, "answers queued per stream before the server stops reading it"),
-        ("--idle-timeout-s", float, "drop a connection idle this long, s (0 = never)"),
-        ("--threads", int, "threads of a large world (0 = one per core)"),
+        ("--max-envs", count, "most envs in one world"),
+        ("--max-worlds", count, "most worlds on the server"),
+        ("--max-worlds-per-connection", count, "most worlds one connection may own"),
+        ("--max-envs-total", count, "most envs over all worlds"),
+        ("--max-message-bytes", count, "largest request, bytes"),
+        ("--max-config-bytes", count, "largest configuration text, bytes"),
+        ("--max-in-flight", count, "answers queued per stream before the server stops reading it"),
+        ("--max-queued-answer-bytes", count, "bytes of answers queued per stream before the server stops reading it"),
+        ("--max-streams", count, "most streams open at once"),
+        ("--idle-timeout-s", non_negative_float,
+         "end a stream that makes no progress (no request, no answer read) this long, s (0 = never)"),
+        ("--max-concurrent-builds", count, "worlds built at once, off the serving threads (0 = half the cores)"),
+        ("--max-queued-builds", count, "CreateWorld requests that may wait for a builder"),
+        ("--build-timeout-s", positive_float, "longest wait for a builder plus build, s"),
+        ("--threads", count, "threads of a large world (0 = one per core)"),
     ):
         sv.add_argument(flag, type=kind, default=None, help=f"{what} (default: the server's)")
     sv.add_argument("--tls-cert", default=None, help="PEM certificate chain (TLS, with --tls-key)")
@@ -335,11 +342,12 @@ def main(argv: list[str] | None = None) -> int:
         from finstab.server import serve
 
         keys = ("address", "token_file", "max_envs", "max_worlds", "max_worlds_per_connection", "max_envs_total",
-                "max_message_bytes", "max_config_bytes", "max_in_flight", "idle_timeout_s", "threads", "tls_cert",
-                "tls_key")
+                "max_message_bytes", "max_config_bytes", "max_in_flight", "max_queued_answer_bytes", "max_streams",
+                "idle_timeout_s", "max_concurrent_builds", "max_queued_builds", "build_timeout_s", "threads",
+                "tls_cert", "tls_key")
         try:
             return serve(**{k: getattr(args, k) for k in keys})
-        except (ValueError, OSError) as e:
+        except (ValueError, OSError) as e:  # the server's own checks: one line naming the flag or file
             print(f"finstab serve: {e}", file=sys.stderr)
             return 2
     q = args.command_parser  # the command's parser: its usage line heads the errors of the checks below

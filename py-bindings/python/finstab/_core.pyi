@@ -322,6 +322,7 @@ class ServerStats(TypedDict):
     envs: int
     connections: int
     unauthenticated: int
+    streams_refused: int
 
 @final
 class Server:
@@ -339,7 +340,12 @@ class Server:
         max_message_bytes: int | None = None,
         max_config_bytes: int | None = None,
         max_in_flight: int | None = None,
+        max_queued_answer_bytes: int | None = None,
+        max_streams: int | None = None,
         idle_timeout_s: float | None = None,
+        max_concurrent_builds: int | None = None,
+        max_queued_builds: int | None = None,
+        build_timeout_s: float | None = None,
         threads: int | None = None,
         tls_cert: str | None = None,
         tls_key: str | None = None,

@@ -29,7 +29,9 @@ def serve(**settings: Any) -> int:
     """Starts a server with ``settings`` (the fields of the Rust ``ServerConfig``:
     ``address``, ``token_file``, ``max_envs``, ``max_worlds``, ``max_worlds_per_connection``,
     ``max_envs_total``, ``max_message_bytes``, ``max_config_bytes``, ``max_in_flight``,
-    ``idle_timeout_s``, ``threads``, ``tls_cert``, ``tls_key``; None = the default), prints
+    ``max_queued_answer_bytes``, ``max_streams``, ``idle_timeout_s``, ``max_concurrent_builds``,
+    ``max_queued_builds``, ``build_timeout_s``, ``threads``, ``tls_cert``, ``tls_key``; None = the
+    default), prints
     ``listening on HOST:PORT`` as the first line on stdout, and serves until Ctrl-C or
     SIGTERM, which shut it down gracefully (exit code 0)."""
     server = Server(**{k: v for k, v in settings.items() if v is not None})

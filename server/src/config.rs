@@ -53,8 +53,10 @@ pub struct ServerConfig {
     /// on threads of their own, never on the threads that serve requests); default 0 =
     /// half the cores, at least 1; at most 1024.
     pub max_concurrent_builds: usize,
-    /// CreateWorld requests that may wait for a builder (default 64; 1 – 65 536): one
-    /// beyond is refused at once with `RESOURCE_EXHAUSTED` naming this limit.
+    /// CreateWorld requests that may wait in the builders' queue (default 64; 1 – 65 536),
+    /// besides the one next in line (tower's buffer hands one request to its worker ahead
+    /// of the queue): one beyond is refused at once with `RESOURCE_EXHAUSTED` naming this
+    /// limit.
     pub max_queued_builds: usize,
     /// How long a CreateWorld may wait for its builder and be built, s (default 60; > 0,
     /// at most 1e6): beyond it the request is refused with `DEADLINE_EXCEEDED` naming this

@@ -30,6 +30,8 @@ pub struct WorldSettings {
     pub shared: bool,
     /// Test hook: panic at this step.
     pub panic_at_step: Option<u64>,
+    /// Test hook: the build takes this many more milliseconds (a slow build).
+    pub build_sleep_ms: Option<u64>,
 }
 
 /// The settings CreateWorld accepts.
@@ -42,6 +44,7 @@ pub const CREATE_SETTINGS: [&str; 6] = [
     "shared",
 ];
 const PANIC_SETTING: &str = "_test_panic_at_step";
+const BUILD_SLEEP_SETTING: &str = "_test_build_sleep_ms";
 
 fn parse_config(text: &str, k: usize) -> Result<Config, RequestError> {
     let t = text.trim();
@@ -68,7 +71,7 @@ pub fn parse_create(
     cfg: &ServerConfig,
 ) -> Result<WorldSettings, RequestError> {
     for name in settings.keys() {
-        let hook = cfg.test_hooks && name == PANIC_SETTING;
+        let hook = cfg.test_hooks && (name == PANIC_SETTING || name == BUILD_SLEEP_SETTING);
         if !CREATE_SETTINGS.contains(&name.as_str()) && !hook {
             return Err(RequestError::invalid(format!(
                 "settings: unknown setting {name:?} (known: {})",
@@ -179,6 +182,10 @@ pub fn parse_create(
         mode,
         shared,
         panic_at_step,
+        build_sleep_ms: match settings.get(BUILD_SLEEP_SETTING) {
+            Some(t) if cfg.test_hooks => Some(u64_setting(t, BUILD_SLEEP_SETTING)?),
+            _ => None,
+        },
     })
 }
 
@@ -314,6 +321,9 @@ impl std::ops::DerefMut for WorldGuard<'_> {
 impl World {
     /// Builds the world of `s` (and resets it with its seed).
     pub fn new(name: String, s: WorldSettings, threads: usize) -> Result<Self, RequestError> {
+        if let Some(ms) = s.build_sleep_ms {
+            std::thread::sleep(std::time::Duration::from_millis(ms.min(60_000)));
+        }
         let n = s.index.len();
         let threads = if n < MIN_PARALLEL_ENVS { 1 } else { threads };
         let mut env = BatchEnv::with_shared_configs(&s.configs, &s.index, s.mode, threads)?;

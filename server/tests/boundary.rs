@@ -1,0 +1,510 @@
+//! The server as a trust boundary: what a request declares never decides an allocation; a
+//! malformed request costs its stream one error answer; world builds are bounded, named and
+//! off the serving threads; a client that stops reading loses its world like an idle one;
+//! shutdown ends every stream at once, saying so; TLS files are checked at start. Every test
+//! talks to the server on loopback, every wait bounded.
+
+mod common;
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use common::*;
+use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
+use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
+use finstab_server::proto::dm_env_rpc::v1::tensor::Payload;
+use finstab_server::proto::dm_env_rpc::v1::*;
+use finstab_server::{tensor, Code, ServerConfig};
+
+fn with_shape(mut t: Tensor, shape: &[i32]) -> Tensor {
+    t.shape = shape.to_vec();
+    t
+}
+
+fn one(name: &str, t: Tensor) -> HashMap<String, Tensor> {
+    [(name.to_string(), t)].into_iter().collect()
+}
+
+/// Every tensor a request may carry, each of one element declaring `shape`, with the field
+/// its refusal must name.
+fn declared(world: &str, shape: &[i32]) -> Vec<(Req, &'static str)> {
+    let s = |t: Tensor| with_shape(t, shape);
+    let create =
+        |settings: HashMap<String, Tensor>| Req::CreateWorld(CreateWorldRequest { settings });
+    let mut with_n = one("num_envs", int(4));
+    with_n.insert("config_index".into(), s(tensor::int64s(vec![0], &[])));
+    let mut seeds = one("seeds", tensor::uint64s(vec![1; 4], &[4]));
+    seeds.insert("seeds_present".into(), s(tensor::bools(vec![true], &[])));
+    let action = |uid: u64, t: Tensor| {
+        Req::Step(StepRequest {
+            actions: [(uid, s(t))].into_iter().collect(),
+            requested_observations: vec![1],
+        })
+    };
+    vec![
+        (
+            create(one("num_envs", s(tensor::int64s(vec![4], &[])))),
+            "num_envs",
+        ),
+        (
+            create(one("seed", s(tensor::uint64s(vec![1], &[])))),
+            "seed",
+        ),
+        (
+            create(one("shared", s(tensor::bools(vec![true], &[])))),
+            "shared",
+        ),
+        (create(one("config", s(string("realistic")))), "config"),
+        (
+            create(one("autoreset_mode", s(string("next_step")))),
+            "autoreset_mode",
+        ),
+        (create(with_n), "config_index"),
+        (
+            Req::Reset(ResetRequest {
+                settings: one("seed", s(tensor::int64s(vec![1], &[]))),
+            }),
+            "seed",
+        ),
+        (
+            Req::Reset(ResetRequest {
+                settings: one("seeds", s(tensor::int64s(vec![1], &[]))),
+            }),
+            "seeds",
+        ),
+        (
+            Req::Reset(ResetRequest { settings: seeds }),
+            "seeds_present",
+        ),
+        (
+            Req::ResetWorld(ResetWorldRequest {
+                world_name: world.into(),
+                settings: one("reset_mask", s(tensor::bools(vec![true], &[]))),
+            }),
+            "reset_mask",
+        ),
+        (action(1, tensor::floats(vec![0.5], &[])), "action"),
+        (action(2, tensor::doubles(vec![0.5], &[])), "action_f64"),
+    ]
+}
+
+async fn observation(c: &mut Client, actions: Vec<f64>, obs: u64) -> Vec<f32> {
+    let n = actions.len() / 2;
+    let Resp::Step(r) = c
+        .call(Req::Step(StepRequest {
+            actions: [(2, tensor::doubles(actions, &[n, 2]))]
+                .into_iter()
+                .collect(),
+            requested_observations: vec![obs],
+        }))
+        .await
+    else {
+        panic!("step")
+    };
+    match &r.observations[&obs].payload {
+        Some(Payload::Floats(a)) => a.array.clone(),
+        _ => panic!("observation"),
+    }
+}
+
+fn world_settings() -> HashMap<String, Tensor> {
+    let mut s = one("num_envs", int(4));
+    s.insert("seed".into(), int(3));
+    s
+}
+
+/// The example (a one-element `num_envs` declaring `[1 << 20, 1 << 20]` aborted the
+/// server) and every other member of its class: each refused with INVALID_ARGUMENT naming
+/// the field, in microseconds, without the memory; the world is as its twin.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn declared_shapes_never_decide_an_allocation() {
+    let mut server = server(ServerConfig::default());
+    let mut c = Client::connect(server.local_addr).await;
+    let mut twin = Client::connect(server.local_addr).await;
+    let (world, specs) = c.create_join(world_settings()).await;
+    twin.create_join(world_settings()).await;
+    let obs = uid(&specs, "observation");
+    let a = vec![0.3, -0.2, 0.1, 0.0, -0.5, 0.5, 0.9, -0.9];
+    assert_eq!(
+        observation(&mut c, a.clone(), obs).await,
+        observation(&mut twin, a.clone(), obs).await
+    );
+    let peak = peak_rss_bytes();
+    let mut slowest = Duration::ZERO;
+    let mut refused = 0;
+    for shape in [
+        &[1 << 20, 1 << 20][..],
+        &[i32::MAX, i32::MAX, i32::MAX],
+        &[-1, 1 << 30],
+        &[1 << 16, 1 << 16, 1 << 16, 1 << 16],
+        &[65_536 * 4],
+    ] {
+        for (req, field) in declared(&world, shape) {
+            let t0 = Instant::now();
+            let r = c.call(req).await;
+            slowest = slowest.max(t0.elapsed());
+            let (code, msg) = refusal(&r).unwrap_or_else(|| panic!("{field} {shape:?}: {r:?}"));
+            assert_eq!(code, Code::InvalidArgument as i32, "{field}: {msg}");
+            assert!(msg.starts_with(field), "{field} {shape:?}: {msg}");
+            refused += 1;
+        }
+    }
+    assert_eq!(refused, 60);
+    assert!(
+        slowest < Duration::from_millis(100),
+        "the slowest refusal took {slowest:?}"
+    );
+    let grown = peak_rss_bytes().saturating_sub(peak);
+    assert!(grown < 64 << 20, "peak memory grew by {grown} bytes");
+    for k in 0..5 {
+        let a: Vec<f64> = (0..8).map(|i| ((i + k) % 5) as f64 / 4.0 - 0.5).collect();
+        assert_eq!(
+            observation(&mut c, a.clone(), obs).await,
+            observation(&mut twin, a, obs).await
+        );
+    }
+    server.shutdown().unwrap();
+}
+
+/// A packed array of `n` one-byte varints as tensor field `field` (Int64Array etc.).
+fn packed_tensor(field: u8, n: usize) -> Vec<u8> {
+    let mut inner = vec![0x0a];
+    prost::encoding::encode_varint(n as u64, &mut inner);
+    inner.extend(std::iter::repeat_n(1u8, n));
+    wrap(field << 3 | 2, &inner)
+}
+
+fn wrap(tag: u8, body: &[u8]) -> Vec<u8> {
+    let mut v = vec![tag];
+    prost::encoding::encode_varint(body.len() as u64, &mut v);
+    v.extend_from_slice(body);
+    v
+}
+
+/// A request that is malformed, not UTF-8, or holds more than its fields may hold costs one
+/// error answer naming the cause; the stream reads on, the world is as its twin.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_requests_cost_one_answer_and_the_stream_reads_on() {
+    let mut server = server(ServerConfig::default());
+    let mut c = Client::connect(server.local_addr).await;
+    let mut twin = Client::connect(server.local_addr).await;
+    let (world, specs) = c.create_join(world_settings()).await;
+    twin.create_join(world_settings()).await;
+    let obs = uid(&specs, "observation");
+    let join = |name: &[u8]| wrap(0x12, &wrap(0x0a, name));
+    let entry =
+        |key: &[u8], value: &[u8]| wrap(0x0a, &[wrap(0x0a, key), wrap(0x12, value)].concat());
+    let config = |text: &[u8]| wrap(0x52, &wrap(0x0a, text));
+    let many_entries: Vec<u8> = std::iter::repeat_n([0x0a_u8, 0x00], 100_000)
+        .flatten()
+        .collect();
+    let mut many_uids = vec![0x12];
+    prost::encoding::encode_varint(1_000_000, &mut many_uids);
+    many_uids.extend(std::iter::repeat_n(1u8, 1_000_000));
+    let huge_tensor = entry(b"seeds", &packed_tensor(8, 10_000_000));
+    let cases: Vec<(Vec<u8>, &str)> = vec![
+        (
+            b"\xff\xff\xff\xff".to_vec(),
+            "request: not a valid protobuf message",
+        ),
+        (
+            join(b"world-\xff"),
+            "join_world.world_name: not valid UTF-8",
+        ),
+        (
+            wrap(0x2a, &wrap(0x0a, b"w\xc3")),
+            "reset_world.world_name: not valid UTF-8",
+        ),
+        (
+            wrap(0x3a, &wrap(0x0a, b"\xe2\x82")),
+            "destroy_world.world_name: not valid UTF-8",
+        ),
+        (
+            wrap(0x0a, &entry(b"con\xfefig", &config(b"x"))),
+            "create_world.settings: a setting name: not valid UTF-8",
+        ),
+        (
+            wrap(0x0a, &entry(b"config", &config(b"r\xe9aliste"))),
+            "config: string 0: not valid UTF-8",
+        ),
+        (
+            wrap(0x7a, &wrap(0x0a, b"type.\xff")),
+            "extension.type_url: not valid UTF-8",
+        ),
+        (
+            wrap(0x0a, &many_entries),
+            "create_world.settings: more than 64 entries",
+        ),
+        (
+            wrap(0x1a, &many_uids),
+            "requested_observations: more than 4096 UIDs",
+        ),
+        (wrap(0x22, &huge_tensor), "seeds: more than 131072 values"),
+        (
+            join(&vec![b'w'; 5000]),
+            "join_world.world_name: 5000 bytes (at most 1024)",
+        ),
+        (vec![0x0b], "request: not a valid protobuf message (groups"),
+        (
+            wrap(0x1a, b"\x0a\x05abc"),
+            "step: not a valid protobuf message",
+        ),
+        (
+            vec![0u8; 20 << 20],
+            "request: 20971520 bytes: the limit --max-message-bytes",
+        ),
+    ];
+    for (bytes, want) in cases {
+        let r = c.raw(bytes).await;
+        let (code, msg) = refusal(&r).unwrap_or_else(|| panic!("{want}: {r:?}"));
+        let limit = want.contains("--max-message-bytes");
+        let code_want = if limit {
+            Code::ResourceExhausted
+        } else {
+            Code::InvalidArgument
+        };
+        assert_eq!(code, code_want as i32, "{msg}");
+        assert!(msg.starts_with(want), "want {want:?}, got {msg:?}");
+        let a = vec![0.25; 8];
+        assert_eq!(
+            observation(&mut c, a.clone(), obs).await,
+            observation(&mut twin, a, obs).await,
+            "after {want}"
+        );
+    }
+    // Beyond the transport's own limit the stream ends; the server serves the others.
+    c.send_raw(vec![0u8; 40 << 20]).await;
+    assert!(c.answer().await.is_err());
+    let a = vec![0.5; 8];
+    observation(&mut twin, a, obs).await;
+    drop(c);
+    let _ = world;
+    wait_for("the broken stream's world to be freed", || {
+        server.stats().worlds == 1
+    })
+    .await;
+    server.shutdown().unwrap();
+}
+
+/// CreateWorld goes through the builders: at most --max-concurrent-builds at once, at most
+/// --max-queued-builds queued besides the one next in line (one more is refused at once,
+/// naming the flag), none longer
+/// than --build-timeout-s (refused naming it; its reservation is held until the build ends);
+/// and a slow build never delays another stream's step.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn world_builds_are_bounded_named_and_off_the_serving_threads() {
+    let mut server = server(ServerConfig {
+        max_concurrent_builds: 1,
+        max_queued_builds: 1,
+        build_timeout_s: 0.6,
+        ..ServerConfig::default()
+    });
+    let addr = server.local_addr;
+    let mut stepper = Client::connect(addr).await;
+    let (_, specs) = stepper.create_join(HashMap::new()).await;
+    let obs = uid(&specs, "observation");
+    let slow = |ms: i64| {
+        let mut s = one("_test_build_sleep_ms", int(ms));
+        s.insert("num_envs".into(), int(3));
+        encode(Req::CreateWorld(CreateWorldRequest { settings: s }))
+    };
+    let (mut a, mut b, mut q, mut c) = (
+        Client::connect(addr).await,
+        Client::connect(addr).await,
+        Client::connect(addr).await,
+        Client::connect(addr).await,
+    );
+    a.send_raw(slow(400)).await; // building
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    b.send_raw(slow(0)).await; // next in line
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    q.send_raw(slow(0)).await; // queued
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let t0 = Instant::now();
+    let r = c.raw(slow(0)).await;
+    assert!(t0.elapsed() < Duration::from_millis(100));
+    let (code, msg) = refusal(&r).expect("refused");
+    assert_eq!(code, Code::ResourceExhausted as i32);
+    assert!(msg.contains("--max-queued-builds = 1"), "{msg}");
+    // Meanwhile a 1-env step is served at once.
+    for _ in 0..20 {
+        let t0 = Instant::now();
+        let Resp::Step(_) = stepper
+            .call(Req::Step(StepRequest {
+                actions: HashMap::new(),
+                requested_observations: vec![obs],
+            }))
+            .await
+        else {
+            panic!("step")
+        };
+        assert!(t0.elapsed() < Duration::from_millis(100));
+    }
+    for x in [&mut a, &mut b, &mut q] {
+        let r = x.answer().await.unwrap().unwrap().payload.unwrap();
+        assert!(matches!(r, Resp::CreateWorld(_)), "{r:?}");
+    }
+    // A build that outlasts --build-timeout-s.
+    let t0 = Instant::now();
+    let r = c.raw(slow(1500)).await;
+    let waited = t0.elapsed();
+    let (code, msg) = refusal(&r).expect("refused");
+    assert_eq!(code, Code::DeadlineExceeded as i32, "{msg}");
+    assert!(msg.contains("--build-timeout-s = 0.6 s"), "{msg}");
+    assert!(waited < Duration::from_millis(1000), "{waited:?}");
+    assert_eq!(
+        server.stats().envs,
+        1 + 3 * 3 + 3,
+        "the late build still holds its envs"
+    );
+    wait_for("the late build to give its envs back", || {
+        server.stats().envs == 10
+    })
+    .await;
+    assert_eq!(server.stats().worlds, 4);
+    server.shutdown().unwrap();
+}
+
+/// A client that sends Steps but reads no answer loses its world after the idle timeout,
+/// as an idle client does (idle = no progress in reading).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_reads_nothing_loses_its_world_after_the_idle_timeout() {
+    let mut server = server(ServerConfig {
+        idle_timeout_s: 1.0,
+        ..ServerConfig::default()
+    });
+    let mut c = Client::connect(server.local_addr).await;
+    let (_, specs) = c.create_join(one("num_envs", int(4096))).await;
+    let all: Vec<u64> = specs.observations.keys().copied().collect();
+    let step = encode(Req::Step(StepRequest {
+        actions: HashMap::new(),
+        requested_observations: all,
+    }));
+    let t0 = Instant::now();
+    // Pipelined steps whose answers (megabytes each) nobody reads.
+    for _ in 0..64 {
+        if c.tx.try_send(step.clone()).is_err() {
+            break;
+        }
+    }
+    wait_for("the unread stream's world to be freed", || {
+        server.stats().worlds == 0
+    })
+    .await;
+    let took = t0.elapsed();
+    assert!(took > Duration::from_millis(900), "{took:?}");
+    assert!(took < Duration::from_secs(5), "{took:?}");
+    assert_eq!(server.stats().envs, 0);
+    server.shutdown().unwrap();
+}
+
+/// Shutdown ends every stream at once with UNAVAILABLE ("the server is shutting down"),
+/// whatever it was waiting for, and returns within SHUTDOWN_GRACE_S.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_ends_every_stream_at_once_saying_so() {
+    let mut server = server(ServerConfig::default());
+    let mut idle = Client::connect(server.local_addr).await;
+    idle.create_join(HashMap::new()).await;
+    let mut building = Client::connect(server.local_addr).await;
+    building
+        .send_raw(encode(Req::CreateWorld(CreateWorldRequest {
+            settings: one("_test_build_sleep_ms", int(5000)),
+        })))
+        .await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let t0 = Instant::now();
+    let stop = tokio::task::spawn_blocking(move || server.shutdown());
+    for c in [&mut idle, &mut building] {
+        let e = c.answer().await.expect_err("the stream ends with a status");
+        assert_eq!(e.code(), tonic::Code::Unavailable, "{e}");
+        assert!(e.message().contains("the server is shutting down"), "{e}");
+    }
+    stop.await.unwrap().unwrap();
+    let took = t0.elapsed().as_secs_f64();
+    assert!(
+        took < finstab_server::serve::SHUTDOWN_GRACE_S + 0.2,
+        "{took} s"
+    );
+}
+
+/// TLS files are checked at start: a file without a certificate, a key that is not the
+/// certificate's, a file that is no key; each refusal names the flag and the file.
+#[test]
+fn tls_files_are_checked_at_start_by_name() {
+    let dir = std::env::temp_dir().join(format!("finstab-tls-check-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mine = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let other = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let file = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let cert = file("cert.pem", &mine.cert.pem());
+    let key = file("key.pem", &mine.signing_key.serialize_pem());
+    let wrong = file("other.pem", &other.signing_key.serialize_pem());
+    let junk = file("junk.pem", "not a certificate\n");
+    let start = |c: &std::path::Path, k: &std::path::Path| {
+        finstab_server::start(ServerConfig {
+            address: "127.0.0.1:0".into(),
+            tls_cert: Some(c.to_path_buf()),
+            tls_key: Some(k.to_path_buf()),
+            ..ServerConfig::default()
+        })
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+    };
+    let e = start(&junk, &key).unwrap_err();
+    assert!(
+        e.starts_with("--tls-cert: ") && e.contains("junk.pem: no certificate in it"),
+        "{e}"
+    );
+    let e = start(&cert, &wrong).unwrap_err();
+    assert!(
+        e.starts_with("--tls-key: ")
+            && e.contains("other.pem: does not belong to the first certificate"),
+        "{e}"
+    );
+    let e = start(&cert, &cert).unwrap_err();
+    assert!(
+        e.starts_with("--tls-key: ") && e.contains("cert.pem: no PEM private key"),
+        "{e}"
+    );
+    start(&cert, &key).expect("a matching pair serves");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// Streams beyond --max-streams are refused naming it, and counted.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn streams_beyond_the_limit_are_refused_by_name() {
+    let mut server = server(ServerConfig {
+        max_streams: 3,
+        ..ServerConfig::default()
+    });
+    let ch = channel(server.local_addr).await;
+    let mut open = Vec::new();
+    for _ in 0..3 {
+        let mut c = Client::open(ch.clone()).await.expect("a stream");
+        c.create_join(HashMap::new()).await;
+        open.push(c);
+    }
+    let refused = match Client::open(ch.clone()).await {
+        Err(s) => s,
+        Ok(mut c) => {
+            c.send_raw(encode(Req::LeaveWorld(LeaveWorldRequest {})))
+                .await;
+            c.answer().await.expect_err("refused")
+        }
+    };
+    assert_eq!(refused.code(), tonic::Code::ResourceExhausted);
+    assert!(refused.message().contains("--max-streams = 3"), "{refused}");
+    assert_eq!(server.stats().streams_refused, 1);
+    open.pop();
+    wait_for("the closed stream to be counted out", || {
+        server.stats().connections == 2
+    })
+    .await;
+    let mut c = Client::open(ch).await.expect("a stream again");
+    c.create_join(HashMap::new()).await;
+    server.shutdown().unwrap();
+}

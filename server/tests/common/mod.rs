@@ -1,0 +1,236 @@
+//! What the server's integration tests share: a server on loopback, and a client that sends
+//! raw request bytes (well-formed or not) on one stream and reads the answers, every wait
+//! bounded.
+#![allow(dead_code)]
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use bytes::{BufMut, Bytes};
+use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
+use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
+use finstab_server::proto::dm_env_rpc::v1::*;
+use finstab_server::{Running, ServerConfig};
+use prost::Message;
+use tokio::sync::mpsc;
+use tonic::codec::{DecodeBuf, Decoder, EncodeBuf, Encoder};
+use tonic::Status;
+
+/// How long any answer may take in a test.
+pub const WAIT: Duration = Duration::from_secs(10);
+
+/// A server on a free loopback port with `cfg`'s other settings (test hooks on).
+pub fn server(cfg: ServerConfig) -> Running {
+    finstab_server::start(ServerConfig {
+        address: "127.0.0.1:0".into(),
+        test_hooks: true,
+        ..cfg
+    })
+    .expect("start")
+}
+
+/// Sends request bytes as they are.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RawCodec;
+
+/// The encoder of [`RawCodec`].
+#[derive(Debug, Default)]
+pub struct RawEncoder;
+
+impl Encoder for RawEncoder {
+    type Item = Bytes;
+    type Error = Status;
+    fn encode(&mut self, item: Bytes, dst: &mut EncodeBuf<'_>) -> Result<(), Status> {
+        dst.put_slice(&item);
+        Ok(())
+    }
+}
+
+/// The decoder of [`RawCodec`].
+#[derive(Debug, Default)]
+pub struct AnswerDecoder;
+
+impl Decoder for AnswerDecoder {
+    type Item = EnvironmentResponse;
+    type Error = Status;
+    fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<Self::Item>, Status> {
+        EnvironmentResponse::decode(buf)
+            .map(Some)
+            .map_err(|e| Status::internal(e.to_string()))
+    }
+}
+
+impl tonic::codec::Codec for RawCodec {
+    type Encode = Bytes;
+    type Decode = EnvironmentResponse;
+    type Encoder = RawEncoder;
+    type Decoder = AnswerDecoder;
+    fn encoder(&mut self) -> RawEncoder {
+        RawEncoder
+    }
+    fn decoder(&mut self) -> AnswerDecoder {
+        AnswerDecoder
+    }
+}
+
+/// One stream to a server.
+pub struct Client {
+    pub tx: mpsc::Sender<Bytes>,
+    pub rx: tonic::Streaming<EnvironmentResponse>,
+}
+
+/// A channel to `addr`.
+pub async fn channel(addr: std::net::SocketAddr) -> tonic::transport::Channel {
+    tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+        .expect("uri")
+        .connect()
+        .await
+        .expect("connect")
+}
+
+impl Client {
+    /// Opens a stream on `ch` (`Err`: the server refused the stream).
+    pub async fn open(ch: tonic::transport::Channel) -> Result<Client, Status> {
+        let mut grpc = tonic::client::Grpc::new(ch).max_decoding_message_size(usize::MAX);
+        grpc.ready()
+            .await
+            .map_err(|e| Status::unavailable(e.to_string()))?;
+        let (tx, rx) = mpsc::channel::<Bytes>(64);
+        let path = tonic::codegen::http::uri::PathAndQuery::from_static(
+            "/dm_env_rpc.v1.Environment/Process",
+        );
+        let resp = grpc
+            .streaming(
+                tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx)),
+                path,
+                RawCodec,
+            )
+            .await?;
+        Ok(Client {
+            tx,
+            rx: resp.into_inner(),
+        })
+    }
+
+    /// A stream to the server at `addr`.
+    pub async fn connect(addr: std::net::SocketAddr) -> Client {
+        Client::open(channel(addr).await).await.expect("a stream")
+    }
+
+    /// Sends `bytes` (not waiting for the answer).
+    pub async fn send_raw(&mut self, bytes: impl Into<Bytes>) {
+        self.tx.send(bytes.into()).await.expect("send");
+    }
+
+    /// The next answer (`Err`: the stream ended with this status; `Ok(None)`: it ended).
+    pub async fn answer(&mut self) -> Result<Option<EnvironmentResponse>, Status> {
+        tokio::time::timeout(WAIT, self.rx.message())
+            .await
+            .expect("an answer in time")
+    }
+
+    /// Sends `bytes` and returns the answer's payload.
+    pub async fn raw(&mut self, bytes: impl Into<Bytes>) -> Resp {
+        self.send_raw(bytes).await;
+        self.answer()
+            .await
+            .expect("the stream goes on")
+            .expect("an answer")
+            .payload
+            .expect("a payload")
+    }
+
+    /// Sends a request and returns the answer's payload.
+    pub async fn call(&mut self, p: Req) -> Resp {
+        self.raw(encode(p)).await
+    }
+
+    /// Creates a world with `settings` and joins it.
+    pub async fn create_join(
+        &mut self,
+        settings: HashMap<String, Tensor>,
+    ) -> (String, ActionObservationSpecs) {
+        let Resp::CreateWorld(c) = self
+            .call(Req::CreateWorld(CreateWorldRequest { settings }))
+            .await
+        else {
+            panic!("create")
+        };
+        let Resp::JoinWorld(j) = self
+            .call(Req::JoinWorld(JoinWorldRequest {
+                world_name: c.world_name.clone(),
+                settings: HashMap::new(),
+            }))
+            .await
+        else {
+            panic!("join")
+        };
+        (c.world_name, j.specs.expect("specs"))
+    }
+}
+
+/// The bytes of a request.
+pub fn encode(p: Req) -> Bytes {
+    EnvironmentRequest { payload: Some(p) }
+        .encode_to_vec()
+        .into()
+}
+
+/// The refusal in an answer: (code, message).
+pub fn refusal(r: &Resp) -> Option<(i32, &str)> {
+    match r {
+        Resp::Error(s) => Some((s.code, s.message.as_str())),
+        _ => None,
+    }
+}
+
+/// The UID of the observation `name`.
+pub fn uid(specs: &ActionObservationSpecs, name: &str) -> u64 {
+    *specs
+        .observations
+        .iter()
+        .find(|(_, s)| s.name == name)
+        .expect(name)
+        .0
+}
+
+/// Waits until `pred` holds (at most [`WAIT`]).
+pub async fn wait_for(what: &str, mut pred: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !pred() {
+        assert!(t0.elapsed() < WAIT, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+/// This process's peak resident memory, bytes (Linux: `VmHWM`).
+pub fn peak_rss_bytes() -> u64 {
+    rss_field("VmHWM:")
+}
+
+/// This process's resident memory, bytes (Linux: `VmRSS`).
+pub fn rss_bytes() -> u64 {
+    rss_field("VmRSS:")
+}
+
+fn rss_field(name: &str) -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(name))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|k| k.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// Settings of one string.
+pub fn string(v: &str) -> Tensor {
+    finstab_server::tensor::strings(vec![v.into()], &[])
+}
+
+/// Settings of one integer.
+pub fn int(v: i64) -> Tensor {
+    finstab_server::tensor::int64s(vec![v], &[])
+}

@@ -140,6 +140,21 @@ impl Client {
             .expect("a payload")
     }
 
+    /// Sends `bytes` and returns the answer's payload, or why there is none (the stream
+    /// ended, no answer in time).
+    pub async fn try_raw(&mut self, bytes: impl Into<Bytes>) -> Result<Resp, String> {
+        self.tx
+            .send(bytes.into())
+            .await
+            .map_err(|_| "the stream is closed".to_string())?;
+        match tokio::time::timeout(WAIT, self.rx.message()).await {
+            Err(_) => Err(format!("no answer in {WAIT:?}")),
+            Ok(Err(s)) => Err(format!("the stream ended: {s}")),
+            Ok(Ok(None)) => Err("the stream ended".into()),
+            Ok(Ok(Some(m))) => m.payload.ok_or_else(|| "an empty answer".to_string()),
+        }
+    }
+
     /// Sends a request and returns the answer's payload.
     pub async fn call(&mut self, p: Req) -> Resp {
         self.raw(encode(p)).await
@@ -234,3 +249,6 @@ pub fn string(v: &str) -> Tensor {
 pub fn int(v: i64) -> Tensor {
     finstab_server::tensor::int64s(vec![v], &[])
 }
+
+pub mod attack;
+pub mod fuzz;

@@ -54,12 +54,13 @@ use clarabel::solver::{
 };
 use rayon::prelude::*;
 
+use finstab_core::engine::threads::ProcessPool;
 use finstab_core::inputs::{record, EpisodeInputs, RollScalar};
 use finstab_core::{Config, EnvError};
 
 use crate::gains::{check, count, Gains, GainsError};
 use crate::runner::{self, EpisodeRecord};
-use crate::Policy;
+use crate::{Cancel, Policy};
 
 /// Options of the bound's solver; [`Default`] holds every default. They are the bound's
 /// "gains" for the command line and Python (keys of [`Gains::KEYS`], one set `default`),
@@ -75,7 +76,8 @@ pub struct BoundOptions {
     /// ρ: weight of the mean square pair angle (rad², so dimensionless) in J. Default
     /// 1e-7 (~1e-4 of J), valid [0, 1].
     pub regularization: f64,
-    /// Threads solving a batch of episodes (0 = rayon's default: every core). Default 0,
+    /// Threads solving a batch of episodes (0 = rayon's default: `RAYON_NUM_THREADS`, else
+    /// every core; always a pool of the bound's own, see the [crate docs](crate)). Default 0,
     /// valid 0–[`finstab_core::MAX_THREADS`].
     pub num_threads: usize,
 }
@@ -164,7 +166,8 @@ pub const STALL_WINDOW: usize = 3;
 /// Errors of the bound.
 #[derive(Debug, thiserror::Error)]
 pub enum BoundError {
-    /// The episode could not be recorded or replayed.
+    /// The episode could not be recorded or replayed, or the solve was cancelled
+    /// ([`EnvError::Interrupted`], see [`crate::cancel`]).
     #[error(transparent)]
     Env(#[from] EnvError),
     /// An option out of its range.
@@ -466,6 +469,7 @@ impl<'a> Problem<'a> {
         t: &Trajectory,
         mu: f64,
         iteration: usize,
+        cancel: &Cancel,
     ) -> Result<Vec<[f64; 2]>, BoundError> {
         let n_steps = u.len();
         // Variables, per step k: [δu_f, δu_r, δx, δv] (roll and rate at the step's end).
@@ -474,10 +478,15 @@ impl<'a> Problem<'a> {
         let nv = 4 * n_steps;
         let col_u = |k: usize, p: usize| 4 * k + p;
         let col_s = |k: usize, i: usize| 4 * k + 2 + i; // state at the end of step k
-        let jac: Vec<[[f64; ND]; 4]> = (0..n_steps)
-            .into_par_iter()
-            .map(|k| self.jacobian(k, &t.state[k], &u[k]))
-            .collect();
+
+        // On the enclosing pool's threads; outside any pool on this thread alone (never on
+        // rayon's global pool, which does not survive fork). The same values either way.
+        let jacobian = |k: usize| self.jacobian(k, &t.state[k], &u[k]);
+        let jac: Vec<[[f64; ND]; 4]> = if rayon::current_thread_index().is_some() {
+            (0..n_steps).into_par_iter().map(jacobian).collect()
+        } else {
+            (0..n_steps).map(jacobian).collect()
+        };
 
         // Cost: ½ zᵀPz + qᵀz, P given by its upper triangle. The Levenberg–Marquardt term
         // μ/2 (δu_f + δu_r)² damps the pairs' sum only, the direction the roll sees; their
@@ -605,9 +614,17 @@ impl<'a> Problem<'a> {
             .map_err(|e| failed(&e))?;
         let mut solver =
             DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).map_err(|e| failed(&e))?;
+        if cancel.is_cancelled() {
+            return Err(EnvError::Interrupted.into());
+        }
+        // Stops at the next interior-point iteration once cancelled (returning false, the
+        // callback changes nothing else).
+        let c = cancel.clone();
+        solver.set_termination_callback(move |_| c.is_cancelled());
         solver.solve();
         match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+            SolverStatus::CallbackTerminated => return Err(EnvError::Interrupted.into()),
             s => return Err(failed(&s)),
         }
         let z = &solver.solution.x;
@@ -691,12 +708,14 @@ pub(crate) struct SqpResult {
     pub converged: bool,
 }
 
-/// The SQP of a problem from `init` (made feasible).
+/// The SQP of a problem from `init` (made feasible); stops with [`EnvError::Interrupted`]
+/// once `cancel` is cancelled (checked at every iteration and inside every QP solve).
 pub(crate) fn sqp(
     pb: &Problem<'_>,
     init: &[[f64; 2]],
     max_iterations: usize,
     tolerance: f64,
+    cancel: &Cancel,
 ) -> Result<SqpResult, BoundError> {
     let mut u = pb.feasible(init);
     let mut traj = pb.simulate(&u);
@@ -709,8 +728,9 @@ pub(crate) fn sqp(
     // J after each iteration (failed ones repeat it), for the stopping rule.
     let mut history = vec![j];
     while iterations < max_iterations {
+        cancel.check()?;
         iterations += 1;
-        let du = pb.qp_step(&u, &traj, mu, iterations)?;
+        let du = pb.qp_step(&u, &traj, mu, iterations, cancel)?;
         // Backtracking on the true cost: any decrease (the QP's step is a descent
         // direction of the Gauss–Newton model where the dynamics are smooth; at the servo's
         // and the stall's kinks it may not be, and a larger μ shortens it).
@@ -761,19 +781,23 @@ pub(crate) fn sqp(
     })
 }
 
-/// A pool of `num_threads` threads, or None for 0 (rayon's global pool: every core).
-pub(crate) fn thread_pool(num_threads: usize) -> Result<Option<rayon::ThreadPool>, BoundError> {
-    if num_threads == 0 {
-        return Ok(None);
+/// A pool of `num_threads` threads of the bound's or the MPC's own (0: rayon's default
+/// number, `RAYON_NUM_THREADS` or one per core; never rayon's global pool, which does not
+/// survive `fork()`).
+pub(crate) fn thread_pool(num_threads: usize) -> Result<ProcessPool, BoundError> {
+    ProcessPool::new(num_threads, "finstab-solve").map_err(|e| BoundError::InvalidArgument {
+        argument: "num_threads",
+        message: e.to_string(),
+    })
+}
+
+/// Runs `f` on the threads of the enclosing rayon pool, or, outside any pool, on a pool of
+/// rayon's default size of its own.
+fn in_pool<T: Send>(f: impl FnOnce() -> T + Send) -> Result<T, BoundError> {
+    if rayon::current_thread_index().is_some() {
+        return Ok(f());
     }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(num_threads)
-        .build()
-        .map(Some)
-        .map_err(|e| BoundError::InvalidArgument {
-            argument: "num_threads",
-            message: e.to_string(),
-        })
+    Ok(thread_pool(0)?.current()?.install(f))
 }
 
 /// The bound of one recorded episode, starting from `init` (pair angles per step, rad;
@@ -783,7 +807,28 @@ pub fn solve_inputs(
     init: Option<&[[f64; 2]]>,
     opts: &BoundOptions,
 ) -> Result<BoundSolution, BoundError> {
+    solve_inputs_cancellable(inputs, init, opts, &Cancel::never())
+}
+
+/// [`solve_inputs`] that stops with [`EnvError::Interrupted`] once `cancel` is cancelled
+/// (checked at every SQP iteration and interior-point iteration).
+pub fn solve_inputs_cancellable(
+    inputs: &EpisodeInputs,
+    init: Option<&[[f64; 2]]>,
+    opts: &BoundOptions,
+    cancel: &Cancel,
+) -> Result<BoundSolution, BoundError> {
     Gains::validate(opts)?;
+    in_pool(|| solve_in_pool(inputs, init, opts, cancel))?
+}
+
+/// [`solve_inputs_cancellable`] on the current thread's pool.
+fn solve_in_pool(
+    inputs: &EpisodeInputs,
+    init: Option<&[[f64; 2]]>,
+    opts: &BoundOptions,
+    cancel: &Cancel,
+) -> Result<BoundSolution, BoundError> {
     let t0 = Instant::now();
     let pb = Problem::new(inputs, opts.regularization)?;
     let SqpResult {
@@ -796,6 +841,7 @@ pub fn solve_inputs(
         init.unwrap_or(&[]),
         opts.max_iterations,
         opts.tolerance,
+        cancel,
     )?;
     // The actions as a policy sends them (float32 fractions), and the roll they give.
     let actions: Vec<[f64; 2]> = u
@@ -826,7 +872,18 @@ pub fn solve_inputs(
 
 /// The bound of the first episode of an env on `config` reset with `seed`.
 pub fn solve(config: &Config, seed: u64, opts: &BoundOptions) -> Result<BoundSolution, BoundError> {
-    solve_inputs(&record(config, seed)?, None, opts)
+    solve_cancellable(config, seed, opts, &Cancel::never())
+}
+
+/// [`solve`] that stops with [`EnvError::Interrupted`] once `cancel` is cancelled.
+pub fn solve_cancellable(
+    config: &Config,
+    seed: u64,
+    opts: &BoundOptions,
+    cancel: &Cancel,
+) -> Result<BoundSolution, BoundError> {
+    cancel.check()?;
+    solve_inputs_cancellable(&record(config, seed)?, None, opts, cancel)
 }
 
 /// The clairvoyant bound as a [`Policy`] over a batch: env i plays the optimal commands of
@@ -863,6 +920,12 @@ impl Bound {
     /// Solves the first episode of every env (env i seeded `seed + i`) on the option's
     /// threads; a second call with the same seed does nothing.
     pub fn prepare(&mut self, seed: u64) -> Result<(), BoundError> {
+        self.prepare_cancellable(seed, &Cancel::never())
+    }
+
+    /// [`Bound::prepare`] that stops with [`EnvError::Interrupted`] once `cancel` is
+    /// cancelled; the bound then keeps what it had prepared before (its seed and solutions).
+    pub fn prepare_cancellable(&mut self, seed: u64, cancel: &Cancel) -> Result<(), BoundError> {
         if self.seed == Some(seed) {
             return Ok(());
         }
@@ -870,13 +933,10 @@ impl Bound {
         let work = || -> Result<Vec<BoundSolution>, BoundError> {
             (0..cfgs.len())
                 .into_par_iter()
-                .map(|i| solve(&cfgs[i], seed.wrapping_add(i as u64), opts))
+                .map(|i| solve_cancellable(&cfgs[i], seed.wrapping_add(i as u64), opts, cancel))
                 .collect()
         };
-        let sols = match thread_pool(opts.num_threads)? {
-            Some(pool) => pool.install(work)?,
-            None => work()?,
-        };
+        let sols = thread_pool(opts.num_threads)?.current()?.install(work)?;
         self.solutions = sols;
         self.seed = Some(seed);
         self.step.fill(0);

@@ -11,7 +11,7 @@ use crate::gains::{GainRequest, Gains, GainsError};
 use crate::mpc::{Mpc, MpcOptions};
 use crate::pid::{Pid, PidGains};
 use crate::rbf::{RbfSmc, RbfSmcGains};
-use crate::{Mode, Passive, Policy};
+use crate::{Cancel, Mode, Passive, Policy};
 
 /// A kind of controller.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -156,9 +156,15 @@ impl AnyPolicy {
     /// The bound and the MPC: records (and, the bound, solves) the first episode of every
     /// env (env i seeded `seed + i`); the feedback controllers: nothing.
     pub fn prepare(&mut self, seed: u64) -> Result<(), BoundError> {
+        self.prepare_cancellable(seed, &Cancel::never())
+    }
+
+    /// [`AnyPolicy::prepare`] that stops with [`finstab_core::EnvError::Interrupted`] once
+    /// `cancel` is cancelled, keeping what was prepared before.
+    pub fn prepare_cancellable(&mut self, seed: u64, cancel: &Cancel) -> Result<(), BoundError> {
         match self {
-            AnyPolicy::Bound(b) => b.prepare(seed),
-            AnyPolicy::Mpc(m) => m.prepare(seed),
+            AnyPolicy::Bound(b) => b.prepare_cancellable(seed, cancel),
+            AnyPolicy::Mpc(m) => m.prepare_cancellable(seed, cancel),
             _ => Ok(()),
         }
     }

@@ -12,10 +12,20 @@
 //!
 //! and a closed-loop [`runner`] that steps a [`finstab_core::BatchEnv`] under a policy without
 //! Python in the loop (evaluation, sweeps, trajectories for the paper's figures). Gain sets,
-//! their keys and valid ranges: [`gains`]; the controllers by name: [`catalog`].
+//! their keys and valid ranges: [`gains`]; the controllers by name: [`catalog`]. The long
+//! calls (closed loops, the bound's solves, the MPC) can be cancelled from another thread:
+//! [`cancel`].
+//!
+//! # Threads and `fork`
+//! The bound and the MPC solve on their own rayon pools, never on rayon's global pool (whose
+//! threads do not survive `fork()` and which cannot be rebuilt): `num_threads` 0 builds a pool
+//! of rayon's default size (`RAYON_NUM_THREADS`, else one thread per core). A pool built by
+//! another process (the parent of a forked child) is rebuilt before use
+//! ([`finstab_core::engine::threads::ProcessPool`]), so every call works after `fork()`.
 #![warn(missing_docs)]
 
 pub mod bound;
+pub mod cancel;
 pub mod catalog;
 pub mod gains;
 pub mod mpc;
@@ -25,6 +35,7 @@ pub mod rbf;
 pub mod residual;
 pub mod runner;
 
+pub use cancel::Cancel;
 pub use catalog::{AnyPolicy, Kind};
 pub use gains::{GainRequest, Gains, GainsError};
 
@@ -41,6 +52,14 @@ pub trait Policy: Send {
     /// Actions of every env from their observations: `obs` is row-major `num_envs × 11`,
     /// `actions` row-major `num_envs × 2` (each in [-1, 1]).
     fn act(&mut self, obs: &[f32], actions: &mut [f64]);
+    /// [`Policy::act`] inside a computation that may be cancelled: a policy whose `act` is
+    /// long (the MPC plans every env) checks `cancel` while it works and, once it is
+    /// cancelled, may leave actions unwritten and env states half-advanced (the caller drops
+    /// them and resets the envs). Default: `act`.
+    fn act_cancellable(&mut self, obs: &[f32], actions: &mut [f64], cancel: &Cancel) {
+        let _ = cancel;
+        self.act(obs, actions);
+    }
 }
 
 /// Fins held at zero.

@@ -21,12 +21,13 @@
 
 use rayon::prelude::*;
 
+use finstab_core::engine::threads::ProcessPool;
 use finstab_core::inputs::{record, EpisodeInputs};
-use finstab_core::{obs, Config, OBS_DIM};
+use finstab_core::{obs, Config, EnvError, OBS_DIM};
 
 use crate::bound::{action_for, sqp, thread_pool, BoundError, Problem};
 use crate::gains::{check, count, Gains, GainsError};
-use crate::Policy;
+use crate::{Cancel, Policy};
 
 /// Options of [`Mpc`]; [`Default`] holds every default. Like the bound's, they are its
 /// "gains" for the command line and Python.
@@ -43,7 +44,8 @@ pub struct MpcOptions {
     pub terminal_s: f64,
     /// ρ of the bound's regulariser. Default 1e-7, valid [0, 1].
     pub regularization: f64,
-    /// Threads planning a batch's envs (0 = rayon's default: every core). Default 0.
+    /// Threads planning a batch's envs (0 = rayon's default: `RAYON_NUM_THREADS`, else every
+    /// core; always a pool of the MPC's own, see the [crate docs](crate)). Default 0.
     pub num_threads: usize,
     /// Whether the plans know the model uncertainty f over the horizon (true) or take f = 0
     /// (false: the wave preview alone). Default true; `uncertainty_preview` 1 or 0 in the
@@ -166,6 +168,28 @@ struct Lane {
     failures: usize,
 }
 
+/// The MPC's threads, built on first use (a clone builds its own; a forked child rebuilds
+/// them).
+#[derive(Debug, Default)]
+struct Pool(Option<ProcessPool>);
+
+impl Clone for Pool {
+    fn clone(&self) -> Self {
+        Pool(None)
+    }
+}
+
+impl Pool {
+    /// The pool of `threads` threads (built now if there is none, rebuilt in a forked child).
+    fn current(&mut self, threads: usize) -> Result<&rayon::ThreadPool, BoundError> {
+        let p = match &mut self.0 {
+            Some(p) => p,
+            none => none.insert(thread_pool(threads)?),
+        };
+        Ok(p.current()?)
+    }
+}
+
 /// The receding-horizon controller over a batch: env i runs the first episode of its config
 /// reset with seed `seed + i` ([`Mpc::prepare`]), with the waves previewed `horizon_s` ahead.
 #[derive(Clone, Debug)]
@@ -174,7 +198,7 @@ pub struct Mpc {
     opts: MpcOptions,
     seed: Option<u64>,
     lanes: Vec<Lane>,
-    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+    pool: Pool,
 }
 
 impl Mpc {
@@ -186,27 +210,35 @@ impl Mpc {
             opts,
             seed: None,
             lanes: vec![Lane::default(); configs.len()],
-            pool: None,
+            pool: Pool::default(),
         })
     }
 
     /// Records the first episode of every env (env i seeded `seed + i`), whose waves it
     /// previews.
     pub fn prepare(&mut self, seed: u64) -> Result<(), BoundError> {
-        if self.pool.is_none() {
-            self.pool = thread_pool(self.opts.num_threads)?.map(std::sync::Arc::new);
-        }
-        for (i, (lane, cfg)) in self.lanes.iter_mut().zip(&self.configs).enumerate() {
+        self.prepare_cancellable(seed, &Cancel::never())
+    }
+
+    /// [`Mpc::prepare`] that stops with [`EnvError::Interrupted`] once `cancel` is
+    /// cancelled (checked before each env's recording); the controller then keeps what it
+    /// had prepared before.
+    pub fn prepare_cancellable(&mut self, seed: u64, cancel: &Cancel) -> Result<(), BoundError> {
+        self.pool.current(self.opts.num_threads)?;
+        let mut lanes = Vec::with_capacity(self.configs.len());
+        for (i, cfg) in self.configs.iter().enumerate() {
+            cancel.check()?;
             let mut inputs = record(cfg, seed.wrapping_add(i as u64))?;
             if !self.opts.uncertainty_preview {
                 // The plans' model without f: the env still integrates it.
                 inputs.uncertainty_rad_s2.fill(0.0);
             }
-            *lane = Lane {
+            lanes.push(Lane {
                 inputs: Some(inputs),
                 ..Lane::default()
-            };
+            });
         }
+        self.lanes = lanes;
         self.seed = Some(seed);
         Ok(())
     }
@@ -231,7 +263,7 @@ impl Mpc {
         self.seed.is_some()
     }
 
-    fn plan(opts: &MpcOptions, lane: &mut Lane, row: &[f32]) -> [f64; 2] {
+    fn plan(opts: &MpcOptions, lane: &mut Lane, row: &[f32], cancel: &Cancel) -> [f64; 2] {
         let Some(inp) = lane.inputs.as_ref() else {
             return [0.0; 2];
         };
@@ -252,11 +284,13 @@ impl Mpc {
             // Warm start: the rest of the previous plan, then its last command held.
             let skip = (k - lane.from).min(lane.plan.len());
             let init: Vec<[f64; 2]> = lane.plan[skip..].to_vec();
-            match sqp(&pb, &init, opts.max_iterations, 1e-6) {
+            match sqp(&pb, &init, opts.max_iterations, 1e-6, cancel) {
                 Ok(r) => {
                     lane.plan = r.u;
                     lane.from = k;
                 }
+                // Cancelled: the caller drops this step's actions.
+                Err(BoundError::Env(EnvError::Interrupted)) => {}
                 Err(_) => lane.failures += 1,
             }
         }
@@ -279,21 +313,34 @@ impl Policy for Mpc {
         l.from = 0;
     }
     fn act(&mut self, obs_rows: &[f32], actions: &mut [f64]) {
+        self.act_cancellable(obs_rows, actions, &Cancel::never());
+    }
+
+    /// Plans every env on the MPC's pool (on the calling thread alone if its threads cannot
+    /// be created); once `cancel` is cancelled the envs not planned yet are skipped (their
+    /// actions left as they were, their step not advanced).
+    fn act_cancellable(&mut self, obs_rows: &[f32], actions: &mut [f64], cancel: &Cancel) {
         let opts = self.opts;
         let lanes = &mut self.lanes;
-        let mut work = move || {
-            lanes
-                .par_iter_mut()
-                .zip(actions.par_chunks_mut(2))
-                .zip(obs_rows.par_chunks(OBS_DIM))
-                .for_each(|((lane, a), row)| {
-                    let c = Mpc::plan(&opts, lane, row);
-                    a.copy_from_slice(&c);
-                });
+        let one = |((lane, a), row): ((&mut Lane, &mut [f64]), &[f32])| {
+            if !cancel.is_cancelled() {
+                let c = Mpc::plan(&opts, lane, row, cancel);
+                a.copy_from_slice(&c);
+            }
         };
-        match &self.pool {
-            Some(p) => p.install(work),
-            None => work(),
+        match self.pool.current(opts.num_threads) {
+            Ok(p) => p.install(|| {
+                lanes
+                    .par_iter_mut()
+                    .zip(actions.par_chunks_mut(2))
+                    .zip(obs_rows.par_chunks(OBS_DIM))
+                    .for_each(one)
+            }),
+            Err(_) => lanes
+                .iter_mut()
+                .zip(actions.chunks_mut(2))
+                .zip(obs_rows.chunks(OBS_DIM))
+                .for_each(one),
         }
     }
 }

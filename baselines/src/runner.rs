@@ -9,7 +9,7 @@ use finstab_core::{
     OBS_DIM,
 };
 
-use crate::Policy;
+use crate::{Cancel, Policy};
 use finstab_core::error::{try_reserve, try_vec};
 
 /// Most episodes one [`evaluate`] call records (envs × episodes): 2²⁴ ≈ 16.8 M (≈ 3 GB of
@@ -63,9 +63,30 @@ pub fn evaluate(
     seed: u64,
     num_threads: usize,
 ) -> Result<Vec<EpisodeRecord>, EnvError> {
+    evaluate_cancellable(
+        configs,
+        policy,
+        episodes,
+        seed,
+        num_threads,
+        &Cancel::never(),
+    )
+}
+
+/// [`evaluate`] that stops with [`EnvError::Interrupted`] once `cancel` is cancelled
+/// (checked at every step). The policy's controller states are then those of the
+/// interrupted episodes (reset its envs before using it again).
+pub fn evaluate_cancellable(
+    configs: &[Config],
+    policy: &mut dyn Policy,
+    episodes: usize,
+    seed: u64,
+    num_threads: usize,
+    cancel: &Cancel,
+) -> Result<Vec<EpisodeRecord>, EnvError> {
     let configs = commands_as_given(configs);
     let mut env = BatchEnv::with_configs(&configs, AutoresetMode::SameStep, num_threads)?;
-    evaluate_env(&mut env, policy, episodes, seed)
+    evaluate_env_cancellable(&mut env, policy, episodes, seed, cancel)
 }
 
 /// [`evaluate`] on an existing batch (in `SameStep` mode).
@@ -74,6 +95,18 @@ pub fn evaluate_env(
     policy: &mut dyn Policy,
     episodes: usize,
     seed: u64,
+) -> Result<Vec<EpisodeRecord>, EnvError> {
+    evaluate_env_cancellable(env, policy, episodes, seed, &Cancel::never())
+}
+
+/// [`evaluate_env`] that stops with [`EnvError::Interrupted`] once `cancel` is cancelled
+/// (checked at every step; the batch is then in the middle of its episodes).
+pub fn evaluate_env_cancellable(
+    env: &mut BatchEnv,
+    policy: &mut dyn Policy,
+    episodes: usize,
+    seed: u64,
+    cancel: &Cancel,
 ) -> Result<Vec<EpisodeRecord>, EnvError> {
     let n = env.num_envs();
     check(policy, n)?;
@@ -89,7 +122,9 @@ pub fn evaluate_env(
     let mut actions = vec![0.0; n * ACT_DIM];
     let mut obs = env.plain_observations().to_vec();
     while done.iter().any(|&d| d < episodes) {
-        policy.act(&obs, &mut actions);
+        cancel.check()?;
+        policy.act_cancellable(&obs, &mut actions, cancel);
+        cancel.check()?;
         env.step(&actions)?;
         for i in 0..n {
             if let Some((_, info)) = env.final_step(i) {
@@ -155,6 +190,29 @@ pub fn rollout<P: Policy + ?Sized>(
     steps: usize,
     seed: u64,
     num_threads: usize,
+    on_step: impl FnMut(usize, &P),
+) -> Result<Trajectory, EnvError> {
+    rollout_cancellable(
+        configs,
+        policy,
+        steps,
+        seed,
+        num_threads,
+        &Cancel::never(),
+        on_step,
+    )
+}
+
+/// [`rollout`] that stops with [`EnvError::Interrupted`] once `cancel` is cancelled
+/// (checked at every step). The policy's controller states are then those of the
+/// interrupted episodes (reset its envs before using it again).
+pub fn rollout_cancellable<P: Policy + ?Sized>(
+    configs: &[Config],
+    policy: &mut P,
+    steps: usize,
+    seed: u64,
+    num_threads: usize,
+    cancel: &Cancel,
     mut on_step: impl FnMut(usize, &P),
 ) -> Result<Trajectory, EnvError> {
     let n = configs.len();
@@ -190,7 +248,9 @@ pub fn rollout<P: Policy + ?Sized>(
         if !running.iter().any(|&r| r) {
             break;
         }
-        policy.act(&obs, &mut actions);
+        cancel.check()?;
+        policy.act_cancellable(&obs, &mut actions, cancel);
+        cancel.check()?;
         // Ended envs are frozen: reset them silently (their records stay invalid).
         let ended: Vec<bool> = (0..n).map(|i| env.needs_reset(i)).collect();
         if ended.iter().any(|&e| e) {

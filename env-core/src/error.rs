@@ -188,6 +188,10 @@ pub enum EnvError {
     /// The state was put into an env of another shape (`set_state`).
     #[error("state: {0}")]
     IncompatibleState(String),
+    /// A long computation (a closed-loop run, a solve) was cancelled before it finished
+    /// (`finstab_baselines::Cancel`); its partial results are dropped.
+    #[error("interrupted: the computation was cancelled before it finished")]
+    Interrupted,
 }
 
 /// Reserves room for `n` more elements in `v`, or returns [`EnvError::OutOfMemory`] naming

@@ -497,3 +497,38 @@ fn info_columns_equal_the_infos_row_by_row_on_any_thread_count() {
     }
     assert!(ended > 20, "only {ended} episode ends");
 }
+
+/// After `fork()` the child's batch must not hand work to the parent's threads (they do not
+/// exist there): the read-only paths run on the calling thread, the next step builds a new
+/// pool, and results stay bit-identical to a batch that never forked. (The real fork is
+/// tested from Python, `tests/test_process.py`.)
+#[test]
+fn a_batch_whose_pool_another_process_built_works_and_stays_identical() {
+    use finstab_core::MIN_PARALLEL_ENVS;
+    let n = MIN_PARALLEL_ENVS + 37;
+    let make = || {
+        let mut e = BatchEnv::new(n, &busy(), AutoresetMode::NextStep, 2).unwrap();
+        e.reset(Seeds::Base(5), None).unwrap();
+        e
+    };
+    let (mut plain, mut forked) = (make(), make());
+    let want_a = run(&mut plain, 0, 10, 0..n);
+    let got_a = run(&mut forked, 0, 10, 0..n);
+    assert!(got_a == want_a);
+    forked.pretend_forked_for_tests();
+    // Before the next step: the infos on the calling thread alone.
+    assert_eq!(
+        forked.info_columns(None, None).into_columns(),
+        plain.info_columns(None, None).into_columns()
+    );
+    #[cfg(feature = "render")]
+    assert_eq!(
+        forked.render(&[0, 1, 2, 3], 480, 320).unwrap(),
+        plain.render(&[0, 1, 2, 3], 480, 320).unwrap()
+    );
+    // The step rebuilds the pool; then both go on alike.
+    let want_b = run(&mut plain, 10, 200, 0..n);
+    let got_b = run(&mut forked, 10, 200, 0..n);
+    assert!(got_b == want_b);
+    assert_eq!(forked.num_threads(), 2);
+}

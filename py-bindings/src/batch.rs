@@ -12,7 +12,7 @@ use pyo3::types::{PyBool, PyDict, PyInt, PyList, PyTuple};
 use finstab_core::{AutoresetMode, BatchEnv, EnvError, Seeds, ACT_DIM, MAX_ENVS, MAX_THREADS};
 
 use crate::config::parse_configs;
-use crate::guard::{env_err, unguarded_call, Guard};
+use crate::guard::{env_err, unguarded_call, Exclusive, Guard};
 use crate::info::{batch_vector_info, params_schema, record_dict, step_info_dict};
 
 /// Actions from Python: a float64 or float32 numpy array (float32, the action space's dtype,
@@ -183,8 +183,16 @@ pub(crate) struct CoreState {
 }
 
 /// A batch of finstab environments stepped in Rust (the handle the Python classes hold).
-#[pyclass(module = "finstab._core")]
+///
+/// Its state is [`Exclusive`]: a call from a second thread while one runs (the GIL released)
+/// raises the `RuntimeError` that names the front end (`owner`) and the concurrent use.
+#[pyclass(module = "finstab._core", frozen)]
 pub(crate) struct CoreBatch {
+    state: Exclusive<BatchState>,
+}
+
+/// What a [`CoreBatch`] holds.
+struct BatchState {
     /// None once closed.
     env: Option<BatchEnv>,
     guard: Guard,
@@ -197,6 +205,28 @@ fn closed_err() -> PyErr {
 }
 
 impl CoreBatch {
+    /// A handle on `env` (None: closed) for the front end `owner`.
+    fn with_env(owner: &str, env: Option<BatchEnv>) -> Self {
+        CoreBatch {
+            state: Exclusive::new(
+                owner,
+                "env",
+                BatchState {
+                    env,
+                    guard: Guard::default(),
+                    renderers: Vec::new(),
+                },
+            ),
+        }
+    }
+
+    /// The state, or the error of a concurrent call from another thread.
+    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, BatchState>> {
+        self.state.lock()
+    }
+}
+
+impl BatchState {
     fn env(&self) -> PyResult<&BatchEnv> {
         self.env.as_ref().ok_or_else(closed_err)
     }
@@ -237,15 +267,17 @@ impl CoreBatch {
     /// their `preset` key): one per env, or, with `index`, the distinct ones, env i using
     /// `configs[index[i]]` (no copy per env). `autoreset_mode`: "next_step", "same_step" or
     /// "disabled". `num_threads`: 0 = one per core, 1 = the calling thread, at most
-    /// `MAX_THREADS`. At most `MAX_ENVS` envs.
+    /// `MAX_THREADS`. At most `MAX_ENVS` envs. `owner`: the front end's class name, which
+    /// errors name (default `CoreBatch`).
     #[new]
-    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=None, index=None))]
+    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=None, index=None, *, owner="CoreBatch"))]
     fn new(
         py: Python<'_>,
         configs: Vec<String>,
         autoreset_mode: &str,
         num_threads: Option<&Bound<'_, PyAny>>,
         index: Option<PyReadonlyArray1<'_, u32>>,
+        owner: &str,
     ) -> PyResult<Self> {
         let mode = AutoresetMode::parse(autoreset_mode).map_err(env_err)?;
         let threads = match num_threads {
@@ -280,62 +312,66 @@ impl CoreBatch {
             finstab_baselines::residual::attach(&mut env).map_err(env_err)?;
             Ok(env)
         })?;
-        Ok(CoreBatch {
-            env: Some(env),
-            guard: Guard::default(),
-            renderers: Vec::new(),
-        })
+        Ok(CoreBatch::with_env(owner, Some(env)))
     }
 
     /// Number of envs.
     #[getter]
     fn num_envs(&self) -> PyResult<usize> {
-        Ok(self.env()?.num_envs())
+        let st = self.lock()?;
+        Ok(st.env()?.num_envs())
     }
 
     /// Truncation length, steps.
     #[getter]
     fn max_episode_steps(&self) -> PyResult<u64> {
-        Ok(self.env()?.max_episode_steps())
+        let st = self.lock()?;
+        Ok(st.env()?.max_episode_steps())
     }
 
     /// The autoreset mode ("next_step", "same_step" or "disabled").
     #[getter]
     fn autoreset_mode(&self) -> PyResult<&'static str> {
-        Ok(self.env()?.autoreset_mode().name())
+        let st = self.lock()?;
+        Ok(st.env()?.autoreset_mode().name())
     }
 
     /// Worker threads.
     #[getter]
     fn num_threads(&self) -> PyResult<usize> {
-        Ok(self.env()?.num_threads())
+        let st = self.lock()?;
+        Ok(st.env()?.num_threads())
     }
 
     /// Sets the worker threads (0 = one per core, at most `MAX_THREADS`). Results do not
     /// depend on it.
     #[setter]
-    fn set_num_threads(&mut self, py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
+    fn set_num_threads(&self, py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
+        let mut st = self.lock()?;
         let n = int_arg(n, "num_threads", 0, MAX_THREADS as i128)? as usize;
-        self.call(py, move |env| env.set_num_threads(n))
+        st.call(py, move |env| env.set_num_threads(n))
     }
 
     /// Whether `close` was called.
     #[getter]
-    fn closed(&self) -> bool {
-        self.env.is_none()
+    fn closed(&self) -> PyResult<bool> {
+        Ok(self.lock()?.env.is_none())
     }
 
     /// Frees the batch (its memory and threads). Every later call but `close` and `closed`
     /// raises; closing twice is fine.
-    fn close(&mut self) {
-        self.env = None;
-        self.renderers.clear();
+    fn close(&self) -> PyResult<()> {
+        let mut st = self.lock()?;
+        st.env = None;
+        st.renderers.clear();
+        Ok(())
     }
 
     /// Names of the observation entries (`OBS_NAMES`, then the sensors' history and
     /// preview entries if the config has them).
     fn observation_names(&self) -> PyResult<Vec<String>> {
-        Ok(self.env()?.observation_names())
+        let st = self.lock()?;
+        Ok(st.env()?.observation_names())
     }
 
     /// `(low, high)` bounds of one observation, float32.
@@ -344,14 +380,16 @@ impl CoreBatch {
         &self,
         py: Python<'py>,
     ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>)> {
-        let (lo, hi) = self.env()?.observation_bounds();
+        let st = self.lock()?;
+        let (lo, hi) = st.env()?.observation_bounds();
         Ok((PyArray1::from_slice(py, &lo), PyArray1::from_slice(py, &hi)))
     }
 
     /// The complete configuration of env `index` as JSON text.
     fn config_json(&self, index: usize) -> PyResult<String> {
-        self.check_env_index(index)?;
-        Ok(self.env()?.config(index).to_value().to_string())
+        let st = self.lock()?;
+        st.check_env_index(index)?;
+        Ok(st.env()?.config(index).to_value().to_string())
     }
 
     /// Resets every env, or those selected by `mask` (bool array of length num_envs).
@@ -359,14 +397,15 @@ impl CoreBatch {
     /// int-or-None. Returns the observations of all envs, shape (num_envs, obs_dim), float32.
     #[pyo3(signature = (seed=None, mask=None))]
     fn reset<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         seed: Option<&Bound<'py, PyAny>>,
         mask: Option<PyReadonlyArray1<'py, bool>>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let mut st = self.lock()?;
         let seeds = parse_seeds(seed)?;
         let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        self.call(py, move |env| {
+        st.call(py, move |env| {
             let s = match &seeds {
                 PySeeds::Continue => Seeds::Continue,
                 PySeeds::Base(b) => Seeds::Base(*b),
@@ -374,14 +413,14 @@ impl CoreBatch {
             };
             env.reset(s, mask.as_deref())
         })?;
-        self.obs_array(py)
+        st.obs_array(py)
     }
 
     /// Steps every env. `actions`: float64 or float32 array of shape (num_envs, 2). Returns
     /// `(obs float32 (n, 11), rewards float64 (n,), terminated bool (n,), truncated bool (n,))`.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         actions: ActionArray<'py>,
     ) -> PyResult<(
@@ -390,11 +429,12 @@ impl CoreBatch {
         Bound<'py, PyArray1<bool>>,
         Bound<'py, PyArray1<bool>>,
     )> {
-        let n = self.env()?.num_envs();
+        let mut st = self.lock()?;
+        let n = st.env()?.num_envs();
         let a = actions.values(&[n, ACT_DIM], "actions")?;
-        self.call(py, move |env| env.step(&a))?;
-        let obs = self.obs_array(py)?;
-        let env = self.env()?;
+        st.call(py, move |env| env.step(&a))?;
+        let obs = st.obs_array(py)?;
+        let env = st.env()?;
         // One pass over the envs for the three outputs.
         let mut r = vec![0.0f64; n];
         let mut te = vec![false; n];
@@ -417,7 +457,7 @@ impl CoreBatch {
     /// `(obs float32 (11,), reward, terminated, truncated, info dict)`.
     #[allow(clippy::type_complexity)]
     fn step_single<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         action: ActionArray<'py>,
     ) -> PyResult<(
@@ -427,14 +467,15 @@ impl CoreBatch {
         bool,
         Bound<'py, PyDict>,
     )> {
-        if self.env()?.num_envs() != 1 {
+        let mut st = self.lock()?;
+        if st.env()?.num_envs() != 1 {
             return Err(PyValueError::new_err(
                 "step_single: the batch has more than one env",
             ));
         }
         let a = action.values(&[ACT_DIM], "action")?;
-        self.call(py, move |env| env.step(&a))?;
-        let env = self.env()?;
+        st.call(py, move |env| env.step(&a))?;
+        let env = st.env()?;
         let obs = PyArray1::from_slice(py, env.observation(0));
         let info = step_info_dict(py, &env.info(0))?;
         Ok((
@@ -448,22 +489,25 @@ impl CoreBatch {
 
     /// Whether each env was reset by the last call, bool array (num_envs,).
     fn was_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
-        let env = self.env()?;
+        let st = self.lock()?;
+        let env = st.env()?;
         let v: Array1<bool> = (0..env.num_envs()).map(|i| env.was_reset(i)).collect();
         Ok(v.into_pyarray(py))
     }
 
     /// Whether each env has ended and awaits a reset, bool array (num_envs,).
     fn needs_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
-        let env = self.env()?;
+        let st = self.lock()?;
+        let env = st.env()?;
         let v: Array1<bool> = (0..env.num_envs()).map(|i| env.needs_reset(i)).collect();
         Ok(v.into_pyarray(py))
     }
 
     /// The info dict of env `index` for the last call (Python scalars and small arrays).
     fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
-        self.check_env_index(index)?;
-        step_info_dict(py, &self.env()?.info(index))
+        let st = self.lock()?;
+        st.check_env_index(index)?;
+        step_info_dict(py, &st.env()?.info(index))
     }
 
     /// `SameStep` mode: `(final_obs (11,), final_info dict)` of env `index` if its episode
@@ -474,8 +518,9 @@ impl CoreBatch {
         py: Python<'py>,
         index: usize,
     ) -> PyResult<Option<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)>> {
-        self.check_env_index(index)?;
-        match self.env()?.final_step(index) {
+        let st = self.lock()?;
+        st.check_env_index(index)?;
+        match st.env()?.final_step(index) {
             Some((o, info)) => Ok(Some((
                 PyArray1::from_slice(py, o),
                 step_info_dict(py, info)?,
@@ -491,12 +536,13 @@ impl CoreBatch {
     /// statistics, and the final observations).
     #[pyo3(signature = (mask=None, per_step=true))]
     fn vector_info<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         mask: Option<PyReadonlyArray1<'py, bool>>,
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let env = self.env.as_ref().ok_or_else(closed_err)?;
+        let st = self.lock()?;
+        let env = st.env.as_ref().ok_or_else(closed_err)?;
         let sel: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
         batch_vector_info(py, env, sel.as_deref(), per_step)
     }
@@ -506,29 +552,31 @@ impl CoreBatch {
     /// batch's threads when there are several. At most `RENDER_MAX_BYTES` per call.
     #[pyo3(signature = (indices=None, width=None, height=None))]
     fn render<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         indices: Option<Vec<usize>>,
         width: Option<u32>,
         height: Option<u32>,
     ) -> PyResult<Bound<'py, PyArray4<u8>>> {
+        let mut st = self.lock()?;
         let width = width.unwrap_or(finstab_core::render::DEFAULT_WIDTH_PX);
         let height = height.unwrap_or(finstab_core::render::DEFAULT_HEIGHT_PX);
         let idx: Vec<usize> = match indices {
             Some(i) => i,
-            None => (0..self.env()?.num_envs()).collect(),
+            None => (0..st.env()?.num_envs()).collect(),
         };
         let k = idx.len();
         // A panic while drawing cannot corrupt the batch (drawing only reads it): it is
         // refused like any error, and the renderers, which it may have left half-drawn,
         // are dropped.
-        self.guard.check()?;
-        let env = self.env.as_ref().ok_or_else(closed_err)?;
-        let cache = &mut self.renderers;
+        st.guard.check()?;
+        let st = &mut *st;
+        let env = st.env.as_ref().ok_or_else(closed_err)?;
+        let cache = &mut st.renderers;
         let data = unguarded_call(py, "renderer", || {
             env.render_with(&idx, width, height, cache).map_err(env_err)
         })
-        .inspect_err(|_| self.renderers.clear())?;
+        .inspect_err(|_| st.renderers.clear())?;
         let a = Array4::from_shape_vec((k, height as usize, width as usize, 3), data)
             .map_err(|e| PyRuntimeError::new_err(format!("render: {e}")))?;
         Ok(a.into_pyarray(py))
@@ -536,8 +584,9 @@ impl CoreBatch {
 
     /// The parameters drawn for env `index`'s current episode, as a dict.
     fn episode_params<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
-        self.check_env_index(index)?;
-        record_dict(py, self.env()?.episode_params(index), params_schema(py))
+        let st = self.lock()?;
+        st.check_env_index(index)?;
+        record_dict(py, st.env()?.episode_params(index), params_schema(py))
     }
 
     /// The current or next encounter of env `index` as a dict, or None.
@@ -546,8 +595,9 @@ impl CoreBatch {
         py: Python<'py>,
         index: usize,
     ) -> PyResult<Option<Bound<'py, PyDict>>> {
-        self.check_env_index(index)?;
-        let Some(e) = self.env()?.encounter(index) else {
+        let st = self.lock()?;
+        st.check_env_index(index)?;
+        let Some(e) = st.env()?.encounter(index) else {
             return Ok(None);
         };
         let d = PyDict::new(py);
@@ -565,36 +615,32 @@ impl CoreBatch {
     /// A snapshot of the whole state (every env, random streams included): `set_state`
     /// puts it back, and the batch then continues bit for bit as it would have from here.
     fn get_state(&self, py: Python<'_>) -> PyResult<CoreState> {
-        self.guard.check()?;
-        let env = self.env()?;
+        let st = self.lock()?;
+        st.guard.check()?;
+        let env = st.env()?;
         let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
         Ok(CoreState { env: copy })
     }
 
     /// Restores a snapshot of `get_state` (of this batch or one with the same number of
     /// envs, configs and autoreset mode; ValueError and no change otherwise).
-    fn set_state(&mut self, py: Python<'_>, state: &Bound<'_, CoreState>) -> PyResult<()> {
+    fn set_state(&self, py: Python<'_>, state: &Bound<'_, CoreState>) -> PyResult<()> {
+        let mut st = self.lock()?;
         let src = &state.get().env;
-        self.call(py, move |env| env.set_state_from(src))
+        st.call(py, move |env| env.set_state_from(src))
     }
 
     /// A full copy (`copy.copy` and `copy.deepcopy` both give one): the same state, its own
     /// memory and threads (a closed batch's copy is closed).
     fn __copy__(&self, py: Python<'_>) -> PyResult<CoreBatch> {
-        self.guard.check()?;
-        let Some(env) = self.env.as_ref() else {
-            return Ok(CoreBatch {
-                env: None,
-                guard: Guard::default(),
-                renderers: Vec::new(),
-            });
+        let st = self.lock()?;
+        st.guard.check()?;
+        let owner = self.state.owner();
+        let Some(env) = st.env.as_ref() else {
+            return Ok(CoreBatch::with_env(owner, None));
         };
         let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
-        Ok(CoreBatch {
-            env: Some(copy),
-            guard: Guard::default(),
-            renderers: Vec::new(),
-        })
+        Ok(CoreBatch::with_env(owner, Some(copy)))
     }
 
     /// See `__copy__`.
@@ -604,17 +650,19 @@ impl CoreBatch {
 
     /// Test hook: panics inside the core's guard (to check that a panic becomes a Python
     /// exception and poisons the batch).
-    fn _panic_for_tests(&mut self, py: Python<'_>) -> PyResult<()> {
-        self.call(py, |_| -> Result<(), EnvError> {
+    fn _panic_for_tests(&self, py: Python<'_>) -> PyResult<()> {
+        let mut st = self.lock()?;
+        st.call(py, |_| -> Result<(), EnvError> {
             panic!("deliberate test panic")
         })
     }
 
     /// Test hook: makes env `index`'s state non-finite (its next step fails as a blown-up
     /// integration would).
-    fn _corrupt_for_tests(&mut self, py: Python<'_>, index: usize) -> PyResult<()> {
-        self.check_env_index(index)?;
-        self.call(py, move |env| {
+    fn _corrupt_for_tests(&self, py: Python<'_>, index: usize) -> PyResult<()> {
+        let mut st = self.lock()?;
+        st.check_env_index(index)?;
+        st.call(py, move |env| {
             env.corrupt_state_for_tests(index);
             Ok(())
         })

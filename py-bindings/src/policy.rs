@@ -10,7 +10,7 @@ use pyo3::types::{PyBool, PyDict};
 
 use finstab_baselines::catalog::{AnyPolicy, Kind};
 use finstab_baselines::runner::{self, Trajectory};
-use finstab_baselines::{GainRequest, Mode};
+use finstab_baselines::{Cancel, GainRequest, Mode};
 use finstab_core::error::try_vec;
 use finstab_core::{Config, ACT_DIM, MAX_THREADS, OBS_DIM};
 
@@ -30,7 +30,7 @@ fn opt_int(
 
 use crate::batch::int_arg;
 use crate::config::parse_configs;
-use crate::guard::{bound_err, env_err, gains_err, Guard};
+use crate::guard::{bound_err, env_err, gains_err, Exclusive, Guard, Stop};
 use crate::info::{params_schema, stats_schema, Columns};
 
 /// The gains argument: None, a set's name, or a dict of overrides (None or ±inf = inf).
@@ -77,11 +77,44 @@ fn gain_request(gains: Option<&Bound<'_, PyAny>>) -> PyResult<GainRequest> {
 }
 
 /// A reference controller over a batch of envs (finstab-baselines).
-#[pyclass(module = "finstab._core")]
+///
+/// Its controller is [`Exclusive`]: a call from a second thread while one runs raises the
+/// `RuntimeError` that names the policy (`owner`) and the concurrent use. The long calls
+/// (`evaluate`, `rollout`, `prepare`, the MPC's `predict`) stop on Ctrl-C (see
+/// [`Guard::call_interruptible`]); an interrupted call leaves the policy usable with every
+/// env's controller state reset (as by `reset()`) and what `prepare` had prepared before.
+#[pyclass(module = "finstab._core", frozen)]
 pub struct CorePolicy {
-    policy: AnyPolicy,
     configs: Vec<Config>,
+    kind: Kind,
+    state: Exclusive<PolicyState>,
+}
+
+/// What a [`CorePolicy`] changes.
+struct PolicyState {
+    policy: AnyPolicy,
     guard: Guard,
+}
+
+impl PolicyState {
+    /// The outcome of an interruptible call: an interrupted one first forgets every env's
+    /// controller state (which it may have left half-advanced).
+    fn settle<T>(&mut self, r: Result<T, Stop>) -> PyResult<T> {
+        if let Err(Stop::Interrupted(_)) = &r {
+            let p = self.policy.policy();
+            for i in 0..p.num_envs() {
+                p.reset_env(i);
+            }
+        }
+        r.map_err(PyErr::from)
+    }
+}
+
+impl CorePolicy {
+    /// The controller, or the error of a concurrent call from another thread.
+    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, PolicyState>> {
+        self.state.lock()
+    }
 }
 
 #[pymethods]
@@ -89,15 +122,17 @@ impl CorePolicy {
     /// `kind`: "rbf", "pid", "passive" or "bound"; `configs`: one JSON config per env (the
     /// nominal model and limits the controller knows; the bound: the episodes it solves);
     /// `mode` (rbf): "rbf", "avoid" or "cooperative"; `gains`: None (the preset's), a set's
-    /// name, or a dict of overrides (the bound: its solver options).
+    /// name, or a dict of overrides (the bound: its solver options). `owner`: the Python
+    /// class's name, which errors name (default `CorePolicy`).
     #[new]
-    #[pyo3(signature = (kind, configs, mode="cooperative", gains=None, index=None))]
+    #[pyo3(signature = (kind, configs, mode="cooperative", gains=None, index=None, *, owner="CorePolicy"))]
     fn new(
         kind: &str,
         configs: Vec<String>,
         mode: &str,
         gains: Option<&Bound<'_, PyAny>>,
         index: Option<numpy::PyReadonlyArray1<'_, u32>>,
+        owner: &str,
     ) -> PyResult<Self> {
         let k = Kind::parse(kind).ok_or_else(|| {
             PyValueError::new_err(format!(
@@ -137,9 +172,16 @@ impl CorePolicy {
         };
         let policy = AnyPolicy::new(k, &cfgs, m, &request).map_err(gains_err)?;
         Ok(CorePolicy {
-            policy,
             configs: cfgs,
-            guard: Guard::default(),
+            kind: k,
+            state: Exclusive::new(
+                owner,
+                "policy",
+                PolicyState {
+                    policy,
+                    guard: Guard::default(),
+                },
+            ),
         })
     }
 
@@ -152,16 +194,17 @@ impl CorePolicy {
     /// "rbf", "pid", "passive", "bound" or "mpc".
     #[getter]
     fn kind(&self) -> &'static str {
-        self.policy.kind().name()
+        self.kind.name()
     }
 
     /// The gains as a dict (empty for passive); the RBF's also carries its mode.
     fn gains<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let st = self.lock()?;
         let d = PyDict::new(py);
-        for (k, v) in self.policy.gains() {
+        for (k, v) in st.policy.gains() {
             d.set_item(k, v)?;
         }
-        if let AnyPolicy::Rbf(p) = &self.policy {
+        if let AnyPolicy::Rbf(p) = &st.policy {
             d.set_item("mode", p.mode().name())?;
         }
         Ok(d)
@@ -169,8 +212,9 @@ impl CorePolicy {
 
     /// Forgets the controller state of every env, or of those in `mask`.
     #[pyo3(signature = (mask=None))]
-    fn reset(&mut self, mask: Option<PyReadonlyArray1<'_, bool>>) -> PyResult<()> {
-        self.guard.check()?;
+    fn reset(&self, mask: Option<PyReadonlyArray1<'_, bool>>) -> PyResult<()> {
+        let mut st = self.lock()?;
+        st.guard.check()?;
         let n = self.configs.len();
         let m: Vec<bool> = match mask {
             Some(m) => m.as_array().iter().copied().collect(),
@@ -182,7 +226,7 @@ impl CorePolicy {
                 m.len()
             )));
         }
-        let p = self.policy.policy();
+        let p = st.policy.policy();
         for (i, r) in m.iter().enumerate() {
             if *r {
                 p.reset_env(i);
@@ -192,10 +236,11 @@ impl CorePolicy {
     }
 
     /// Actions (float32, shape (n, 2)) for observations of shape (n, 11); envs with
-    /// `episode_start` True are reset first.
+    /// `episode_start` True are reset first. The MPC's (which plans every env) stops on
+    /// Ctrl-C.
     #[pyo3(signature = (obs, episode_start=None))]
     fn predict<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         obs: PyReadonlyArray2<'py, f32>,
         episode_start: Option<PyReadonlyArray1<'py, bool>>,
@@ -232,36 +277,46 @@ impl CorePolicy {
                 )));
             }
         }
-        let p = &mut self.policy;
-        let a = self.guard.call(
-            py,
-            "controller",
-            |e: PyErr| e,
-            move || {
-                if let Some(s) = &starts {
-                    let pol = p.policy();
-                    for (i, r) in s.iter().enumerate() {
-                        if *r {
-                            pol.reset_env(i);
-                        }
+        let mut st = self.lock()?;
+        let st = &mut *st;
+        let p = &mut st.policy;
+        let mut work = move |cancel: &Cancel| {
+            if let Some(s) = &starts {
+                let pol = p.policy();
+                for (i, r) in s.iter().enumerate() {
+                    if *r {
+                        pol.reset_env(i);
                     }
                 }
-                if let AnyPolicy::Bound(b) = p {
-                    b.check(&o).map_err(bound_err)?;
-                }
-                if let AnyPolicy::Mpc(m) = p {
-                    if !m.is_prepared() {
-                        return Err(PyValueError::new_err(
-                            "seed: the mpc previews the waves of seeded episodes: prepare it \
+            }
+            if let AnyPolicy::Bound(b) = p {
+                b.check(&o).map_err(bound_err)?;
+            }
+            if let AnyPolicy::Mpc(m) = p {
+                if !m.is_prepared() {
+                    return Err(PyValueError::new_err(
+                        "seed: the mpc previews the waves of seeded episodes: prepare it \
                              with the seed of the envs' reset (env i seeded seed + i) first",
-                        ));
-                    }
+                    ));
                 }
-                let mut a = vec![0.0f64; n * ACT_DIM];
-                p.policy().act(&o, &mut a);
-                Ok(a)
-            },
-        )?;
+            }
+            let mut a = vec![0.0f64; n * ACT_DIM];
+            p.policy().act_cancellable(&o, &mut a, cancel);
+            Ok(a)
+        };
+        let a = if self.kind == Kind::Mpc {
+            let r = st
+                .guard
+                .call_interruptible(py, "controller", |e: PyErr| e, work);
+            st.settle(r)?
+        } else {
+            st.guard.call(
+                py,
+                "controller",
+                |e: PyErr| e,
+                move || work(&Cancel::never()),
+            )?
+        };
         let out: Vec<f32> = a.iter().map(|x| *x as f32).collect();
         let arr = Array2::from_shape_vec((n, ACT_DIM), out)
             .map_err(|e| PyValueError::new_err(e.to_string()))?;
@@ -270,9 +325,10 @@ impl CorePolicy {
 
     /// Controller state: RBF `weights` (n, 5), `s`, `f_hat`, `u` (n,); PID and passive none.
     fn state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let st = self.lock()?;
         let d = PyDict::new(py);
         let n = self.configs.len();
-        if let AnyPolicy::Rbf(p) = &self.policy {
+        if let AnyPolicy::Rbf(p) = &st.policy {
             let mut w = Array2::<f64>::zeros((n, 5));
             let mut s = Array1::<f64>::zeros(n);
             let mut f = Array1::<f64>::zeros(n);
@@ -296,27 +352,34 @@ impl CorePolicy {
 
     /// The bound and the mpc: records (the bound: and solves) the first episode of every env
     /// (env i seeded `seed + i`), so that `predict` plays it; other kinds: TypeError.
-    fn prepare(&mut self, py: Python<'_>, seed: &Bound<'_, PyAny>) -> PyResult<()> {
+    fn prepare(&self, py: Python<'_>, seed: &Bound<'_, PyAny>) -> PyResult<()> {
         let seed = int_arg(seed, "seed", 0, i128::from(u64::MAX))? as u64;
-        if !self.policy.is_seeded() {
+        let mut st = self.lock()?;
+        if !st.policy.is_seeded() {
             return Err(PyTypeError::new_err(format!(
                 "prepare: only the bound and the mpc play seeded episodes, not a {} policy",
-                self.policy.kind().name()
+                self.kind.name()
             )));
         }
-        let p = &mut self.policy;
-        self.guard
-            .call(py, "policy", bound_err, move || p.prepare(seed))
+        let st = &mut *st;
+        let p = &mut st.policy;
+        let r = st
+            .guard
+            .call_interruptible(py, "policy", bound_err, move |c| {
+                p.prepare_cancellable(seed, c)
+            });
+        st.settle(r)
     }
 
     /// The bound only: per env, its solve's `objective`, `mean_square_roll_rad2`,
     /// `initial_objective`, `iterations`, `converged`, `solve_s` and `seed` (empty arrays
     /// before `prepare`); other kinds: TypeError.
     fn bound_solutions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let AnyPolicy::Bound(b) = &self.policy else {
+        let st = self.lock()?;
+        let AnyPolicy::Bound(b) = &st.policy else {
             return Err(PyTypeError::new_err(format!(
                 "bound_solutions: a {} policy is not the bound",
-                self.policy.kind().name()
+                self.kind.name()
             )));
         };
         let sols = b.solutions();
@@ -339,10 +402,10 @@ impl CorePolicy {
 
     /// Runs `episodes` episodes per env in Rust (env i seeded `seed + i`) on the policy's
     /// configs and returns per-episode arrays: `env`, `episode`, `terminated`, every
-    /// episode statistic and every drawn episode parameter.
+    /// episode statistic and every drawn episode parameter. Stops on Ctrl-C.
     #[pyo3(signature = (episodes=None, seed=None, num_threads=None))]
     fn evaluate<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         episodes: Option<&Bound<'py, PyAny>>,
         seed: Option<&Bound<'py, PyAny>>,
@@ -353,7 +416,9 @@ impl CorePolicy {
         let seed = opt_int(seed, "seed", 0, i128::from(u64::MAX), 0)? as u64;
         let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
         let cfgs = &self.configs;
-        let p = &mut self.policy;
+        let mut st = self.lock()?;
+        let st = &mut *st;
+        let p = &mut st.policy;
         if p.is_seeded() && episodes != 1 {
             return Err(PyValueError::new_err(format!(
                 "episodes: the {} plays each env's first episode, recorded from its seed; \
@@ -361,16 +426,20 @@ impl CorePolicy {
                 p.kind().name()
             )));
         }
-        let res = self.guard.call(py, "controller", bound_err, move || {
-            p.prepare(seed)?;
-            Ok(runner::evaluate(
-                cfgs,
-                p.policy(),
-                episodes,
-                seed,
-                num_threads,
-            )?)
-        })?;
+        let r = st
+            .guard
+            .call_interruptible(py, "controller", bound_err, move |c| {
+                p.prepare_cancellable(seed, c)?;
+                Ok(runner::evaluate_cancellable(
+                    cfgs,
+                    p.policy(),
+                    episodes,
+                    seed,
+                    num_threads,
+                    c,
+                )?)
+            });
+        let res = st.settle(r)?;
         let d = PyDict::new(py);
         let env: Vec<i64> = res.iter().map(|e| e.env as i64).collect();
         let episode: Vec<i64> = res.iter().map(|e| e.episode as i64).collect();
@@ -391,10 +460,10 @@ impl CorePolicy {
 
     /// Runs every env for `steps` steps (one episode, env i seeded `seed + i`) in Rust and
     /// returns the per-step signals as arrays of shape (n, steps[, k]); for the RBF also
-    /// `s` and `weights_norm`.
+    /// `s` and `weights_norm`. Stops on Ctrl-C.
     #[pyo3(signature = (steps, seed=None, num_threads=None))]
     fn rollout<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         steps: &Bound<'py, PyAny>,
         seed: Option<&Bound<'py, PyAny>>,
@@ -407,31 +476,49 @@ impl CorePolicy {
         let seed = opt_int(seed, "seed", 0, i128::from(u64::MAX), 0)? as u64;
         let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
         runner::rollout_records(n, steps).map_err(env_err)?;
-        let policy = &mut self.policy;
-        let (traj, s_trace, w_trace): (Trajectory, Vec<f64>, Vec<f64>) =
-            self.guard.call(py, "controller", bound_err, move || {
+        let mut st = self.lock()?;
+        let st = &mut *st;
+        let policy = &mut st.policy;
+        let r = st
+            .guard
+            .call_interruptible(py, "controller", bound_err, move |c: &Cancel| {
                 let (a, w) = ("steps", "the controller's signals");
                 let mut s_trace = try_vec(n * steps, 0.0, a, w)?;
                 let mut w_trace = try_vec(n * steps, 0.0, a, w)?;
                 let traj = match policy {
-                    AnyPolicy::Rbf(p) => {
-                        runner::rollout(cfgs, p, steps, seed, num_threads, |k, pol| {
+                    AnyPolicy::Rbf(p) => runner::rollout_cancellable(
+                        cfgs,
+                        p,
+                        steps,
+                        seed,
+                        num_threads,
+                        c,
+                        |k, pol| {
                             for i in 0..n {
                                 let st = pol.state(i);
                                 s_trace[i * steps + k] = st.s;
                                 w_trace[i * steps + k] =
                                     st.weights.iter().map(|w| w * w).sum::<f64>().sqrt();
                             }
-                        })
-                    }
+                        },
+                    ),
                     other => {
                         // The bound and the mpc record (and solve) their episodes first.
-                        other.prepare(seed)?;
-                        runner::rollout(cfgs, other.policy(), steps, seed, num_threads, |_, _| {})
+                        other.prepare_cancellable(seed, c)?;
+                        runner::rollout_cancellable(
+                            cfgs,
+                            other.policy(),
+                            steps,
+                            seed,
+                            num_threads,
+                            c,
+                            |_, _| {},
+                        )
                     }
                 }?;
                 Ok((traj, s_trace, w_trace))
-            })?;
+            });
+        let (traj, s_trace, w_trace): (Trajectory, Vec<f64>, Vec<f64>) = st.settle(r)?;
         let d = PyDict::new(py);
         let shape = (n, steps);
         let bad = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());
@@ -465,7 +552,7 @@ impl CorePolicy {
         d.set_item("obstacle_active", b2(traj.obstacle_active).map_err(bad)?)?;
         d.set_item("obstacle_warning", b2(traj.obstacle_warning).map_err(bad)?)?;
         d.set_item("valid", b2(traj.valid).map_err(bad)?)?;
-        if matches!(self.policy, AnyPolicy::Rbf(_)) {
+        if self.kind == Kind::Rbf {
             d.set_item("s", a2(s_trace).map_err(bad)?)?;
             d.set_item("weights_norm", a2(w_trace).map_err(bad)?)?;
         }

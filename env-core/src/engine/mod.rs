@@ -838,6 +838,14 @@ impl BatchEnv {
         Ok(())
     }
 
+    /// Test hook: makes the batch's thread pool look built by another process, as after
+    /// `fork()` in the child (the tests of the fallback to the calling thread and of the
+    /// rebuild use it).
+    #[doc(hidden)]
+    pub fn pretend_forked_for_tests(&mut self) {
+        self.threads.pretend_forked_for_tests();
+    }
+
     /// Test hook: makes env `i`'s roll non-finite, so that its next step fails as a blown-up
     /// integration would (the tests of the recovery use it).
     #[doc(hidden)]

@@ -7,6 +7,15 @@
 //! the caller's part is made larger by the workers' measured lateness, in envs (a moving
 //! average). The split only decides which thread computes which env: results do not depend
 //! on it.
+//!
+//! # Fork
+//! A pool's worker threads do not survive `fork()`: in the child they do not exist, and a
+//! job handed to them would wait forever. Every pool finstab uses is a [`ProcessPool`],
+//! which knows the process that built it. In another process (a forked child) the batch's
+//! read-only paths (the sensors' and the infos' parts, the renderer's pool) run every part
+//! on the calling thread, and the next parallel step builds a new pool; the old one is leaked, never dropped (dropping it would signal threads
+//! that are not there). Results do not depend on it. The check is one `getpid` per parallel
+//! call, never per env.
 
 use crate::error::EnvError;
 
@@ -19,6 +28,99 @@ pub const MIN_PARALLEL_ENVS: usize = 512;
 /// Most threads a batch may use (the calling thread included): more than any machine this
 /// runs on has cores, few enough that a typo cannot spawn thousands of threads.
 pub const MAX_THREADS: usize = 1024;
+
+/// A rayon thread pool that knows which process built it, so that a forked child never
+/// hands work to the parent's threads (see the [module docs](self)).
+///
+/// [`ProcessPool::get`] gives the pool only in the process that built it;
+/// [`ProcessPool::current`] rebuilds it (same number of threads) in any other. A pool left
+/// over from another process is leaked instead of dropped.
+pub struct ProcessPool {
+    /// Always Some but inside [`ProcessPool::current`] and `drop`.
+    pool: Option<rayon::ThreadPool>,
+    /// The process that built `pool`.
+    pid: u32,
+    /// Threads asked for (0: rayon's default, `RAYON_NUM_THREADS` or one per core).
+    threads: usize,
+    name: &'static str,
+}
+
+impl std::fmt::Debug for ProcessPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ProcessPool")
+            .field("name", &self.name)
+            .field("threads", &self.num_threads())
+            .field("pid", &self.pid)
+            .finish()
+    }
+}
+
+impl ProcessPool {
+    /// A pool of `threads` worker threads named `name-0`, `name-1` … (0: rayon's default
+    /// number, `RAYON_NUM_THREADS` if set, else one per core).
+    pub fn new(threads: usize, name: &'static str) -> Result<Self, EnvError> {
+        Ok(ProcessPool {
+            pool: Some(Self::build(threads, name)?),
+            pid: std::process::id(),
+            threads,
+            name,
+        })
+    }
+
+    fn build(threads: usize, name: &'static str) -> Result<rayon::ThreadPool, EnvError> {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(move |i| format!("{name}-{i}"))
+            .build()
+            .map_err(|e| EnvError::ThreadPool(e.to_string()))
+    }
+
+    /// The pool, if this process built it (None in a forked child: run on the calling
+    /// thread instead, or call [`ProcessPool::current`]).
+    pub fn get(&self) -> Option<&rayon::ThreadPool> {
+        match &self.pool {
+            Some(p) if self.pid == std::process::id() => Some(p),
+            _ => None,
+        }
+    }
+
+    /// The pool, rebuilt first if another process built it (the old one is leaked).
+    pub fn current(&mut self) -> Result<&rayon::ThreadPool, EnvError> {
+        let pid = std::process::id();
+        if self.pid != pid || self.pool.is_none() {
+            let fresh = Self::build(self.threads, self.name)?;
+            // The old pool's threads are not in this process: leak it, never drop it.
+            std::mem::forget(self.pool.replace(fresh));
+            self.pid = pid;
+        }
+        self.pool
+            .as_ref()
+            .ok_or_else(|| EnvError::ThreadPool("the pool is missing".into()))
+    }
+
+    /// Test hook: makes the pool look built by another process (as in a forked child), so
+    /// that the tests of the fallback and the rebuild run without forking. Its threads are
+    /// leaked, as in a child.
+    #[doc(hidden)]
+    pub fn pretend_foreign_for_tests(&mut self) {
+        self.pid = self.pid.wrapping_add(1);
+    }
+
+    /// Number of worker threads.
+    pub fn num_threads(&self) -> usize {
+        self.pool
+            .as_ref()
+            .map_or(self.threads, |p| p.current_num_threads())
+    }
+}
+
+impl Drop for ProcessPool {
+    fn drop(&mut self) {
+        if self.pid != std::process::id() {
+            std::mem::forget(self.pool.take());
+        }
+    }
+}
 
 /// The outcome of one part of a parallel step.
 #[derive(Clone, Debug)]
@@ -42,7 +144,7 @@ impl Default for PartResult {
 /// The batch's threads: the calling thread and a pool of `count − 1` workers.
 pub(crate) struct Threads {
     count: usize,
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<ProcessPool>,
     /// One result per part of a parallel step (allocated with the pool, not per step).
     parts: Vec<PartResult>,
     /// Moving average of how late the workers start, in envs.
@@ -68,13 +170,7 @@ impl Threads {
         };
         // The calling thread steps one part of the batch itself: the pool holds the others.
         let pool = if count > 1 {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(count - 1)
-                    .thread_name(|i| format!("finstab-{i}"))
-                    .build()
-                    .map_err(|e| EnvError::ThreadPool(e.to_string()))?,
-            )
+            Some(ProcessPool::new(count - 1, "finstab")?)
         } else {
             None
         };
@@ -89,6 +185,13 @@ impl Threads {
     /// Number of threads, the calling thread included.
     pub fn count(&self) -> usize {
         self.count
+    }
+
+    /// Test hook: see [`ProcessPool::pretend_foreign_for_tests`].
+    pub fn pretend_forked_for_tests(&mut self) {
+        if let Some(p) = &mut self.pool {
+            p.pretend_foreign_for_tests();
+        }
     }
 
     /// Runs `f(first, part)` over `items` cut into one contiguous part per thread (the
@@ -119,10 +222,15 @@ impl Threads {
 
     /// Runs `f` on every part of `parts`, each on its own thread (the calling thread takes
     /// the first), as cut by [`Threads::part_len`]: at most [`Threads::count`] parts.
+    /// In a forked child, before the next step has rebuilt the pool, every part runs on
+    /// the calling thread.
     pub fn run_parts<P: Send>(&self, parts: &mut [P], f: impl Fn(&mut P) + Sync) {
         let pool = match &self.pool {
-            Some(p) if parts.len() > 1 => p,
-            _ => return parts.iter_mut().for_each(f),
+            Some(p) if parts.len() > 1 => p.get(),
+            _ => None,
+        };
+        let Some(pool) = pool else {
+            return parts.iter_mut().for_each(f);
         };
         let f = &f;
         pool.in_place_scope(|scope| {
@@ -137,22 +245,23 @@ impl Threads {
         });
     }
 
-    /// The worker pool, if any (the renderer draws on it).
+    /// The worker pool, if any and if this process built it (the renderer draws on it).
     #[cfg(feature = "render")]
     pub fn pool(&self) -> Option<&rayon::ThreadPool> {
-        self.pool.as_ref()
+        self.pool.as_ref().and_then(ProcessPool::get)
     }
 
     /// Steps a whole batch (`chunk`), in parallel when it has at least
-    /// [`MIN_PARALLEL_ENVS`] envs and there are workers.
+    /// [`MIN_PARALLEL_ENVS`] envs and there are workers (in a forked child, on a pool
+    /// rebuilt first). Fails without any change if that pool cannot be built.
     pub fn step<const L: usize>(
         &mut self,
         sh: &Shared<'_>,
         chunk: Chunk<'_, L>,
     ) -> Result<(), EnvError> {
         let num_envs = chunk.hot.len();
-        let pool = match &self.pool {
-            Some(p) if num_envs >= MIN_PARALLEL_ENVS => p,
+        let pool = match &mut self.pool {
+            Some(p) if num_envs >= MIN_PARALLEL_ENVS => p.current()?,
             _ => return chunk.step(sh),
         };
         let nblocks = chunk.blocks.len();

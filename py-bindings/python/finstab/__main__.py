@@ -354,8 +354,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def cli() -> None:
-    """The ``finstab`` console script."""
-    sys.exit(main())
+    """The ``finstab`` console script (and ``python -m finstab``). Ctrl-C ends it with one line
+    on stderr and exit status 130 (128 + SIGINT, as a shell reports it), not a traceback."""
+    try:
+        code = main()
+    except KeyboardInterrupt:
+        print("finstab: interrupted", file=sys.stderr)
+        code = 130
+    sys.exit(code)
 
 
 if __name__ == "__main__":

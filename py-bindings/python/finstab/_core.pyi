@@ -192,6 +192,8 @@ class CoreBatch:
         autoreset_mode: str = "next_step",
         num_threads: int | None = None,
         index: npt.NDArray[np.uint32] | None = None,
+        *,
+        owner: str = "CoreBatch",
     ) -> CoreBatch: ...
     @property
     def closed(self) -> bool: ...
@@ -364,6 +366,8 @@ class CorePolicy:
         mode: str = "cooperative",
         gains: str | dict[str, float | None] | None = None,
         index: npt.NDArray[np.uint32] | None = None,
+        *,
+        owner: str = "CorePolicy",
     ) -> CorePolicy: ...
     @property
     def num_envs(self) -> int: ...

@@ -40,14 +40,17 @@ def make_core(
     address: str | None,
     token: str | None,
     per_step: bool = True,
+    owner: str = "CoreBatch",
 ) -> Core:
     """The batch of a front end: in this process, or (``address`` given) in a new world on
     the finstab server at ``address`` (``HOST:PORT``; ``https://HOST:PORT`` for TLS),
-    authenticated with ``token``. Both give the same results bit for bit."""
+    authenticated with ``token``. Both give the same results bit for bit. ``owner``: the
+    front end's class name, which the in-process batch's errors name (a call from a second
+    thread while one runs)."""
     if address is None:
         if token is not None:
             raise ValueError("token: given without an address (it is the server's token)")
-        return _core.CoreBatch(texts, mode, threads, index)
+        return _core.CoreBatch(texts, mode, threads, index, owner=owner)
     if not isinstance(address, str) or not address:
         raise TypeError(f"address: expected 'HOST:PORT', got {address!r}")
     if token is not None and not isinstance(token, str):

@@ -59,7 +59,7 @@ class _Policy:
         texts, index = resolve(config, overrides, None, env_configs, num_envs, owner=type(self).__name__)
         self._episode_steps = _episode_steps(texts[0])
         g = gains if gains is None or isinstance(gains, str) else dict(gains)
-        self._core = _core.CorePolicy(self._kind, texts, mode, g, index)
+        self._core = _core.CorePolicy(self._kind, texts, mode, g, index, owner=type(self).__name__)
         self.num_envs = int(num_envs)
 
     @property

@@ -179,7 +179,8 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         self._render_size = check_render_size(render_width_px, render_height_px)
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, owner="FinStabEnv")
-        self._core = make_core(texts, "disabled", threads, index, address=address, token=token)
+        self._core = make_core(texts, "disabled", threads, index, address=address, token=token,
+                               owner=type(self).__name__)
         self.observation_space, self.action_space = spaces(self._core)
         self.render_mode = render_mode
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]

@@ -149,7 +149,8 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         self._render_size = check_render_size(render_width_px, render_height_px)
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVecEnv")
-        self._core = make_core(texts, "same_step", threads, index, address=address, token=token)
+        self._core = make_core(texts, "same_step", threads, index, address=address, token=token,
+                               owner=type(self).__name__)
         self._render_mode = render_mode
         self._step_info = bool(step_info)
         self._views = [_EnvView(self, i) for i in range(int(num_envs))]

@@ -130,7 +130,7 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVectorEnv")
         self._core = make_core(
             texts, _NAMES[mode], threads, index, address=address, token=token,
-            per_step=self._per_step,
+            per_step=self._per_step, owner=type(self).__name__,
         )
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode

@@ -919,3 +919,60 @@ def test_streams_are_capped_by_name() -> None:
         d.send(pb.CreateWorldRequest())
         for x in (b, c, d):
             x.close()
+
+
+def test_two_threads_on_one_remote_env_get_the_named_error_and_stay_in_step() -> None:
+    """A remote batch is one stream: two threads stepping it at once would interleave its
+    requests and answers. The second is refused at once, naming the front end; the
+    world stays in step (as a local twin stepped the same number of times)."""
+    import re
+
+    n = 64
+    env = FinStabVectorEnv(n, address=server().address)
+    env.reset(seed=7)
+    a = np.full((n, 2), -0.3, np.float32)
+    errors: list[BaseException] = []
+    start = threading.Barrier(2)
+
+    def run() -> None:
+        start.wait()
+        for _ in range(150):
+            try:
+                env.step(a)
+            except BaseException as e:  # noqa: BLE001 - every error is checked below
+                errors.append(e)
+
+    ts = [threading.Thread(target=run) for _ in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join(timeout=60)
+        assert not t.is_alive(), "a thread hung"
+    assert errors, "the two threads never overlapped"
+    for e in errors:
+        assert isinstance(e, RuntimeError) and re.match(
+            r"FinStabVectorEnv: already in use by another thread", str(e)), repr(e)
+    steps = int(round(env._core.env_info(0)["time_s"] / env.config()["sim"]["dt_s"]))
+    twin = FinStabVectorEnv(n)
+    twin.reset(seed=7)
+    for _ in range(steps):
+        twin.step(a)
+    for _ in range(3):
+        got, want = env.step(a), twin.step(a)
+        for g, w in zip(got[:4], want[:4]):
+            assert_array_identical(np.asarray(g), np.asarray(w))
+    env.close()
+
+
+def test_server_settings_from_python_are_checked_naming_the_keyword() -> None:
+    for kw, exc, name in (
+        ({"max_envs": -5}, ValueError, "max_envs"),
+        ({"max_streams": 2**90}, ValueError, "max_streams"),
+        ({"max_worlds": "8"}, TypeError, "max_worlds"),
+        ({"idle_timeout_s": "x"}, TypeError, "idle_timeout_s"),
+        ({"build_timeout_s": True}, TypeError, "build_timeout_s"),
+        ({"max_streams": 0}, ValueError, "--max-streams"),
+        ({"build_timeout_s": float("nan")}, ValueError, "--build-timeout-s"),
+    ):
+        with pytest.raises(exc, match=name):
+            Server(address="127.0.0.1:0", **kw)

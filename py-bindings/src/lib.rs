@@ -55,6 +55,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_ENVS", finstab_core::MAX_ENVS)?;
     m.add("MAX_CONFIG_BYTES", finstab_core::config::MAX_CONFIG_BYTES)?;
     m.add(
+        "MAX_CONFIG_ELEMENTS",
+        finstab_core::config::MAX_CONFIG_ELEMENTS,
+    )?;
+    m.add("MAX_KEY_BYTES", finstab_core::config::MAX_KEY_BYTES)?;
+    m.add(
         "MAX_EPISODE_RECORDS",
         finstab_baselines::runner::MAX_EPISODE_RECORDS,
     )?;

@@ -26,6 +26,7 @@ use finstab_server::tensor as tz;
 
 use crate::batch::{parse_seeds, ActionArray, PySeeds};
 use crate::config::parse_configs;
+use crate::guard::Exclusive;
 use crate::info::{batch_vector_info, step_info_dict, Source};
 
 /// The exception for a refusal of the server (`google.rpc.Status`) or a transport failure.
@@ -638,11 +639,8 @@ fn decode(s: &StepResponse, u: &Uids, n: usize, obs_dim: usize) -> PyResult<Last
     })
 }
 
-/// A batch run in a world on a finstab server: the methods of `CoreBatch` that the front
-/// ends use, with the same results bit for bit. Snapshots, rendering, `episode_params`
-/// and `encounter` are not served (NotImplementedError).
-#[pyclass(module = "finstab._core")]
-pub(crate) struct RemoteBatch {
+/// The state of a [`RemoteBatch`] (the logic of its methods).
+pub(crate) struct Remote {
     stream: Option<Stream>,
     world: String,
     uids: Uids,
@@ -668,7 +666,7 @@ fn not_served(what: &str) -> PyErr {
     ))
 }
 
-impl RemoteBatch {
+impl Remote {
     fn stream(&mut self) -> PyResult<&mut Stream> {
         self.stream.as_mut().ok_or_else(closed_err)
     }
@@ -768,15 +766,12 @@ fn seeds_settings(seed: Option<&Bound<'_, PyAny>>, n: usize) -> PyResult<HashMap
     Ok(s)
 }
 
-#[pymethods]
-impl RemoteBatch {
+impl Remote {
     /// Connects to the server at `address` (`HOST:PORT`, or `https://HOST:PORT` for TLS
     /// with the CA certificate file `tls_ca`), creates a world of the configurations
     /// `configs` (JSON texts; env i uses `configs[index[i]]`) in `autoreset_mode` and joins
     /// it. `token`: the server's token. `per_step`: request the per-step info signals too.
     /// `timeout_s`: how long to wait for an answer.
-    #[new]
-    #[pyo3(signature = (address, configs, autoreset_mode="next_step", index=None, token=None, per_step=true, num_threads=0, tls_ca=None, timeout_s=60.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -841,7 +836,7 @@ impl RemoteBatch {
         let uids = Uids::new(&specs)?;
         let requested = uids.requested(per_step, mode == AutoresetMode::SameStep);
         let bounds = finstab_core::observation_bounds(&cfgs[0]);
-        Ok(RemoteBatch {
+        Ok(Remote {
             stream: Some(stream),
             world,
             uids,
@@ -857,43 +852,36 @@ impl RemoteBatch {
     }
 
     /// The world's name on the server.
-    #[getter]
     fn world_name(&self) -> &str {
         &self.world
     }
 
     /// The server's address.
-    #[getter]
     fn address(&self) -> &str {
         &self.address
     }
 
     /// Number of envs.
-    #[getter]
     fn num_envs(&self) -> usize {
         self.n()
     }
 
     /// Truncation length, steps.
-    #[getter]
     fn max_episode_steps(&self) -> u64 {
         self.configs[0].episode_steps()
     }
 
     /// The autoreset mode.
-    #[getter]
     fn autoreset_mode(&self) -> &'static str {
         self.mode.name()
     }
 
     /// Worker threads asked for (the server decides: its `threads` setting).
-    #[getter]
     fn num_threads(&self) -> usize {
         self.num_threads
     }
 
     /// Records the threads asked for (no effect: the server decides).
-    #[setter]
     fn set_num_threads(&mut self, n: &Bound<'_, PyAny>) -> PyResult<()> {
         self.num_threads =
             crate::batch::int_arg(n, "num_threads", 0, finstab_core::MAX_THREADS as i128)? as usize;
@@ -901,7 +889,6 @@ impl RemoteBatch {
     }
 
     /// Whether `close` was called.
-    #[getter]
     fn closed(&self) -> bool {
         self.stream.is_none()
     }
@@ -949,7 +936,6 @@ impl RemoteBatch {
     }
 
     /// As `CoreBatch.reset`: a Reset of the world, then its first step.
-    #[pyo3(signature = (seed=None, mask=None))]
     fn reset<'py>(
         &mut self,
         py: Python<'py>,
@@ -1066,7 +1052,6 @@ impl RemoteBatch {
     }
 
     /// As `CoreBatch.vector_info`.
-    #[pyo3(signature = (mask=None, per_step=true))]
     fn vector_info<'py>(
         &mut self,
         py: Python<'py>,
@@ -1078,7 +1063,6 @@ impl RemoteBatch {
     }
 
     /// Not served.
-    #[pyo3(signature = (indices=None, width=None, height=None))]
     fn render(
         &self,
         indices: Option<Vec<usize>>,
@@ -1123,6 +1107,243 @@ impl RemoteBatch {
     }
 }
 
+/// A batch run in a world on a finstab server: the methods of `CoreBatch` that the front
+/// ends use, with the same results bit for bit. Snapshots, rendering, `episode_params`
+/// and `encounter` are not served (NotImplementedError). One thread at a time: a call made
+/// while another thread's call runs is refused, naming the front end (`owner`).
+#[pyclass(module = "finstab._core", frozen)]
+pub(crate) struct RemoteBatch {
+    state: Exclusive<Remote>,
+}
+
+#[pymethods]
+impl RemoteBatch {
+    /// Connects to the server at `address` (`HOST:PORT`, or `https://HOST:PORT` for TLS
+    /// with the CA certificate file `tls_ca`), creates a world of the configurations
+    /// `configs` (JSON texts; env i uses `configs[index[i]]`) in `autoreset_mode` and joins
+    /// it. `token`: the server's token. `per_step`: request the per-step info signals too.
+    /// `timeout_s`: how long to wait for an answer, s (0 < `timeout_s` ≤ 1e9). `owner`: the
+    /// class the user sees, named in the error of a concurrent use.
+    #[new]
+    #[pyo3(signature = (address, configs, autoreset_mode="next_step", index=None, token=None, per_step=true, num_threads=0, tls_ca=None, timeout_s=60.0, *, owner="RemoteBatch"))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        address: &str,
+        configs: Vec<String>,
+        autoreset_mode: &str,
+        index: Option<PyReadonlyArray1<'_, u32>>,
+        token: Option<String>,
+        per_step: bool,
+        num_threads: usize,
+        tls_ca: Option<String>,
+        timeout_s: f64,
+        owner: &str,
+    ) -> PyResult<Self> {
+        let r = Remote::new(
+            py,
+            address,
+            configs,
+            autoreset_mode,
+            index,
+            token,
+            per_step,
+            num_threads,
+            tls_ca,
+            timeout_s,
+        )?;
+        Ok(RemoteBatch {
+            state: Exclusive::new(owner, "env", r),
+        })
+    }
+
+    /// The world's name on the server.
+    #[getter]
+    fn world_name(&self) -> PyResult<String> {
+        Ok(self.state.lock()?.world_name().to_string())
+    }
+
+    /// The server's address.
+    #[getter]
+    fn address(&self) -> PyResult<String> {
+        Ok(self.state.lock()?.address().to_string())
+    }
+
+    /// Number of envs.
+    #[getter]
+    fn num_envs(&self) -> PyResult<usize> {
+        Ok(self.state.lock()?.num_envs())
+    }
+
+    /// Truncation length, steps.
+    #[getter]
+    fn max_episode_steps(&self) -> PyResult<u64> {
+        Ok(self.state.lock()?.max_episode_steps())
+    }
+
+    /// The autoreset mode.
+    #[getter]
+    fn autoreset_mode(&self) -> PyResult<&'static str> {
+        Ok(self.state.lock()?.autoreset_mode())
+    }
+
+    /// Worker threads asked for (the server decides: its `threads` setting).
+    #[getter]
+    fn num_threads(&self) -> PyResult<usize> {
+        Ok(self.state.lock()?.num_threads())
+    }
+
+    /// Records the threads asked for (no effect: the server decides).
+    #[setter]
+    fn set_num_threads(&self, n: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.state.lock()?.set_num_threads(n)
+    }
+
+    /// Whether `close` was called.
+    #[getter]
+    fn closed(&self) -> PyResult<bool> {
+        Ok(self.state.lock()?.closed())
+    }
+
+    /// Destroys the world and closes the stream; closing twice is fine (see `Remote::close`).
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        self.state.lock()?.close(py)
+    }
+
+    /// `(low, high)` bounds of one observation, float32.
+    #[allow(clippy::type_complexity)]
+    fn observation_bounds<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>)> {
+        Ok(self.state.lock()?.observation_bounds(py))
+    }
+
+    /// The complete configuration of env `index` as JSON text.
+    fn config_json(&self, index: usize) -> PyResult<String> {
+        self.state.lock()?.config_json(index)
+    }
+
+    /// As `CoreBatch.reset`: a Reset of the world, then its first step.
+    #[pyo3(signature = (seed=None, mask=None))]
+    fn reset<'py>(
+        &self,
+        py: Python<'py>,
+        seed: Option<&Bound<'py, PyAny>>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        self.state.lock()?.reset(py, seed, mask)
+    }
+
+    /// As `CoreBatch.step`.
+    #[allow(clippy::type_complexity)]
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        actions: ActionArray<'py>,
+    ) -> PyResult<(
+        Bound<'py, PyArray2<f32>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<bool>>,
+        Bound<'py, PyArray1<bool>>,
+    )> {
+        self.state.lock()?.step(py, actions)
+    }
+
+    /// As `CoreBatch.step_single`.
+    #[allow(clippy::type_complexity)]
+    fn step_single<'py>(
+        &self,
+        py: Python<'py>,
+        action: ActionArray<'py>,
+    ) -> PyResult<(
+        Bound<'py, PyArray1<f32>>,
+        f64,
+        bool,
+        bool,
+        Bound<'py, PyDict>,
+    )> {
+        self.state.lock()?.step_single(py, action)
+    }
+
+    /// As `CoreBatch.was_reset`.
+    fn was_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        Ok(self.state.lock()?.was_reset(py))
+    }
+
+    /// As `CoreBatch.needs_reset`.
+    fn needs_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
+        Ok(self.state.lock()?.needs_reset(py))
+    }
+
+    /// As `CoreBatch.env_info`.
+    fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
+        self.state.lock()?.env_info(py, index)
+    }
+
+    /// As `CoreBatch.env_final`.
+    #[allow(clippy::type_complexity)]
+    fn env_final<'py>(
+        &self,
+        py: Python<'py>,
+        index: usize,
+    ) -> PyResult<Option<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)>> {
+        self.state.lock()?.env_final(py, index)
+    }
+
+    /// As `CoreBatch.vector_info`.
+    #[pyo3(signature = (mask=None, per_step=true))]
+    fn vector_info<'py>(
+        &self,
+        py: Python<'py>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+        per_step: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        self.state.lock()?.vector_info(py, mask, per_step)
+    }
+
+    /// Not served.
+    #[pyo3(signature = (indices=None, width=None, height=None))]
+    fn render(
+        &self,
+        indices: Option<Vec<usize>>,
+        width: Option<u32>,
+        height: Option<u32>,
+    ) -> PyResult<()> {
+        self.state.lock()?.render(indices, width, height)
+    }
+
+    /// Not served.
+    fn episode_params(&self, index: usize) -> PyResult<()> {
+        self.state.lock()?.episode_params(index)
+    }
+
+    /// Not served.
+    fn encounter(&self, index: usize) -> PyResult<()> {
+        self.state.lock()?.encounter(index)
+    }
+
+    /// Not served.
+    fn get_state(&self) -> PyResult<()> {
+        self.state.lock()?.get_state()
+    }
+
+    /// Not served.
+    fn set_state(&self, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.state.lock()?.set_state(state)
+    }
+
+    /// Not served (a copy would need the world's state).
+    fn __copy__(&self) -> PyResult<()> {
+        self.state.lock()?.__copy__()
+    }
+
+    /// Not served.
+    fn __deepcopy__(&self, memo: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.state.lock()?.__deepcopy__(memo)
+    }
+}
+
 /// A finstab server running inside this process (`python -m finstab serve`, and the
 /// tests): it serves on threads of its own; `serve_forever` waits with the GIL released.
 #[pyclass(module = "finstab._core")]
@@ -1151,43 +1372,83 @@ impl Server {
         py: Python<'_>,
         address: Option<String>,
         token_file: Option<std::path::PathBuf>,
-        max_envs: Option<usize>,
-        max_worlds_per_connection: Option<usize>,
-        max_worlds: Option<usize>,
-        max_envs_total: Option<usize>,
-        max_message_bytes: Option<usize>,
-        max_config_bytes: Option<usize>,
-        max_in_flight: Option<usize>,
-        max_queued_answer_bytes: Option<usize>,
-        max_streams: Option<usize>,
-        idle_timeout_s: Option<f64>,
-        max_concurrent_builds: Option<usize>,
-        max_queued_builds: Option<usize>,
-        build_timeout_s: Option<f64>,
-        threads: Option<usize>,
+        max_envs: Option<&Bound<'_, PyAny>>,
+        max_worlds_per_connection: Option<&Bound<'_, PyAny>>,
+        max_worlds: Option<&Bound<'_, PyAny>>,
+        max_envs_total: Option<&Bound<'_, PyAny>>,
+        max_message_bytes: Option<&Bound<'_, PyAny>>,
+        max_config_bytes: Option<&Bound<'_, PyAny>>,
+        max_in_flight: Option<&Bound<'_, PyAny>>,
+        max_queued_answer_bytes: Option<&Bound<'_, PyAny>>,
+        max_streams: Option<&Bound<'_, PyAny>>,
+        idle_timeout_s: Option<&Bound<'_, PyAny>>,
+        max_concurrent_builds: Option<&Bound<'_, PyAny>>,
+        max_queued_builds: Option<&Bound<'_, PyAny>>,
+        build_timeout_s: Option<&Bound<'_, PyAny>>,
+        threads: Option<&Bound<'_, PyAny>>,
         tls_cert: Option<std::path::PathBuf>,
         tls_key: Option<std::path::PathBuf>,
         test_hooks: bool,
     ) -> PyResult<Self> {
         let d = finstab_server::ServerConfig::default();
+        // Each number is read naming its keyword; the ranges are the server's own checks
+        // (which name the command-line flag).
+        let count = |v: Option<&Bound<'_, PyAny>>, name: &str, default: usize| -> PyResult<usize> {
+            match v {
+                None => Ok(default),
+                Some(v) => {
+                    Ok(crate::batch::int_arg(v, name, 0, i128::from(u32::MAX) << 16)? as usize)
+                }
+            }
+        };
+        let seconds = |v: Option<&Bound<'_, PyAny>>, name: &str, default: f64| -> PyResult<f64> {
+            match v {
+                None => Ok(default),
+                Some(v) if v.is_instance_of::<pyo3::types::PyBool>() => {
+                    Err(pyo3::exceptions::PyTypeError::new_err(format!(
+                        "{name}: expected seconds, got a bool"
+                    )))
+                }
+                Some(v) => v.extract::<f64>().map_err(|_| {
+                    pyo3::exceptions::PyTypeError::new_err(format!(
+                        "{name}: expected a number of seconds, got {}",
+                        v.get_type()
+                            .name()
+                            .map(|n| n.to_string())
+                            .unwrap_or_default()
+                    ))
+                }),
+            }
+        };
         let cfg = finstab_server::ServerConfig {
             address: address.unwrap_or(d.address),
             token_file,
-            max_envs: max_envs.unwrap_or(d.max_envs),
-            max_worlds_per_connection: max_worlds_per_connection
-                .unwrap_or(d.max_worlds_per_connection),
-            max_worlds: max_worlds.unwrap_or(d.max_worlds),
-            max_envs_total: max_envs_total.unwrap_or(d.max_envs_total),
-            max_message_bytes: max_message_bytes.unwrap_or(d.max_message_bytes),
-            max_config_bytes: max_config_bytes.unwrap_or(d.max_config_bytes),
-            max_in_flight: max_in_flight.unwrap_or(d.max_in_flight),
-            max_queued_answer_bytes: max_queued_answer_bytes.unwrap_or(d.max_queued_answer_bytes),
-            max_streams: max_streams.unwrap_or(d.max_streams),
-            idle_timeout_s: idle_timeout_s.unwrap_or(d.idle_timeout_s),
-            max_concurrent_builds: max_concurrent_builds.unwrap_or(d.max_concurrent_builds),
-            max_queued_builds: max_queued_builds.unwrap_or(d.max_queued_builds),
-            build_timeout_s: build_timeout_s.unwrap_or(d.build_timeout_s),
-            threads: threads.unwrap_or(d.threads),
+            max_envs: count(max_envs, "max_envs", d.max_envs)?,
+            max_worlds_per_connection: count(
+                max_worlds_per_connection,
+                "max_worlds_per_connection",
+                d.max_worlds_per_connection,
+            )?,
+            max_worlds: count(max_worlds, "max_worlds", d.max_worlds)?,
+            max_envs_total: count(max_envs_total, "max_envs_total", d.max_envs_total)?,
+            max_message_bytes: count(max_message_bytes, "max_message_bytes", d.max_message_bytes)?,
+            max_config_bytes: count(max_config_bytes, "max_config_bytes", d.max_config_bytes)?,
+            max_in_flight: count(max_in_flight, "max_in_flight", d.max_in_flight)?,
+            max_queued_answer_bytes: count(
+                max_queued_answer_bytes,
+                "max_queued_answer_bytes",
+                d.max_queued_answer_bytes,
+            )?,
+            max_streams: count(max_streams, "max_streams", d.max_streams)?,
+            idle_timeout_s: seconds(idle_timeout_s, "idle_timeout_s", d.idle_timeout_s)?,
+            max_concurrent_builds: count(
+                max_concurrent_builds,
+                "max_concurrent_builds",
+                d.max_concurrent_builds,
+            )?,
+            max_queued_builds: count(max_queued_builds, "max_queued_builds", d.max_queued_builds)?,
+            build_timeout_s: seconds(build_timeout_s, "build_timeout_s", d.build_timeout_s)?,
+            threads: count(threads, "threads", d.threads)?,
             tls_cert,
             tls_key,
             test_hooks,

@@ -23,6 +23,8 @@ __all__ = [
     "MAX_THREADS",
     "MAX_ENVS",
     "MAX_CONFIG_BYTES",
+    "MAX_CONFIG_ELEMENTS",
+    "MAX_KEY_BYTES",
     "MAX_EPISODE_RECORDS",
     "MAX_ROLLOUT_RECORDS",
     "RENDER_MAX_BYTES",
@@ -62,6 +64,8 @@ POLICY_CATALOG: list[tuple[str, str, str]]
 MAX_THREADS: int
 MAX_ENVS: int
 MAX_CONFIG_BYTES: int
+MAX_CONFIG_ELEMENTS: int
+MAX_KEY_BYTES: int
 MAX_EPISODE_RECORDS: int
 MAX_ROLLOUT_RECORDS: int
 RENDER_MAX_BYTES: int
@@ -263,6 +267,8 @@ class RemoteBatch:
         num_threads: int = 0,
         tls_ca: str | None = None,
         timeout_s: float = 60.0,
+        *,
+        owner: str = "RemoteBatch",
     ) -> RemoteBatch: ...
     @property
     def world_name(self) -> str: ...

@@ -45,8 +45,8 @@ def make_core(
     """The batch of a front end: in this process, or (``address`` given) in a new world on
     the finstab server at ``address`` (``HOST:PORT``; ``https://HOST:PORT`` for TLS),
     authenticated with ``token``. Both give the same results bit for bit. ``owner``: the
-    front end's class name, which the in-process batch's errors name (a call from a second
-    thread while one runs)."""
+    front end's class name, which the batch's errors name (a call from a second thread while
+    one runs)."""
     if address is None:
         if token is not None:
             raise ValueError("token: given without an address (it is the server's token)")
@@ -56,7 +56,7 @@ def make_core(
     if token is not None and not isinstance(token, str):
         raise TypeError(f"token: expected a str, got {type(token).__name__}")
     return _core.RemoteBatch(
-        address, texts, mode, index, token=token, per_step=per_step, num_threads=threads
+        address, texts, mode, index, token=token, per_step=per_step, num_threads=threads, owner=owner
     )
 
 

@@ -32,7 +32,6 @@ async fn the_protocol_fuzzer_finds_nothing() {
     assert!(report.batches >= 2 && report.requests > 1000, "{report:?}");
     assert!(report.refused > 100 && report.accepted > 0, "{report:?}");
     assert!(server.is_serving());
-    drop(report);
     // Every chaos stream is gone; only the fuzzer's last pair of worlds may remain.
     tokio::time::sleep(Duration::from_millis(200)).await;
     wait_for("chaos streams to be freed", || {

@@ -198,7 +198,7 @@ fn any_request(r: &mut ChaCha8Rng, world: &str) -> Option<Req> {
             world_name: name(r),
             settings: settings(r),
         }),
-        2 | 3 | 4 => Req::Step(StepRequest {
+        2..=4 => Req::Step(StepRequest {
             actions: (0..r.random_range(0..3))
                 .map(|_| (r.random_range(0..4), any_tensor(r)))
                 .collect(),

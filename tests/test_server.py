@@ -976,3 +976,56 @@ def test_server_settings_from_python_are_checked_naming_the_keyword() -> None:
     ):
         with pytest.raises(exc, match=name):
             Server(address="127.0.0.1:0", **kw)
+
+
+def test_a_remote_batch_refuses_what_the_in_process_batch_refuses() -> None:
+    """Before its first reset a remote batch answers as the in-process one (default infos,
+    a step refused); a 1-env batch in ``disabled`` mode refuses a step after its episode
+    ended (the server's 1-env dm_env rule would start a new one)."""
+    import json
+
+    from finstab._core import CoreBatch, RemoteBatch
+
+    texts = [json.dumps({"sim": {"episode_s": 0.5}})]
+    for mode in ("next_step", "disabled"):
+        remote = RemoteBatch(server().address, texts, mode, np.zeros(1, np.uint32))
+        local = CoreBatch(texts, mode, 1, np.zeros(1, np.uint32))
+        assert remote.env_info(0).keys() == local.env_info(0).keys()
+        assert remote.env_final(0) is None and local.env_final(0) is None
+        for b in (remote, local):
+            with pytest.raises(ValueError, match="before reset"):
+                b.step(np.zeros((1, 2)))
+        assert_array_identical(remote.reset(seed=1), local.reset(seed=1))
+        for _ in range(5):
+            for x, y in zip(remote.step(np.zeros((1, 2))), local.step(np.zeros((1, 2)))):
+                assert_array_identical(np.asarray(x), np.asarray(y))
+        if mode == "disabled":
+            for b in (remote, local):
+                with pytest.raises(ValueError, match="ended"):
+                    b.step(np.zeros((1, 2)))
+        remote.close()
+
+
+_FORKED_SERVER = """
+import os, sys
+from finstab._core import Server
+s = Server(address="127.0.0.1:0")
+pid = os.fork()
+if pid == 0:
+    try:
+        s.shutdown()
+        os._exit(3)
+    except RuntimeError as e:
+        code = 0 if "os.fork()" in str(e) else 4
+    del s  # must not join the parent's serving thread
+    sys.exit(code)
+_, status = os.waitpid(pid, 0)
+assert os.waitstatus_to_exitcode(status) == 0, os.waitstatus_to_exitcode(status)
+s.shutdown()
+print("ok")
+"""
+
+
+def test_a_server_in_a_forked_child_is_left_to_its_parent() -> None:
+    r = subprocess.run([sys.executable, "-c", _FORKED_SERVER], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr

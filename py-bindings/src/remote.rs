@@ -33,11 +33,11 @@ use crate::info::{batch_vector_info, step_info_dict, Source};
 fn status_err(code: i32, message: &str) -> PyErr {
     let msg = format!("server: {message}");
     match code {
-        3 | 11 => PyValueError::new_err(msg), // INVALID_ARGUMENT, OUT_OF_RANGE
-        5 => PyLookupError::new_err(msg),     // NOT_FOUND
+        3 | 9 | 11 => PyValueError::new_err(msg), // INVALID_ARGUMENT, FAILED_PRECONDITION, OUT_OF_RANGE
+        5 => PyLookupError::new_err(msg),         // NOT_FOUND
         7 | 16 => PyPermissionError::new_err(msg), // PERMISSION_DENIED, UNAUTHENTICATED
-        8 => PyValueError::new_err(msg),      // RESOURCE_EXHAUSTED: names the limit
-        4 => PyTimeoutError::new_err(msg),    // DEADLINE_EXCEEDED
+        8 => PyValueError::new_err(msg),          // RESOURCE_EXHAUSTED: names the limit
+        4 => PyTimeoutError::new_err(msg),        // DEADLINE_EXCEEDED
         12 => PyNotImplementedError::new_err(msg), // UNIMPLEMENTED
         14 | 1 => PyConnectionError::new_err(msg), // UNAVAILABLE, CANCELLED
         _ => PyRuntimeError::new_err(msg),
@@ -128,7 +128,11 @@ fn wait<F: std::future::Future>(
         // The timer is made inside the runtime (it needs the runtime's clock).
         match rt.block_on(async { tokio::time::timeout(slice, fut.as_mut()).await }) {
             Ok(v) => return Ok(v),
-            Err(_) => Python::attach(|py| py.check_signals()).map_err(Some)?,
+            // While the interpreter finalizes (a batch closed by the garbage collector at
+            // exit) there are no signals to check.
+            Err(_) => Python::try_attach(|py| py.check_signals())
+                .unwrap_or(Ok(()))
+                .map_err(Some)?,
         }
     }
 }
@@ -251,6 +255,10 @@ impl Stream {
         let Some(Io { rt, tx, rx }) = self.io.as_mut() else {
             return Err(PyConnectionError::new_err("server: the stream is closed"));
         };
+        // Broken until the answer arrives: a call cut short in any way (a panic included)
+        // leaves the stream refused, never reused out of step.
+        self.broken = Some("a call did not complete".into());
+        self.interrupted = false;
         let address = self.address.clone();
         let secs = timeout.as_secs_f64();
         let r = wait(rt, timeout, async {
@@ -279,7 +287,10 @@ impl Stream {
             }
         });
         let answer = match r {
-            Ok(Ok(m)) => m,
+            Ok(Ok(m)) => {
+                self.broken = None;
+                m
+            }
             Ok(Err((e, why))) => {
                 self.brake(why);
                 return Err(e);
@@ -554,6 +565,23 @@ struct Last {
     n: usize,
 }
 
+impl Last {
+    /// The answer of a batch that has not been reset: zeros, as the in-process batch has.
+    fn before_reset(n: usize, obs_dim: usize) -> Self {
+        Last {
+            obs: vec![0.0; n * obs_dim],
+            reward: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            was_reset: vec![false; n],
+            needs_reset: vec![false; n],
+            infos: vec![StepInfo::default(); n],
+            finals: vec![None; n],
+            n,
+        }
+    }
+}
+
 impl Source for Last {
     fn num_envs(&self) -> usize {
         self.n
@@ -651,6 +679,8 @@ pub(crate) struct Remote {
     /// Observation bounds, one value per entry.
     bounds: (Vec<f32>, Vec<f32>),
     last: Last,
+    /// A reset has been answered (a step before it is refused, as in-process).
+    started: bool,
     num_threads: usize,
     address: String,
 }
@@ -714,6 +744,24 @@ impl Remote {
         let a = Array2::from_shape_vec((self.n(), self.bounds.0.len()), self.last.obs.clone())
             .map_err(|e| PyRuntimeError::new_err(format!("observation: {e}")))?;
         Ok(a.into_pyarray(py))
+    }
+
+    /// Refuses a step the in-process batch would refuse: before the first reset, and (the
+    /// server's 1-env dm_env rule would reset it) a 1-env batch in `disabled` mode whose
+    /// episode ended.
+    fn check_steppable(&self) -> PyResult<()> {
+        if !self.started {
+            return Err(crate::guard::env_err(finstab_core::EnvError::NotReset));
+        }
+        if self.n() == 1
+            && self.mode == AutoresetMode::Disabled
+            && self.last.needs_reset.first() == Some(&true)
+        {
+            return Err(crate::guard::env_err(
+                finstab_core::EnvError::EpisodeEnded { env: 0 },
+            ));
+        }
+        Ok(())
     }
 
     fn check_index(&self, i: usize) -> PyResult<()> {
@@ -836,6 +884,7 @@ impl Remote {
         let uids = Uids::new(&specs)?;
         let requested = uids.requested(per_step, mode == AutoresetMode::SameStep);
         let bounds = finstab_core::observation_bounds(&cfgs[0]);
+        let last = Last::before_reset(n, bounds.0.len());
         Ok(Remote {
             stream: Some(stream),
             world,
@@ -845,7 +894,8 @@ impl Remote {
             index,
             mode,
             bounds,
-            last: Last::default(),
+            last,
+            started: false,
             num_threads,
             address: address.to_string(),
         })
@@ -954,6 +1004,7 @@ impl Remote {
             _ => return Err(stream.wrong_answer("Reset")),
         }
         self.step_world(py, None)?;
+        self.started = true;
         self.obs_array(py)
     }
 
@@ -972,6 +1023,7 @@ impl Remote {
         let n = self.n();
         let a = actions.values(&[n, ACT_DIM], "actions")?;
         check_finite(&a)?;
+        self.check_steppable()?;
         self.step_world(py, Some(a))?;
         let l = &self.last;
         Ok((
@@ -1002,11 +1054,7 @@ impl Remote {
         }
         let a = action.values(&[ACT_DIM], "action")?;
         check_finite(&a)?;
-        if self.mode == AutoresetMode::Disabled && self.last.needs_reset.first() == Some(&true) {
-            return Err(crate::guard::env_err(
-                finstab_core::EnvError::EpisodeEnded { env: 0 },
-            ));
-        }
+        self.check_steppable()?;
         self.step_world(py, Some(a))?;
         let l = &self.last;
         Ok((
@@ -1349,6 +1397,31 @@ impl RemoteBatch {
 #[pyclass(module = "finstab._core")]
 pub(crate) struct Server {
     running: Option<finstab_server::Running>,
+    /// The process that started it (after `os.fork()` the child has no serving thread).
+    pid: u32,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if std::process::id() != self.pid {
+            // A forked child: the serving thread and its sockets are the parent's; joining
+            // a thread that is not in this process would hang.
+            std::mem::forget(self.running.take());
+        }
+    }
+}
+
+impl Server {
+    fn in_this_process(&self) -> PyResult<()> {
+        if std::process::id() != self.pid {
+            return Err(PyRuntimeError::new_err(format!(
+                "this server runs in process {} (it was started before os.fork()): a forked \
+                 child cannot use or stop it",
+                self.pid
+            )));
+        }
+        Ok(())
+    }
 }
 
 fn server_err(e: finstab_server::ServerError) -> PyErr {
@@ -1458,6 +1531,7 @@ impl Server {
             .map_err(server_err)?;
         Ok(Server {
             running: Some(running),
+            pid: std::process::id(),
         })
     }
 
@@ -1495,6 +1569,7 @@ impl Server {
 
     /// Stops it gracefully (open streams end, worlds are freed); twice is fine.
     fn shutdown(&mut self, py: Python<'_>) -> PyResult<()> {
+        self.in_this_process()?;
         match self.running.take() {
             Some(mut r) => py.detach(|| r.shutdown()).map_err(server_err),
             None => Ok(()),

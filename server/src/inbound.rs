@@ -28,7 +28,7 @@ use tonic::Status;
 
 use crate::config::ServerConfig;
 use crate::error::RequestError;
-use crate::proto::dm_env_rpc::v1::{EnvironmentRequest, EnvironmentResponse};
+use crate::proto::dm_env_rpc::v1::EnvironmentRequest;
 
 /// Most entries of one request's maps (settings, actions): every request of the protocol
 /// has a handful of legitimate names.
@@ -156,6 +156,8 @@ struct Scan<'l> {
     limits: &'l Limits,
     elements: usize,
     entries: usize,
+    /// Requested UIDs over the whole request (prost merges repeated `step` fields).
+    requested: usize,
 }
 
 fn sub<'a>(field: Field<'a>, what: &dyn Fn() -> String) -> Result<&'a [u8], RequestError> {
@@ -174,6 +176,7 @@ pub fn scan(buf: &[u8], limits: &Limits) -> Result<(), RequestError> {
         limits,
         elements: 0,
         entries: 0,
+        requested: 0,
     };
     fields(buf, &|| "request".into(), |tag, f| {
         let name = match tag {
@@ -202,25 +205,22 @@ pub fn scan(buf: &[u8], limits: &Limits) -> Result<(), RequestError> {
                 _ => Ok(()),
             }),
             // Step { actions = 1 (map<uint64, Tensor>), requested_observations = 2 }
-            3 => {
-                let mut requested = 0usize;
-                fields(m, &what, |t, f| match t {
-                    1 => s.action(sub(f, &what)?),
-                    2 => {
-                        let n = varints(f, &|| "step.requested_observations".into())?;
-                        requested += n;
-                        if requested > MAX_REQUESTED_OBSERVATIONS {
-                            return Err(RequestError::invalid(format!(
-                                "requested_observations: more than \
+            3 => fields(m, &what, |t, f| match t {
+                1 => s.action(sub(f, &what)?),
+                2 => {
+                    let n = varints(f, &|| "step.requested_observations".into())?;
+                    s.requested += n;
+                    if s.requested > MAX_REQUESTED_OBSERVATIONS {
+                        return Err(RequestError::invalid(format!(
+                            "requested_observations: more than \
                                      {MAX_REQUESTED_OBSERVATIONS} UIDs (a world has about 100 \
                                      observations)"
-                            )));
-                        }
-                        s.count(n, &|| "step.requested_observations".into())
+                        )));
                     }
-                    _ => Ok(()),
-                })
-            }
+                    s.count(n, &|| "step.requested_observations".into())
+                }
+                _ => Ok(()),
+            }),
             // DestroyWorld { world_name = 1 }
             7 => fields(m, &what, |t, f| match t {
                 1 => name_string(sub(f, &what)?, &|| "destroy_world.world_name".into()),
@@ -323,44 +323,56 @@ impl Scan<'_> {
         self.count(1, what)
     }
 
-    /// A `map<string, Tensor>` entry of `settings` { key = 1, value = 2 }.
+    /// A `map<string, Tensor>` entry of `settings` { key = 1, value = 2 }. Every key is
+    /// checked and every value occurrence counted into one tensor: prost merges the
+    /// occurrences of an entry's value (their arrays appended), keeping the last key.
     fn setting(&mut self, b: &[u8], request: &str) -> Result<(), RequestError> {
         let what = || format!("{request}.settings");
         self.entry(&what)?;
         let mut key: Option<&[u8]> = None;
-        let mut value: Option<&[u8]> = None;
+        let mut values: Vec<&[u8]> = Vec::new();
         fields(b, &what, |t, f| {
             match t {
-                1 => key = Some(sub(f, &what)?),
-                2 => value = Some(sub(f, &what)?),
+                1 => {
+                    let k = sub(f, &what)?;
+                    name_string(k, &|| format!("{request}.settings: a setting name"))?;
+                    key = Some(k);
+                }
+                2 => values.push(sub(f, &what)?),
                 _ => {}
             }
             Ok(())
         })?;
-        if let Some(k) = key {
-            name_string(k, &|| format!("{request}.settings: a setting name"))?;
-        }
+        self.count(values.len(), &what)?;
         let shown = String::from_utf8_lossy(key.unwrap_or_default()).into_owned();
-        match value {
-            Some(v) => self.tensor(v, &|| shown.clone()),
-            None => Ok(()),
+        let mut t = TensorCount::default();
+        for v in values {
+            self.tensor(v, &mut t, &|| shown.clone())?;
         }
+        Ok(())
     }
 
-    /// A `map<uint64, Tensor>` entry of `actions` { key = 1, value = 2 }.
+    /// A `map<uint64, Tensor>` entry of `actions` { key = 1, value = 2 } (its value
+    /// occurrences counted into one tensor, as prost merges them).
     fn action(&mut self, b: &[u8]) -> Result<(), RequestError> {
         let what = || "actions".to_string();
         self.entry(&what)?;
-        fields(b, &what, |t, f| match t {
-            2 => self.tensor(sub(f, &what)?, &what),
+        let mut t = TensorCount::default();
+        fields(b, &what, |tag, f| match tag {
+            2 => self.tensor(sub(f, &what)?, &mut t, &what),
             _ => Ok(()),
         })
     }
 
-    /// A `Tensor`: its payload's values (every dtype) and its shape's dimensions.
-    fn tensor(&mut self, b: &[u8], what: &dyn Fn() -> String) -> Result<(), RequestError> {
-        let mut values = 0usize;
-        let mut dims = 0usize;
+    /// A `Tensor` (one occurrence of a message that prost merges into `t`): its payload's
+    /// values (every dtype, the arrays of repeated occurrences appended) and its shape's
+    /// dimensions, each an element of the request.
+    fn tensor(
+        &mut self,
+        b: &[u8],
+        t: &mut TensorCount,
+        what: &dyn Fn() -> String,
+    ) -> Result<(), RequestError> {
         let max = self.limits.max_tensor_elements;
         let too_many = |n: usize| {
             RequestError::invalid(format!(
@@ -369,11 +381,11 @@ impl Scan<'_> {
                 what()
             ))
         };
-        fields(b, what, |t, f| {
-            let n = match t {
+        fields(b, what, |tag, f| {
+            let n = match tag {
                 // FloatArray, DoubleArray { repeated float/double array = 1 }
                 1 | 2 => {
-                    let size = if t == 1 { 4 } else { 8 };
+                    let size = if tag == 1 { 4 } else { 8 };
                     let mut n = 0;
                     fields(sub(f, what)?, what, |u, g| {
                         if u == 1 {
@@ -432,27 +444,35 @@ impl Scan<'_> {
                 }
                 // repeated int32 shape = 15
                 15 => {
-                    dims += varints(f, what)?;
-                    if dims > MAX_DIMS {
+                    let n = varints(f, what)?;
+                    t.dims = t.dims.saturating_add(n);
+                    if t.dims > MAX_DIMS {
                         return Err(RequestError::invalid(format!(
                             "{}: a shape of more than {MAX_DIMS} dimensions",
                             what()
                         )));
                     }
-                    return self.count(1, what);
+                    return self.count(n.max(1), what);
                 }
                 _ => return Ok(()),
             };
-            values = values.saturating_add(n);
-            if values > max {
-                return Err(too_many(values));
+            t.values = t.values.saturating_add(n);
+            if t.values > max {
+                return Err(too_many(t.values));
             }
             self.count(n.max(1), what)
         })
     }
 }
 
-/// The stream's codec: answers are encoded by prost; requests are read as [`Inbound`].
+/// The values and shape dimensions of one tensor, over the occurrences prost merges.
+#[derive(Default)]
+struct TensorCount {
+    values: usize,
+    dims: usize,
+}
+
+/// The stream's codec: answers are written as encoded; requests are read as [`Inbound`].
 #[derive(Clone, Debug)]
 pub struct Codec {
     limits: std::sync::Arc<Limits>,
@@ -465,15 +485,17 @@ impl Codec {
     }
 }
 
-/// Encodes answers (prost).
+/// Writes answers, encoded already (an `EnvironmentResponse`'s bytes: large ones are
+/// encoded on a blocking thread, never on the serving threads).
 #[derive(Debug, Default)]
-pub struct AnswerEncoder(tonic_prost::ProstEncoder<EnvironmentResponse>);
+pub struct AnswerEncoder;
 
 impl Encoder for AnswerEncoder {
-    type Item = EnvironmentResponse;
+    type Item = Bytes;
     type Error = Status;
-    fn encode(&mut self, item: Self::Item, dst: &mut EncodeBuf<'_>) -> Result<(), Self::Error> {
-        self.0.encode(item, dst)
+    fn encode(&mut self, item: Bytes, dst: &mut EncodeBuf<'_>) -> Result<(), Self::Error> {
+        bytes::BufMut::put_slice(dst, &item);
+        Ok(())
     }
 }
 
@@ -495,12 +517,12 @@ impl Decoder for RequestDecoder {
 }
 
 impl tonic::codec::Codec for Codec {
-    type Encode = EnvironmentResponse;
+    type Encode = Bytes;
     type Decode = Inbound;
     type Encoder = AnswerEncoder;
     type Decoder = RequestDecoder;
     fn encoder(&mut self) -> Self::Encoder {
-        AnswerEncoder::default()
+        AnswerEncoder
     }
     fn decoder(&mut self) -> Self::Decoder {
         RequestDecoder {
@@ -615,6 +637,54 @@ mod tests {
         let entry = [wrap(0x0a, b"num_envs"), wrap(0x12, &shape)].concat();
         let m = refused(wrap(0x0a, &wrap(0x0a, &entry)).into());
         assert!(m.contains("more than 64 dimensions"), "{m}");
+    }
+
+    /// prost merges the repeated occurrences of a map entry's value (and of a request's
+    /// payload): the scan counts them together.
+    #[test]
+    fn merged_occurrences_are_counted_together() {
+        let small = raw_tensor_u64s(2);
+        let entry = [wrap(0x0a, b"seeds"), wrap(0x12, &small), wrap(0x12, &small)].concat();
+        let req = wrap(0x22, &wrap(0x0a, &entry)); // Reset { settings }
+        match decode(req.into(), &limits()) {
+            Inbound::Request(EnvironmentRequest {
+                payload: Some(Req::Reset(r)),
+            }) => match &r.settings["seeds"].payload {
+                Some(crate::proto::dm_env_rpc::v1::tensor::Payload::Uint64s(a)) => {
+                    assert_eq!(a.array, vec![1; 4], "prost appends the occurrences")
+                }
+                other => panic!("{other:?}"),
+            },
+            other => panic!("{other:?}"),
+        }
+        // A value of 100 000 elements twice over, then an empty one: refused.
+        let half = raw_tensor_u64s(100_000);
+        let entry = [
+            wrap(0x0a, b"seeds"),
+            wrap(0x12, &half),
+            wrap(0x12, &half),
+            wrap(0x12, b""),
+        ]
+        .concat();
+        let m = refused(wrap(0x22, &wrap(0x0a, &entry)).into());
+        assert!(m.starts_with("seeds: more than 131072 values"), "{m}");
+        // Shapes of 40 dimensions in two occurrences of an action's value.
+        let mut shape = vec![0x7a];
+        prost::encoding::encode_varint(40, &mut shape);
+        shape.extend(std::iter::repeat_n(1u8, 40));
+        let entry = [vec![0x08, 0x02], wrap(0x12, &shape), wrap(0x12, &shape)].concat();
+        let m = refused(wrap(0x1a, &wrap(0x0a, &entry)).into());
+        assert!(m.contains("more than 64 dimensions"), "{m}");
+        // Requested UIDs over two occurrences of the step.
+        let mut uids = vec![0x12];
+        prost::encoding::encode_varint(3000, &mut uids);
+        uids.extend(std::iter::repeat_n(1u8, 3000));
+        let step = wrap(0x1a, &uids);
+        let m = refused([step.clone(), step].concat().into());
+        assert!(
+            m.starts_with("requested_observations: more than 4096"),
+            "{m}"
+        );
     }
 
     #[test]

@@ -133,6 +133,104 @@ fn tls_identity(
     Ok(tonic::transport::Identity::from_pem(cert_pem, key_pem))
 }
 
+/// A connection the server can cut: a second handle on its socket, so that a stream whose
+/// client reads nothing can end the whole connection (hyper would otherwise keep its
+/// undelivered answers as long as the client keeps the connection open).
+#[derive(Clone, Debug)]
+pub struct Connection(Arc<std::net::TcpStream>);
+
+impl Connection {
+    /// Shuts the socket down both ways: the connection's reads and writes fail, hyper drops
+    /// it and every stream on it.
+    pub fn cut(&self) {
+        let _ = self.0.shutdown(std::net::Shutdown::Both);
+    }
+
+    /// The connection of a request (its extensions, as tonic fills them), if it came through
+    /// [`Io`].
+    pub fn of(ext: &tonic::Extensions) -> Option<Connection> {
+        ext.get::<Connection>().cloned().or_else(|| {
+            ext.get::<tonic::transport::server::TlsConnectInfo<Connection>>()
+                .map(|t| t.get_ref().clone())
+        })
+    }
+}
+
+/// An accepted connection: the socket, and a [`Connection`] to cut it.
+pub struct Io {
+    inner: tokio::net::TcpStream,
+    conn: Connection,
+}
+
+impl Io {
+    fn new(tcp: tokio::net::TcpStream) -> std::io::Result<Io> {
+        let _ = tcp.set_nodelay(true);
+        let std = tcp.into_std()?;
+        let second = std.try_clone()?;
+        Ok(Io {
+            inner: tokio::net::TcpStream::from_std(std)?,
+            conn: Connection(Arc::new(second)),
+        })
+    }
+}
+
+impl Drop for Io {
+    fn drop(&mut self) {
+        // The second handle keeps the socket open: close it now, as dropping the socket
+        // alone would.
+        self.conn.cut();
+    }
+}
+
+impl tonic::transport::server::Connected for Io {
+    type ConnectInfo = Connection;
+    fn connect_info(&self) -> Connection {
+        self.conn.clone()
+    }
+}
+
+impl tokio::io::AsyncRead for Io {
+    fn poll_read(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_read(cx, buf)
+    }
+}
+
+impl tokio::io::AsyncWrite for Io {
+    fn poll_write(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_write(cx, buf)
+    }
+    fn poll_flush(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_flush(cx)
+    }
+    fn poll_shutdown(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_shutdown(cx)
+    }
+    fn poll_write_vectored(
+        self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        bufs: &[std::io::IoSlice<'_>],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::pin::Pin::new(&mut self.get_mut().inner).poll_write_vectored(cx, bufs)
+    }
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
+}
+
 /// HTTP/2 flow-control window of a stream, bytes (the clients use the same).
 pub const STREAM_WINDOW_BYTES: u32 = 8 << 20;
 /// HTTP/2 flow-control window of a connection, bytes.
@@ -190,7 +288,11 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     let mut builder = tonic::transport::Server::builder()
         .initial_stream_window_size(Some(STREAM_WINDOW_BYTES))
         .initial_connection_window_size(Some(CONNECTION_WINDOW_BYTES))
-        .http2_max_header_list_size(Some(MAX_HEADER_LIST_BYTES));
+        .http2_max_header_list_size(Some(MAX_HEADER_LIST_BYTES))
+        // A peer that no longer answers HTTP/2 pings is dropped (a dead machine, a cut
+        // network: TCP alone would keep its streams until the idle timeout).
+        .http2_keepalive_interval(Some(std::time::Duration::from_secs(60)))
+        .http2_keepalive_timeout(Some(std::time::Duration::from_secs(20)));
     if let Some(id) = tls {
         builder = builder
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
@@ -204,12 +306,9 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
                 let listener = tokio::net::TcpListener::from_std(listener)
                     .map_err(|e| ServerError::Transport(e.to_string()))?;
                 // Small answers must leave at once (no Nagle delay): nodelay on every
-                // accepted socket (the builder's own setting applies only to its own listener).
-                let incoming = TcpListenerStream::new(listener).map(|s| {
-                    s.inspect(|s| {
-                        let _ = s.set_nodelay(true);
-                    })
-                });
+                // accepted socket (the builder's own setting applies only to its own
+                // listener); each wrapped so that the server can cut it.
+                let incoming = TcpListenerStream::new(listener).map(|s| s.and_then(Io::new));
                 let serve = builder
                     .add_service(service)
                     .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));

@@ -58,6 +58,9 @@ pub struct Stats {
     pub unauthenticated: u64,
     /// Streams refused at `--max-streams`.
     pub streams_refused: u64,
+    /// Worlds being built now (at most `--max-concurrent-builds`, also while a build whose
+    /// request timed out finishes).
+    pub builds_running: usize,
 }
 
 struct Registry {
@@ -108,28 +111,69 @@ pub struct Built {
     reservation: Reservation,
 }
 
-/// A build: parse CreateWorld's settings, reserve the world's place, build it.
-pub struct Job(Box<dyn FnOnce() -> Result<Built, RequestError> + Send + 'static>);
+/// A build: parse CreateWorld's settings, reserve the world's place, build it; skipped if
+/// it starts after its deadline (its request was refused already).
+pub struct Job {
+    run: Box<dyn FnOnce() -> Result<Built, RequestError> + Send + 'static>,
+    deadline: std::time::Instant,
+}
 
 /// The builders (see the module docs).
 type Builders = BoxCloneSyncService<Job, Result<Built, RequestError>, BoxError>;
 
-fn builders(cfg: &ServerConfig) -> Builders {
+/// tower's layers queue, shed and time out the requests; the builds run on a pool of
+/// exactly `concurrent_builds` threads, so that a build whose request timed out (it keeps
+/// running: a build cannot be cancelled) never lets more than that run at once.
+fn builders(
+    cfg: &ServerConfig,
+    running: Arc<std::sync::atomic::AtomicUsize>,
+) -> Result<Builders, crate::ServerError> {
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.concurrent_builds())
+            .thread_name(|i| format!("finstab-build-{i}"))
+            .build()
+            .map_err(|e| {
+                crate::ServerError::Transport(format!("cannot start the builders: {e}"))
+            })?,
+    );
     let svc = tower::ServiceBuilder::new()
         .load_shed()
         .timeout(Duration::from_secs_f64(cfg.build_timeout_s))
         .buffer(cfg.max_queued_builds)
         .concurrency_limit(cfg.concurrent_builds())
-        .service_fn(|job: Job| async move {
-            Ok::<_, Infallible>(match tokio::task::spawn_blocking(job.0).await {
-                Ok(r) => r,
-                Err(e) => Err(RequestError::new(
-                    Code::Internal,
-                    format!("CreateWorld: the build failed ({e})"),
-                )),
-            })
+        .service_fn(move |job: Job| {
+            let (pool, running) = (Arc::clone(&pool), Arc::clone(&running));
+            async move {
+                let (tx, rx) = tokio::sync::oneshot::channel();
+                pool.spawn(move || {
+                    running.fetch_add(1, Ordering::SeqCst);
+                    let r = if std::time::Instant::now() >= job.deadline {
+                        Err(RequestError::new(
+                            Code::DeadlineExceeded,
+                            "CreateWorld: its deadline passed before a builder was free",
+                        ))
+                    } else {
+                        std::panic::catch_unwind(std::panic::AssertUnwindSafe(job.run))
+                            .unwrap_or_else(|_| {
+                                Err(RequestError::new(
+                                    Code::Internal,
+                                    "CreateWorld: the build panicked",
+                                ))
+                            })
+                    };
+                    running.fetch_sub(1, Ordering::SeqCst);
+                    let _ = tx.send(r);
+                });
+                Ok::<_, Infallible>(rx.await.unwrap_or_else(|_| {
+                    Err(RequestError::new(
+                        Code::Internal,
+                        "CreateWorld: the builder ended",
+                    ))
+                }))
+            }
         });
-    BoxCloneSyncService::new(svc)
+    Ok(BoxCloneSyncService::new(svc))
 }
 
 /// What every stream shares.
@@ -144,6 +188,7 @@ pub struct Shared {
     next_conn: AtomicU64,
     streams: Arc<Semaphore>,
     builders: Builders,
+    builds_running: Arc<std::sync::atomic::AtomicUsize>,
     stop: watch::Sender<bool>,
 }
 
@@ -154,6 +199,7 @@ impl Shared {
         let rng = ChaCha20Rng::try_from_rng(&mut rand::rngs::SysRng).map_err(|e| {
             crate::ServerError::Transport(format!("no entropy for world names: {e}"))
         })?;
+        let running = Arc::new(std::sync::atomic::AtomicUsize::new(0));
         Ok(Shared {
             limits: Arc::new(Limits::new(&cfg)),
             token,
@@ -168,7 +214,8 @@ impl Shared {
             names: Mutex::new(rng),
             next_conn: AtomicU64::new(1),
             streams: Arc::new(Semaphore::new(cfg.max_streams)),
-            builders: builders(&cfg),
+            builders: builders(&cfg, Arc::clone(&running))?,
+            builds_running: running,
             stop: watch::channel(false).0,
             cfg,
         })
@@ -183,6 +230,7 @@ impl Shared {
             connections: r.connections,
             unauthenticated: r.unauthenticated,
             streams_refused: r.streams_refused,
+            builds_running: self.builds_running.load(Ordering::SeqCst),
         }
     }
 
@@ -248,8 +296,15 @@ impl Drop for Conn {
         }
         r.connections -= 1;
         drop(r);
-        for w in gone {
-            w.destroy("destroyed: its owner's connection ended");
+        let destroy = move || {
+            for w in gone {
+                w.destroy("destroyed: its owner's connection ended");
+            }
+        };
+        // Large worlds are freed off the serving threads.
+        match tokio::runtime::Handle::try_current() {
+            Ok(rt) => drop(rt.spawn_blocking(destroy)),
+            Err(_) => destroy(),
         }
     }
 }
@@ -264,23 +319,47 @@ fn error_response(e: RequestError) -> EnvironmentResponse {
     }
 }
 
-/// Runs `f` on the world of `h`: on the stream's task for a small world, on a blocking
-/// thread for a large one (whose lock may also be held for a while by another stream).
+/// An answer: a payload to encode, or one encoded already (off the serving threads).
+pub enum Answer {
+    /// To be encoded on the stream's task (small answers).
+    Payload(Resp),
+    /// Encoded on a blocking thread (the answers of large worlds).
+    Encoded(bytes::Bytes),
+}
+
+/// The encoding of an answer.
+pub fn encode_answer(p: Resp) -> bytes::Bytes {
+    EnvironmentResponse { payload: Some(p) }
+        .encode_to_vec()
+        .into()
+}
+
+/// Runs `f` on the world of `h` and returns its answer (and `T`): on the stream's task for
+/// a small, cheap world (measured: see [`WorldHandle::inline`]), else on a blocking thread,
+/// which also encodes the answer (a large world's answers are megabytes, and its lock may be
+/// held for a while by another stream).
 async fn on_world<T: Send + 'static>(
     h: Arc<WorldHandle>,
-    f: impl FnOnce(&mut World) -> Result<T, RequestError> + Send + 'static,
-) -> Result<T, RequestError> {
-    let big = h.big();
-    let run = move || {
-        let mut g = h.lock()?;
-        f(&mut g)
-    };
-    if big {
-        tokio::task::spawn_blocking(run)
-            .await
-            .map_err(|e| RequestError::new(Code::Internal, format!("world: {e}")))?
+    f: impl FnOnce(&mut World) -> Result<(Resp, T), RequestError> + Send + 'static,
+) -> Result<(Answer, T), RequestError> {
+    if h.inline() {
+        let t0 = std::time::Instant::now();
+        let r = {
+            let mut g = h.lock()?;
+            f(&mut g)
+        };
+        h.took(u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX));
+        r.map(|(p, t)| (Answer::Payload(p), t))
     } else {
-        run()
+        tokio::task::spawn_blocking(move || {
+            let r = {
+                let mut g = h.lock()?;
+                f(&mut g)
+            };
+            r.map(|(p, t)| (Answer::Encoded(encode_answer(p)), t))
+        })
+        .await
+        .map_err(|e| RequestError::new(Code::Internal, format!("world: {e}")))?
     }
 }
 
@@ -308,10 +387,11 @@ impl Conn {
             .ok_or_else(|| RequestError::precondition("no world joined: send JoinWorld first"))
     }
 
-    async fn handle(&mut self, req: EnvironmentRequest) -> Result<Resp, RequestError> {
+    async fn handle(&mut self, req: EnvironmentRequest) -> Result<Answer, RequestError> {
+        let payload = |p: Resp| Ok(Answer::Payload(p));
         match req.payload {
             None => Err(RequestError::invalid("request: empty (no payload)")),
-            Some(Req::CreateWorld(c)) => self.create(c).await.map(Resp::CreateWorld),
+            Some(Req::CreateWorld(c)) => payload(Resp::CreateWorld(self.create(c).await?)),
             Some(Req::JoinWorld(j)) => {
                 if let Some(name) = j.settings.keys().next() {
                     return Err(RequestError::invalid(format!(
@@ -324,41 +404,50 @@ impl Conn {
                     ));
                 }
                 let w = self.world(&j.world_name)?;
-                let (specs, seq) = on_world(Arc::clone(&w), |g| {
-                    Ok((g.catalog.specs.clone(), Sequence::joined(g)))
+                let (answer, seq) = on_world(Arc::clone(&w), |g| {
+                    let specs = g.catalog.specs.clone();
+                    Ok((
+                        Resp::JoinWorld(JoinWorldResponse { specs: Some(specs) }),
+                        Sequence::joined(g),
+                    ))
                 })
                 .await?;
                 self.joined = Some(Joined { world: w, seq });
-                Ok(Resp::JoinWorld(JoinWorldResponse { specs: Some(specs) }))
+                Ok(answer)
             }
             Some(Req::Step(s)) => {
                 let j = self.joined()?;
                 let (mut seq, w) = (j.seq, Arc::clone(&j.world));
-                let (resp, seq) = on_world(w, move |g| {
+                let (answer, seq) = on_world(w, move |g| {
                     let r = g.step(&mut seq, &s.actions, &s.requested_observations)?;
-                    Ok((r, seq))
+                    Ok((Resp::Step(r), seq))
                 })
                 .await?;
                 self.joined()?.seq = seq;
-                Ok(Resp::Step(resp))
+                Ok(answer)
             }
             Some(Req::Reset(r)) => {
                 let w = Arc::clone(&self.joined()?.world);
-                let specs = on_world(w, move |g| {
+                let (answer, ()) = on_world(w, move |g| {
                     g.reset(&r.settings)?;
-                    Ok(g.catalog.specs.clone())
+                    let specs = g.catalog.specs.clone();
+                    Ok((Resp::Reset(ResetResponse { specs: Some(specs) }), ()))
                 })
                 .await?;
-                Ok(Resp::Reset(ResetResponse { specs: Some(specs) }))
+                Ok(answer)
             }
             Some(Req::ResetWorld(r)) => {
                 let w = self.world(&r.world_name)?;
-                on_world(w, move |g| g.reset(&r.settings)).await?;
-                Ok(Resp::ResetWorld(ResetWorldResponse {}))
+                let (answer, ()) = on_world(w, move |g| {
+                    g.reset(&r.settings)?;
+                    Ok((Resp::ResetWorld(ResetWorldResponse {}), ()))
+                })
+                .await?;
+                Ok(answer)
             }
             Some(Req::LeaveWorld(_)) => {
                 self.joined = None;
-                Ok(Resp::LeaveWorld(LeaveWorldResponse {}))
+                payload(Resp::LeaveWorld(LeaveWorldResponse {}))
             }
             Some(Req::DestroyWorld(d)) => {
                 let w = self.world(&d.world_name)?;
@@ -386,14 +475,14 @@ impl Conn {
                 };
                 self.owned.retain(|n| n != &d.world_name);
                 if removed {
-                    if w.big() {
+                    if w.inline() {
+                        w.destroy("destroyed");
+                    } else {
                         // Its memory is freed off the serving threads.
                         let _ = tokio::task::spawn_blocking(move || w.destroy("destroyed")).await;
-                    } else {
-                        w.destroy("destroyed");
                     }
                 }
-                Ok(Resp::DestroyWorld(DestroyWorldResponse {}))
+                payload(Resp::DestroyWorld(DestroyWorldResponse {}))
             }
             Some(Req::Extension(_)) => Err(RequestError::new(
                 Code::Unimplemented,
@@ -413,9 +502,10 @@ impl Conn {
             ));
         }
         let name = shared.new_name();
+        let deadline = std::time::Instant::now() + Duration::from_secs_f64(cfg.build_timeout_s);
         let job = {
             let (name, registry, cfg) = (name.clone(), Arc::clone(&shared.registry), cfg.clone());
-            Job(Box::new(move || {
+            let run = Box::new(move || {
                 // Parsing the configurations is part of the build: it never runs on the
                 // serving threads.
                 let s = parse_create(&c.settings, &cfg)?;
@@ -454,7 +544,8 @@ impl Conn {
                     shared: shared_world,
                     reservation,
                 })
-            }))
+            });
+            Job { run, deadline }
         };
         let built = match shared.builders.clone().oneshot(job).await {
             Ok(r) => r?,
@@ -491,14 +582,13 @@ impl Conn {
     }
 }
 
-/// An answer queued for the client, with the bytes it holds of the stream's budget.
-type Queued = (
-    Result<EnvironmentResponse, Status>,
-    Option<OwnedSemaphorePermit>,
-);
+/// An answer queued for the client (encoded), with the bytes it holds of the stream's
+/// budget.
+type Queued = (Result<bytes::Bytes, Status>, Option<OwnedSemaphorePermit>);
 
-/// The stream of answers: the budget an answer holds is released as tonic takes it.
-pub type Answers = Pin<Box<dyn Stream<Item = Result<EnvironmentResponse, Status>> + Send>>;
+/// The stream of answers: the budget an answer holds is released as tonic takes it; the
+/// stream's place among `--max-streams` is held as long as its answers can still be sent.
+pub type Answers = Pin<Box<dyn Stream<Item = Result<bytes::Bytes, Status>> + Send>>;
 
 /// What a stream's read ended with.
 enum Read {
@@ -508,8 +598,17 @@ enum Read {
     Idle,
 }
 
+/// How queueing an answer ended.
+enum Queue {
+    Queued,
+    /// The client is gone.
+    Gone,
+    /// The client read nothing for the idle timeout.
+    Stuck,
+}
+
 impl Shared {
-    /// Serves one stream (see the module docs).
+    /// Serves one stream (see the module docs); `conn` cuts its connection.
     pub async fn process(
         self: Arc<Self>,
         request: Request<Streaming<Inbound>>,
@@ -528,6 +627,7 @@ impl Shared {
                 self.cfg.max_streams, self.cfg.max_streams
             )));
         };
+        let cut = crate::serve::Connection::of(request.extensions());
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel::<Queued>(self.cfg.max_in_flight);
         lock(&self.registry).connections += 1;
@@ -537,8 +637,11 @@ impl Shared {
             owned: Vec::new(),
             joined: None,
         };
-        tokio::spawn(serve_stream(conn, inbound, tx, permit));
-        let answers = ReceiverStream::new(rx).map(|(answer, _budget)| answer);
+        tokio::spawn(serve_stream(conn, inbound, tx, cut));
+        let answers = ReceiverStream::new(rx).map(move |(answer, _budget)| {
+            let _place = &permit;
+            answer
+        });
         Ok(Response::new(Box::pin(answers)))
     }
 }
@@ -565,22 +668,38 @@ async fn read_next(inbound: &mut Streaming<Inbound>, idle: Option<Duration>) -> 
     }
 }
 
-/// Queues `resp` holding `size` bytes of `budget`; false if the client is gone or has read
-/// nothing for `idle`.
+/// Queues `answer` holding `size` bytes of `budget`.
 async fn queue_answer(
     tx: &mpsc::Sender<Queued>,
     budget: Arc<Semaphore>,
-    resp: EnvironmentResponse,
-    size: u32,
+    answer: bytes::Bytes,
     idle: Option<Duration>,
-) -> bool {
+    max: usize,
+) -> Queue {
+    let size = u32::try_from(answer.len().clamp(1, max)).unwrap_or(u32::MAX);
     let queue = async move {
         let permit = budget.acquire_many_owned(size).await.ok();
-        tx.send((Ok(resp), permit)).await.is_ok()
+        if tx.send((Ok(answer), permit)).await.is_ok() {
+            Queue::Queued
+        } else {
+            Queue::Gone
+        }
     };
     match idle {
-        Some(d) => tokio::time::timeout(d, queue).await.unwrap_or(false),
+        Some(d) => tokio::time::timeout(d, queue).await.unwrap_or(Queue::Stuck),
         None => queue.await,
+    }
+}
+
+/// Waits until the client has taken every queued answer (the whole budget is back), at
+/// most `idle`; false if it has not.
+async fn drained(budget: &Semaphore, max: usize, idle: Option<Duration>) -> bool {
+    let all = u32::try_from(max).unwrap_or(u32::MAX);
+    match idle {
+        Some(d) => tokio::time::timeout(d, budget.acquire_many(all))
+            .await
+            .is_ok(),
+        None => true,
     }
 }
 
@@ -588,12 +707,13 @@ async fn serve_stream(
     mut conn: Conn,
     mut inbound: Streaming<Inbound>,
     tx: mpsc::Sender<Queued>,
-    _stream_permit: OwnedSemaphorePermit,
+    cut: Option<crate::serve::Connection>,
 ) {
     let shared = Arc::clone(&conn.shared);
     let cfg = &shared.cfg;
     let idle = (cfg.idle_timeout_s > 0.0).then(|| Duration::from_secs_f64(cfg.idle_timeout_s));
-    let budget = Arc::new(Semaphore::new(cfg.max_queued_answer_bytes));
+    let max = cfg.max_queued_answer_bytes;
+    let budget = Arc::new(Semaphore::new(max));
     // A receiver subscribed after `stop` was sent still sees the value.
     let stop = shared.stop.subscribe();
     let stopping = |stop: &watch::Receiver<bool>| {
@@ -602,12 +722,17 @@ async fn serve_stream(
             let _ = stop.wait_for(|&s| s).await;
         }
     };
+    // Whether, once the stream ends, its client must still take its queued answers within
+    // the idle timeout (else its connection is cut: a client that reads nothing holds the
+    // memory of its answers).
+    let mut drain = true;
     loop {
         let read = read_next(&mut inbound, idle);
         let read = tokio::select! {
             biased;
             () = stopping(&stop) => {
                 let _ = tx.try_send((Err(shutting_down()), None));
+                drain = false;
                 break;
             }
             r = read => r,
@@ -632,41 +757,59 @@ async fn serve_stream(
                 break;
             }
         };
-        let resp = match msg {
-            Inbound::Refused(e) => error_response(e),
+        let answer = match msg {
+            Inbound::Refused(e) => error_response(e).encode_to_vec().into(),
             Inbound::Request(req) => {
                 let handled = tokio::select! {
                     biased;
                     () = stopping(&stop) => {
                         let _ = tx.try_send((Err(shutting_down()), None));
+                        drain = false;
                         break;
                     }
                     r = conn.handle(req) => r,
                 };
                 match handled {
-                    Ok(p) => EnvironmentResponse { payload: Some(p) },
-                    Err(e) => error_response(e),
+                    Ok(Answer::Payload(p)) => encode_answer(p),
+                    Ok(Answer::Encoded(b)) => b,
+                    Err(e) => error_response(e).encode_to_vec().into(),
                 }
             }
         };
         // Queue the answer within the stream's budget; a client that reads nothing for the
-        // idle timeout loses the stream, as an idle one does.
-        let size = resp.encoded_len().clamp(1, cfg.max_queued_answer_bytes);
-        let size = u32::try_from(size).unwrap_or(u32::MAX);
-        let queued = queue_answer(&tx, Arc::clone(&budget), resp, size, idle);
-        let ok = tokio::select! {
+        // idle timeout loses its connection, as an idle one loses its stream.
+        let queued = queue_answer(&tx, Arc::clone(&budget), answer, idle, max);
+        let queued = tokio::select! {
             biased;
             () = stopping(&stop) => {
                 let _ = tx.try_send((Err(shutting_down()), None));
-                false
+                drain = false;
+                break;
             }
-            ok = queued => ok,
+            q = queued => q,
         };
-        if !ok {
-            break; // the client is gone, reads nothing, or the server stops
+        match queued {
+            Queue::Queued => {}
+            Queue::Gone => {
+                drain = false;
+                break;
+            }
+            Queue::Stuck => {
+                if let Some(c) = &cut {
+                    c.cut();
+                }
+                drain = false;
+                break;
+            }
         }
     }
+    // The worlds are freed at once; the answers still queued must be taken in time.
     drop(conn);
+    if drain && !drained(&budget, max, idle).await {
+        if let Some(c) = &cut {
+            c.cut();
+        }
+    }
 }
 
 /// The service as tonic serves it: `/dm_env_rpc.v1.Environment/Process` with finstab's

@@ -5,6 +5,7 @@
 
 use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
 use finstab_core::{AutoresetMode, BatchEnv, Config, Seeds, StepInfo, ACT_DIM, MIN_PARALLEL_ENVS};
@@ -200,6 +201,8 @@ pub struct World {
     /// Counts the resets (Reset, ResetWorld): a stream whose [`Sequence`] saw an older
     /// count starts a new sequence at its next step.
     epoch: u64,
+    /// Small and cheap enough to run on the stream's task (see [`INLINE_MAX_NS`]).
+    inline: bool,
     infos: Vec<StepInfo>,
     actions: Vec<f64>,
     /// Set when a step panicked: every later request on the world is refused.
@@ -240,12 +243,22 @@ impl Sequence {
     }
 }
 
-/// Worlds of more envs than this are stepped, reset and built on blocking threads, never
-/// on the threads that serve requests; smaller ones (microseconds) on the stream's task.
+/// Worlds of more envs than this are stepped, reset and answered on blocking threads, never
+/// on the threads that serve requests.
 pub const INLINE_ENVS: usize = 64;
 
+/// A smaller world runs on the stream's task only if one step and one reset of it take less
+/// than this, ns (measured on a copy when it is built: its configuration may make a step of
+/// a few envs expensive — many substeps, wave components, a long preview).
+pub const INLINE_MAX_NS: u64 = 250_000;
+
+/// A world whose operation on the stream's task took longer than this, ns, runs on blocking
+/// threads from then on.
+pub const INLINE_DEMOTE_NS: u64 = 2_000_000;
+
 /// How the registry and the streams hold a world: what any request may read without the
-/// world's lock (name, owner, size), whether it was destroyed, and the world under its lock.
+/// world's lock (name, owner, size, where its work runs), whether it was destroyed, and the
+/// world under its lock.
 pub struct WorldHandle {
     /// Its name.
     pub name: String,
@@ -255,6 +268,7 @@ pub struct WorldHandle {
     pub shared: bool,
     /// Number of envs.
     pub num_envs: usize,
+    inline: AtomicBool,
     destroyed: OnceLock<String>,
     world: Mutex<Option<World>>,
 }
@@ -267,18 +281,28 @@ impl WorldHandle {
             owner,
             shared,
             num_envs: w.num_envs(),
+            inline: AtomicBool::new(w.inline),
             destroyed: OnceLock::new(),
             world: Mutex::new(Some(w)),
         }
     }
 
-    /// Whether its operations run on a blocking thread (more than [`INLINE_ENVS`] envs).
-    pub fn big(&self) -> bool {
-        self.num_envs > INLINE_ENVS
+    /// Whether its operations run on the stream's task (a small, cheap world) rather than
+    /// a blocking thread.
+    pub fn inline(&self) -> bool {
+        self.inline.load(Ordering::Relaxed)
+    }
+
+    /// An operation on the stream's task took `ns`: a slow one moves the world's work to
+    /// blocking threads for good.
+    pub fn took(&self, ns: u64) {
+        if ns > INLINE_DEMOTE_NS {
+            self.inline.store(false, Ordering::Relaxed);
+        }
     }
 
     /// Marks it destroyed (`why`): every later request on it is refused. Its memory is
-    /// freed now if nobody is using it, else by the next request that finds it destroyed.
+    /// freed now if nobody is using it, else when the request using it ends.
     pub fn destroy(&self, why: &str) {
         let _ = self.destroyed.set(why.to_string());
         if let Ok(mut g) = self.world.try_lock() {
@@ -297,25 +321,58 @@ impl WorldHandle {
             Some(w) => w.check()?,
             None => return Err(poisoned_err(&self.name, "destroyed")),
         }
-        Ok(WorldGuard(g))
+        Ok(WorldGuard {
+            world: g,
+            destroyed: &self.destroyed,
+        })
     }
 }
 
-/// A locked, usable world.
-pub struct WorldGuard<'a>(MutexGuard<'a, Option<World>>);
+/// A locked, usable world. If the world was destroyed while it was in use, the guard frees
+/// it when it drops.
+pub struct WorldGuard<'a> {
+    world: MutexGuard<'a, Option<World>>,
+    destroyed: &'a OnceLock<String>,
+}
+
+impl Drop for WorldGuard<'_> {
+    fn drop(&mut self) {
+        if self.destroyed.get().is_some() {
+            self.world.take();
+        }
+    }
+}
 
 impl std::ops::Deref for WorldGuard<'_> {
     type Target = World;
     fn deref(&self) -> &World {
-        // WorldHandle::lock returns a guard only over Some.
-        self.0.as_ref().unwrap_or_else(|| unreachable!())
+        // WorldHandle::lock returns a guard only over Some, and only drop takes it.
+        self.world.as_ref().unwrap_or_else(|| unreachable!())
     }
 }
 
 impl std::ops::DerefMut for WorldGuard<'_> {
     fn deref_mut(&mut self) -> &mut World {
-        self.0.as_mut().unwrap_or_else(|| unreachable!())
+        self.world.as_mut().unwrap_or_else(|| unreachable!())
     }
+}
+
+/// How long one step and one reset of a copy of `env` take, ns (the larger).
+fn probe_ns(env: &BatchEnv) -> u64 {
+    let Ok(mut copy) = env.try_clone() else {
+        return u64::MAX;
+    };
+    let zeros = vec![0.0; env.num_envs() * ACT_DIM];
+    let t0 = std::time::Instant::now();
+    let stepped = copy.step(&zeros).is_ok();
+    let step = t0.elapsed();
+    let t0 = std::time::Instant::now();
+    let reset = copy.reset(Seeds::Continue, None).is_ok();
+    let reset_t = t0.elapsed();
+    if !(stepped && reset) {
+        return u64::MAX;
+    }
+    u64::try_from(step.max(reset_t).as_nanos()).unwrap_or(u64::MAX)
 }
 
 impl World {
@@ -341,6 +398,7 @@ impl World {
             None => Seeds::Continue,
         };
         env.reset(seeds, None)?;
+        let inline = n <= INLINE_ENVS && probe_ns(&env) < INLINE_MAX_NS;
         let catalog = Arc::new(Catalog::new(n, &env.observation_bounds()));
         Ok(World {
             name,
@@ -348,6 +406,7 @@ impl World {
             catalog,
             mode: s.mode,
             epoch: 0,
+            inline,
             infos: Vec::new(),
             actions: vec![0.0; n * ACT_DIM],
             poisoned: None,
@@ -704,5 +763,46 @@ impl World {
             out.insert(uid, t);
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_world() -> World {
+        let s = parse_create(&HashMap::new(), &ServerConfig::default()).unwrap();
+        World::new("world-test".into(), s, 1).unwrap()
+    }
+
+    /// Where a world's work runs is measured when it is built: a small default world on the
+    /// stream's task, a world of few envs whose steps are costly on blocking threads.
+    #[test]
+    fn costly_small_worlds_are_not_inline() {
+        assert!(small_world().inline);
+        let mut settings = HashMap::new();
+        settings.insert(
+            "config".to_string(),
+            tensor::strings(
+                vec![r#"{"sim": {"substeps": 100}, "waves": {"components": 1024}}"#.into()],
+                &[],
+            ),
+        );
+        settings.insert("num_envs".to_string(), tensor::int64s(vec![64], &[]));
+        let s = parse_create(&settings, &ServerConfig::default()).unwrap();
+        let w = World::new("world-heavy".into(), s, 1).unwrap();
+        assert!(!w.inline);
+    }
+
+    /// A world destroyed while a request uses it is freed when that request ends, not
+    /// only by a later request.
+    #[test]
+    fn a_world_destroyed_in_use_is_freed_when_its_use_ends() {
+        let h = WorldHandle::new(small_world(), 1, true);
+        let g = h.lock().unwrap();
+        h.destroy("destroyed");
+        drop(g);
+        assert!(h.world.lock().unwrap().is_none());
+        assert!(h.lock().is_err());
     }
 }

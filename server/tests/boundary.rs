@@ -508,3 +508,160 @@ async fn streams_beyond_the_limit_are_refused_by_name() {
     c.create_join(HashMap::new()).await;
     server.shutdown().unwrap();
 }
+
+/// A client that half-closes its stream with answers queued and reads none of them (its
+/// stream's task ends, its answers would stay in the transport) has its connection cut after
+/// the idle timeout: its place among --max-streams comes back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_ended_with_unread_answers_is_cut_after_the_idle_timeout() {
+    let mut server = server(ServerConfig {
+        idle_timeout_s: 1.0,
+        max_streams: 1,
+        ..ServerConfig::default()
+    });
+    let addr = server.local_addr;
+    let mut c = Client::connect(addr).await;
+    let (_, specs) = c.create_join(one("num_envs", int(4096))).await;
+    let all: Vec<u64> = specs.observations.keys().copied().collect();
+    let step = encode(Req::Step(StepRequest {
+        actions: HashMap::new(),
+        requested_observations: all,
+    }));
+    for _ in 0..8 {
+        let _ = c.tx.try_send(step.clone());
+    }
+    let Client { tx, rx } = c;
+    drop(tx); // half-close; the answers are never read
+    let t0 = Instant::now();
+    let mut again = None;
+    while again.is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(8),
+            "the stream's place never came back"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        if let Ok(mut n) = Client::open(channel(addr).await).await {
+            let r = n
+                .try_raw(encode(Req::CreateWorld(CreateWorldRequest::default())))
+                .await;
+            if matches!(r, Ok(Resp::CreateWorld(_))) {
+                again = Some(n);
+            }
+        }
+    }
+    assert!(
+        t0.elapsed() > Duration::from_millis(800),
+        "{:?}",
+        t0.elapsed()
+    );
+    drop(rx);
+    server.shutdown().unwrap();
+}
+
+/// A world of few envs whose configuration makes a step expensive (many substeps and wave
+/// components, a long wave preview) is measured when built and runs on blocking threads:
+/// while two streams step such worlds without pause, a 1-env world's steps on a third
+/// stream never wait for one of their steps (on the serving threads they would wait behind
+/// whole steps).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn small_but_costly_worlds_run_off_the_serving_threads() {
+    let mut server = server(ServerConfig::default());
+    let addr = server.local_addr;
+    let heavy = r#"{"sim": {"substeps": 100}, "waves": {"components": 1024}}"#;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut slowest_heavy = Duration::ZERO;
+    let mut stepping = Vec::new();
+    for _ in 0..2 {
+        let mut settings = one("config", string(heavy));
+        settings.insert("num_envs".into(), int(64));
+        let mut h = Client::connect(addr).await;
+        let (_, hspecs) = h.create_join(settings).await;
+        let hstep = encode(Req::Step(StepRequest {
+            actions: HashMap::new(),
+            requested_observations: vec![uid(&hspecs, "observation")],
+        }));
+        for _ in 0..3 {
+            let t0 = Instant::now();
+            h.raw(hstep.clone()).await;
+            slowest_heavy = slowest_heavy.max(t0.elapsed());
+        }
+        let stop = std::sync::Arc::clone(&stop);
+        stepping.push(tokio::spawn(async move {
+            let mut n = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                h.raw(hstep.clone()).await;
+                n += 1;
+            }
+            n
+        }));
+    }
+    let mut light = Client::connect(addr).await;
+    let (_, specs) = light.create_join(HashMap::new()).await;
+    let step = encode(Req::Step(StepRequest {
+        actions: HashMap::new(),
+        requested_observations: vec![uid(&specs, "observation")],
+    }));
+    let mut worst = Duration::ZERO;
+    let t_end = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < t_end {
+        let t0 = Instant::now();
+        light.raw(step.clone()).await;
+        worst = worst.max(t0.elapsed());
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let mut heavy_steps = 0;
+    for s in stepping {
+        heavy_steps += s.await.unwrap();
+    }
+    eprintln!(
+        "a costly 64-env step takes up to {slowest_heavy:?}; {heavy_steps} of them meanwhile; \
+         a 1-env step's worst {worst:?}"
+    );
+    assert!(
+        slowest_heavy > Duration::from_millis(8),
+        "not costly: {slowest_heavy:?}"
+    );
+    assert!(heavy_steps > 10);
+    assert!(
+        worst < slowest_heavy / 2 && worst < Duration::from_millis(100),
+        "{worst:?}"
+    );
+    server.shutdown().unwrap();
+}
+
+/// Builds whose requests time out keep running (a build cannot be cancelled), but never
+/// more than --max-concurrent-builds at once, and the ones that start after their deadline
+/// are skipped.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn timed_out_builds_never_exceed_the_concurrency_limit() {
+    let mut server = server(ServerConfig {
+        max_concurrent_builds: 1,
+        build_timeout_s: 0.2,
+        ..ServerConfig::default()
+    });
+    let addr = server.local_addr;
+    let slow = encode(Req::CreateWorld(CreateWorldRequest {
+        settings: one("_test_build_sleep_ms", int(400)),
+    }));
+    let mut clients = Vec::new();
+    for _ in 0..4 {
+        let mut c = Client::connect(addr).await;
+        c.send_raw(slow.clone()).await;
+        clients.push(c);
+    }
+    let t0 = Instant::now();
+    let mut most = 0;
+    while t0.elapsed() < Duration::from_millis(1500) {
+        most = most.max(server.stats().builds_running);
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    for c in &mut clients {
+        let r = c.answer().await.unwrap().unwrap().payload.unwrap();
+        let (code, msg) = refusal(&r).expect("refused");
+        assert_eq!(code, Code::DeadlineExceeded as i32, "{msg}");
+    }
+    assert_eq!(most, 1, "builds ran at once: {most}");
+    wait_for("the builds to end", || server.stats().builds_running == 0).await;
+    assert_eq!(server.stats().envs, 0);
+    server.shutdown().unwrap();
+}

@@ -63,6 +63,7 @@ def test_a_different_episode_or_a_missing_seed_is_refused() -> None:
     assert BoundPolicy(1, SHORT, options={"max_iterations": 5}).options["max_iterations"] == 5
 
 
+@pytest.mark.slow
 def test_the_evaluate_command_runs_the_bound_and_reports_the_gap(tmp_path, capsys) -> None:
     from finstab.__main__ import main
 
@@ -75,6 +76,7 @@ def test_the_evaluate_command_runs_the_bound_and_reports_the_gap(tmp_path, capsy
     assert (tmp_path / "ev" / "evaluation_episode.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_mpc_previews_the_waves_between_the_reference_and_the_bound() -> None:
     from finstab.baselines import MpcPolicy
 
@@ -102,6 +104,7 @@ def test_mpc_previews_the_waves_between_the_reference_and_the_bound() -> None:
         predictor("mpc", cfg)
 
 
+@pytest.mark.slow
 def test_mpc_wave_plans_with_the_wave_preview_alone() -> None:
     """``mpc-wave`` is ``MpcPolicy`` with ``uncertainty_preview`` 0: its plans take f = 0, so
     it falls below ``mpc`` where f is on and equals it bit for bit where f is 0; through the

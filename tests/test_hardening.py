@@ -352,6 +352,7 @@ def test_sb3_logs_episode_statistics_without_vecmonitor() -> None:
     assert all(set(e) == {"r", "l", "t"} and e["l"] == 50 for e in model.ep_info_buffer)
 
 
+@pytest.mark.slow
 def test_rl_zoo_trains_with_the_shipped_hyperparameter_file(tmp_path) -> None:
     """RL Baselines3 Zoo's documented usage with the file finstab ships, shortened."""
     pytest.importorskip("rl_zoo3")

@@ -337,6 +337,7 @@ def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> Non
     assert PPO.load(tmp_path / "hist" / "model.zip", device="cpu").observation_space.shape == (11 * 4,)
 
 
+@pytest.mark.slow
 def test_forecast_fold_turns_a_preview_policy_into_one_over_the_history(tmp_path) -> None:
     """``baselines/scripts/forecast_fold.py``: a ridge forecast of the wave preview from the
     history, folded into a preview policy's first layers, gives a PPO model over the history

@@ -14,6 +14,7 @@ pytest.importorskip("mypy")
 PKG = Path(__file__).resolve().parents[1] / "py-bindings" / "python"
 
 
+@pytest.mark.slow
 def test_stubtest_core() -> None:
     env = dict(os.environ, MYPYPATH=str(PKG))
     r = subprocess.run(
@@ -25,6 +26,7 @@ def test_stubtest_core() -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+@pytest.mark.slow
 def test_package_type_checks() -> None:
     r = subprocess.run(
         [sys.executable, "-m", "mypy", "--strict", "--ignore-missing-imports", "--no-error-summary", str(PKG / "finstab")],

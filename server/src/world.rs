@@ -357,22 +357,30 @@ impl std::ops::DerefMut for WorldGuard<'_> {
     }
 }
 
-/// How long one step and one reset of a copy of `env` take, ns (the larger).
+/// How long one step and one reset of a copy of `env` take, ns (the larger; the faster of
+/// two tries each, so that the first touch of the copy's memory does not count).
 fn probe_ns(env: &BatchEnv) -> u64 {
     let Ok(mut copy) = env.try_clone() else {
         return u64::MAX;
     };
     let zeros = vec![0.0; env.num_envs() * ACT_DIM];
-    let t0 = std::time::Instant::now();
-    let stepped = copy.step(&zeros).is_ok();
-    let step = t0.elapsed();
-    let t0 = std::time::Instant::now();
-    let reset = copy.reset(Seeds::Continue, None).is_ok();
-    let reset_t = t0.elapsed();
-    if !(stepped && reset) {
-        return u64::MAX;
+    let mut best = [u64::MAX; 2];
+    for _ in 0..2 {
+        let t0 = std::time::Instant::now();
+        if copy.step(&zeros).is_err() {
+            return u64::MAX;
+        }
+        let step = t0.elapsed();
+        let t0 = std::time::Instant::now();
+        if copy.reset(Seeds::Continue, None).is_err() {
+            return u64::MAX;
+        }
+        let reset = t0.elapsed();
+        for (b, d) in best.iter_mut().zip([step, reset]) {
+            *b = (*b).min(u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        }
     }
-    u64::try_from(step.max(reset_t).as_nanos()).unwrap_or(u64::MAX)
+    best[0].max(best[1])
 }
 
 impl World {

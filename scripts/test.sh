@@ -47,8 +47,9 @@ cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo clippy -p finstab-core --no-default-features --all-targets --quiet -- -D warnings  # the core without the renderer
 stage "2/9 cargo doc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
-stage "3/9 Rust tests of the workspace (cargo test --workspace)"
-cargo test --workspace --quiet
+stage "3/9 Rust tests of the workspace (cargo test --workspace; the examples are clippy's)"
+cargo test --workspace --quiet --lib --bins --tests
+cargo test --workspace --quiet --doc
 # Short smokes of the safety soak (full run: --example soak, 1e7 steps) and of the criterion
 # benchmark of the core (full run: cargo bench -p finstab-core).
 stage "4/9 smoke of the safety soak"

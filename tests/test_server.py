@@ -895,7 +895,7 @@ def test_bad_tls_files_and_tokens_are_refused_at_start_by_name(tmp_path: Any) ->
     junk.write_text("not a certificate\n")
     with pytest.raises(ValueError, match="--tls-cert: .*junk.pem: no certificate in it"):
         Server(address="127.0.0.1:0", tls_cert=str(junk), tls_key=str(junk))
-    # A key that does not match its certificate: server/tests/boundary.rs (rcgen).
+    # A key that does not match its certificate: server/tests/suite/boundary.rs (rcgen).
     token = tmp_path / "token"
     token.write_text("ключ-доступа-0123456789")
     with pytest.raises(ValueError, match="--token-file: .*printable ASCII"):

@@ -17,7 +17,7 @@
 //! V̇ = −s(ε + d) − η|s| outside the boundary layer (25): s is driven into |s| ≤ Δ when
 //! η > |ε + d|, and Ŵ stays bounded. The signs above were checked against this derivation
 //! and the env's model (a positive pair angle makes a negative roll moment, so b0 < 0);
-//! `tests/lyapunov.rs` checks the argument numerically.
+//! `tests/suite/lyapunov.rs` checks the argument numerically.
 //!
 //! Obstacle modes ([`crate::Mode`]): the command u goes to both pairs (`rbf`), or each pair is
 //! held in its allowed interval (`avoid`, (18)), or the other pair takes up the lost moment

@@ -2,7 +2,7 @@
 //! scenarios of the `checksum` test, which pins them), to check that a change of layout or
 //! an optimisation changes no bit: `cargo run --release -p finstab-core --example checksum
 //! [threads]`.
-#[path = "../tests/common/checksum.rs"]
+#[path = "../tests/suite/common/checksum.rs"]
 mod checksum;
 
 use finstab_core::AutoresetMode;

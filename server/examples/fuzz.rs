@@ -1,4 +1,4 @@
-//! The long run of the protocol fuzzer (`tests/common/fuzz.rs`) against a `finstab-server`
+//! The long run of the protocol fuzzer (`tests/suite/common/fuzz.rs`) against a `finstab-server`
 //! process on loopback: random well-formed and malformed requests of every kind and chaos
 //! streams, checking after every batch that the server lives, serves a fresh client, and
 //! that a world matches its twin. Reports the requests sent, the crashes (0), and the
@@ -8,9 +8,9 @@
 //! cargo build --release -p finstab-server
 //! cargo run --release -p finstab-server --example fuzz -- [SECONDS] [SEED]
 //! ```
-//! (defaults 600 s, seed 1; `FINSTAB_SERVER_BINARY=PATH` runs it against another binary). The smoke in the test suite is `tests/fuzz.rs`.
+//! (defaults 600 s, seed 1; `FINSTAB_SERVER_BINARY=PATH` runs it against another binary). The smoke in the test suite is `tests/suite/fuzz.rs`.
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/suite/common/mod.rs"]
 mod common;
 
 use std::io::{BufRead, BufReader};

@@ -1,16 +1,16 @@
 //! The stall benchmark of issue 26: a 1-env Step's latency on a `finstab-server` process,
 //! alone and while other clients send worst-case configurations within every limit (the
 //! costliest texts to read packed into the largest messages, and the largest valid world;
-//! see `tests/common/attack.rs`), then the time the server takes to exit on SIGTERM during
+//! see `tests/suite/common/attack.rs`), then the time the server takes to exit on SIGTERM during
 //! the attack.
 //!
 //! ```sh
 //! cargo build --release -p finstab-server
 //! cargo run --release -p finstab-server --example stall -- [SECONDS] [ATTACKERS]
 //! ```
-//! (defaults 20 s, 3 attacking streams; `FINSTAB_SERVER_BINARY=PATH` measures another binary). The guard in the test suite is `tests/stall.rs`.
+//! (defaults 20 s, 3 attacking streams; `FINSTAB_SERVER_BINARY=PATH` measures another binary). The guard in the test suite is `tests/suite/stall.rs`.
 
-#[path = "../tests/common/mod.rs"]
+#[path = "../tests/suite/common/mod.rs"]
 mod common;
 
 use std::collections::HashMap;

@@ -2,7 +2,7 @@
 //! counts; a batch env equals single envs seeded s + i; the three autoreset modes; bad
 //! input is refused with typed errors and leaves the state unchanged.
 
-mod common;
+use crate::common;
 
 use common::{action, snapshot, Snapshot};
 use finstab_core::{AutoresetMode, BatchEnv, Config, EnvError, Sampled, Seeds, ACT_DIM, OBS_DIM};

@@ -1,10 +1,10 @@
-//! A short smoke of the protocol fuzzer (`tests/common/fuzz.rs`) against a server in this
+//! A short smoke of the protocol fuzzer (`tests/suite/common/fuzz.rs`) against a server in this
 //! process: thousands of random well-formed and malformed requests and chaos streams; the
 //! server lives, serves a fresh client after every batch, its world matches a twin that
 //! saw only what it accepted, and no world or stream is left behind. The long run is the
 //! `fuzz` example (docs/serving.md).
 
-mod common;
+use crate::common;
 
 use std::time::Duration;
 
@@ -13,6 +13,7 @@ use finstab_server::ServerConfig;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_protocol_fuzzer_finds_nothing() {
+    let _machine = crate::common::alone().await;
     let cfg = ServerConfig {
         idle_timeout_s: 30.0,
         ..ServerConfig::default()

@@ -4,7 +4,7 @@
 //! shutdown ends every stream at once, saying so; TLS files are checked at start. Every test
 //! talks to the server on loopback, every wait bounded.
 
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -118,6 +118,7 @@ fn world_settings() -> HashMap<String, Tensor> {
 /// the field, in microseconds, without the memory; the world is as its twin.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn declared_shapes_never_decide_an_allocation() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig::default());
     let mut c = Client::connect(server.local_addr).await;
     let mut twin = Client::connect(server.local_addr).await;
@@ -185,6 +186,7 @@ fn wrap(tag: u8, body: &[u8]) -> Vec<u8> {
 /// error answer naming the cause; the stream reads on, the world is as its twin.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_requests_cost_one_answer_and_the_stream_reads_on() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig::default());
     let mut c = Client::connect(server.local_addr).await;
     let mut twin = Client::connect(server.local_addr).await;
@@ -293,6 +295,7 @@ async fn malformed_requests_cost_one_answer_and_the_stream_reads_on() {
 /// and a slow build never delays another stream's step.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn world_builds_are_bounded_named_and_off_the_serving_threads() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig {
         max_concurrent_builds: 1,
         max_queued_builds: 1,
@@ -369,6 +372,7 @@ async fn world_builds_are_bounded_named_and_off_the_serving_threads() {
 /// as an idle client does (idle = no progress in reading).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_client_that_reads_nothing_loses_its_world_after_the_idle_timeout() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig {
         idle_timeout_s: 1.0,
         ..ServerConfig::default()
@@ -402,6 +406,7 @@ async fn a_client_that_reads_nothing_loses_its_world_after_the_idle_timeout() {
 /// whatever it was waiting for, and returns within SHUTDOWN_GRACE_S.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_ends_every_stream_at_once_saying_so() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig::default());
     let mut idle = Client::connect(server.local_addr).await;
     idle.create_join(HashMap::new()).await;
@@ -431,6 +436,7 @@ async fn shutdown_ends_every_stream_at_once_saying_so() {
 /// certificate's, a file that is no key; each refusal names the flag and the file.
 #[test]
 fn tls_files_are_checked_at_start_by_name() {
+    let _machine = crate::common::shared_blocking();
     let dir = std::env::temp_dir().join(format!("finstab-tls-check-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mine = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
@@ -477,6 +483,7 @@ fn tls_files_are_checked_at_start_by_name() {
 /// Streams beyond --max-streams are refused naming it, and counted.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn streams_beyond_the_limit_are_refused_by_name() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig {
         max_streams: 3,
         ..ServerConfig::default()
@@ -514,6 +521,7 @@ async fn streams_beyond_the_limit_are_refused_by_name() {
 /// the idle timeout: its place among --max-streams comes back.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stream_ended_with_unread_answers_is_cut_after_the_idle_timeout() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig {
         idle_timeout_s: 1.0,
         max_streams: 1,
@@ -565,6 +573,7 @@ async fn a_stream_ended_with_unread_answers_is_cut_after_the_idle_timeout() {
 /// whole steps).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn small_but_costly_worlds_run_off_the_serving_threads() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig::default());
     let addr = server.local_addr;
     let heavy = r#"{"sim": {"substeps": 100}, "waves": {"components": 1024}}"#;
@@ -634,6 +643,7 @@ async fn small_but_costly_worlds_run_off_the_serving_threads() {
 /// are skipped.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn timed_out_builds_never_exceed_the_concurrency_limit() {
+    let _machine = crate::common::shared().await;
     let mut server = server(ServerConfig {
         max_concurrent_builds: 1,
         build_timeout_s: 0.2,

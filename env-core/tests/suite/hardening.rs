@@ -1,7 +1,7 @@
 //! Bad input at the core's edges: configurations that would be read wrongly or not at all,
 //! sizes beyond the documented limits, a blown-up env's recovery, and snapshots.
 
-mod common;
+use crate::common;
 
 use finstab_core::config::{self, MAX_CONFIG_BYTES};
 use finstab_core::{

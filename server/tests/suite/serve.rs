@@ -73,6 +73,7 @@ fn uid(specs: &ActionObservationSpecs, name: &str) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_world_steps_exactly_as_the_batch_in_process() {
+    let _machine = crate::common::shared().await;
     let mut server = finstab_server::start(ServerConfig {
         address: "127.0.0.1:0".into(),
         ..ServerConfig::default()
@@ -164,6 +165,7 @@ async fn a_world_steps_exactly_as_the_batch_in_process() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tls_serves_clients_that_trust_its_certificate() {
+    let _machine = crate::common::shared().await;
     let dir = std::env::temp_dir().join(format!("finstab-tls-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
@@ -216,6 +218,7 @@ async fn tls_serves_clients_that_trust_its_certificate() {
 
 #[test]
 fn the_binary_prints_its_address_and_stops_on_sigterm() {
+    let _machine = crate::common::shared_blocking();
     let mut child = Command::new(env!("CARGO_BIN_EXE_finstab-server"))
         .args(["--address", "127.0.0.1:0", "--max-envs", "32"])
         .stdout(Stdio::piped())
@@ -253,6 +256,7 @@ fn the_binary_prints_its_address_and_stops_on_sigterm() {
 
 #[test]
 fn the_binary_refuses_a_public_address_without_a_token() {
+    let _machine = crate::common::shared_blocking();
     let out = Command::new(env!("CARGO_BIN_EXE_finstab-server"))
         .args(["--address", "0.0.0.0:0"])
         .output()

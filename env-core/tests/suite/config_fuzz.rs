@@ -2,7 +2,7 @@
 //! without the state becoming non-finite, whatever the actions. Cases: perturbations of
 //! every numeric key of every preset (scaled by 10^±6, sign flips, fresh magnitudes), several
 //! keys at once. `FINSTAB_FUZZ_CASES` sets the number of cases (default 400, a CI smoke;
-//! `FINSTAB_FUZZ_CASES=20000 cargo test --release -p finstab-core --test config_fuzz` for a
+//! `FINSTAB_FUZZ_CASES=20000 cargo test --release -p finstab-core --test suite config_fuzz::` for a
 //! long run).
 
 use finstab_core::{AutoresetMode, BatchEnv, Config, EnvError, Seeds, ACT_DIM, PRESETS};

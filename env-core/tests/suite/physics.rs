@@ -2,7 +2,7 @@
 //! the control step, the right-hand side written out here independently of the crate), the
 //! linear natural period, the static heel equation, and RK4's convergence order.
 
-mod common;
+use crate::common;
 
 use common::{calm, run_constant};
 use finstab_core::config::{Config, G_STD, KNOT_M_S};

@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+pub mod checksum;
+
 use finstab_core::config::{Arrivals, Spectrum};
 use finstab_core::{AutoresetMode, BatchEnv, Config, Sampled, Seeds, ACT_DIM};
 

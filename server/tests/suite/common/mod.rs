@@ -16,6 +16,27 @@ use tokio::sync::mpsc;
 use tonic::codec::{DecodeBuf, Decoder, EncodeBuf, Encoder};
 use tonic::Status;
 
+/// The machine, as the tests of one binary share it: the tests that measure time or load both
+/// cores (the stall guard, the fuzz smoke) hold it alone, every other test holds it shared, so
+/// that a timed test never runs beside a load and the light ones still run side by side.
+static MACHINE: std::sync::LazyLock<tokio::sync::RwLock<()>> =
+    std::sync::LazyLock::new(|| tokio::sync::RwLock::new(()));
+
+/// Waits until no other test runs and holds the machine until the guard drops.
+pub async fn alone() -> tokio::sync::RwLockWriteGuard<'static, ()> {
+    MACHINE.write().await
+}
+
+/// Waits until no test holds the machine alone; holds it shared until the guard drops.
+pub async fn shared() -> tokio::sync::RwLockReadGuard<'static, ()> {
+    MACHINE.read().await
+}
+
+/// [`shared`] for a test that runs outside an async runtime.
+pub fn shared_blocking() -> tokio::sync::RwLockReadGuard<'static, ()> {
+    MACHINE.blocking_read()
+}
+
 /// How long any answer may take in a test.
 pub const WAIT: Duration = Duration::from_secs(10);
 

@@ -4,7 +4,7 @@
 //! wave ahead, both bit-identical for any thread count and batch split; the plain
 //! observation stays the first 11 entries; bad keys are refused by name.
 
-mod common;
+use crate::common;
 
 use common::{action, snapshot};
 use finstab_core::config::HistoryPadding;

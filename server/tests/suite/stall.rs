@@ -4,7 +4,7 @@
 //! still returns within its documented time. The benchmark with the numbers is
 //! `cargo run --release -p finstab-server --example stall` (docs/serving.md).
 
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -19,6 +19,7 @@ use finstab_server::ServerConfig;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn worst_case_configurations_do_not_stall_another_clients_steps() {
+    let _machine = crate::common::alone().await;
     let cfg = ServerConfig::default();
     let mut server = server(cfg.clone());
     let addr = server.local_addr;

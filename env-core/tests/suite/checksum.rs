@@ -4,8 +4,7 @@
 //! any bit of any observation, reward or info fails here; a deliberate change of the physics
 //! must update the table (and say why in its commit).
 
-#[path = "common/checksum.rs"]
-mod checksum;
+use crate::common::checksum;
 
 use finstab_core::AutoresetMode;
 

@@ -7,7 +7,7 @@
 //! batch it checks that the server lives, answers a fresh client, and that the world and its
 //! twin are bit-identical.
 //!
-//! The smoke in the test suite is `tests/fuzz.rs`; the long run, against a server process, is
+//! The smoke in the test suite is `tests/suite/fuzz.rs`; the long run, against a server process, is
 //! `cargo run --release -p finstab-server --example fuzz -- SECONDS` (docs/serving.md).
 #![allow(dead_code)]
 

@@ -7,6 +7,15 @@ from typing import Any
 import numpy as np
 import pytest
 
+try:  # the test extras; the core's tests run without them
+    import torch
+except ImportError:  # pragma: no cover
+    pass
+else:
+    # One torch thread, as `finstab train` and the RLlib workers use: the networks here are
+    # small, and torch's default of a thread per core makes each update several times slower.
+    torch.set_num_threads(1)
+
 
 def busy_config() -> dict[str, Any]:
     """Short episodes, frequent obstacles, random seas and some capsizes: many autoresets."""

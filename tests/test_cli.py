@@ -154,6 +154,8 @@ MISTAKES = [
     (TRAIN + ["-i", "{d}/sac/model.zip"], "-i/--trained-agent: {d}/sac/model.zip is a sac model, not ppo"),
     (TRAIN + ["--num-env-runners", "2"], "--num-env-runners: only with --backend rllib"),
     (TRAIN + ["--backend", "rllib", "-i", "{d}/x.zip"], "-i/--trained-agent: only with --backend sb3"),
+    (TRAIN + ["--backend", "rllib", "--torch-threads", "2"], "--torch-threads: only with --backend sb3"),
+    (TRAIN + ["--torch-threads", "0"], "argument --torch-threads: 0 is not a positive"),
     (["train", "--algo", "td3", "--backend", "rllib", "--out", "x"], "--algo: 'td3' is not offered by the rllib backend"),
     (TRAIN + ["--backend", "rllib", "--num-env-runners", "-1"], "argument --num-env-runners: -1 is not a non-negative"),
     (TRAIN + ["--backend", "rllib", "--envs-per-runner", "0"], "argument --envs-per-runner: 0 is not a positive integer"),

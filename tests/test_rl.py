@@ -28,9 +28,13 @@ def short_config(tmp_path_factory) -> str:
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "sac", "td3", "ppo_lstm"])
 def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
+    import torch
+
+    threads = torch.get_num_threads()
     out = tmp_path / algo
-    hp = ["n_envs=4"] + (["n_steps=256", "batch_size=256"] if algo.startswith("ppo")
-                         else ["learning_starts=200", "buffer_size=5000"])
+    # CI-sized: the plumbing of every algorithm, not its learning (fewer updates per step).
+    hp = ["n_envs=4"] + (["n_steps=256", "batch_size=256", "n_epochs=3"] if algo.startswith("ppo")
+                         else ["learning_starts=200", "buffer_size=5000", "gradient_steps=1"])
     assert main(["train", "--algo", algo, "--timesteps", "2048", "--config", short_config, "--out", str(out),
                  "--no-progress", "--eval-episodes", "2", "--hyperparams", *hp]) == 0
     for f in ("model.zip", "best_model.zip", "vecnormalize.pkl", "run.json", "evaluations.npz"):
@@ -46,6 +50,8 @@ def test_train_cli_runs_every_algorithm(algo, short_config, tmp_path) -> None:
     assert any((out / "checkpoints").iterdir()), "checkpoints"
     run = json.loads((out / "run.json").read_text())
     assert run["algo"] == algo and run["timesteps"] >= 2048 and run["wall_s"] > 0
+    # One torch thread while training (the default), the caller's setting back afterwards.
+    assert run["torch_threads"] == 1 and torch.get_num_threads() == threads
     assert len(run["eval_mean_return"]) >= 1
     # The saved model evaluates through the CLI, beside the built-in policies.
     ev = tmp_path / "eval"

@@ -185,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("-i", "--trained-agent", default=None, metavar="MODEL.zip",
                    help="continue from a saved model of the same algo (its weights, architecture and VecNormalize "
                         "statistics; RL Zoo's flag; sb3 backend only)")
+    t.add_argument("--torch-threads", type=positive_int, default=None,
+                   help="torch threads while training (sb3 backend; default 1, the fastest for these small networks)")
     e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
     e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3) or RUN/policy (RLlib) (several "
@@ -429,6 +431,8 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.trained_agent is not None:
                 q.error("-i/--trained-agent: only with --backend sb3")
+            if args.torch_threads is not None:
+                q.error("--torch-threads: only with --backend sb3 (RLlib's workers use one torch thread each)")
             if args.algo not in rllib.ALGOS:
                 q.error(f"--algo: {args.algo!r} is not offered by the rllib backend ({', '.join(rllib.ALGOS)})")
         else:
@@ -459,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
                 info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
                              constraint=args.constraint, eval_episodes=args.eval_episodes,
                              progress_bar=not args.no_progress, tensorboard=not args.no_tensorboard, overrides=over,
-                             trained_agent=args.trained_agent)
+                             trained_agent=args.trained_agent, torch_threads=args.torch_threads or 1)
             except ValueError as e:
                 return _argument_error(cmd, e)
         print(f"{args.algo}: {info['timesteps']} steps in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")

@@ -217,6 +217,7 @@ def train(
     verbose: int = 0,
     overrides: dict[str, Any] | None = None,
     trained_agent: str | Path | None = None,
+    torch_threads: int | None = 1,
 ) -> dict[str, Any]:
     """Trains ``algo`` and writes ``model.zip``, ``best_model.zip``, ``vecnormalize.pkl``,
     ``run.json`` (settings, wall time, final evaluation), ``evaluations.npz``, ``tb/`` and
@@ -227,7 +228,12 @@ def train(
     ``VecNormalize`` statistics (found by :func:`finstab.policies.model_files`; required when
     normalising) are loaded, its network architecture is kept (``policy_kwargs`` is not
     read), and the other hyperparameters, schedules included, apply afresh over
-    ``timesteps``. The config must give the observation the model was trained on."""
+    ``timesteps``. The config must give the observation the model was trained on.
+
+    ``torch_threads``: torch's intra-op threads while training (default 1, the fastest for
+    networks of this size: an SAC update here is several times slower on torch's default of
+    one thread per core; None keeps torch's setting). Restored when training ends."""
+    import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecNormalize
@@ -240,6 +246,9 @@ def train(
         raise ValueError(f"timesteps: {timesteps} must be at least 1")
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes: {eval_episodes} must be at least 1")
+    if torch_threads is not None and (isinstance(torch_threads, bool) or not isinstance(torch_threads, int)
+                                      or torch_threads < 1):
+        raise ValueError(f"torch_threads: {torch_threads!r} must be a positive int or None")
     src: Path | None = None
     src_vn: Path | None = None
     if trained_agent is not None:
@@ -313,9 +322,16 @@ def train(
                 save_vecnormalize=normalize,
             )
         )
+    threads_before = torch.get_num_threads()
+    if torch_threads is not None:
+        torch.set_num_threads(torch_threads)
     t0 = time.perf_counter()
-    model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=progress_bar, tb_log_name=algo)
-    wall = time.perf_counter() - t0
+    try:
+        model.learn(total_timesteps=total, callback=CallbackList(callbacks), progress_bar=progress_bar,
+                    tb_log_name=algo)
+    finally:
+        wall = time.perf_counter() - t0
+        torch.set_num_threads(threads_before)
     model.save(out / "model.zip")
     if normalize:
         env.save(str(out / "vecnormalize.pkl"))
@@ -329,6 +345,7 @@ def train(
         "config": cfg,
         "hyperparams": {k: (repr(v) if not isinstance(v, (int, float, str, bool)) else v) for k, v in hp.items()},
         "normalize": normalize,
+        "torch_threads": torch_threads,
         "trained_agent": None if src is None else str(src),
         "eval_timesteps": [] if ev is None else ev["timesteps"].tolist(),
         "eval_mean_return": [] if ev is None else ev["results"].mean(axis=1).tolist(),

@@ -41,6 +41,27 @@ if [[ $quick == 1 ]]; then
     exit 0
 fi
 
+# The test extras (torch and ray among them: ~7 GB installed, minutes of download on a fresh
+# machine) install in the background while cargo builds; stage 6 waits for them, then builds
+# the extension. (Python 3.10 has no tomllib: there stage 6 installs them.)
+mapfile -t extras < <(python - <<'EOF'
+try:
+    import tomllib
+except ImportError:
+    raise SystemExit(0)
+with open("pyproject.toml", "rb") as f:
+    project = tomllib.load(f)["project"]
+print("\n".join(project["dependencies"] + project["optional-dependencies"]["dev"]))
+EOF
+)
+extras_log=$(mktemp)
+extras_pid=""
+if ((${#extras[@]})); then
+    python -m pip install --quiet --disable-pip-version-check "${extras[@]}" > "$extras_log" 2>&1 &
+    extras_pid=$!
+    trap 'kill "$extras_pid" 2> /dev/null || true' EXIT
+fi
+
 stage "1/9 cargo fmt --check, clippy (with and without the renderer)"
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
@@ -57,6 +78,11 @@ cargo run --release --quiet -p finstab-core --example soak -- 200000 64
 stage "5/9 smoke of the criterion benchmark"
 cargo bench --quiet -p finstab-core --bench step -- --test > /dev/null
 stage "6/9 pip install -e .[dev] (the extension's release build and the test extras)"
+if [[ -n $extras_pid ]] && ! wait "$extras_pid"; then
+    cat "$extras_log" >&2
+    echo "test.sh: installing the test extras in the background failed (above)" >&2
+    exit 1
+fi
 python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
 stage "7/9 pytest (the whole suite)"
 python -m pytest -q

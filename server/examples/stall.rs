@@ -13,7 +13,6 @@
 #[path = "../tests/suite/common/mod.rs"]
 mod common;
 
-use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -46,22 +45,11 @@ fn summary(mut v: Vec<f64>) -> (f64, f64, f64) {
 }
 
 async fn steps(addr: std::net::SocketAddr, seconds: f64) -> Vec<f64> {
-    let mut victim = Client::connect(addr).await;
-    let (_, specs) = victim.create_join(HashMap::new()).await;
-    let obs = uid(&specs, "observation");
-    let step = encode(Req::Step(StepRequest {
-        actions: HashMap::new(),
-        requested_observations: vec![obs],
-    }));
-    let mut lat = Vec::new();
-    let t_end = Instant::now() + Duration::from_secs_f64(seconds);
-    while Instant::now() < t_end {
-        let t0 = Instant::now();
-        let r = victim.raw(step.clone()).await;
-        assert!(matches!(r, Resp::Step(_)), "{r:?}");
-        lat.push(t0.elapsed().as_secs_f64());
-    }
-    lat
+    attack::victim_steps(addr, Duration::from_secs_f64(seconds))
+        .await
+        .iter()
+        .map(Duration::as_secs_f64)
+        .collect()
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]

@@ -6,7 +6,6 @@
 
 use crate::common;
 
-use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -54,23 +53,8 @@ async fn worst_case_configurations_do_not_stall_another_clients_steps() {
         }));
     }
     tokio::time::sleep(Duration::from_millis(200)).await;
-    let mut victim = Client::connect(addr).await;
-    let (_, specs) = victim.create_join(HashMap::new()).await;
-    let obs = uid(&specs, "observation");
-    let step = encode(Req::Step(StepRequest {
-        actions: HashMap::new(),
-        requested_observations: vec![obs],
-    }));
-    let mut worst = Duration::ZERO;
-    let mut steps = 0;
-    let t_end = Instant::now() + Duration::from_secs(5);
-    while Instant::now() < t_end {
-        let t0 = Instant::now();
-        let r = victim.raw(step.clone()).await;
-        assert!(matches!(r, Resp::Step(_)), "{r:?}");
-        worst = worst.max(t0.elapsed());
-        steps += 1;
-    }
+    let took = attack::victim_steps(addr, Duration::from_secs(5)).await;
+    let (steps, worst) = (took.len(), took.iter().copied().max().unwrap_or_default());
     let attacks = sent.load(Ordering::Relaxed);
     eprintln!(
         "{steps} 1-env steps, worst {:.1} ms, while {attacks} worst-case requests were sent",

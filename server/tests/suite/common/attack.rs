@@ -109,3 +109,27 @@ pub fn requests(cfg: &ServerConfig) -> Vec<(&'static str, Bytes)> {
         ("largest-world", create_largest(cfg)),
     ]
 }
+
+/// The victim of an attack: a client of its own with a default 1-env world, stepping it for
+/// `duration`; every step's round trip, in order.
+pub async fn victim_steps(
+    addr: std::net::SocketAddr,
+    duration: std::time::Duration,
+) -> Vec<std::time::Duration> {
+    use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
+    let mut victim = super::Client::connect(addr).await;
+    let (_, specs) = victim.create_join(HashMap::new()).await;
+    let step = super::encode(Req::Step(StepRequest {
+        actions: HashMap::new(),
+        requested_observations: vec![super::uid(&specs, "observation")],
+    }));
+    let mut took = Vec::new();
+    let end = std::time::Instant::now() + duration;
+    while std::time::Instant::now() < end {
+        let t0 = std::time::Instant::now();
+        let r = victim.raw(step.clone()).await;
+        assert!(matches!(r, Resp::Step(_)), "{r:?}");
+        took.push(t0.elapsed());
+    }
+    took
+}

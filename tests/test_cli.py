@@ -252,3 +252,20 @@ def test_a_mistake_exits_2_from_the_shell(wrong) -> None:
                        capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert _error_lines(r.stderr) == [f"finstab evaluate: error: --policy: {wrong / 'x.zip'}: no such file"]
+
+
+def test_help_describes_every_command_in_plain_text(capsys) -> None:
+    """`finstab --help` names every subcommand in its description, without the
+    reStructuredText markup of the module docstring it is made from."""
+    from finstab.__main__ import build_parser
+
+    parser = build_parser()
+    with pytest.raises(SystemExit) as e:
+        parser.parse_args(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    commands = next(a for a in parser._actions if a.dest == "cmd").choices
+    description = text.split("positional arguments:")[0]
+    for name in commands:
+        assert f"\n- {name} " in description, name
+    assert "``" not in text

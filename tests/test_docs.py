@@ -79,3 +79,47 @@ def test_links_resolve(page: Path) -> None:
         if "://" in target:
             continue
         assert (page.parent / target).exists(), f"{page.relative_to(ROOT)}: {target}"
+
+
+def _pyproject_bound(package: str) -> str | None:
+    """The lower bound finstab's extras give `package` (`name>=X` anywhere in pyproject)."""
+    text = (ROOT / "pyproject.toml").read_text()
+    pat = re.escape(package).replace("\\-", "[-_]")
+    found = set(re.findall(rf'"{pat}(?:\[[^\]]*\])?>=([0-9][0-9.]*)', text, flags=re.IGNORECASE))
+    assert len(found) <= 1, f"{package}: extras disagree on its bound: {found}"
+    return found.pop() if found else None
+
+
+def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
+    """docs/clients.md: every test it names exists; every test of tests/test_clients.py is
+    named; each "needs" is pyproject's own bound and the installed version satisfies it."""
+    import ast
+    from importlib import metadata
+
+    from packaging.version import Version
+
+    page = (ROOT / "docs" / "clients.md").read_text()
+    rows = [line for line in page.splitlines() if line.startswith("| ") and not line.startswith("| client")]
+    assert len(rows) >= 9
+    named: set[tuple[str, str]] = set()
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        if len(cells) != 5:
+            continue
+        _, needs, last, _, tests = cells
+        refs = re.findall(r"`(test_\w+\.py)::(\w+)`", tests)
+        assert refs, row
+        named |= set(refs)
+        if needs:
+            package, bound = re.fullmatch(r"([\w.-]+) ≥ ([0-9.]+)", needs).groups()
+            assert _pyproject_bound(package) == bound, f"{package}: page says ≥ {bound}"
+            assert Version(metadata.version(package)) >= Version(bound), package
+            assert re.fullmatch(r"[0-9][0-9.]*", last), row
+    defined: dict[str, set[str]] = {}
+    for file in {f for f, _ in named} | {"test_clients.py"}:
+        tree = ast.parse((ROOT / "tests" / file).read_text())
+        defined[file] = {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+    missing = sorted(f"{f}::{t}" for f, t in named if t not in defined[f])
+    assert not missing, f"docs/clients.md names tests that do not exist: {missing}"
+    unnamed = sorted(t for t in defined["test_clients.py"] if t.startswith("test_") and ("test_clients.py", t) not in named)
+    assert not unnamed, f"tests/test_clients.py tests missing from docs/clients.md: {unnamed}"

@@ -194,12 +194,13 @@ def test_panic_becomes_an_exception_and_poisons() -> None:
 
 def test_registration_and_make() -> None:
     env = gym.make("finstab/FinStab-v0")
-    # Registered without max_episode_steps: the env truncates at its configuration's length.
-    assert env.spec.max_episode_steps is None
-    assert env.unwrapped.max_episode_steps == 2000
+    # Registered without max_episode_steps (no TimeLimit): the env truncates at its
+    # configuration's length, which its spec reports.
+    assert not isinstance(env, gym.wrappers.TimeLimit)
+    assert env.spec.max_episode_steps == env.unwrapped.max_episode_steps == 2000
     env.reset(seed=0)
     paper = gym.make("finstab/FinStabPaper-v0")
-    assert paper.unwrapped.max_episode_steps == 20000
+    assert paper.spec.max_episode_steps == paper.unwrapped.max_episode_steps == 20000
     assert paper.unwrapped.config["preset"] == "paper"
     import subprocess
     import sys

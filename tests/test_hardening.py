@@ -253,17 +253,43 @@ def _reset(env, seed):
 
 
 def test_step_after_close_raises_and_double_close_is_fine() -> None:
+    """The vector front ends raise Gymnasium's ClosedEnvironmentError after close(); the
+    single env follows Gymnasium's convention for single envs (close() releases rendering
+    resources and the env stays usable: SB3's check_env renders, closes and steps on)."""
     from gymnasium.error import ClosedEnvironmentError
 
     for env in _front_ends():
         _reset(env, 0)
         env.close()
         env.close()
+        if isinstance(env, FinStabEnv):
+            assert not env._core.closed
+            continue
         with pytest.raises(ClosedEnvironmentError, match="closed"):
             _step(env)
         with pytest.raises(ClosedEnvironmentError):
             _reset(env, 0)
         assert env._core.closed
+
+
+def test_single_env_after_close_continues_bit_for_bit() -> None:
+    from stable_baselines3.common.env_checker import check_env
+
+    a, b = FinStabEnv(render_mode="rgb_array"), FinStabEnv(render_mode="rgb_array")
+    for env in (a, b):
+        env.reset(seed=4)
+        _step(env)
+    first = a.render()
+    a.close()  # frees the renderer, keeps the simulation
+    a.close()
+    for k in range(30):
+        assert _same(_step(a, 0.01 * k), _step(b, 0.01 * k)), k
+    assert np.array_equal(a.render(), b.render())
+    assert first.shape == a.render().shape
+    a.close()
+    assert a.reset(seed=7)[0].tolist() == b.reset(seed=7)[0].tolist()
+    # SB3's checker closes the env after its render check and steps on.
+    check_env(FinStabEnv(render_mode="rgb_array"), skip_render_check=False)
 
 
 def _same(a, b) -> bool:
@@ -358,14 +384,17 @@ def test_rl_zoo_trains_with_the_shipped_hyperparameter_file(tmp_path) -> None:
     pytest.importorskip("rl_zoo3")
     from finstab.rl import hyperparams_file
 
+    # The smoke preset's 200-step episodes (README): a short run logs ep_rew_mean.
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env", "finstab/FinStab-v0",
-           "--gym-packages", "finstab", "-conf", str(hyperparams_file("ppo")), "-n", "256",
-           "--hyperparams", "n_envs:2", "n_steps:64", "batch_size:64", "n_epochs:1",
+           "--gym-packages", "finstab", "-conf", str(hyperparams_file("ppo")), "-n", "512",
+           "--env-kwargs", "config:'smoke'",
+           "--hyperparams", "n_envs:2", "n_steps:128", "batch_size:128", "n_epochs:1",
            "--eval-freq", "-1", "-f", str(tmp_path), "--seed", "0", "--device", "cpu"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=tmp_path,
                        env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert list(tmp_path.glob("ppo/finstab-FinStab-v0_1/finstab-FinStab-v0.zip")), r.stdout[-2000:]
+    assert "ep_rew_mean" in r.stdout, r.stdout[-2000:]
 
 
 def test_json_written_configs_round_trip(tmp_path) -> None:

@@ -322,3 +322,62 @@ def test_two_node_cluster_places_one_env_runner_on_each_node(short_config, tmp_p
         if ray.is_initialized():
             ray.shutdown()
         cluster.shutdown()
+
+
+_REGISTERED = """
+import sys
+{first}
+from ray.tune.registry import ENV_CREATOR, _global_registry
+{second}
+print(all(_global_registry.contains(ENV_CREATOR, i) for i in ("finstab/FinStab-v0", "finstab/FinStabPaper-v0")))
+"""
+
+
+@pytest.mark.parametrize("order", ["finstab first", "ray first"])
+def test_importing_finstab_registers_its_ids_with_rllib(order) -> None:
+    """The plain ids reach RLlib's registry whichever of finstab and Ray the driver imports
+    first (after Ray's registry: at once; before it: through wrapt's post-import hook)."""
+    import subprocess
+    import sys
+
+    first, second = ("import finstab", "") if order == "finstab first" else ("", "import finstab")
+    code = _REGISTERED.format(first=first, second=second)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.stdout.strip() == "True", r.stderr[-2000:]
+
+
+_USER_SCRIPT = """
+import os, sys
+import finstab  # the driver imports finstab; RLlib's EnvRunner processes never do
+import ray
+from ray.rllib.algorithms.ppo import PPOConfig
+from finstab import FinStabEnv
+
+ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+out = []
+for env in ("finstab/FinStab-v0", FinStabEnv):
+    cfg = (PPOConfig().environment(env, env_config={"sea_state": 6, "max_episode_steps": 50})
+           .env_runners(num_env_runners=1, num_envs_per_env_runner=2)
+           .training(train_batch_size_per_learner=200, minibatch_size=100, num_epochs=1))
+    algo = cfg.build_algo()
+    r = algo.train()["env_runners"]
+    out.append((int(r["num_episodes"]), float(r["episode_len_mean"])))
+    algo.stop()
+ray.shutdown()
+print(out)
+"""
+
+
+@pytest.mark.slow
+def test_rllib_trains_on_the_plain_id_and_the_env_class_with_a_flat_env_config() -> None:
+    """RLlib's own documented patterns, in a user's script: `.environment("finstab/FinStab-v0",
+    env_config=...)` (the EnvRunner, another process, builds it from RLlib's registry) and
+    `.environment(FinStabEnv, env_config=...)` with flat configuration keys; both run
+    50-step episodes (the env_config reaches the env) on a remote EnvRunner."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0", OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-c", _USER_SCRIPT], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.strip().splitlines()[-1] == "[(4, 50.0), (4, 50.0)]", r.stdout[-2000:]

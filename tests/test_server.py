@@ -330,6 +330,26 @@ def test_remote_front_end_refuses_what_the_protocol_does_not_carry() -> None:
         env.step(np.zeros((2, 2)))
 
 
+def test_remote_single_env_close_ends_its_world_and_reset_opens_a_new_one() -> None:
+    """Gymnasium's single envs stay usable after close(); a remote one's close() still frees
+    the server's world, so the next reset() opens a new world with the same arguments."""
+    from gymnasium.error import ClosedEnvironmentError
+
+    env, local = FinStabEnv(address=server().address, speed_kn=15), FinStabEnv(speed_kn=15)
+    env.reset(seed=2)
+    env.close()
+    assert env._core.closed
+    with pytest.raises(ClosedEnvironmentError, match="reset"):
+        env.step(np.zeros(2))
+    o1, _ = env.reset(seed=3)
+    o2, _ = local.reset(seed=3)
+    assert_array_identical(o1, o2, "reset after close")
+    for a in action_sequence(1, 20, seed=5):
+        assert_array_identical(env.step(a[0])[0], local.step(a[0])[0], "step after reopen")
+    env.close()
+    env.close()
+
+
 # --- security ------------------------------------------------------------------------------
 
 

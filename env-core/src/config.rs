@@ -631,7 +631,16 @@ pub fn sea_state_params(ss: i64) -> Option<(f64, f64)> {
 }
 
 /// Names of the built-in presets.
-pub const PRESETS: [&str; 7] = ["realistic", "paper", "train", "ss3", "ss4", "ss5", "ss6"];
+pub const PRESETS: [&str; 8] = [
+    "realistic",
+    "paper",
+    "train",
+    "smoke",
+    "ss3",
+    "ss4",
+    "ss5",
+    "ss6",
+];
 
 impl Config {
     /// A built-in preset by name (see [`PRESETS`]).
@@ -642,6 +651,9 @@ impl Config {
     ///   limit, dt 0.01 s, one scheduled encounter 125–132 s on the front starboard fin.
     /// - `train`: `realistic` with randomised speed [8, 18] kn, sea state [3, 6], heading
     ///   [45, 135]°, initial roll [-0.2, 0.2] rad and rate [-0.05, 0.05] rad/s.
+    /// - `smoke`: `train` with 20 s episodes (200 steps) and a 5 s warm-up, for smoke runs
+    ///   and quick tries: a few thousand steps then end episodes, so RL Zoo and SB3 log
+    ///   `ep_rew_mean` (the 200 s episodes of the other presets need 2000 steps per env).
     /// - `ss3` … `ss6`: `realistic` in that sea state.
     pub fn preset(name: &str) -> Result<Config, ConfigError> {
         let mut c = Config::default();
@@ -669,12 +681,16 @@ impl Config {
                     placement: Placement::Upper,
                 }];
             }
-            "train" => {
+            "train" | "smoke" => {
                 c.ship.speed_kn = Sampled::Range(8.0, 18.0);
                 c.waves.sea_state = Some(SampledInt::Range(3, 6));
                 c.waves.heading_deg = Sampled::Range(45.0, 135.0);
                 c.initial.roll_rad = Sampled::Range(-0.2, 0.2);
                 c.initial.roll_rate_rad_s = Sampled::Range(-0.05, 0.05);
+                if name == "smoke" {
+                    c.sim.episode_s = 20.0;
+                    c.sim.warmup_s = 5.0;
+                }
             }
             "ss3" | "ss4" | "ss5" | "ss6" => {
                 let ss = i64::from(name.as_bytes()[2] - b'0');

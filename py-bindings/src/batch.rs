@@ -367,6 +367,13 @@ impl CoreBatch {
         Ok(())
     }
 
+    /// Frees the renderers kept between `render` calls (their frame buffers); the batch
+    /// stays usable and the next `render` makes new ones.
+    fn release_renderers(&self) -> PyResult<()> {
+        self.lock()?.renderers = Vec::new();
+        Ok(())
+    }
+
     /// Names of the observation entries (`OBS_NAMES`, then the sensors' history and
     /// preview entries if the config has them).
     fn observation_names(&self) -> PyResult<Vec<String>> {

@@ -3,7 +3,7 @@
 //! many records as Gymnasium's vector info (a dict of arrays with `_key` masks).
 
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1};
+use numpy::{IntoPyArray, PyArray1, PyArrayDescrMethods};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyString};
@@ -62,6 +62,27 @@ struct DictVisitor<'a, 'py> {
     schema: &'static Schema,
     k: usize,
     err: Option<PyErr>,
+    /// Scalars as numpy values (`float64` and `int64` scalars, 0-d `bool` arrays: what info
+    /// readers such as TorchRL's ask `.dtype` of) instead of Python floats, ints and bools.
+    numpy: bool,
+}
+
+/// A numpy scalar of `T`'s dtype holding `value` (numpy's `PyArray_Scalar`, which copies it).
+fn numpy_scalar<'py, T: numpy::Element>(py: Python<'py>, value: T) -> PyResult<Bound<'py, PyAny>> {
+    let descr = numpy::PyArrayDescr::of::<T>(py);
+    let mut v = value;
+    // SAFETY: `v` is a live, aligned `T` and `descr` is `T`'s own descriptor, so numpy reads
+    // exactly `size_of::<T>()` bytes of it; with a null base it copies them into the new
+    // scalar, which owns its memory. The result is a new reference (null on error).
+    unsafe {
+        let ptr = numpy::npyffi::PY_ARRAY_API.PyArray_Scalar(
+            py,
+            (&mut v as *mut T).cast(),
+            descr.as_dtype_ptr(),
+            std::ptr::null_mut(),
+        );
+        Bound::from_owned_ptr_or_err(py, ptr)
+    }
 }
 
 impl<'py> DictVisitor<'_, 'py> {
@@ -79,18 +100,43 @@ impl<'py> DictVisitor<'_, 'py> {
     }
 }
 
+impl<'py> DictVisitor<'_, 'py> {
+    /// `value` as a numpy scalar or a Python one (see [`DictVisitor::numpy`]).
+    fn scalar<T: numpy::Element + IntoPyObject<'py>>(&mut self, name: &'static str, value: T) {
+        if !self.numpy {
+            return self.put(name, value);
+        }
+        match numpy_scalar(self.d.py(), value) {
+            Ok(v) => self.put(name, v),
+            Err(e) => {
+                self.err.get_or_insert(e);
+                self.k += 1;
+            }
+        }
+    }
+}
+
 impl FieldVisitor for DictVisitor<'_, '_> {
     fn float(&mut self, name: &'static str, value: f64) {
-        self.put(name, value);
+        self.scalar(name, value);
     }
     fn int(&mut self, name: &'static str, value: i64) {
-        self.put(name, value);
+        self.scalar(name, value);
     }
     fn flag(&mut self, name: &'static str, value: bool) {
-        self.put(name, value);
+        if !self.numpy {
+            return self.put(name, value);
+        }
+        // A 0-d bool array, not a `numpy.bool_`: Gymnasium's vector info (`SyncVectorEnv`)
+        // batches numbers and arrays by dtype but a `bool_` as an object array.
+        let a = numpy::PyArray::from_owned_array(self.d.py(), numpy::ndarray::arr0(value));
+        self.put(name, a);
     }
     fn int_or_none(&mut self, name: &'static str, value: Option<i64>) {
-        self.put(name, value);
+        match value {
+            Some(v) => self.scalar(name, v),
+            None => self.put(name, value),
+        }
     }
     fn floats(&mut self, name: &'static str, value: &[f64]) {
         let a = PyArray1::from_slice(self.d.py(), value);
@@ -102,42 +148,48 @@ impl FieldVisitor for DictVisitor<'_, '_> {
     }
 }
 
-/// Adds the fields of `record` (whose schema is `schema`) to `d`.
+/// Adds the fields of `record` (whose schema is `schema`) to `d`: scalars as numpy scalars
+/// if `numpy`, else as Python ones.
 pub(crate) fn add_fields<T: Fields>(
     d: &Bound<'_, PyDict>,
     record: &T,
     schema: &'static Schema,
+    numpy: bool,
 ) -> PyResult<()> {
     let mut v = DictVisitor {
         d,
         schema,
         k: 0,
         err: None,
+        numpy,
     };
     record.visit(&mut v);
     v.err.map_or(Ok(()), Err)
 }
 
-/// A record as a dict.
+/// A record as a dict of Python scalars and small arrays.
 pub(crate) fn record_dict<'py, T: Fields>(
     py: Python<'py>,
     record: &T,
     schema: &'static Schema,
 ) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    add_fields(&d, record, schema)?;
+    add_fields(&d, record, schema, false)?;
     Ok(d)
 }
 
 /// The info dict of one env: the per-step fields, and the episode statistics on the step
-/// that ends an episode.
+/// that ends an episode. Its scalars are numpy values of the vector info's dtypes (`float64`
+/// and `int64` scalars, 0-d `bool` arrays), as Gymnasium's, SB3's and TorchRL's info readers
+/// expect.
 pub(crate) fn step_info_dict<'py>(
     py: Python<'py>,
     info: &StepInfo,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let d = record_dict(py, info, info_schema(py))?;
+    let d = PyDict::new(py);
+    add_fields(&d, info, info_schema(py), true)?;
     if let Some(e) = &info.episode {
-        add_fields(&d, e, stats_schema(py))?;
+        add_fields(&d, e, stats_schema(py), true)?;
     }
     Ok(d)
 }

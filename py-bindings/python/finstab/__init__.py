@@ -20,7 +20,7 @@ from typing import Any
 
 import gymnasium
 
-from finstab import _core
+from finstab import _core, _rllib
 from finstab._config import dumps, loads
 from finstab.env import FinStabEnv
 from finstab.vector import FinStabVectorEnv
@@ -83,3 +83,6 @@ def _register() -> None:
 
 
 _register()
+# RLlib's registry too (now if Ray's registry is imported, else when it is): the plain id
+# then works in RLlib's EnvRunners, which never import finstab themselves.
+_rllib.install()

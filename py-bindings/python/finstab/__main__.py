@@ -1,5 +1,6 @@
-"""Command line of finstab: ``finstab {demo,reproduce,bench,train,imitate,evaluate,plot,curves} ...`` (also
-``python -m finstab ...``; ``finstab --version``).
+"""Command line of finstab: ``finstab {demo,reproduce,bench,train,imitate,evaluate,plot,curves,serve} ...``
+(also ``python -m finstab ...``; ``finstab --version``; ``finstab COMMAND --help`` for a command's
+flags).
 
 - ``demo`` (the default): the reference controller (adaptive RBF sliding mode, cooperative
   mode) against PID and passive fins in the default sea, with the clairvoyant bound as the
@@ -26,6 +27,10 @@
   first policy at the first obstacle warning, the first encounter and the largest roll.
 - ``curves RUN_DIR [...] --out FILE.png [--references POLICY ...]``: the held-out evaluation return of ``train`` runs
   against environment steps, with the reference controllers' return on the same episodes.
+- ``serve [--address HOST:PORT] [--token-file FILE] [limits ...]``: an environment server
+  (dm_env_rpc on gRPC, loopback by default) whose worlds learners in other processes,
+  machines and languages step (see ``finstab.server`` and the manual's *Serving
+  environments*).
 
 A mistake in the arguments (a count that is not positive, a missing or corrupt input file, an
 output path that cannot be written …) is refused before any work starts: one line on stderr
@@ -140,9 +145,15 @@ def reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def terminal_text(doc: str) -> str:
+    """A docstring as a terminal shows it: reStructuredText's ``code`` markup dropped."""
+    return doc.replace("``", "")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command line's parser (``finstab COMMAND ...`` / ``python -m finstab COMMAND ...``)."""
-    p = argparse.ArgumentParser(prog="finstab", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="finstab", description=terminal_text(__doc__ or ""),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"finstab {_core.__version__}")
     sub = p.add_subparsers(dest="cmd")
     d = sub.add_parser("demo", help="reference controller vs PID vs passive (default)")

@@ -83,12 +83,52 @@ def dumps(config: Mapping[str, Any]) -> str:
     return json.dumps(_plain(config, ""))
 
 
+def nested(config: Mapping[str, Any], owner: str = "FinStabEnv") -> dict[str, Any]:
+    """A configuration mapping as a nested layer. Its sections (``{"waves": {"hs_m": 5}}``)
+    and ``preset`` stay as they are; keys by their keyword names, flat (``sea_state``,
+    ``waves_hs_m``: what RLlib's ``env_config`` and other flat dicts hold), move into their
+    sections. A key set both ways, or by two names, is refused naming both. ``fins`` is the
+    section when its value is a mapping, else ``obstacles.fins``."""
+    out: dict[str, Any] = {}
+    flat: dict[str, Any] = {}
+    for k, v in config.items():
+        if isinstance(k, str) and k in OVERRIDES and not (k in _SECTIONS and isinstance(v, Mapping)):
+            flat[k] = v
+        elif isinstance(k, str) and k != "preset" and k not in _SECTIONS:
+            close = [n for n in OVERRIDES if k in n or n in k][:5]
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise ValueError(
+                f"unknown config key `{k}` (expected a section: preset, {', '.join(_SECTIONS)}; or a "
+                f"key by its keyword name, such as sea_state or speed_kn{hint})"
+            )
+        else:  # a section or `preset` (their contents are checked in Rust)
+            out[k] = v
+    if not flat:
+        return out
+    seen: dict[tuple[str, str], str] = {}
+    for name in flat:
+        if OVERRIDES[name] in seen:
+            sec, key = OVERRIDES[name]
+            raise ValueError(f"config: keys {seen[OVERRIDES[name]]!r} and {name!r} both set {sec}.{key}")
+        seen[OVERRIDES[name]] = name
+    for sec, keys in overrides_to_dict(flat, owner).items():
+        section = out.get(sec, {})
+        if not isinstance(section, Mapping):
+            raise TypeError(f"config: {sec!r} must be a dict (it is a section), got {type(section).__name__}")
+        for key in keys:
+            if key in section:
+                name = next(n for n in flat if OVERRIDES[n] == (sec, key))
+                raise ValueError(f"config: {name!r} and {sec!r}: {{{key!r}: ...}} both set {sec}.{key}")
+        out[sec] = {**section, **keys}
+    return out
+
+
 def _base(config: Any) -> dict[str, Any]:
     """The user's config as a (partial) dict: a layer, not yet merged into its preset."""
     if config is None:
         return {}
     if isinstance(config, Mapping):
-        return dict(config)
+        return nested(config)
     if isinstance(config, (str, os.PathLike)):
         text = os.fspath(config)
         if text in _core.presets():
@@ -129,6 +169,28 @@ def overrides_to_dict(overrides: Mapping[str, Any], owner: str = "FinStabEnv") -
         given[(sec, key)] = name
         out.setdefault(sec, {})[key] = value
     return out
+
+
+def constructor_keys(
+    config: Any, given: dict[str, Any], defaults: Mapping[str, Any], owner: str
+) -> tuple[Any, dict[str, Any]]:
+    """A front end's own keyword arguments (``render_mode``, ``max_episode_steps`` …) taken out
+    of a configuration mapping that holds them beside configuration keys (RLlib hands an env
+    class its whole ``env_config`` as ``config``). Returns the mapping without them and the
+    keywords ``given`` with them applied; a keyword passed both ways with different values is
+    refused naming both. Other ``config`` values pass through unchanged."""
+    if not isinstance(config, Mapping) or not any(k in defaults for k in config):
+        return config, given
+    out = dict(given)
+    for k in defaults:
+        if k in config:
+            if given[k] != defaults[k] and given[k] != config[k]:
+                raise TypeError(
+                    f"{owner}.__init__(): {k} given both as a keyword argument ({given[k]!r}) and in "
+                    f"config ({config[k]!r})"
+                )
+            out[k] = config[k]
+    return {k: v for k, v in config.items() if k not in defaults}, out
 
 
 def check_max_episode_steps(max_episode_steps: Any) -> int:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+import sys
+from types import FrameType
 from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
@@ -9,12 +13,15 @@ import numpy as np
 from finstab import _core
 
 if TYPE_CHECKING:
+    from gymnasium.envs.registration import EnvSpec
+
     from finstab._core import Encounter, EpisodeParams
-from finstab._config import as_actions, loads, resolve
+from finstab._config import as_actions, constructor_keys, loads, resolve
 from finstab._frontend import (
     DEFAULT_EPISODE_STEPS,
     RENDER_MODES,
     CoreHandle,
+    closed_error,
     make_core,
     check_num_threads,
     check_render_mode,
@@ -24,6 +31,28 @@ from finstab._frontend import (
 )
 
 __all__ = ["DEFAULT_EPISODE_STEPS", "FinStabEnv"]
+
+
+def gymnasium_time_limit(frame: FrameType | None) -> int | None:
+    """The ``TimeLimit`` length, steps, that the ``gymnasium.make`` call running in ``frame`` is
+    about to wrap its env in (its ``max_episode_steps`` argument, else its spec's), or None
+    (no such call, or no ``TimeLimit``: ``max_episode_steps=-1``).
+
+    ``gymnasium.make`` consumes ``max_episode_steps`` itself and sets ``env.unwrapped.spec``
+    just before it adds the ``TimeLimit``; the front ends read the value from that call so
+    that the env's own episode (which its episode statistics end) has the length the client
+    asked for. ``frame`` is the caller of the ``spec`` setter: only ``make``'s own frame (its
+    code object, not its name) is read."""
+    from gymnasium.envs import registration
+
+    if frame is None or frame.f_code is not registration.make.__code__:
+        return None
+    steps = frame.f_locals.get("max_episode_steps")
+    if steps is None:
+        steps = getattr(frame.f_locals.get("env_spec"), "max_episode_steps", None)
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps <= 0:
+        return None
+    return int(steps)
 
 class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     """Ship roll with two pairs of active fin stabilisers, irregular waves and obstacles.
@@ -118,17 +147,25 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     is announced, with radius, centre and angle 0 and fin -1). At the end of an episode also ``roll_reduction`` (1 − σφ/σφ,passive),
     ``roll_rms_rad``, ``roll_std_rad``, ``passive_roll_rms_rad``, ``passive_roll_std_rad``,
     ``max_abs_roll_rad``, ``episode_length``, ``episode_return``, ``violation_steps``,
-    ``max_violation_m``, ``clipped_steps``, ``fin_travel_rad``.
+    ``max_violation_m``, ``clipped_steps``, ``fin_travel_rad``. Numbers are numpy scalars
+    of the vector env's dtypes (``float64``, ``int64``), flags 0-d ``bool`` arrays (numpy's
+    ``bool_`` would batch as objects in Gymnasium's ``SyncVectorEnv``): what TorchRL's, SB3's
+    and Gymnasium's info readers take. Arrays are ``float64`` and ``bool``.
 
     ## Arguments
 
-    - ``config``: a preset name (``"realistic"``, ``"paper"``, ``"train"``, ``"ss3"`` …
+    - ``config``: a preset name (``"realistic"``, ``"paper"``, ``"train"``, ``"smoke"``, ``"ss3"`` …
       ``"ss6"``), a path to a TOML or JSON file, a dict (its optional ``"preset"`` key names
-      the preset it overrides), or None (``realistic``). See ``docs/config.md``.
+      the preset it overrides), or None (``realistic``). See ``docs/config.md``. A dict may
+      hold its keys in sections (``{"waves": {"hs_m": 5.0}}``) or flat by their keyword names
+      (``{"sea_state": 6, "speed_kn": 15}``, as RLlib's ``env_config`` does), and the
+      keyword arguments below (``render_mode``, ``max_episode_steps`` …) beside them; a key
+      given two ways is refused naming both.
     - ``**overrides``: any configuration key by its Rust field name, as ``key`` or
       ``section_key`` (``speed_kn=15``, ``sea_state=6``, ``constraint_mode="penalize"``,
       ``obstacles_enabled=False``); numbers or ``[lo, hi]`` ranges where the key is sampled.
     - ``max_episode_steps``: if given, the episode length in steps (sets ``sim.episode_s``).
+      ``gymnasium.make(..., max_episode_steps=N)`` sets it too (see below).
     - ``render_mode``: None or ``"rgb_array"``: :meth:`render` returns the frame (uint8,
       (``render_height_px``, ``render_width_px``, 3)) of the current state, drawn in Rust —
       the hull cross-section rolled by φ on the wave surface with the passive twin's outline,
@@ -149,12 +186,18 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     ``gymnasium.make("finstab/FinStab-v0", **kwargs)`` and ``gymnasium.make_vec(...)`` (every
     vectorization mode) give episodes of the configuration's own length: the ids are
     registered without ``max_episode_steps`` (no ``TimeLimit``), since the env truncates by
-    itself; pass ``episode_s`` or ``max_episode_steps`` to the env to change it.
+    itself, and ``env.spec.max_episode_steps`` is that length. Gymnasium's own
+    ``max_episode_steps=N`` (``gymnasium.make``, ``make_vec``, SB3's ``make_vec_env(env_kwargs=
+    ...)``, TorchRL's ``GymEnv``) sets the env's episode to N steps under Gymnasium's
+    ``TimeLimit`` of N: the two always agree, and the episode statistics come at step N. A
+    length the configuration cannot take (``sim.episode_s`` ≤ 10⁶ s) is refused by ``make``.
 
     ## Version History
 
     - v0: initial version (registered without ``max_episode_steps`` since the hardening
-      release: episodes always have the configuration's length). The sensors
+      release: episodes always have the configuration's length; now Gymnasium's
+      ``max_episode_steps`` sets that length, the info's scalars are numpy values, and
+      ``close()`` leaves the env usable). The sensors
       (``observation.history_steps``, ``observation.wave_preview_s``) are off by default, so
       the default observation is unchanged.
     """
@@ -175,16 +218,55 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         token: str | None = None,
         **overrides: Any,
     ) -> None:
-        check_render_mode(render_mode, self.metadata["render_modes"])
-        self._render_size = check_render_size(render_width_px, render_height_px)
-        threads = check_num_threads(num_threads)
-        texts, index = resolve(config, overrides, max_episode_steps, owner="FinStabEnv")
-        self._core = make_core(texts, "disabled", threads, index, address=address, token=token,
-                               owner=type(self).__name__)
+        config, kw = constructor_keys(
+            config,
+            {"render_mode": render_mode, "max_episode_steps": max_episode_steps,
+             "num_threads": num_threads, "render_width_px": render_width_px,
+             "render_height_px": render_height_px, "address": address, "token": token},
+            _KEYWORDS, "FinStabEnv",
+        )
+        check_render_mode(kw["render_mode"], self.metadata["render_modes"])
+        self._render_size = check_render_size(kw["render_width_px"], kw["render_height_px"])
+        kw["num_threads"] = check_num_threads(kw["num_threads"])
+        #: What builds the core again: after a remote world's close(), and when
+        #: gymnasium.make sets another episode length (see the spec setter).
+        self._build: tuple[Any, dict[str, Any], dict[str, Any]] = (config, dict(overrides), kw)
+        self._core = self._new_core(kw["max_episode_steps"])
         self.observation_space, self.action_space = spaces(self._core)
-        self.render_mode = render_mode
+        self.render_mode = kw["render_mode"]
         dt = loads(self._core.config_json(0))["sim"]["dt_s"]
         self.metadata = {"render_modes": list(RENDER_MODES), "render_fps": render_fps(dt)}
+
+    def _new_core(self, max_episode_steps: int | None) -> Any:
+        """A core built from the constructor's arguments, with this episode length."""
+        config, overrides, kw = self._build
+        texts, index = resolve(config, overrides, max_episode_steps, owner="FinStabEnv")
+        core = make_core(texts, "disabled", kw["num_threads"], index, address=kw["address"],
+                         token=kw["token"], owner=type(self).__name__)
+        self._built_steps = max_episode_steps
+        return core
+
+    @property
+    def spec(self) -> EnvSpec | None:  # type: ignore[override]
+        """The ``EnvSpec`` ``gymnasium.make`` made this env from (None if built directly). Its
+        ``max_episode_steps`` is this env's episode length: ``gymnasium.make(...,
+        max_episode_steps=N)`` (and ``make_vec``, SB3's ``make_vec_env``, TorchRL's ``GymEnv``,
+        which pass it on) sets the env's own episode to N steps, as ``FinStabEnv(...,
+        max_episode_steps=N)`` does, so the ``TimeLimit`` and the env agree."""
+        return cast("EnvSpec | None", self.__dict__.get("_spec"))
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        if spec is not None:
+            steps = gymnasium_time_limit(sys._getframe(1))
+            if steps is not None and steps != self.max_episode_steps:
+                self._check_open()
+                core = self._new_core(steps)  # raises (naming max_episode_steps) if it cannot
+                self._core.close()
+                self._core = core
+            if spec.max_episode_steps != self.max_episode_steps:
+                spec = dataclasses.replace(spec, max_episode_steps=self.max_episode_steps)
+        self.__dict__["_spec"] = spec
 
     @property
     def config(self) -> dict[str, Any]:
@@ -208,9 +290,10 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Starts a new episode; ``seed`` restarts this env's random stream."""
-        self._check_open()
         if options:
             raise ValueError(f"options: unknown keys {sorted(options)} (FinStabEnv takes none)")
+        if self._core.closed:  # a remote world ended by close(): a new one, as built
+            self._core = self._new_core(self._built_steps)
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
                 raise TypeError(f"seed: expected an int or None, got {type(seed).__name__}")
@@ -244,9 +327,31 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         frame: np.ndarray = self._core.render([0], w, h)[0]
         return frame
 
+    def _check_open(self) -> None:
+        if self._core.closed:
+            e = closed_error("FinStabEnv")
+            e.args = (f"{e.args[0]}, or reset() it: closing ended its world on the server",)
+            raise e
+
     def close(self) -> None:
-        """Frees the simulation (memory and threads); later calls raise
+        """Releases the rendering resources, as Gymnasium's envs do; the env stays usable
+        (Gymnasium's convention for single envs, which checkers such as SB3's rely on) and
+        its simulation is freed with the object. An env in a world on a server (``address``)
+        ends that world, freeing the server's resources: a later ``reset()`` opens a new one
+        with the same arguments, and ``step``/``render``/snapshots before it raise
         ``ClosedEnvironmentError``. Closing twice is fine."""
         core = getattr(self, "_core", None)  # None when the constructor raised before building it
-        if core is not None:
+        if core is None or core.closed:
+            return
+        if isinstance(core, _core.CoreBatch):
+            core.release_renderers()
+        else:
             core.close()
+
+
+#: FinStabEnv's keyword arguments and their defaults (what a configuration mapping may hold
+#: beside configuration keys: see :func:`finstab._config.constructor_keys`).
+_KEYWORDS = {
+    k: p.default for k, p in inspect.signature(FinStabEnv.__init__).parameters.items()
+    if p.kind is inspect.Parameter.KEYWORD_ONLY
+}

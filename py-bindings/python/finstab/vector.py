@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
@@ -12,8 +14,10 @@ from gymnasium.vector.utils import batch_space
 from finstab import _core
 
 if TYPE_CHECKING:
+    from gymnasium.envs.registration import EnvSpec
+
     from finstab._core import Encounter, EpisodeParams
-from finstab._config import as_actions, loads, resolve
+from finstab._config import as_actions, constructor_keys, loads, resolve
 from finstab._frontend import (
     RENDER_MODES,
     CoreHandle,
@@ -119,6 +123,19 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         token: str | None = None,
         **overrides: Any,
     ) -> None:
+        config, kw = constructor_keys(
+            config,
+            {"autoreset_mode": autoreset_mode, "num_threads": num_threads,
+             "max_episode_steps": max_episode_steps, "env_configs": env_configs,
+             "render_mode": render_mode, "info": info, "render_width_px": render_width_px,
+             "render_height_px": render_height_px, "address": address, "token": token},
+            _KEYWORDS, "FinStabVectorEnv",
+        )
+        autoreset_mode, num_threads, max_episode_steps, env_configs = (
+            kw["autoreset_mode"], kw["num_threads"], kw["max_episode_steps"], kw["env_configs"])
+        render_mode, info, render_width_px, render_height_px, address, token = (
+            kw["render_mode"], kw["info"], kw["render_width_px"], kw["render_height_px"],
+            kw["address"], kw["token"])
         if info not in ("all", "episode"):
             raise ValueError(f"info: {info!r} is not 'all' or 'episode'")
         self._per_step = info == "all"
@@ -161,6 +178,18 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
     def max_episode_steps(self) -> int:
         """Episode length (truncation), steps."""
         return int(self._core.max_episode_steps)
+
+    @property
+    def spec(self) -> EnvSpec | None:  # type: ignore[override]
+        """The ``EnvSpec`` ``gymnasium.make_vec`` made this batch from (None if built
+        directly), with ``max_episode_steps`` = this batch's episode length."""
+        return cast("EnvSpec | None", self.__dict__.get("_spec"))
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        if spec is not None and not self._core.closed and spec.max_episode_steps != self.max_episode_steps:
+            spec = dataclasses.replace(spec, max_episode_steps=self.max_episode_steps)
+        self.__dict__["_spec"] = spec
 
     def config(self, index: int = 0) -> dict[str, Any]:
         """The complete configuration of env ``index``."""
@@ -254,3 +283,11 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         core = getattr(self, "_core", None)  # None when the constructor raised before building it
         if core is not None:
             core.close()
+
+
+#: FinStabVectorEnv's keyword arguments and their defaults (what a configuration mapping may
+#: hold beside configuration keys: see :func:`finstab._config.constructor_keys`).
+_KEYWORDS = {
+    k: p.default for k, p in inspect.signature(FinStabVectorEnv.__init__).parameters.items()
+    if p.kind is inspect.Parameter.KEYWORD_ONLY
+}

@@ -123,3 +123,30 @@ def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
     assert not missing, f"docs/clients.md names tests that do not exist: {missing}"
     unnamed = sorted(t for t in defined["test_clients.py"] if t.startswith("test_") and ("test_clients.py", t) not in named)
     assert not unnamed, f"tests/test_clients.py tests missing from docs/clients.md: {unnamed}"
+
+
+def test_the_docs_episode_figures_are_what_todays_code_draws() -> None:
+    """The episode plots shown in the docs (`demo` and `plot` lines of scripts/figures.sh)
+    carry the fingerprint of what they show; the same commands today must give the same one
+    (else: run scripts/figures.sh)."""
+    pytest.importorskip("matplotlib")
+    from finstab.__main__ import build_parser, demo_figure, plot_figure
+    from finstab.plots import episode_fingerprint, stored_fingerprint
+
+    parser = build_parser()
+    checked = []
+    for line in (ROOT / "scripts" / "figures.sh").read_text().splitlines():
+        words = shlex.split(line.split("#")[0]) if line.startswith("python -m finstab ") else []
+        if len(words) < 4 or words[3] not in ("demo", "plot"):
+            continue
+        args = parser.parse_args(words[3:])
+        png = ROOT / (args.png if words[3] == "demo" else args.out)
+        if words[3] == "demo":
+            runs, title = demo_figure(args)
+            want = episode_fingerprint(runs, title=title)
+        else:
+            runs, title, window = plot_figure(args)
+            want = episode_fingerprint(runs, title=title, window=window)
+        assert stored_fingerprint(png) == want, f"{png.relative_to(ROOT)} is stale: run scripts/figures.sh"
+        checked.append(png.name)
+    assert checked == ["demo.png", "episode.png"]

@@ -94,9 +94,9 @@ def demo(args: argparse.Namespace) -> int:
         try:
             from finstab.plots import plot_episode
 
-            runs = {name: make_policy(name, 1, cfg).rollout(seed=args.seed) for name in DEMO_POLICIES}
+            runs, title = demo_figure(args)
             Path(args.png).parent.mkdir(parents=True, exist_ok=True)
-            path = plot_episode(runs, args.png, title=f"finstab demo: config '{cfg}', seed {args.seed}")
+            path = plot_episode(runs, args.png, title=title)
             print(f"episode plot: {Path(path).resolve()}")
         except ImportError as e:
             print(f"(no plot: {e})")
@@ -104,21 +104,38 @@ def demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def demo_figure(args: argparse.Namespace) -> tuple[dict[str, Any], str]:
+    """The runs and title of ``demo``'s episode plot (also what the docs' figure check
+    recomputes)."""
+    runs = {name: make_policy(name, 1, args.config).rollout(seed=args.seed) for name in DEMO_POLICIES}
+    return runs, f"finstab demo: config '{args.config}', seed {args.seed}"
+
+
+def plot_figure(args: argparse.Namespace) -> tuple[dict[str, Any], str, tuple[float, float] | None]:
+    """The runs, title and window of ``plot``'s episode plot (also what the docs' figure
+    check recomputes)."""
+    from finstab._config import base_config
+    from finstab.episode import record
+    from finstab.policies import policy_label
+
+    cfg = base_config(args.config, args.constraint)
+    runs: dict[str, Any] = {}
+    for k, name in enumerate(args.policy):
+        label = policy_label(name)
+        runs[label if label not in runs else f"{label} ({k + 1})"] = record(name, cfg, seed=args.seed)
+    window = (float(args.window[0]), float(args.window[1])) if args.window else None
+    return runs, f"finstab: config '{args.config}', mode {cfg['constraint']['mode']}, seed {args.seed}", window
+
+
 def plot(args: argparse.Namespace) -> int:
     from finstab._config import base_config
     from finstab.episode import moments, record, save_png
     from finstab.plots import plot_episode
-    from finstab.policies import policy_label
 
     cfg = base_config(args.config, args.constraint)
-    runs = {}
-    for k, name in enumerate(args.policy):
-        label = policy_label(name)
-        runs[label if label not in runs else f"{label} ({k + 1})"] = record(name, cfg, seed=args.seed)
-    window = tuple(args.window) if args.window else None
+    runs, title, window = plot_figure(args)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    title = f"finstab: config '{args.config}', mode {cfg['constraint']['mode']}, seed {args.seed}"
     path = plot_episode(runs, out, title=title, window=window)
     print(f"episode plot: {path.resolve()}")
     for label, r in runs.items():

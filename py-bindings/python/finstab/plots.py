@@ -8,11 +8,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-__all__ = ["grid_figure", "plot_episode", "pyplot"]
+__all__ = ["episode_fingerprint", "grid_figure", "plot_episode", "pyplot", "stored_fingerprint"]
 
 
 def pyplot() -> Any:
@@ -88,9 +88,51 @@ def plot_episode(
     if title:
         fig.suptitle(title)
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    meta = {FINGERPRINT_KEY: episode_fingerprint(runs, env, title, window)} if path.suffix.lower() == ".png" else None
+    fig.savefig(path, dpi=110, metadata=meta)
     plt.close(fig)
     return path
+
+
+#: The PNG text key under which :func:`plot_episode` stores what the figure shows.
+FINGERPRINT_KEY = "finstab-figure"
+
+
+def episode_fingerprint(
+    runs: Mapping[str, Mapping[str, np.ndarray]],
+    env: int = 0,
+    title: str = "",
+    window: tuple[float, float] | None = None,
+) -> str:
+    """What a :func:`plot_episode` figure shows, as a SHA-256: the plotted runs' arrays (names,
+    dtypes, shapes, bytes), the title and window, and the source of the plotting code. It is
+    stored in the PNG (text chunk :data:`FINGERPRINT_KEY`), so a test can tell that a figure of
+    the docs is the one today's code draws without comparing pixels (which depend on the
+    matplotlib version and fonts); ``scripts/figures.sh`` regenerates a stale one."""
+    import hashlib
+    import inspect
+
+    h = hashlib.sha256()
+    for fn in (plot_episode, _shade_encounters):
+        h.update(inspect.getsource(fn).encode())
+    h.update(repr((env, title, window)).encode())
+    for name, run in runs.items():
+        h.update(name.encode())
+        for key in sorted(run):
+            a = np.ascontiguousarray(run[key])
+            if a.dtype == object:
+                continue
+            h.update(f"{key}:{a.dtype.str}:{a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def stored_fingerprint(path: str | Path) -> str | None:
+    """The fingerprint :func:`plot_episode` stored in a PNG, or None."""
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return cast(Any, im).text.get(FINGERPRINT_KEY)
 
 
 def grid_figure(

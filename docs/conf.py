@@ -13,12 +13,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "py-bindings" / "py
 
 project = "finstab"
 author = "finstab developers"
-extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.napoleon"]
+# Math: MyST's `dollarmath` turns $...$ and $$...$$ into math nodes, which Sphinx's MathJax
+# renderer (sphinx.ext.mathjax, the html default) typesets in the browser. Sphinx would load
+# MathJax from a CDN; sphinx-mathjax-offline (the `docs` extra) instead copies MathJax 3.2.2
+# into the build (_static/mathjax) and points `mathjax_path` at it, so the manual's equations
+# render from a checkout without a network.
+extensions = [
+    "myst_parser",
+    "sphinx.ext.autodoc",
+    "sphinx.ext.napoleon",
+    "sphinx.ext.mathjax",
+    "sphinx-mathjax-offline",
+]
 myst_enable_extensions = ["dollarmath"]
 myst_heading_anchors = 3
 source_suffix = {".md": "markdown"}
 exclude_patterns = ["_build", "paper/*.csv", "paper/*.json"]
-html_theme = "alabaster"
+# Furo: a sidebar of the pages, a table of contents of each page, light and dark modes (following
+# the reader's system setting, with a toggle), as the manuals of Gymnasium and SB3 have.
+html_theme = "furo"
+html_title = "finstab"
 autodoc_typehints = "none"
 autodoc_member_order = "bysource"
 # Every public member, documented or not (an undocumented one is then a warning, below).

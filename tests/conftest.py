@@ -65,3 +65,88 @@ def action_sequence(num_envs: int, steps: int, seed: int = 0) -> np.ndarray:
 @pytest.fixture
 def busy() -> dict[str, Any]:
     return busy_config()
+
+
+#: A Python run in which only the distributions one set of finstab's extras installs can be
+#: imported: finstab's base dependencies, those extras' requirements, and all that they require
+#: in turn (by the installed packages' metadata). Every other installed distribution is hidden
+#: from the import system as if it were not installed (a vendored copy, Ray's
+#: ``thirdparty_files``, stays visible). Then ``python -m finstab ARGS``, or a file of Python.
+_ONLY_EXTRAS = r'''
+import json, re, sys, tomllib
+from importlib import metadata
+from packaging.requirements import Requirement
+
+pyproject, extras, what, arg = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3], json.loads(sys.argv[4])
+with open(pyproject, "rb") as f:
+    project = tomllib.load(f)["project"]
+todo = [Requirement(r) for r in project["dependencies"]]
+for e in extras:
+    todo += [Requirement(r) for r in project["optional-dependencies"][e]]
+
+def canon(name):
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+seen = set()
+while todo:
+    req = todo.pop()
+    if (canon(req.name), frozenset(req.extras)) in seen:
+        continue
+    seen.add((canon(req.name), frozenset(req.extras)))
+    try:
+        requires = metadata.distribution(req.name).requires or []
+    except metadata.PackageNotFoundError:
+        continue
+    for r in map(Requirement, requires):
+        if r.marker is None or any(r.marker.evaluate({"extra": x}) for x in (req.extras or {""})):
+            todo.append(r)
+allowed = {name for name, _ in seen} | {"finstab", "pip", "setuptools", "packaging"}
+hidden = {mod for mod, dists in metadata.packages_distributions().items()
+          if mod not in sys.stdlib_module_names and not any(canon(d) in allowed for d in dists)}
+
+class Hide:
+    def __init__(self, finder):
+        self.finder = finder
+
+    def find_spec(self, name, path=None, target=None):
+        find = getattr(self.finder, "find_spec", None)
+        spec = find(name, path, target) if find else None
+        if spec is not None and name.partition(".")[0] in hidden and "thirdparty_files" not in str(spec.origin):
+            return None
+        return spec
+
+    def __getattr__(self, attr):
+        return getattr(self.finder, attr)
+
+sys.meta_path[:] = [Hide(f) for f in sys.meta_path]
+if what == "file":
+    with open(arg) as f:
+        code = f.read()
+    exec(compile(code, arg, "exec"), {"__name__": "__main__"})
+else:
+    from finstab.__main__ import main
+    sys.argv = ["finstab", *arg]
+    sys.exit(main(arg))
+'''
+
+
+def run_with_only_extras(extras: list[str], args: list[str] | None = None, code: str | None = None, *,
+                         cwd: Any, timeout: float = 600) -> Any:
+    """Runs ``python -m finstab ARGS`` (or ``code``) in a subprocess that can import only what
+    ``pip install ".[EXTRAS]"`` installs (see ``_ONLY_EXTRAS``); returns the completed process
+    (``returncode``, ``stdout``, ``stderr``). Skips on Python 3.10 (no ``tomllib``)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    pytest.importorskip("tomllib")
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    if code is not None:
+        path = Path(cwd) / "block.py"
+        path.write_text(code)
+        what, arg = "file", json.dumps(str(path))
+    else:
+        what, arg = "cli", json.dumps(list(args or []))
+    return subprocess.run([sys.executable, "-c", _ONLY_EXTRAS, str(pyproject), json.dumps(extras), what, arg],
+                          cwd=cwd, capture_output=True, text=True, timeout=timeout)

@@ -1,11 +1,17 @@
-"""The Python package imports, and the configuration helpers reach the Rust core."""
+"""The Python package imports, the configuration helpers reach the Rust core, and each extra
+of pyproject.toml brings what the commands documented with it import."""
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 
 import finstab
+from conftest import run_with_only_extras
 from finstab import _core
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_version_matches_the_core() -> None:
@@ -62,3 +68,66 @@ def test_console_script() -> None:
     assert out.stdout.strip() == f"finstab {finstab.__version__}"
     out = subprocess.run([exe, "train", "--help"], capture_output=True, text=True, timeout=120, check=True)
     assert "--algo" in out.stdout
+
+
+def _extras() -> dict[str, set[str]]:
+    """pyproject.toml's extras: the distribution names each one requires."""
+    tomllib = pytest.importorskip("tomllib")
+    from packaging.requirements import Requirement
+
+    with open(ROOT / "pyproject.toml", "rb") as f:
+        extras = tomllib.load(f)["project"]["optional-dependencies"]
+    return {k: {re.sub(r"[-_.]+", "-", Requirement(r).name).lower() for r in v} for k, v in extras.items()}
+
+
+def test_dev_installs_every_extra() -> None:
+    """`dev`, the test extra, installs what every other extra does, so that the suite can run
+    each extra's commands."""
+    extras = _extras()
+    for name, reqs in extras.items():
+        assert reqs <= extras["dev"], f"dev lacks {sorted(reqs - extras['dev'])} of the {name} extra"
+
+
+def _block(page: str, needle: str) -> str:
+    """The Python code block of docs/PAGE that contains ``needle``."""
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / page).read_text(), flags=re.S)
+    (code,) = [b for b in blocks if needle in b]
+    return code
+
+
+def test_the_plot_extra_runs_the_readme_demo(tmp_path) -> None:
+    """The README's set-up, `pip install ".[plot]" && python -m finstab demo`: with the plot
+    extra alone the demo writes its figure; with no extra (which shows that the restriction
+    holds) it prints its table and names the extra the figure needs."""
+    args = ["demo", "--episodes", "1", "--no-bound", "--png"]
+    bare = run_with_only_extras([], [*args, "bare.png"], cwd=tmp_path)
+    assert bare.returncode == 0, bare.stderr
+    assert "finstab[plot]" in bare.stdout + bare.stderr and not (tmp_path / "bare.png").exists()
+    plot = run_with_only_extras(["plot"], [*args, "demo.png"], cwd=tmp_path)
+    assert plot.returncode == 0, plot.stderr
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+
+
+def test_the_remote_extra_runs_the_manuals_dm_env_client(tmp_path) -> None:
+    """docs/serving.md: `pip install 'finstab[remote]'` brings what its dm_env client imports."""
+    run = run_with_only_extras(["remote"], code=_block("serving.md", "dm_env_adaptor"), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+
+
+@pytest.mark.slow
+def test_the_video_extra_records_the_manuals_video(tmp_path) -> None:
+    """docs/pictures.md: `pip install ".[video]"` is what RecordVideo needs."""
+    run = run_with_only_extras(["video"], code=_block("pictures.md", "RecordVideo"), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "videos" / "rl-video-episode-0.mp4").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_the_sb3_extra_trains(tmp_path) -> None:
+    """docs/getting-started.md: `pip install ".[sb3]"` is what `finstab train` needs."""
+    (tmp_path / "short.toml").write_text('preset = "train"\n[sim]\nepisode_s = 20.0\nwarmup_s = 5.0\n')
+    run = run_with_only_extras(["sb3"], ["train", "--algo", "ppo", "--timesteps", "1024", "--config", "short.toml",
+                                         "--eval-episodes", "2", "--out", "run", "--no-progress",
+                                         "--hyperparams", "n_envs=4", "n_steps=256", "batch_size=256"], cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "run" / "model.zip").is_file()

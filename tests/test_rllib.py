@@ -281,6 +281,23 @@ def test_rllib_policy_loads_in_evaluate_plot_and_curves(ppo_run, short_config, t
 
 
 @pytest.mark.slow
+def test_the_rllib_extra_runs_the_scaling_pages_next_steps(ppo_run, short_config, tmp_path) -> None:
+    """docs/scaling.md: after `pip install ".[rllib]"` alone, its `evaluate`, `plot` and
+    `curves` of an RLlib run work (evaluate goes through finstab.sb3, and all three draw)."""
+    from conftest import run_with_only_extras
+
+    pol = str(ppo_run / "policy")
+    for args in (["evaluate", "--policy", "rbf-coop", pol, "--config", short_config, "--episodes", "1",
+                  "--no-bound", "--out", "eval"],
+                 ["plot", "--policy", pol, "rbf-coop", "--config", short_config, "--out", "ep.png"],
+                 ["curves", str(ppo_run), "--out", "curves.png"]):
+        run = run_with_only_extras(["rllib"], args, cwd=tmp_path)
+        assert run.returncode == 0, f"{args[0]}: {run.stderr}"
+    assert (tmp_path / "eval" / "evaluation.md").is_file()
+    assert (tmp_path / "ep.png").stat().st_size > 10_000 and (tmp_path / "curves.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
 def test_sac_trains_a_few_steps(short_config, tmp_path) -> None:
     info = rllib.train("sac", 600, short_config, tmp_path, seed=1, num_env_runners=0, envs_per_runner=4,
                        eval_episodes=2, checkpoint=False,

@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 import sys
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 #: The module whose import makes RLlib's registry available.
 REGISTRY_MODULE = "ray.tune.registry"
@@ -53,7 +53,7 @@ def register(_module: Any = None) -> None:
     from ray.tune.registry import ENV_CREATOR, _global_registry, register_env
 
     for env_id, spec in list(gymnasium.registry.items()):
-        if env_id.startswith("finstab/") and not _global_registry.contains(ENV_CREATOR, env_id):
+        if env_id.startswith("finstab/") and not cast(Any, _global_registry).contains(ENV_CREATOR, env_id):
             register_env(env_id, functools.partial(creator, dict(spec.kwargs)))
 
 

@@ -21,7 +21,6 @@ from finstab._frontend import (
     DEFAULT_EPISODE_STEPS,
     RENDER_MODES,
     CoreHandle,
-    closed_error,
     make_core,
     check_num_threads,
     check_render_mode,
@@ -247,7 +246,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         return core
 
     @property
-    def spec(self) -> EnvSpec | None:  # type: ignore[override]
+    def spec(self) -> EnvSpec | None:  # type: ignore[override, unused-ignore]
         """The ``EnvSpec`` ``gymnasium.make`` made this env from (None if built directly). Its
         ``max_episode_steps`` is this env's episode length: ``gymnasium.make(...,
         max_episode_steps=N)`` (and ``make_vec``, SB3's ``make_vec_env``, TorchRL's ``GymEnv``,
@@ -328,10 +327,13 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         return frame
 
     def _check_open(self) -> None:
+        # Only a remote env's core closes (close() ends its world); reset() opens a new one.
         if self._core.closed:
-            e = closed_error("FinStabEnv")
-            e.args = (f"{e.args[0]}, or reset() it: closing ended its world on the server",)
-            raise e
+            from gymnasium.error import ClosedEnvironmentError
+
+            raise ClosedEnvironmentError(
+                "FinStabEnv is closed: close() ended its world on the server; reset() opens a new one"
+            )
 
     def close(self) -> None:
         """Releases the rendering resources, as Gymnasium's envs do; the env stays usable

@@ -132,7 +132,8 @@ def stored_fingerprint(path: str | Path) -> str | None:
     from PIL import Image
 
     with Image.open(path) as im:
-        return cast(Any, im).text.get(FINGERPRINT_KEY)
+        value = cast(Any, im).text.get(FINGERPRINT_KEY)
+    return None if value is None else str(value)
 
 
 def grid_figure(

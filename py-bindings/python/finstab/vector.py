@@ -180,7 +180,7 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         return int(self._core.max_episode_steps)
 
     @property
-    def spec(self) -> EnvSpec | None:  # type: ignore[override]
+    def spec(self) -> EnvSpec | None:  # type: ignore[override, unused-ignore]
         """The ``EnvSpec`` ``gymnasium.make_vec`` made this batch from (None if built
         directly), with ``max_episode_steps`` = this batch's episode length."""
         return cast("EnvSpec | None", self.__dict__.get("_spec"))

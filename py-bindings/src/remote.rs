@@ -397,7 +397,12 @@ impl Uids {
             .iter()
             .find(|(_, s)| s.name == "action_f64")
             .map(|(&u, _)| u)
-            .ok_or_else(|| PyRuntimeError::new_err("server: it serves no action \"action_f64\""))?;
+            .ok_or_else(|| {
+                PyRuntimeError::new_err(
+                    "server: its action spec has no \"action_f64\" although this client \
+                     joined with float64_actions = true (another finstab version?)",
+                )
+            })?;
         Ok(Uids {
             observation: get("observation")?,
             reward: get("reward")?,
@@ -873,9 +878,13 @@ impl Remote {
                 Resp::CreateWorld(c) => c.world_name,
                 _ => return Err(stream.wrong_answer("CreateWorld")),
             };
+        // float64 actions, so that a remote batch is bit-identical to the in-process one
+        // (the default action spec has only the float32 `action`).
         let join = Req::JoinWorld(JoinWorldRequest {
             world_name: world.clone(),
-            settings: HashMap::new(),
+            settings: [("float64_actions".to_string(), tz::bools(vec![true], &[]))]
+                .into_iter()
+                .collect(),
         });
         let specs = match py.detach(|| stream.call(join))? {
             Resp::JoinWorld(j) => j.specs.unwrap_or_default(),

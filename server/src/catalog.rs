@@ -15,9 +15,18 @@
 //! | `episode.ended`, `episode.<key>` | BOOL, DOUBLE, INT64 | `[N]` | the episode statistics where an episode ended (zeros elsewhere) |
 //! | `final.present`, `final.observation`, `final.<info key>`, `final.episode.ended`, `final.episode.<key>` | | | `same_step` mode: the final observation and info of an episode that ended and was reset in this step |
 //!
-//! Actions: `action` (FLOAT `[N, 2]`, bounds −1 to 1) and `action_f64` (DOUBLE, same shape, no
-//! declared bounds: values outside −1 to 1 are clipped and flagged by the env, exactly as
-//! in-process; finstab's own clients send it, so float64 actions arrive unrounded).
+//! Actions, as a stream's action spec lists them:
+//!
+//! | name | UID | dtype | shape (N envs) | in the spec |
+//! |---|---|---|---|---|
+//! | `action` | 1 | FLOAT | `[N, 2]`, bounds −1 to 1 | always |
+//! | `action_f64` | 2 | DOUBLE | `[N, 2]`, no declared bounds | only for a stream that joined with `float64_actions = true` |
+//!
+//! The default spec has one action, so that a generic dm_env agent, which fills every key of
+//! `action_spec()`, sends exactly one. `action_f64` is the same command unrounded (values
+//! outside −1 to 1 are clipped and flagged by the env, exactly as in-process); finstab's own
+//! clients opt in to it, so that remote results are bit-identical to in-process ones. Its
+//! UID is 2 whether or not a stream's spec lists it.
 
 use std::collections::HashMap;
 
@@ -85,8 +94,10 @@ pub struct Catalog {
     /// The observations, in UID order.
     pub entries: Vec<Entry>,
     by_uid: HashMap<u64, usize>,
-    /// What JoinWorld and Reset answer.
-    pub specs: ActionObservationSpecs,
+    /// The default specs (the action `action` only): see [`Catalog::specs`].
+    specs: ActionObservationSpecs,
+    /// The spec of `action_f64`, added for the streams that ask for it.
+    action_f64: TensorSpec,
     /// The info and statistics field lists.
     pub info_fields: Vec<FieldSpec>,
     /// The statistics fields.
@@ -224,22 +235,31 @@ impl Catalog {
         let mut act = spec("action".into(), DataType::Float, Some(ACT_DIM));
         act.min = Some(bound(-1.0));
         act.max = Some(bound(1.0));
-        let act64 = spec("action_f64".into(), DataType::Double, Some(ACT_DIM));
+        let action_f64 = spec("action_f64".into(), DataType::Double, Some(ACT_DIM));
         let specs = ActionObservationSpecs {
-            actions: [(ACTION_UID, act), (ACTION_F64_UID, act64)]
-                .into_iter()
-                .collect(),
+            actions: [(ACTION_UID, act)].into_iter().collect(),
             observations: entries.iter().map(|e| (e.uid, e.spec.clone())).collect(),
         };
         Catalog {
             entries,
             by_uid,
             specs,
+            action_f64,
             info_fields,
             stats_fields,
             n,
             single,
         }
+    }
+
+    /// What JoinWorld and Reset answer a stream: every observation, the action `action`,
+    /// and `action_f64` if the stream joined with `float64_actions` (see the module docs).
+    pub fn specs(&self, float64_actions: bool) -> ActionObservationSpecs {
+        let mut s = self.specs.clone();
+        if float64_actions {
+            s.actions.insert(ACTION_F64_UID, self.action_f64.clone());
+        }
+        s
     }
 
     /// The entry of `uid`.
@@ -321,9 +341,35 @@ mod tests {
                 assert_eq!(e.uid, k as u64 + 1);
                 assert_eq!(c.entry(e.uid).map(|x| x.item), Some(e.item));
             }
-            let obs = &c.specs.observations[&1];
+            let specs = c.specs(false);
+            let obs = &specs.observations[&1];
             let want: Vec<i32> = if n == 1 { vec![11] } else { vec![3, 11] };
             assert_eq!(obs.shape, want);
+        }
+    }
+
+    /// The default action spec has one action (a generic agent fills every key of it);
+    /// `float64_actions` adds `action_f64` under its fixed UID, same shape, no bounds.
+    #[test]
+    fn the_default_action_spec_has_one_action() {
+        let b = (
+            vec![-1.0f32; finstab_core::OBS_DIM],
+            vec![1.0f32; finstab_core::OBS_DIM],
+        );
+        for n in [1, 3] {
+            let c = Catalog::new(n, &b);
+            let plain = c.specs(false);
+            let names: Vec<&str> = plain.actions.values().map(|s| s.name.as_str()).collect();
+            assert_eq!(names, ["action"]);
+            assert!(plain.actions[&ACTION_UID].min.is_some());
+            let f64s = c.specs(true);
+            assert_eq!(f64s.actions.len(), 2);
+            let a = &f64s.actions[&ACTION_F64_UID];
+            assert_eq!(a.name, "action_f64");
+            assert_eq!(a.dtype, DataType::Double as i32);
+            assert_eq!(a.shape, plain.actions[&ACTION_UID].shape);
+            assert!(a.min.is_none() && a.max.is_none());
+            assert_eq!(f64s.observations, plain.observations);
         }
     }
 }

@@ -9,6 +9,10 @@
 //!   `seed` (env i gets seed + i), `autoreset_mode` (`next_step`, `same_step`, `disabled`)
 //!   and `shared` (default false: only the creating stream may use it). Its actions and
 //!   observations are listed in [`catalog`].
+//! - A stream joins a world with the setting `float64_actions` (default false): the default
+//!   action spec has the one action `action` (float32, bounds −1 to 1), so that a generic
+//!   dm_env agent filling every key of it works; with `float64_actions = true` the stream's
+//!   spec also lists `action_f64` (float64, unrounded), which finstab's own clients send.
 //! - A 1-env world in `next_step` or `disabled` mode follows dm_env: an ended episode is
 //!   reported as `TERMINATED` (discount 0 if it terminated, 1 if it was truncated), and the
 //!   next step starts a new episode (its actions ignored). Larger worlds and `same_step`

@@ -43,7 +43,7 @@ use crate::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use crate::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
 use crate::proto::dm_env_rpc::v1::*;
 use crate::proto::google::rpc::Status as RpcStatus;
-use crate::world::{parse_create, Sequence, World, WorldHandle};
+use crate::world::{parse_create, parse_join, JoinSettings, Sequence, World, WorldHandle};
 
 /// Counts the server keeps (for tests and monitoring).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -268,10 +268,12 @@ impl Shared {
     }
 }
 
-/// The world a stream has joined, and its place in the world's sequence.
+/// The world a stream has joined, its place in the world's sequence, and what it asked for
+/// when it joined (its action spec).
 struct Joined {
     world: Arc<WorldHandle>,
     seq: Sequence,
+    join: JoinSettings,
 }
 
 /// One stream's state: its id, the worlds it owns and the one it has joined. Dropping it
@@ -393,33 +395,33 @@ impl Conn {
             None => Err(RequestError::invalid("request: empty (no payload)")),
             Some(Req::CreateWorld(c)) => payload(Resp::CreateWorld(self.create(c).await?)),
             Some(Req::JoinWorld(j)) => {
-                if let Some(name) = j.settings.keys().next() {
-                    return Err(RequestError::invalid(format!(
-                        "settings: unknown join setting {name:?} (JoinWorld takes none)"
-                    )));
-                }
+                let join = parse_join(&j.settings)?;
                 if self.joined.is_some() {
                     return Err(RequestError::precondition(
                         "JoinWorld: this stream has joined a world already: send LeaveWorld first",
                     ));
                 }
                 let w = self.world(&j.world_name)?;
-                let (answer, seq) = on_world(Arc::clone(&w), |g| {
-                    let specs = g.catalog.specs.clone();
+                let (answer, seq) = on_world(Arc::clone(&w), move |g| {
+                    let specs = g.catalog.specs(join.float64_actions);
                     Ok((
                         Resp::JoinWorld(JoinWorldResponse { specs: Some(specs) }),
                         Sequence::joined(g),
                     ))
                 })
                 .await?;
-                self.joined = Some(Joined { world: w, seq });
+                self.joined = Some(Joined {
+                    world: w,
+                    seq,
+                    join,
+                });
                 Ok(answer)
             }
             Some(Req::Step(s)) => {
                 let j = self.joined()?;
-                let (mut seq, w) = (j.seq, Arc::clone(&j.world));
+                let (mut seq, join, w) = (j.seq, j.join, Arc::clone(&j.world));
                 let (answer, seq) = on_world(w, move |g| {
-                    let r = g.step(&mut seq, &s.actions, &s.requested_observations)?;
+                    let r = g.step(&mut seq, join, &s.actions, &s.requested_observations)?;
                     Ok((Resp::Step(r), seq))
                 })
                 .await?;
@@ -427,10 +429,11 @@ impl Conn {
                 Ok(answer)
             }
             Some(Req::Reset(r)) => {
-                let w = Arc::clone(&self.joined()?.world);
+                let j = self.joined()?;
+                let (join, w) = (j.join, Arc::clone(&j.world));
                 let (answer, ()) = on_world(w, move |g| {
                     g.reset(&r.settings)?;
-                    let specs = g.catalog.specs.clone();
+                    let specs = g.catalog.specs(join.float64_actions);
                     Ok((Resp::Reset(ResetResponse { specs: Some(specs) }), ()))
                 })
                 .await?;

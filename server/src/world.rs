@@ -44,6 +44,39 @@ pub const CREATE_SETTINGS: [&str; 6] = [
     "autoreset_mode",
     "shared",
 ];
+
+/// What JoinWorld's settings ask for: how this stream talks to the world it joins (its own,
+/// whoever else has joined a `shared` world).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct JoinSettings {
+    /// The stream's action spec also lists `action_f64` (DOUBLE, unrounded: what finstab's
+    /// own clients send for bit-identical results), and its steps may send it. Off by
+    /// default, so that the default spec has exactly one action (see [`crate::catalog`]).
+    pub float64_actions: bool,
+}
+
+/// The settings JoinWorld accepts.
+pub const JOIN_SETTINGS: [&str; 1] = ["float64_actions"];
+
+/// Reads JoinWorld's settings (every refusal names the setting).
+pub fn parse_join(settings: &HashMap<String, Tensor>) -> Result<JoinSettings, RequestError> {
+    for name in settings.keys() {
+        if !JOIN_SETTINGS.contains(&name.as_str()) {
+            return Err(RequestError::invalid(format!(
+                "settings: unknown join setting {name:?} (known: {})",
+                JOIN_SETTINGS.join(", ")
+            )));
+        }
+    }
+    Ok(JoinSettings {
+        float64_actions: settings
+            .get("float64_actions")
+            .map(|t| tensor::bool_scalar(t, "float64_actions"))
+            .transpose()?
+            .unwrap_or(false),
+    })
+}
+
 const PANIC_SETTING: &str = "_test_panic_at_step";
 const BUILD_SLEEP_SETTING: &str = "_test_build_sleep_ms";
 
@@ -521,25 +554,44 @@ impl World {
         }
     }
 
-    /// Reads the actions of a step request into `self.actions` (unchanged on error).
-    fn read_actions(&mut self, actions: &HashMap<u64, Tensor>) -> Result<(), RequestError> {
+    /// Reads the actions of a step request into `self.actions` (unchanged on error): the
+    /// actions of the stream's spec only (`action_f64` with `join.float64_actions`).
+    fn read_actions(
+        &mut self,
+        join: JoinSettings,
+        actions: &HashMap<u64, Tensor>,
+    ) -> Result<(), RequestError> {
         let n = self.num_envs();
         let want_dims: Vec<usize> = self.catalog.dims(ACT_DIM);
         let mut chosen: Option<(&Tensor, DataType, &str)> = None;
         for (&uid, t) in actions {
             let (dt, name) = match uid {
                 ACTION_UID => (DataType::Float, "action"),
-                ACTION_F64_UID => (DataType::Double, "action_f64"),
-                _ => {
+                ACTION_F64_UID if join.float64_actions => (DataType::Double, "action_f64"),
+                ACTION_F64_UID => {
                     return Err(RequestError::not_found(format!(
-                        "actions: no action has UID {uid} (known: {ACTION_UID} action, \
-                         {ACTION_F64_UID} action_f64)"
+                        "actions: UID {ACTION_F64_UID} (action_f64) is not in this stream's \
+                         action spec (known: {ACTION_UID} action): join the world with the \
+                         setting float64_actions = true to send float64 actions"
                     )))
+                }
+                _ => {
+                    let known = if join.float64_actions {
+                        format!("{ACTION_UID} action, {ACTION_F64_UID} action_f64")
+                    } else {
+                        format!("{ACTION_UID} action")
+                    };
+                    return Err(RequestError::not_found(format!(
+                        "actions: no action has UID {uid} (known: {known})"
+                    )));
                 }
             };
             if chosen.is_some() {
                 return Err(RequestError::invalid(
-                    "actions: send action or action_f64, not both",
+                    "actions: send action or action_f64, not both (this stream joined with \
+                     float64_actions = true, which adds action_f64 to its action spec as an \
+                     alternative to action; an agent that fills every action of its spec \
+                     joins without it)",
                 ));
             }
             chosen = Some((t, dt, name));
@@ -561,9 +613,14 @@ impl World {
         }
         if dt == DataType::Float {
             if let Some(k) = values.iter().position(|x| !(-1.0..=1.0).contains(x)) {
+                let how = if join.float64_actions {
+                    "send action_f64"
+                } else {
+                    "join with float64_actions = true and send action_f64"
+                };
                 return Err(RequestError::invalid(format!(
-                    "{name}[{}, {}]: {} is outside its bounds [-1, 1] (send action_f64 to \
-                     have out-of-range commands clipped by the env)",
+                    "{name}[{}, {}]: {} is outside its bounds [-1, 1] ({how} to have \
+                     out-of-range commands clipped by the env)",
                     k / ACT_DIM,
                     k % ACT_DIM,
                     values[k]
@@ -574,12 +631,13 @@ impl World {
         Ok(())
     }
 
-    /// One Step of the stream whose place in the sequence is `seq`: checks the request,
-    /// advances the world (or starts the stream's sequence) and encodes the requested
-    /// observations. On error the world and `seq` are unchanged.
+    /// One Step of the stream whose place in the sequence is `seq` and which joined with
+    /// `join`: checks the request, advances the world (or starts the stream's sequence) and
+    /// encodes the requested observations. On error the world and `seq` are unchanged.
     pub fn step(
         &mut self,
         seq: &mut Sequence,
+        join: JoinSettings,
         actions: &HashMap<u64, Tensor>,
         requested: &[u64],
     ) -> Result<StepResponse, RequestError> {
@@ -624,7 +682,7 @@ impl World {
             }
             next.terminated_sent = false;
         } else {
-            self.read_actions(actions)?;
+            self.read_actions(join, actions)?;
             self.steps += 1;
             let panic_now = self.panic_at_step == Some(self.steps);
             let a = std::mem::take(&mut self.actions);

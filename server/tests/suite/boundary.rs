@@ -83,6 +83,13 @@ fn declared(world: &str, shape: &[i32]) -> Vec<(Req, &'static str)> {
             }),
             "reset_mask",
         ),
+        (
+            Req::JoinWorld(JoinWorldRequest {
+                world_name: world.into(),
+                settings: one("float64_actions", s(tensor::bools(vec![true], &[]))),
+            }),
+            "float64_actions",
+        ),
         (action(1, tensor::floats(vec![0.5], &[])), "action"),
         (action(2, tensor::doubles(vec![0.5], &[])), "action_f64"),
     ]
@@ -122,8 +129,11 @@ async fn declared_shapes_never_decide_an_allocation() {
     let mut server = server(ServerConfig::default());
     let mut c = Client::connect(server.local_addr).await;
     let mut twin = Client::connect(server.local_addr).await;
-    let (world, specs) = c.create_join(world_settings()).await;
-    twin.create_join(world_settings()).await;
+    let (world, specs) = c
+        .create_join_with(world_settings(), float64_actions())
+        .await;
+    twin.create_join_with(world_settings(), float64_actions())
+        .await;
     let obs = uid(&specs, "observation");
     let a = vec![0.3, -0.2, 0.1, 0.0, -0.5, 0.5, 0.9, -0.9];
     assert_eq!(
@@ -150,7 +160,7 @@ async fn declared_shapes_never_decide_an_allocation() {
             refused += 1;
         }
     }
-    assert_eq!(refused, 60);
+    assert_eq!(refused, 65);
     assert!(
         slowest < Duration::from_millis(100),
         "the slowest refusal took {slowest:?}"
@@ -190,8 +200,11 @@ async fn malformed_requests_cost_one_answer_and_the_stream_reads_on() {
     let mut server = server(ServerConfig::default());
     let mut c = Client::connect(server.local_addr).await;
     let mut twin = Client::connect(server.local_addr).await;
-    let (world, specs) = c.create_join(world_settings()).await;
-    twin.create_join(world_settings()).await;
+    let (world, specs) = c
+        .create_join_with(world_settings(), float64_actions())
+        .await;
+    twin.create_join_with(world_settings(), float64_actions())
+        .await;
     let obs = uid(&specs, "observation");
     let join = |name: &[u8]| wrap(0x12, &wrap(0x0a, name));
     let entry =

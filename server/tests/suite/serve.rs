@@ -43,7 +43,11 @@ async fn call(s: &mut Stream, p: Req) -> Resp {
     m.payload.expect("a payload")
 }
 
-async fn create_join(s: &mut Stream, settings: HashMap<String, Tensor>) -> ActionObservationSpecs {
+async fn create_join(
+    s: &mut Stream,
+    settings: HashMap<String, Tensor>,
+    join: HashMap<String, Tensor>,
+) -> ActionObservationSpecs {
     let Resp::CreateWorld(c) = call(s, Req::CreateWorld(CreateWorldRequest { settings })).await
     else {
         panic!("create")
@@ -52,7 +56,7 @@ async fn create_join(s: &mut Stream, settings: HashMap<String, Tensor>) -> Actio
         s,
         Req::JoinWorld(JoinWorldRequest {
             world_name: c.world_name,
-            settings: HashMap::new(),
+            settings: join,
         }),
     )
     .await
@@ -101,7 +105,8 @@ async fn a_world_steps_exactly_as_the_batch_in_process() {
     ]
     .into_iter()
     .collect();
-    let specs = create_join(&mut s, settings).await;
+    // float64 actions (as finstab's own client sends them): bit for bit.
+    let specs = create_join(&mut s, settings, crate::common::float64_actions()).await;
     let (obs, rew, roll) = (
         uid(&specs, "observation"),
         uid(&specs, "reward"),
@@ -191,7 +196,7 @@ async fn tls_serves_clients_that_trust_its_certificate() {
         .await
         .expect("TLS connect");
     let mut s = open(ch).await;
-    let specs = create_join(&mut s, HashMap::new()).await;
+    let specs = create_join(&mut s, HashMap::new(), HashMap::new()).await;
     assert!(specs.observations.len() > 40);
     // A plain-text client gets nothing from a TLS server: an error, or no answer at all.
     let plain = async {

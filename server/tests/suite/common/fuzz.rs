@@ -45,7 +45,7 @@ pub struct Report {
 const MARK: &str = "§§";
 const NOT_UTF8: [u8; 4] = [0xff, 0xfe, 0xc3, 0x28];
 
-const NAMES: [&str; 14] = [
+const NAMES: [&str; 15] = [
     "config",
     "config_index",
     "num_envs",
@@ -55,6 +55,7 @@ const NAMES: [&str; 14] = [
     "reset_mask",
     "autoreset_mode",
     "shared",
+    "float64_actions",
     "bogus",
     "",
     MARK,
@@ -319,8 +320,9 @@ async fn pair(addr: std::net::SocketAddr, seed: i64) -> Pair {
     };
     let mut f = Client::connect(addr).await;
     let mut g = Client::connect(addr).await;
-    let (w, specs) = f.create_join(s()).await;
-    let (t, _) = g.create_join(s()).await;
+    // float64 actions: the good steps send action_f64 (UID 2), out of range too.
+    let (w, specs) = f.create_join_with(s(), super::float64_actions()).await;
+    let (t, _) = g.create_join_with(s(), super::float64_actions()).await;
     Pair {
         f,
         g,

@@ -181,10 +181,19 @@ impl Client {
         self.raw(encode(p)).await
     }
 
-    /// Creates a world with `settings` and joins it.
+    /// Creates a world with `settings` and joins it (the default action spec: `action`).
     pub async fn create_join(
         &mut self,
         settings: HashMap<String, Tensor>,
+    ) -> (String, ActionObservationSpecs) {
+        self.create_join_with(settings, HashMap::new()).await
+    }
+
+    /// Creates a world with `settings` and joins it with `join` (e.g. [`float64_actions`]).
+    pub async fn create_join_with(
+        &mut self,
+        settings: HashMap<String, Tensor>,
+        join: HashMap<String, Tensor>,
     ) -> (String, ActionObservationSpecs) {
         let Resp::CreateWorld(c) = self
             .call(Req::CreateWorld(CreateWorldRequest { settings }))
@@ -195,7 +204,7 @@ impl Client {
         let Resp::JoinWorld(j) = self
             .call(Req::JoinWorld(JoinWorldRequest {
                 world_name: c.world_name.clone(),
-                settings: HashMap::new(),
+                settings: join,
             }))
             .await
         else {
@@ -203,6 +212,17 @@ impl Client {
         };
         (c.world_name, j.specs.expect("specs"))
     }
+}
+
+/// JoinWorld's settings that add `action_f64` (UID 2, float64) to the stream's action spec:
+/// what a test that sends float64 actions joins with.
+pub fn float64_actions() -> HashMap<String, Tensor> {
+    [(
+        "float64_actions".to_string(),
+        finstab_server::tensor::bools(vec![true], &[]),
+    )]
+    .into_iter()
+    .collect()
 }
 
 /// The bytes of a request.

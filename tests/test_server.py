@@ -14,6 +14,7 @@ every wait bounded:
 from __future__ import annotations
 
 import atexit
+import json
 import os
 import signal
 import socket
@@ -117,7 +118,7 @@ class _World(_Conn):
 class TestJoinLeaveWorld(_World, compliance.JoinLeaveWorld):
     @property
     def invalid_join_settings(self) -> dict[str, pb.Tensor]:
-        return settings(bogus=1)
+        return settings(bogus=1, float64_actions=1)
 
 
 class TestReset(_World, compliance.Reset):
@@ -143,6 +144,22 @@ class TestStepBatchWorld(TestStep):
     """The same suite on a 3-env world (leading dimension 3)."""
 
     world_settings = {"seed": 7, "num_envs": 3, "autoreset_mode": "same_step"}
+
+
+# The compliance suite's wrong-dtype test fills a float64 spec's maximum into narrower types.
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
+class TestStepFloat64Actions(TestStep):
+    """The same suite for a stream that joined with ``float64_actions`` (its spec lists
+    ``action`` and ``action_f64``), on a 3-env world."""
+
+    world_settings = {"seed": 7, "num_envs": 3}
+
+    def setUp(self) -> None:  # noqa: N802
+        _World.setUp(self)
+        self._specs = self._c.send(
+            pb.JoinWorldRequest(world_name=self._w, settings=settings(float64_actions=True))
+        ).specs
+        assert sorted(s.name for s in self._specs.actions.values()) == ["action", "action_f64"]
 
 
 # --- dm_env ------------------------------------------------------------------------------
@@ -187,6 +204,93 @@ def test_termination_gives_discount_zero() -> None:
         if ts.last():
             break
     assert ts.last() and bool(ts.observation["terminated"]) and ts.discount == 0.0
+    c.close()
+
+
+# --- a generic dm_env agent: every key of action_spec() --------------------------------------
+
+
+def _generic_action(env: dm_env.Environment, rng: np.random.Generator | None) -> dict[str, np.ndarray]:
+    """What a generic dm_env agent sends: a value for every key of ``action_spec()``, from
+    ``generate_value()`` or uniform within the bounds."""
+    if rng is None:
+        return {k: s.generate_value() for k, s in env.action_spec().items()}
+    return {
+        k: rng.uniform(s.minimum, s.maximum, s.shape).astype(s.dtype)
+        for k, s in env.action_spec().items()
+    }
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_a_generic_dm_env_agent_fills_every_key_of_the_action_spec(num_envs: int) -> None:
+    """Issue 27, item 7: the default action spec has one action, so an agent that fills
+    every key of it steps (over episode ends), and commands exactly what finstab's
+    in-process batch does with the same actions."""
+    c = connect()
+    cfg = {"preset": "realistic", "sim": {"episode_s": 2.0}}
+    env, world = dm_env_adaptor.create_and_join_world(
+        c, {"config": json.dumps(cfg), "seed": 4, "num_envs": num_envs}, {}, requested_observations=["observation"]
+    )
+    spec = env.action_spec()
+    assert list(spec) == ["action"]
+    a = spec["action"]
+    assert isinstance(a, dm_env.specs.BoundedArray) and a.dtype == np.float32
+    assert a.shape == ((2,) if num_envs == 1 else (num_envs, 2))
+    assert np.all(a.minimum == -1.0) and np.all(a.maximum == 1.0)
+    local = FinStabVectorEnv(num_envs, cfg)
+    local.reset(seed=4)
+    local.reset()  # the adaptor's reset continues the world's streams, as this does
+    rng = np.random.default_rng(0)
+    ts = env.reset()
+    assert ts.first()
+    firsts = 0
+    for t in range(50):  # 20-step episodes: two episode ends
+        action = _generic_action(env, None if t % 2 else rng)
+        ts = env.step(action)
+        obs = ts.observation["observation"]
+        assert obs.shape == ((11,) if num_envs == 1 else (num_envs, 11)) and np.all(np.isfinite(obs))
+        firsts += ts.first()
+        if num_envs > 1:  # a batch world autoresets inside, as the vector env
+            want = local.step(action["action"].reshape(num_envs, 2))[0]
+            assert_array_identical(obs, want)
+    if num_envs == 1:  # the dm_env rule: a step after the last one starts an episode
+        assert firsts == 2, firsts
+    local.close()
+    env.close()
+    c.send(pb.DestroyWorldRequest(world_name=world))
+    c.close()
+
+
+def test_float64_actions_are_opted_into_at_join_and_both_actions_are_refused_naming_it() -> None:
+    """``float64_actions=True`` at JoinWorld adds ``action_f64`` (float64, no bounds) to
+    that stream's spec, for unrounded commands (out of range too: the env clips them);
+    filling every key of that spec sends both actions, which is refused naming the setting,
+    and the stream steps on; a stream that did not opt in is told how to."""
+    c = connect()
+    env, world = dm_env_adaptor.create_and_join_world(
+        c, {"seed": 4, "shared": True}, {"float64_actions": True}, requested_observations=["observation"]
+    )
+    spec = env.action_spec()
+    assert sorted(spec) == ["action", "action_f64"]
+    f = spec["action_f64"]
+    assert f.dtype == np.float64 and f.shape == (2,) and not isinstance(f, dm_env.specs.BoundedArray)
+    env.reset()
+    for x in (0.1, 1.5, -3.0):
+        ts = env.step({"action_f64": np.array([x, -x])})
+        assert np.all(np.isfinite(ts.observation["observation"]))
+    with pytest.raises(error.DmEnvRpcError, match="send action or action_f64, not both.*float64_actions"):
+        env.step(_generic_action(env, None))
+    env.step({"action": np.array([0.2, 0.2], np.float32)})
+    # Another stream on the shared world, without the setting: the default spec.
+    other = connect()
+    specs = other.send(pb.JoinWorldRequest(world_name=world)).specs
+    assert [s.name for s in specs.actions.values()] == ["action"]
+    other.send(pb.StepRequest())
+    with pytest.raises(error.DmEnvRpcError, match=r"UID 2 \(action_f64\) is not in this.*float64_actions = true"):
+        other.send(pb.StepRequest(actions={2: tensor_utils.pack_tensor(np.array([0.5, 0.5]))}))
+    other.close()
+    env.close()
+    c.send(pb.DestroyWorldRequest(world_name=world))
     c.close()
 
 
@@ -428,7 +532,8 @@ def test_bad_requests_change_nothing() -> None:
     uids: dict[str, int] = {}
     for c in (bad_conn, twin_conn):
         w = c.send(pb.CreateWorldRequest(settings=settings(num_envs=2, seed=5))).world_name
-        specs = c.send(pb.JoinWorldRequest(world_name=w)).specs
+        join = settings(float64_actions=True)  # so that action_f64 (UID 2) is in the spec
+        specs = c.send(pb.JoinWorldRequest(world_name=w, settings=join)).specs
         uids = {s.name: u for u, s in specs.observations.items()}
         c.send(pb.StepRequest())
     want = [uids["observation"], uids["reward"], uids["roll_rad"]]

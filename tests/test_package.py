@@ -110,7 +110,7 @@ def test_the_plot_extra_runs_the_readme_demo(tmp_path) -> None:
 
 def test_the_remote_extra_runs_the_manuals_dm_env_client(tmp_path) -> None:
     """docs/serving.md: `pip install 'finstab[remote]'` brings what its dm_env client imports."""
-    run = run_with_only_extras(["remote"], code=_block("serving.md", "dm_env_adaptor"), cwd=tmp_path)
+    run = run_with_only_extras(["remote"], code=_block("serving.md", "dm_env_adaptor.DmEnvAdaptor("), cwd=tmp_path)
     assert run.returncode == 0, run.stderr
 
 

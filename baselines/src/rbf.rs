@@ -100,6 +100,28 @@ pub struct RbfState {
     pub u: f64,
 }
 
+impl RbfState {
+    /// Number of values of [`RbfState::to_values`].
+    pub const VALUES: usize = 8;
+
+    /// The state as values: the weights, then s, f̂ and u.
+    pub fn to_values(&self) -> [f64; Self::VALUES] {
+        let w = self.weights;
+        [w[0], w[1], w[2], w[3], w[4], self.s, self.f_hat, self.u]
+    }
+
+    /// The state of [`RbfState::to_values`]' values (missing values read as 0).
+    pub fn from_values(v: &[f64]) -> RbfState {
+        let at = |k: usize| v.get(k).copied().unwrap_or(0.0);
+        RbfState {
+            weights: [at(0), at(1), at(2), at(3), at(4)],
+            s: at(5),
+            f_hat: at(6),
+            u: at(7),
+        }
+    }
+}
+
 /// The adaptive RBF sliding-mode controller over a batch.
 #[derive(Clone, Debug)]
 pub struct RbfSmc {
@@ -133,6 +155,11 @@ impl RbfSmc {
     /// The state of env `i`.
     pub fn state(&self, i: usize) -> &RbfState {
         &self.state[i]
+    }
+
+    /// Sets the state of env `i` (for snapshots of a batch under residual control).
+    pub fn set_state(&mut self, i: usize, state: RbfState) {
+        self.state[i] = state;
     }
 
     /// The Gaussian node outputs h(x) for x = (e, ė).

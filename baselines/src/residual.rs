@@ -6,14 +6,14 @@ use finstab_core::config::{Config, ResidualPolicy};
 use finstab_core::engine::residual::Reference;
 use finstab_core::{BatchEnv, EnvError};
 
-use crate::rbf::{RbfSmc, RbfSmcGains};
+use crate::rbf::{RbfSmc, RbfSmcGains, RbfState};
 use crate::{GainRequest, Gains, Mode, Policy};
 
 /// A [`Policy`] as the batch's [`Reference`].
 #[derive(Clone)]
 struct AsReference<P>(P);
 
-impl<P: Policy + Clone + Sync + 'static> Reference for AsReference<P> {
+impl<P: Policy + FlatState + Clone + Sync + 'static> Reference for AsReference<P> {
     fn num_envs(&self) -> usize {
         self.0.num_envs()
     }
@@ -28,6 +28,47 @@ impl<P: Policy + Clone + Sync + 'static> Reference for AsReference<P> {
 
     fn box_clone(&self) -> Box<dyn Reference> {
         Box::new(self.clone())
+    }
+
+    fn state_len(&self) -> usize {
+        self.0.state_len()
+    }
+
+    fn save_state(&self) -> Vec<f64> {
+        self.0.save_state()
+    }
+
+    fn load_state(&mut self, state: &[f64]) {
+        self.0.load_state(state)
+    }
+}
+
+/// The state of a policy serving as a [`Reference`], as plain values (for the batch's
+/// snapshots).
+trait FlatState {
+    /// Number of values.
+    fn state_len(&self) -> usize;
+    /// The state.
+    fn save_state(&self) -> Vec<f64>;
+    /// Puts back a state of [`FlatState::save_state`] (`state_len` values).
+    fn load_state(&mut self, state: &[f64]);
+}
+
+impl FlatState for RbfSmc {
+    fn state_len(&self) -> usize {
+        self.num_envs() * RbfState::VALUES
+    }
+
+    fn save_state(&self) -> Vec<f64> {
+        (0..self.num_envs())
+            .flat_map(|i| self.state(i).to_values())
+            .collect()
+    }
+
+    fn load_state(&mut self, state: &[f64]) {
+        for (i, v) in state.chunks_exact(RbfState::VALUES).enumerate() {
+            self.set_state(i, RbfState::from_values(v));
+        }
     }
 }
 

@@ -188,10 +188,83 @@ pub enum EnvError {
     /// The state was put into an env of another shape (`set_state`).
     #[error("state: {0}")]
     IncompatibleState(String),
+    /// A snapshot ([`crate::engine::snapshot`]) could not be read from its bytes, or does not
+    /// fit the batch it was put into.
+    #[error(transparent)]
+    State(#[from] StateError),
     /// A long computation (a closed-loop run, a solve) was cancelled before it finished
     /// (`finstab_baselines::Cancel`); its partial results are dropped.
     #[error("interrupted: the computation was cancelled before it finished")]
     Interrupted,
+}
+
+/// A snapshot of a batch ([`crate::engine::snapshot::Snapshot`]) could not be read from its
+/// bytes, or does not fit the batch it was put into. Every message starts with `state:`, then
+/// names the field (or the part of the bytes) that is wrong; the batch is unchanged.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum StateError {
+    /// The bytes are shorter than the fixed prelude of a state.
+    #[error("state: truncated: {len} bytes, fewer than the {min}-byte prelude of a finstab state")]
+    Truncated {
+        /// Number of bytes given.
+        len: usize,
+        /// Length of the prelude (magic, format version, checksum).
+        min: usize,
+    },
+    /// The bytes do not start with the magic of a finstab state.
+    #[error("state: not a finstab state (the bytes do not start with {expected})")]
+    BadMagic {
+        /// The magic, as text.
+        expected: String,
+    },
+    /// The state was written in a format version this build does not read.
+    #[error(
+        "state: format_version: {found} {}, this finstab reads version {supported}",
+        if found > supported { "is newer than this finstab (restore it with a finstab at least as new as the one that wrote it)" } else { "is not a version of the format" }
+    )]
+    Version {
+        /// The version in the bytes.
+        found: u32,
+        /// The version this build reads (and writes).
+        supported: u32,
+    },
+    /// The checksum does not match: the bytes were changed or cut short.
+    #[error("state: checksum: the {len} bytes do not match their checksum (they were changed or cut short)")]
+    Checksum {
+        /// Number of bytes given.
+        len: usize,
+    },
+    /// The state could not be encoded (a bug: encoding into memory does not fail otherwise).
+    #[error("state: cannot encode it: {message}")]
+    Encode {
+        /// The encoder's message.
+        message: String,
+    },
+    /// A part of the bytes could not be decoded.
+    #[error("state: {part}: cannot decode it: {message}")]
+    Decode {
+        /// `"header"` or `"payload"`.
+        part: &'static str,
+        /// The decoder's message (it names the missing or unexpected field).
+        message: String,
+    },
+    /// The bytes decode, but to an inconsistent state (its parts do not fit its configs).
+    #[error("state: {field}: {message}")]
+    Invalid {
+        /// What is inconsistent (`"hot"`, `"engine.blocks"`, `"configs[0]"` …).
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The state does not fit the batch it was put into.
+    #[error("state: {field}: {message}")]
+    Mismatch {
+        /// What differs: `"num_envs"`, `"autoreset_mode"`, `"config"` (the message names the
+        /// env and the key) or `"residual"`.
+        field: String,
+        /// How it differs, the state's value first.
+        message: String,
+    },
 }
 
 /// Reserves room for `n` more elements in `v`, or returns [`EnvError::OutOfMemory`] naming

@@ -14,6 +14,8 @@
 //! in a fixed order. So results are bit-identical across block sizes, SIMD levels and
 //! machines of the same architecture (tested).
 
+use serde::{Deserialize, Serialize};
+
 use crate::fins::{servo, stalled};
 use crate::waves::bank_planes;
 
@@ -60,41 +62,66 @@ impl Simd {
 }
 
 /// Hot integrator state of `L` envs (struct of arrays).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub(crate) struct Block<const L: usize> {
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub roll: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub rate: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub proll: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub prate: [f64; L],
     /// Actual pair angles at the start of the step (updated to its end).
+    #[serde(with = "crate::engine::snapshot::lane_pairs")]
     pub fin: [[f64; L]; 2],
     /// Pair angles at the start of the current step.
+    #[serde(with = "crate::engine::snapshot::lane_pairs")]
     pub fin_prev: [[f64; L]; 2],
     /// Commands of the current step.
+    #[serde(with = "crate::engine::snapshot::lane_pairs")]
     pub cmd: [[f64; L]; 2],
     /// α_m now.
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub alpha: [f64; L],
     /// f now, and its phasor and rotation.
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub unc: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub unc_re: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub unc_im: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub unc_rot_re: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub unc_rot_im: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub inv_i: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub b1: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub b2: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub c1: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub c2: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub c3: [f64; L],
     /// Pair moment per rad of effective angle, N·m/rad.
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub gain: [f64; L],
     /// l_f / v, s.
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub lv: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub stall: [f64; L],
     /// Ship speed, m/s (observation only).
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub speed: [f64; L],
     /// Fin rate limit, rad/s (0 for unlimited lanes, whose `unlimited` is set).
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub rate_lim: [f64; L],
+    #[serde(with = "crate::engine::snapshot::lane")]
     pub unlimited: [bool; L],
 }
 

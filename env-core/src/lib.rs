@@ -42,6 +42,7 @@
 //! | the batch: API, autoreset, seeds | [`engine`] |
 //! | blocks of lanes, one pass over a chunk of envs | [`engine::lanes`] |
 //! | splitting a step over threads | [`engine::threads`] |
+//! | snapshots of a batch's state, and their bytes | [`engine::snapshot`] |
 //! | `rgb_array` frames (feature `render`) | `render` |
 //!
 //! ## Example
@@ -78,7 +79,9 @@ pub mod waves;
 
 pub use config::{Config, PRESETS};
 pub use engine::residual::Reference;
-pub use engine::{AutoresetMode, BatchEnv, Seeds, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS};
+pub use engine::{
+    AutoresetMode, BatchEnv, Seeds, Snapshot, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS,
+};
 pub use env::columns::{Column, Columns, RowsMut};
 pub use env::episode::EpisodeParams;
 pub use env::info::{FieldKind, FieldSink, FieldSpec, FieldVisitor, Fields, FieldsMut, StepInfo};
@@ -86,7 +89,7 @@ pub use env::observation::{frame_bounds, obs, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES}
 pub use env::sensors::{observation_bounds, observation_dim, observation_names};
 pub use env::stats::EpisodeStats;
 pub use env::ACT_DIM;
-pub use error::{ConfigError, EnvError};
+pub use error::{ConfigError, EnvError, StateError};
 pub use kernel::Simd;
 pub use sampled::{RateLimit, Sampled, SampledInt};
 pub use shield::OBS_INTERVAL_MARGIN_RAD;

@@ -24,13 +24,14 @@
 
 use rand::{Rng, RngExt};
 use rand_distr::{Distribution, Exp1};
+use serde::{Deserialize, Serialize};
 
 use crate::config::{Arrivals, Config, EncounterSpec, ObstacleConfig, Placement};
 use crate::fins::{is_starboard, own_angle, own_to_pair_interval, pair_of};
 use crate::geometry::{place_sphere, Edge, FinGeometry};
 
 /// One encounter of an obstacle with a fin.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Encounter {
     /// Fin index: 0 front port, 1 front starboard, 2 rear port, 3 rear starboard.
     pub fin: u8,

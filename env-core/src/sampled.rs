@@ -8,6 +8,32 @@ use serde::de::{self, SeqAccess, Visitor};
 use serde::ser::SerializeSeq;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
+/// The forms of [`Sampled`], [`SampledInt`] and [`RateLimit`] in formats that are not
+/// human-readable (`postcard`, in snapshots' bytes: [`crate::engine::snapshot`]): enums with a
+/// tag, since such a format cannot tell a number from a list or a string by looking. TOML,
+/// JSON and Python keep the plain forms.
+mod tagged {
+    use serde::{Deserialize, Serialize};
+
+    #[derive(Serialize, Deserialize)]
+    pub enum Sampled {
+        Fixed(f64),
+        Range(f64, f64),
+    }
+
+    #[derive(Serialize, Deserialize)]
+    pub enum SampledInt {
+        Fixed(i64),
+        Range(i64, i64),
+    }
+
+    #[derive(Serialize, Deserialize)]
+    pub enum RateLimit {
+        DegPerS(f64),
+        Unlimited,
+    }
+}
+
 /// A per-episode real scalar: a fixed value, or a range `[lo, hi]` sampled uniformly at
 /// every reset.
 ///
@@ -85,6 +111,13 @@ impl From<f64> for Sampled {
 
 impl Serialize for Sampled {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            return match *self {
+                Sampled::Fixed(v) => tagged::Sampled::Fixed(v),
+                Sampled::Range(lo, hi) => tagged::Sampled::Range(lo, hi),
+            }
+            .serialize(s);
+        }
         match *self {
             Sampled::Fixed(v) => s.serialize_f64(v),
             Sampled::Range(lo, hi) => {
@@ -130,6 +163,12 @@ impl<'de> Visitor<'de> for SampledVisitor {
 
 impl<'de> Deserialize<'de> for Sampled {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        if !d.is_human_readable() {
+            return Ok(match tagged::Sampled::deserialize(d)? {
+                tagged::Sampled::Fixed(v) => Sampled::Fixed(v),
+                tagged::Sampled::Range(lo, hi) => Sampled::Range(lo, hi),
+            });
+        }
         d.deserialize_any(SampledVisitor)
     }
 }
@@ -168,6 +207,13 @@ impl SampledInt {
 
 impl Serialize for SampledInt {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            return match *self {
+                SampledInt::Fixed(v) => tagged::SampledInt::Fixed(v),
+                SampledInt::Range(lo, hi) => tagged::SampledInt::Range(lo, hi),
+            }
+            .serialize(s);
+        }
         match *self {
             SampledInt::Fixed(v) => s.serialize_i64(v),
             SampledInt::Range(lo, hi) => {
@@ -219,6 +265,12 @@ impl<'de> Visitor<'de> for SampledIntVisitor {
 
 impl<'de> Deserialize<'de> for SampledInt {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        if !d.is_human_readable() {
+            return Ok(match tagged::SampledInt::deserialize(d)? {
+                tagged::SampledInt::Fixed(v) => SampledInt::Fixed(v),
+                tagged::SampledInt::Range(lo, hi) => SampledInt::Range(lo, hi),
+            });
+        }
         d.deserialize_any(SampledIntVisitor)
     }
 }
@@ -245,6 +297,13 @@ impl RateLimit {
 
 impl Serialize for RateLimit {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            return match *self {
+                RateLimit::DegPerS(v) => tagged::RateLimit::DegPerS(v),
+                RateLimit::Unlimited => tagged::RateLimit::Unlimited,
+            }
+            .serialize(s);
+        }
         match *self {
             RateLimit::DegPerS(v) => s.serialize_f64(v),
             RateLimit::Unlimited => s.serialize_str("unlimited"),
@@ -285,6 +344,12 @@ impl<'de> Visitor<'de> for RateVisitor {
 
 impl<'de> Deserialize<'de> for RateLimit {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        if !d.is_human_readable() {
+            return Ok(match tagged::RateLimit::deserialize(d)? {
+                tagged::RateLimit::DegPerS(v) => RateLimit::DegPerS(v),
+                tagged::RateLimit::Unlimited => RateLimit::Unlimited,
+            });
+        }
         d.deserialize_any(RateVisitor)
     }
 }
@@ -294,6 +359,24 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn every_form_round_trips_through_postcard() {
+        // Not human-readable: the tagged forms (a plain number and a list would not be told
+        // apart there).
+        for v in [Sampled::Fixed(1.5), Sampled::Range(8.0, 18.0)] {
+            let b = postcard::to_allocvec(&v).unwrap();
+            assert_eq!(postcard::from_bytes::<Sampled>(&b).unwrap(), v);
+        }
+        for v in [SampledInt::Fixed(-3), SampledInt::Range(3, 6)] {
+            let b = postcard::to_allocvec(&v).unwrap();
+            assert_eq!(postcard::from_bytes::<SampledInt>(&b).unwrap(), v);
+        }
+        for v in [RateLimit::DegPerS(20.0), RateLimit::Unlimited] {
+            let b = postcard::to_allocvec(&v).unwrap();
+            assert_eq!(postcard::from_bytes::<RateLimit>(&b).unwrap(), v);
+        }
+    }
 
     #[test]
     fn sampled_round_trips_through_json() {

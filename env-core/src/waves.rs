@@ -27,6 +27,8 @@
 
 use std::f64::consts::PI;
 
+use serde::{Deserialize, Serialize};
+
 use crate::config::Spectrum;
 
 /// (2π)⁴: with it the ITTC spectrum in the modal period T0 reads A = (5/16)(2π)⁴ Hs²/T0⁴
@@ -89,7 +91,7 @@ impl SeaParams {
 }
 
 /// One sampled wave component.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct WaveComponent {
     /// Wave frequency ω_i, rad/s.
     pub omega: f64,

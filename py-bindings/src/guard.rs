@@ -51,7 +51,8 @@ pub(crate) fn env_err(e: EnvError) -> PyErr {
         | EnvError::InvalidArgument { .. }
         | EnvError::IndexOutOfRange { .. }
         | EnvError::RenderBeforeReset
-        | EnvError::IncompatibleState(_) => PyValueError::new_err(msg),
+        | EnvError::IncompatibleState(_)
+        | EnvError::State(_) => PyValueError::new_err(msg),
         EnvError::NonFiniteState { .. } | EnvError::ThreadPool(_) => PyRuntimeError::new_err(msg),
         EnvError::OutOfMemory { .. } => PyMemoryError::new_err(msg),
         // Only a cancelled call returns it, and that call raises the signal handler's

@@ -137,6 +137,43 @@ fn identical_for_any_thread_count_and_after_a_snapshot() {
 }
 
 #[test]
+fn a_snapshot_through_bytes_carries_the_references_state() {
+    let n = 3;
+    // The paper's gains adapt the RBF weights (γ finite): the reference has a state to carry.
+    let mut cfg = Config::preset("paper").unwrap();
+    cfg.sim.episode_s = 8.0;
+    cfg.residual.policy = ResidualPolicy::RbfCoop;
+    cfg.residual.action_scale = 0.4;
+    let steps = |env: &mut BatchEnv, from: usize, count: usize| {
+        let mut a = vec![0.0; n * ACT_DIM];
+        let mut out = Vec::new();
+        for k in from..from + count {
+            for i in 0..n {
+                a[i * 2..i * 2 + 2].copy_from_slice(&agent(i, k));
+            }
+            env.step(&a).unwrap();
+            out.extend(env.observations().iter().map(|v| v.to_bits()));
+        }
+        out
+    };
+    let mut env = BatchEnv::new(n, &cfg, AutoresetMode::SameStep, 1).unwrap();
+    residual::attach(&mut env).unwrap();
+    env.reset(Seeds::Base(8), None).unwrap();
+    steps(&mut env, 0, 40);
+    let bytes = env.snapshot().to_bytes().unwrap();
+    let want = steps(&mut env, 40, 120);
+    let snap = finstab_core::Snapshot::from_bytes(&bytes).unwrap();
+    let mut other = BatchEnv::new(n, &cfg, AutoresetMode::SameStep, 2).unwrap();
+    // Without its reference the batch cannot take the reference's state.
+    let err = other.restore(&snap).unwrap_err().to_string();
+    assert!(err.starts_with("state: residual: "), "{err}");
+    residual::attach(&mut other).unwrap();
+    other.reset(Seeds::Base(1), None).unwrap();
+    other.restore(&snap).unwrap();
+    assert!(steps(&mut other, 40, 120) == want);
+}
+
+#[test]
 fn without_its_reference_the_batch_refuses_to_step() {
     let mut env = BatchEnv::new(2, &residual_cfg(0.5), AutoresetMode::NextStep, 1).unwrap();
     assert_eq!(env.residual_policy(), Some(ResidualPolicy::RbfCoop));

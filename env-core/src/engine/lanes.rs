@@ -1,6 +1,8 @@
 //! The batch's integrator state in blocks of `L` lanes, and one pass of a step or a reset
 //! over a contiguous chunk of envs.
 
+use serde::{Deserialize, Serialize};
+
 use crate::env::observation::OBS_DIM;
 use crate::env::{self, Cold, Consts, Hot, LaneMut, ACT_DIM};
 use crate::error::{try_vec, EnvError};
@@ -34,20 +36,21 @@ impl Shared<'_> {
 
 /// Where a block is in its buffer of α_m computed ahead ([`crate::waves`]): steps used and
 /// steps buffered.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub(crate) struct SlopeCursor {
-    pos: usize,
-    len: usize,
+    pub(crate) pos: usize,
+    pub(crate) len: usize,
 }
 
 /// The integrator state of a batch, in blocks of `L` envs.
-#[derive(Clone)]
+#[derive(Clone, Serialize, Deserialize)]
 pub(crate) struct Lanes<const L: usize> {
     pub blocks: Vec<Block<L>>,
     /// Wave phasor banks, one per block, back to back ([`crate::waves`]); each holds the
     /// phasors at the end of its block's buffered steps.
     pub banks: Vec<f64>,
     /// α_m computed ahead, one buffer per block: [step][half-substep][lane].
+    #[serde(with = "super::snapshot::lane_vec")]
     pub slopes: Vec<[f64; L]>,
     /// Each block's position in its buffer.
     pub cursors: Vec<SlopeCursor>,
@@ -139,7 +142,7 @@ fn refill_lane<const L: usize>(
 }
 
 /// Blocks of one env for small batches (no wasted lanes), of [`super::LANES`] otherwise.
-#[derive(Clone)]
+#[derive(Clone, Serialize, Deserialize)]
 pub(crate) enum Engine {
     One(Lanes<1>),
     Wide(Lanes<{ super::LANES }>),

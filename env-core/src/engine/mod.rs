@@ -27,6 +27,7 @@
 
 pub mod lanes;
 pub mod residual;
+pub mod snapshot;
 pub mod threads;
 
 use crate::config::Config;
@@ -43,6 +44,7 @@ use crate::waves::WaveComponent;
 
 use lanes::{Chunk, Engine, Lanes, Shared};
 use residual::{Reference, Residual};
+pub use snapshot::Snapshot;
 use threads::Threads;
 pub use threads::{MAX_THREADS, MIN_PARALLEL_ENVS};
 
@@ -114,6 +116,51 @@ pub enum Seeds<'a> {
     Base(u64),
     /// One optional seed per env.
     PerEnv(&'a [Option<u64>]),
+}
+
+/// The first field that every env of a batch must share (array shapes, spaces; see
+/// [`BatchEnv::with_configs`]) in which `c` differs from `c0`.
+fn unshared_field(c: &Config, c0: &Config) -> Option<&'static str> {
+    let (o, o0) = (&c.observation, &c0.observation);
+    let checks: [(&'static str, bool); 12] = [
+        ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
+        ("sim.substeps", c.sim.substeps == c0.sim.substeps),
+        ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
+        (
+            "waves.components",
+            c.waves.components == c0.waves.components,
+        ),
+        (
+            "fins.max_angle_deg",
+            c.fins.max_angle_deg == c0.fins.max_angle_deg,
+        ),
+        (
+            "observation.encounter_horizon_s",
+            o.encounter_horizon_s == o0.encounter_horizon_s,
+        ),
+        (
+            "observation.history_steps",
+            o.history_steps == o0.history_steps,
+        ),
+        (
+            "observation.history_padding",
+            o.history_padding == o0.history_padding,
+        ),
+        (
+            "observation.wave_preview_s",
+            o.wave_preview_s == o0.wave_preview_s,
+        ),
+        (
+            "observation.wave_preview_spacing_s",
+            o.wave_preview_spacing_s == o0.wave_preview_spacing_s,
+        ),
+        (
+            "observation.uncertainty_preview",
+            o.uncertainty_preview == o0.uncertainty_preview,
+        ),
+        ("residual.policy", c.residual.policy == c0.residual.policy),
+    ];
+    checks.iter().find(|(_, ok)| !ok).map(|(field, _)| *field)
 }
 
 /// N environments in one batch (see the module docs).
@@ -219,47 +266,7 @@ impl BatchEnv {
             if std::mem::replace(&mut seen[k as usize], true) {
                 continue;
             }
-            let c = &configs[k as usize];
-            let (o, o0) = (&c.observation, &c0.observation);
-            let checks: [(&'static str, bool); 12] = [
-                ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
-                ("sim.substeps", c.sim.substeps == c0.sim.substeps),
-                ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
-                (
-                    "waves.components",
-                    c.waves.components == c0.waves.components,
-                ),
-                (
-                    "fins.max_angle_deg",
-                    c.fins.max_angle_deg == c0.fins.max_angle_deg,
-                ),
-                (
-                    "observation.encounter_horizon_s",
-                    o.encounter_horizon_s == o0.encounter_horizon_s,
-                ),
-                (
-                    "observation.history_steps",
-                    o.history_steps == o0.history_steps,
-                ),
-                (
-                    "observation.history_padding",
-                    o.history_padding == o0.history_padding,
-                ),
-                (
-                    "observation.wave_preview_s",
-                    o.wave_preview_s == o0.wave_preview_s,
-                ),
-                (
-                    "observation.wave_preview_spacing_s",
-                    o.wave_preview_spacing_s == o0.wave_preview_spacing_s,
-                ),
-                (
-                    "observation.uncertainty_preview",
-                    o.uncertainty_preview == o0.uncertainty_preview,
-                ),
-                ("residual.policy", c.residual.policy == c0.residual.policy),
-            ];
-            if let Some((field, _)) = checks.iter().find(|(_, ok)| !ok) {
+            if let Some(field) = unshared_field(&configs[k as usize], c0) {
                 return Err(EnvError::IncompatibleConfig { env: i, field });
             }
         }
@@ -786,7 +793,8 @@ impl BatchEnv {
 
     /// A copy of the batch: the whole state, random streams included, so that the copy and
     /// the original continue identically (a snapshot for planners). The copy gets its own
-    /// threads (the same number).
+    /// threads (the same number). [`BatchEnv::snapshot`] copies the state alone (no threads),
+    /// and its [`Snapshot`] turns into bytes for another process or a file.
     pub fn try_clone(&self) -> Result<BatchEnv, EnvError> {
         Ok(BatchEnv {
             n: self.n,

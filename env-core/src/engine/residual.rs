@@ -15,6 +15,15 @@ pub trait Reference: Send + Sync {
     fn act(&mut self, obs: &[f32], commands: &mut [f64]);
     /// A copy with the same state (for [`super::BatchEnv::try_clone`]).
     fn box_clone(&self) -> Box<dyn Reference>;
+    /// Length of [`Reference::save_state`]'s state, values (0 for a controller without
+    /// state).
+    fn state_len(&self) -> usize;
+    /// The controller's state (everything of it that `act` reads or changes besides its
+    /// inputs), as [`Reference::state_len`] values, for [`super::BatchEnv::snapshot`].
+    fn save_state(&self) -> Vec<f64>;
+    /// Puts back a state of [`Reference::save_state`] (of this controller or one built the
+    /// same way); the batch has checked that `state.len()` is [`Reference::state_len`].
+    fn load_state(&mut self, state: &[f64]);
 }
 
 /// The residual part of a batch: its reference (once attached) and its command buffer.

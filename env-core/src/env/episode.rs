@@ -14,6 +14,7 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::config::{sea_state_params, Config, Spectrum, KNOT_M_S};
 use crate::env::info::{FieldVisitor, Fields};
@@ -22,7 +23,7 @@ use crate::kernel::Block;
 use crate::waves::{draw_into_bank, BankLane, SeaParams, WaveComponent, WaveDraw};
 
 /// The quantities drawn at the start of an episode.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeParams {
     /// Ship speed, kn.
     pub speed_kn: f64,

@@ -3,6 +3,8 @@
 //! every encoder walks ([`Fields::visit`]), so that a field is added in one place and reaches
 //! every front end (the Python dicts and arrays, the server's tensors) under the same key.
 
+use serde::{Deserialize, Serialize};
+
 use crate::env::Consts;
 use crate::fins::NUM_PAIRS;
 use crate::kernel::Block;
@@ -147,7 +149,7 @@ pub trait Fields {
 }
 
 /// Per-step signals of one env (what the Python front ends put in `info`).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StepInfo {
     /// Simulation time, s.
     pub time_s: f64,

@@ -38,6 +38,7 @@ use crate::obstacles::{Encounter, ObstacleModel};
 use crate::shield;
 use crate::ship::{pair_moment_coef, Hull};
 use crate::waves::{BankLane, WaveComponent};
+use serde::{Deserialize, Serialize};
 
 use episode::EpisodeParams;
 use info::StepInfo;
@@ -117,7 +118,7 @@ impl Consts {
 }
 
 /// Per-env state touched at every step.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub(crate) struct Hot {
     /// Index of the env's [`Consts`] in the batch.
     pub consts_index: u32,
@@ -172,7 +173,7 @@ impl Hot {
 }
 
 /// Per-env state touched at resets and episode ends only.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub(crate) struct Cold {
     pub rng: ChaCha8Rng,
     pub seeded: bool,

@@ -36,6 +36,8 @@
 
 use std::f64::consts::FRAC_PI_2;
 
+use serde::{Deserialize, Serialize};
+
 use crate::config::{Config, HistoryPadding};
 use crate::kernel::rotate_phasor;
 use crate::waves::{slope_at, WaveComponent};
@@ -51,7 +53,7 @@ pub const PREVIEW_BOUND_RAD: f32 = FRAC_PI_2 as f32;
 pub const UNCERTAINTY_BOUND_RAD_S2: f32 = crate::config::MAX_UNCERTAINTY_RAD_S2 as f32;
 
 /// The shape of a config's observation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Layout {
     /// Observations per row: the current one and `history_steps` past ones.
     pub frames: usize,
@@ -159,7 +161,7 @@ pub fn observation_bounds(cfg: &Config) -> (Vec<f32>, Vec<f32>) {
 
 /// One env's wave preview: α_m at the next `lead + 1` control-step times, and the phasors
 /// `lead` steps ahead; the env's step and its uncertainty (for the uncertainty preview).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub(crate) struct Preview {
     /// α_m at steps `s, s + 1, …, s + lead` (s the env's step), from position `head` on.
     ring: Vec<f64>,
@@ -210,6 +212,27 @@ impl Preview {
             self.rot_re.push(rc);
             self.rot_im.push(rs);
         }
+    }
+
+    /// Whether the buffers fit `components` wave components and a lead of `lead` steps
+    /// (empty before the first reset), for snapshots read from bytes; what is wrong if not.
+    pub(crate) fn check_shape(&self, components: usize, lead: usize) -> Result<(), String> {
+        let phasors = [&self.re, &self.im, &self.rot_re, &self.rot_im];
+        if self.ring.is_empty() && phasors.iter().all(|v| v.is_empty()) {
+            return Ok(());
+        }
+        if self.ring.len() != lead + 1 || self.head >= self.ring.len() {
+            return Err(format!(
+                "a ring of {} samples at {}, {} samples expected",
+                self.ring.len(),
+                self.head,
+                lead + 1
+            ));
+        }
+        if phasors.iter().any(|v| v.len() != components) {
+            return Err(format!("phasors of other than {components} components"));
+        }
+        Ok(())
     }
 
     /// Moves the preview one control step on.
@@ -332,7 +355,7 @@ fn shift_in(row: &mut [f32], lay: &Layout, frame: &[f32]) {
 
 /// The sensors of a batch whose layout is not the plain one: every env's observation row
 /// and final-observation row, and its preview.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub(crate) struct Sensors {
     pub layout: Layout,
     /// Observations, `num_envs × dim`.

@@ -1,12 +1,14 @@
 //! Episode statistics: streaming moments of the roll of the ship and of its passive twin,
 //! and the other sums of an episode, turned into [`EpisodeStats`] when it ends.
 
+use serde::{Deserialize, Serialize};
+
 use crate::env::info::{FieldVisitor, Fields};
 
 /// Statistics of a finished episode. The roll statistics (RR, RMS, std, max) cover the step
 /// ends after `sim.warmup_s` (the decay of the initial roll), or the whole episode if it
 /// ended within the warm-up; the other fields cover the whole episode.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeStats {
     /// Roll reduction RR = 1 − σφ/σφ,passive (σ: standard deviation of the roll at the step
     /// ends after the warm-up). If the passive twin did not move: 0 if the ship did not
@@ -74,7 +76,7 @@ impl Fields for EpisodeStats {
 
 /// Running sums of a signal (the shifted-data algorithm: sums of x − x₀ with x₀ the first
 /// sample, so no cancellation for a large mean and no division per sample).
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub(crate) struct Moments {
     n: u64,
     shift: f64,
@@ -145,7 +147,7 @@ pub(crate) struct StepRecord {
 }
 
 /// Episode statistics being accumulated.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub(crate) struct Accumulator {
     /// Whole episode.
     roll: Moments,

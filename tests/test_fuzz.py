@@ -112,7 +112,7 @@ def test_actions_step_or_raise_leaving_the_state_unchanged(seq) -> None:
 
 
 ops = st.sampled_from(["reset", "reset_seed", "reset_list", "reset_mask", "step", "step_bad", "copy", "snapshot",
-                       "restore", "render", "close", "threads"])
+                       "snapshot_bytes", "restore", "render", "close", "threads"])
 
 
 @FUZZ
@@ -142,6 +142,8 @@ def test_lifecycle_sequences_only_raise_documented_errors(seq, seed) -> None:
                 env = copy.deepcopy(env)
             elif op == "snapshot":
                 snap = env.get_state()
+            elif op == "snapshot_bytes":
+                snap = _core.CoreState(env.get_state().to_bytes())
             elif op == "restore" and snap is not None:
                 env.set_state(snap)
             elif op == "render":
@@ -156,6 +158,45 @@ def test_lifecycle_sequences_only_raise_documented_errors(seq, seed) -> None:
             assert str(e), op
     if not env._core.closed:
         env.close()
+
+
+_STATE_ENV = {"episode_s": 2.0, "obstacles_enabled": True, "mean_gap_s": 0.0}
+
+
+@FUZZ
+@given(st.lists(st.tuples(st.integers(min_value=0), st.integers(min_value=0, max_value=255)), min_size=1,
+                max_size=4), st.booleans())
+def test_damaged_state_bytes_are_refused_or_restore_into_an_env_that_stays_usable(edits, fix_checksum) -> None:
+    # Bytes edited anywhere: refused (ValueError), whatever the edit. With the checksum
+    # recomputed over the edit (a forgery, not damage) the checks of the decoded state refuse
+    # most; one that passes restores, and the env then works or raises documented errors.
+    import zlib
+
+    env = FinStabVectorEnv(3, autoreset_mode="same_step", **_STATE_ENV)
+    env.reset(seed=1)
+    env.step(np.zeros((3, 2)))
+    good = env.get_state().to_bytes()
+    data = bytearray(good)
+    for at, value in edits:
+        data[at % len(data)] = value
+    if fix_checksum:
+        data[12:16] = zlib.crc32(bytes(data[16:])).to_bytes(4, "little")
+    try:
+        state = _core.CoreState(bytes(data))
+    except ValueError as e:
+        assert str(e).startswith("state: "), e
+        assert bytes(data) != good or fix_checksum
+        return
+    try:
+        env.set_state(state)
+    except ValueError as e:
+        assert str(e).startswith("state: "), e
+        return
+    for _ in range(3):
+        try:
+            env.step(np.zeros((3, 2)))
+        except (ValueError, RuntimeError) as e:
+            assert str(e), e
 
 
 def test_the_limits_are_exported() -> None:

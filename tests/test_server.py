@@ -317,7 +317,9 @@ def test_sb3_vec_env_is_bit_identical_remotely() -> None:
 def test_remote_front_end_refuses_what_the_protocol_does_not_carry() -> None:
     env = FinStabVectorEnv(2, address=server().address, render_mode="rgb_array")
     env.reset(seed=0)
-    for call in (env.render, env.get_state, lambda: env.episode_params(0), lambda: env.encounter(0)):
+    local_state = FinStabVectorEnv(2).get_state()  # snapshots stay in-process envs' (docs)
+    for call in (env.render, env.get_state, lambda: env.set_state(local_state), lambda: env.episode_params(0),
+                 lambda: env.encounter(0)):
         with pytest.raises(NotImplementedError, match="server"):
             call()
     with pytest.raises(ValueError, match="token: given without an address"):

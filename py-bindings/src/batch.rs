@@ -7,9 +7,12 @@ use numpy::{
 };
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyDict, PyInt, PyList, PyTuple};
+use pyo3::pybacked::PyBackedBytes;
+use pyo3::types::{PyBool, PyByteArray, PyBytes, PyDict, PyInt, PyList, PyTuple};
 
-use finstab_core::{AutoresetMode, BatchEnv, EnvError, Seeds, ACT_DIM, MAX_ENVS, MAX_THREADS};
+use finstab_core::{
+    AutoresetMode, BatchEnv, EnvError, Seeds, Snapshot, ACT_DIM, MAX_ENVS, MAX_THREADS,
+};
 
 use crate::config::parse_configs;
 use crate::guard::{env_err, unguarded_call, Exclusive, Guard};
@@ -176,10 +179,122 @@ pub(crate) fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> 
 }
 
 /// A snapshot of a batch's whole state (`CoreBatch.get_state`), to put back with
-/// `set_state` into that batch or one built the same way.
+/// `set_state` into that batch or one built the same way, in this process or another: it
+/// pickles and deep-copies, and `to_bytes` / `CoreState(data)` (or `CoreState.from_bytes`)
+/// turn it into versioned bytes and back ([`finstab_core::engine::snapshot`] gives the
+/// format).
 #[pyclass(module = "finstab._core", frozen)]
 pub(crate) struct CoreState {
-    env: BatchEnv,
+    snap: Snapshot,
+}
+
+/// The bytes of a `bytes` or `bytearray` argument named `what` (TypeError otherwise).
+fn bytes_arg(data: &Bound<'_, PyAny>, what: &str) -> PyResult<PyBackedBytes> {
+    if data.is_instance_of::<PyBytes>() || data.is_instance_of::<PyByteArray>() {
+        return data.extract().map_err(PyErr::from);
+    }
+    Err(PyTypeError::new_err(format!(
+        "{what}: expected bytes or bytearray (from CoreState.to_bytes), got {}",
+        type_name(data)
+    )))
+}
+
+impl CoreState {
+    fn decode(py: Python<'_>, data: &Bound<'_, PyAny>) -> PyResult<CoreState> {
+        let bytes = bytes_arg(data, "data")?;
+        let snap = unguarded_call(py, "state decoder", || {
+            Snapshot::from_bytes(&bytes).map_err(env_err)
+        })?;
+        Ok(CoreState { snap })
+    }
+}
+
+#[pymethods]
+impl CoreState {
+    /// The version of the bytes' format this build writes and reads.
+    #[classattr]
+    const FORMAT_VERSION: u32 = finstab_core::engine::snapshot::FORMAT_VERSION;
+
+    /// A state from the bytes of `to_bytes` (ValueError naming what is wrong: not a state,
+    /// another format version, damaged or truncated bytes, an inconsistent state).
+    #[new]
+    fn new(py: Python<'_>, data: &Bound<'_, PyAny>) -> PyResult<CoreState> {
+        CoreState::decode(py, data)
+    }
+
+    /// The same as `CoreState(data)`.
+    #[staticmethod]
+    fn from_bytes(py: Python<'_>, data: &Bound<'_, PyAny>) -> PyResult<CoreState> {
+        CoreState::decode(py, data)
+    }
+
+    /// The state as bytes: magic, format version, checksum, then a header naming the number
+    /// of envs, the autoreset mode and the configs' fingerprint, then the payload (the
+    /// configs and the state). The same state gives the same bytes.
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let snap = &self.snap;
+        let v = unguarded_call(py, "state encoder", || snap.to_bytes().map_err(env_err))?;
+        Ok(PyBytes::new(py, &v))
+    }
+
+    /// Number of envs.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.snap.num_envs()
+    }
+
+    /// The autoreset mode of the batch it was taken of.
+    #[getter]
+    fn autoreset_mode(&self) -> &'static str {
+        self.snap.autoreset_mode().name()
+    }
+
+    /// The fingerprint of the envs' configs (`fnv1a64:` and 16 hex digits): two batches
+    /// have the same one exactly when their envs' configs are the same.
+    #[getter]
+    fn config_fingerprint(&self, py: Python<'_>) -> PyResult<String> {
+        let snap = &self.snap;
+        unguarded_call(py, "state", || snap.config_fingerprint().map_err(env_err))
+    }
+
+    /// The complete configuration of env `index` as JSON text (to build an env it fits).
+    fn config_json(&self, index: usize) -> PyResult<String> {
+        match self.snap.config(index) {
+            Some(c) => Ok(c.to_value().to_string()),
+            None => Err(PyValueError::new_err(format!(
+                "index: {index} is out of range for {} envs",
+                self.snap.num_envs()
+            ))),
+        }
+    }
+
+    /// Pickling: `CoreState(self.to_bytes())`.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let bytes = slf.get().to_bytes(slf.py())?;
+        Ok((slf.get_type().into_any(), (bytes,)))
+    }
+
+    /// An independent copy (`copy.copy` and `copy.deepcopy` both give one; no bytes).
+    fn __copy__(&self, py: Python<'_>) -> PyResult<CoreState> {
+        let snap = &self.snap;
+        let copy = unguarded_call(py, "state", || Ok(snap.clone()))?;
+        Ok(CoreState { snap: copy })
+    }
+
+    /// See `__copy__`.
+    fn __deepcopy__(&self, py: Python<'_>, _memo: &Bound<'_, PyAny>) -> PyResult<CoreState> {
+        self.__copy__(py)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "CoreState(num_envs={}, autoreset_mode='{}')",
+            self.snap.num_envs(),
+            self.snap.autoreset_mode().name()
+        )
+    }
 }
 
 /// A batch of finstab environments stepped in Rust (the handle the Python classes hold).
@@ -618,16 +733,17 @@ impl CoreBatch {
         let st = self.lock()?;
         st.guard.check()?;
         let env = st.env()?;
-        let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
-        Ok(CoreState { env: copy })
+        let snap = unguarded_call(py, "core", || Ok(env.snapshot()))?;
+        Ok(CoreState { snap })
     }
 
     /// Restores a snapshot of `get_state` (of this batch or one with the same number of
-    /// envs, configs and autoreset mode; ValueError and no change otherwise).
+    /// envs, configs and autoreset mode, here or in another process; ValueError naming what
+    /// differs, and no change, otherwise).
     fn set_state(&self, py: Python<'_>, state: &Bound<'_, CoreState>) -> PyResult<()> {
         let mut st = self.lock()?;
-        let src = &state.get().env;
-        st.call(py, move |env| env.set_state_from(src))
+        let src = &state.get().snap;
+        st.call(py, move |env| env.restore(src))
     }
 
     /// A full copy (`copy.copy` and `copy.deepcopy` both give one): the same state, its own

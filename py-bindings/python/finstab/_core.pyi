@@ -1,6 +1,6 @@
 """Type stubs of the compiled core (checked against the module by ``mypy.stubtest``)."""
 
-from typing import Any, TypedDict, final, type_check_only
+from typing import Any, ClassVar, TypedDict, final, type_check_only
 
 import numpy as np
 import numpy.typing as npt
@@ -186,7 +186,26 @@ def place_sphere(
 
 @final
 class CoreState:
-    """An opaque snapshot of a batch (``CoreBatch.get_state``)."""
+    """A snapshot of a batch's whole state (``CoreBatch.get_state``): it pickles and
+    deep-copies, and ``to_bytes()`` / ``CoreState(data)`` (or ``CoreState.from_bytes``) give
+    versioned bytes and back. ``set_state`` puts it into a batch of the same configs, number
+    of envs and autoreset mode, in any process."""
+
+    FORMAT_VERSION: ClassVar[int]
+    def __new__(cls, data: bytes | bytearray) -> CoreState: ...
+    @staticmethod
+    def from_bytes(data: bytes | bytearray) -> CoreState: ...
+    def to_bytes(self) -> bytes: ...
+    @property
+    def num_envs(self) -> int: ...
+    @property
+    def autoreset_mode(self) -> str: ...
+    @property
+    def config_fingerprint(self) -> str: ...
+    def config_json(self, index: int) -> str: ...
+    def __reduce__(self) -> tuple[type[CoreState], tuple[bytes]]: ...
+    def __copy__(self) -> CoreState: ...
+    def __deepcopy__(self, _memo: Any) -> CoreState: ...
 
 @final
 class CoreBatch:

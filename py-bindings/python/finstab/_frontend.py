@@ -138,14 +138,20 @@ class CoreHandle:
 
     - ``close()`` frees the batch (memory and threads); a later ``reset``/``step``/``render``
       raises ``gymnasium.error.ClosedEnvironmentError``; closing twice is fine.
-    - ``get_state()`` returns an opaque snapshot of the whole simulation state (every env,
-      random streams included) and ``set_state(s)`` puts it back: the env then continues bit
-      for bit as it did after the snapshot (for planners: MCTS, MPC, search). A snapshot fits
-      the env it came from and any env built with the same arguments.
+    - ``get_state()`` returns a snapshot of the whole simulation state (every env, random
+      streams included, a ``finstab._core.CoreState``) and ``set_state(s)`` puts it back: the
+      env then continues bit for bit as it did after the snapshot (for planners: MCTS, MPC,
+      search). A snapshot fits the env it came from and any env built with the same
+      arguments (the same configs, number of envs and autoreset mode), in this process or
+      another: it pickles, deep-copies, and ``s.to_bytes()`` / ``CoreState(data)`` store it
+      on disk. ``set_state`` refuses one that does not fit with a ValueError naming what
+      differs (the env's state is then unchanged). Not offered by an env that runs on a
+      server (``address=``): there both raise NotImplementedError.
     - ``copy.copy(env)`` and ``copy.deepcopy(env)`` both give an independent env with the same
       state (its own memory and threads); nothing is shared.
-    - ``pickle`` is refused with a TypeError that says so: the state lives in Rust; build the
-      env from its configuration in the other process instead.
+    - ``pickle`` of the env itself is refused with a TypeError that says so (it holds threads
+      and, remotely, a connection): in the other process build the env from its
+      configuration and ``set_state`` a pickled ``get_state()``.
     """
 
     _core: Core
@@ -156,13 +162,14 @@ class CoreHandle:
             raise closed_error(self._closed_name)
 
     def get_state(self) -> CoreState:
-        """An opaque snapshot of the whole simulation state (see the class docs)."""
+        """A snapshot of the whole simulation state (see the class docs)."""
         self._check_open()
         return self._core.get_state()
 
     def set_state(self, state: CoreState) -> None:
-        """Restores a snapshot of :meth:`get_state` (ValueError, and no change, if it comes
-        from an env of another shape)."""
+        """Restores a snapshot of :meth:`get_state`, from this process or another (ValueError
+        naming what differs, and no change, if it comes from an env of other configs, another
+        number of envs or another autoreset mode)."""
         self._check_open()
         if not isinstance(state, CoreState):
             raise TypeError(f"state: expected a snapshot from get_state(), got {type(state).__name__}")
@@ -185,7 +192,8 @@ class CoreHandle:
 
     def __getstate__(self) -> Any:
         raise TypeError(
-            f"{type(self).__name__} cannot be pickled: its state lives in Rust. Within a process "
-            "use copy.deepcopy(env) or env.get_state()/env.set_state(); in another process build "
-            "the env from its configuration (env.config)."
+            f"{type(self).__name__} cannot be pickled: it holds its threads (or its server "
+            "connection). Within a process use copy.deepcopy(env) or env.get_state()/"
+            "env.set_state(); for another process pickle env.get_state() (or its to_bytes()), "
+            "build the env there from the same arguments and set_state it."
         )

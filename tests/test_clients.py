@@ -125,6 +125,8 @@ def test_single_env_info_values_have_the_vector_dtypes() -> None:
     assert type(info["obstacle_fin"]) is np.int64
     assert isinstance(info["obstacle_active"], np.ndarray) and info["obstacle_active"].shape == ()
     assert info["obstacle_active"].dtype == np.bool_
+    assert not info["obstacle_active"].flags.writeable  # shared, like True and False
+    assert bool(info["obstacle_active"]) is False and info["obstacle_active"] is info["obstacle_warning"]
     assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
     sync = gym.vector.SyncVectorEnv([lambda: FinStabEnv() for _ in range(2)])
     ours = FinStabVectorEnv(2)

@@ -3,7 +3,7 @@
 //! many records as Gymnasium's vector info (a dict of arrays with `_key` masks).
 
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArrayDescrMethods};
+use numpy::{IntoPyArray, PyArray1, PyArrayDescrMethods, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyString};
@@ -67,6 +67,23 @@ struct DictVisitor<'a, 'py> {
     numpy: bool,
 }
 
+/// The shared, read-only 0-d bool array holding `value` (see [`DictVisitor::flag`]).
+fn flag_array(py: Python<'_>, value: bool) -> PyResult<Bound<'_, PyAny>> {
+    static FLAGS: PyOnceLock<[Py<PyAny>; 2]> = PyOnceLock::new();
+    let flags = FLAGS.get_or_try_init(py, || -> PyResult<[Py<PyAny>; 2]> {
+        let make = |v: bool| -> PyResult<Py<PyAny>> {
+            let a = numpy::PyArray0::<bool>::zeros(py, (), false);
+            // SAFETY: `a` is a new 0-d array nothing else references; its data pointer
+            // points at its one element.
+            unsafe { *a.data() = v };
+            a.call_method1("setflags", (false,))?;
+            Ok(a.into_any().unbind())
+        };
+        Ok([make(false)?, make(true)?])
+    })?;
+    Ok(flags[usize::from(value)].bind(py).clone())
+}
+
 /// A numpy scalar of `T`'s dtype holding `value` (numpy's `PyArray_Scalar`, which copies it).
 fn numpy_scalar<'py, T: numpy::Element>(py: Python<'py>, value: T) -> PyResult<Bound<'py, PyAny>> {
     let descr = numpy::PyArrayDescr::of::<T>(py);
@@ -128,9 +145,16 @@ impl FieldVisitor for DictVisitor<'_, '_> {
             return self.put(name, value);
         }
         // A 0-d bool array, not a `numpy.bool_`: Gymnasium's vector info (`SyncVectorEnv`)
-        // batches numbers and arrays by dtype but a `bool_` as an object array.
-        let a = numpy::PyArray::from_owned_array(self.d.py(), numpy::ndarray::arr0(value));
-        self.put(name, a);
+        // batches numbers and arrays by dtype but a `bool_` as an object array. The two
+        // values are read-only arrays made once and shared, like Python's True and False (a
+        // new array per flag and step cost a fifth of a one-env step).
+        match flag_array(self.d.py(), value) {
+            Ok(a) => self.put(name, a),
+            Err(e) => {
+                self.err.get_or_insert(e);
+                self.k += 1;
+            }
+        }
     }
     fn int_or_none(&mut self, name: &'static str, value: Option<i64>) {
         match value {

@@ -147,7 +147,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     ``roll_rms_rad``, ``roll_std_rad``, ``passive_roll_rms_rad``, ``passive_roll_std_rad``,
     ``max_abs_roll_rad``, ``episode_length``, ``episode_return``, ``violation_steps``,
     ``max_violation_m``, ``clipped_steps``, ``fin_travel_rad``. Numbers are numpy scalars
-    of the vector env's dtypes (``float64``, ``int64``), flags 0-d ``bool`` arrays (numpy's
+    of the vector env's dtypes (``float64``, ``int64``), flags read-only 0-d ``bool`` arrays (numpy's
     ``bool_`` would batch as objects in Gymnasium's ``SyncVectorEnv``): what TorchRL's, SB3's
     and Gymnasium's info readers take. Arrays are ``float64`` and ``bool``.
 
@@ -305,9 +305,17 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         self, action: Any
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advances one control step (``sim.dt_s``)."""
-        self._check_open()
-        a = as_actions(action, (_core.ACT_DIM,), "action")
-        obs, reward, terminated, truncated, info = self._core.step_single(a)
+        try:
+            # A float32/float64 array of shape (2,) goes to the core as it is (it checks the
+            # action before it steps); anything else is converted, or refused with the
+            # front ends' own message, by as_actions and tried once more.
+            obs, reward, terminated, truncated, info = self._core.step_single(action)
+        except (TypeError, ValueError, RuntimeError):
+            self._check_open()
+            a = as_actions(action, (_core.ACT_DIM,), "action")
+            if a is action:
+                raise
+            obs, reward, terminated, truncated, info = self._core.step_single(a)
         return obs, reward, terminated, truncated, cast(dict[str, Any], info)
 
     def render(self) -> np.ndarray | None:  # type: ignore[override, unused-ignore]  # Gymnasium < 1.3: RenderFrame is a bare TypeVar

@@ -87,6 +87,18 @@ def test_env_runner_steps_the_native_vector_env_with_its_seeds() -> None:
         runner.stop()
 
 
+def test_env_creator_takes_an_empty_or_flat_env_config() -> None:
+    """`register_env(name, rllib.env_creator)` with no env_config, or a flat one."""
+    env = rllib.env_creator({"num_envs": 2})
+    assert env.num_envs == 2 and env.unwrapped.config(0) == FinStabVectorEnv(1).config(0)
+    env = rllib.env_creator({"sea_state": 6, "speed_kn": 9, "num_envs": 3})
+    assert env.unwrapped.config(2)["waves"]["sea_state"] == 6 and env.unwrapped.config(0)["ship"]["speed_kn"] == 9
+    env = rllib.env_creator({"config": "train", "speed_kn": 9, "seed": 4})
+    assert env.unwrapped.config(0)["preset"] == "train" and env.base_seed == 4
+    with pytest.raises(TypeError, match="bogus"):
+        rllib.env_creator({"bogus": 1})
+
+
 def test_hyperparameters_and_bad_arguments(tmp_path) -> None:
     for algo in rllib.ALGOS:
         hp = rllib.hyperparams(algo)

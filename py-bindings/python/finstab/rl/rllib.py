@@ -128,10 +128,12 @@ class RunnerSeeds(gym.vector.VectorWrapper):  # type: ignore[misc, unused-ignore
 def env_creator(ctx: Mapping[str, Any]) -> gym.vector.VectorEnv[Any, Any, Any]:
     """RLlib's env creator: ``ctx`` (the run's ``env_config``, plus ``num_envs`` from RLlib)
     holds ``config`` (the env configuration, anything :class:`~finstab.vector.FinStabVectorEnv`
-    takes), ``seed`` (the run's seed) and optionally ``num_threads`` (the batch's threads,
-    default 1: an EnvRunner is one process on one CPU). Returns
-    ``RunnerSeeds(FinStabVectorEnv(num_envs, config, info="episode"))``. Also gives torch one
-    thread in the EnvRunner's process (small networks run far faster so)."""
+    takes; default None, the default configuration; ``ctx``'s other keys override it by their
+    keyword names, as :class:`~finstab.vector.FinStabVectorEnv`'s keyword arguments), ``seed`` (the run's seed; default 0) and
+    optionally ``num_threads`` (the batch's threads, default 1: an EnvRunner is one process on
+    one CPU). So ``register_env(name, env_creator)`` works with or without an ``env_config``.
+    Returns ``RunnerSeeds(FinStabVectorEnv(num_envs, config, info="episode"))``. Also gives
+    torch one thread in the EnvRunner's process (small networks run far faster so)."""
     from finstab.vector import FinStabVectorEnv
 
     try:
@@ -140,11 +142,10 @@ def env_creator(ctx: Mapping[str, Any]) -> gym.vector.VectorEnv[Any, Any, Any]:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - RLlib's torch stack needs it anyway
         pass
-    if "config" not in ctx or "seed" not in ctx:
-        raise ValueError(f"env_config: needs 'config' and 'seed' (has {sorted(ctx)})")
-    env = FinStabVectorEnv(int(ctx.get("num_envs", 1)), ctx["config"], info="episode",
-                           num_threads=int(ctx.get("num_threads", 1)))
-    return RunnerSeeds(env, int(ctx["seed"]))
+    rest = {k: v for k, v in ctx.items() if k not in ("num_envs", "seed", "num_threads", "config")}
+    env = FinStabVectorEnv(int(ctx.get("num_envs", 1)), ctx.get("config"), info="episode",
+                           num_threads=int(ctx.get("num_threads", 1)), **rest)
+    return RunnerSeeds(env, int(ctx.get("seed", 0)))
 
 
 def _obs_filter(env: Any = None, spaces: Any = None, device: Any = None) -> Any:

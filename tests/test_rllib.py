@@ -109,8 +109,10 @@ def test_hyperparameters_and_bad_arguments(tmp_path) -> None:
                       (dict(eval_episodes=0), "eval_episodes")):
         with pytest.raises(ValueError, match=match):
             rllib.train("ppo", 100, "train", tmp_path, **kw)
-    with pytest.raises(ValueError, match="env_config"):
-        rllib.env_creator({"num_envs": 2})
+    # An env_config without `config` is the default configuration (issue 27); a key that is
+    # not a configuration key is refused naming it.
+    with pytest.raises(TypeError, match="bogus"):
+        rllib.env_creator({"num_envs": 2, "bogus": 1})
     with pytest.raises(SystemExit):
         main(["train", "--algo", "td3", "--backend", "rllib", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):

@@ -115,21 +115,25 @@ impl<'py> DictVisitor<'_, 'py> {
         }
         self.k += 1;
     }
-}
 
-impl<'py> DictVisitor<'_, 'py> {
-    /// `value` as a numpy scalar or a Python one (see [`DictVisitor::numpy`]).
-    fn scalar<T: numpy::Element + IntoPyObject<'py>>(&mut self, name: &'static str, value: T) {
-        if !self.numpy {
-            return self.put(name, value);
-        }
-        match numpy_scalar(self.d.py(), value) {
+    /// Puts a value that had to be made first (its error, if any, is the visit's).
+    fn put_made(&mut self, name: &'static str, made: PyResult<Bound<'py, PyAny>>) {
+        match made {
             Ok(v) => self.put(name, v),
             Err(e) => {
                 self.err.get_or_insert(e);
                 self.k += 1;
             }
         }
+    }
+
+    /// `value` as a numpy scalar or a Python one (see [`DictVisitor::numpy`]).
+    fn scalar<T: numpy::Element + IntoPyObject<'py>>(&mut self, name: &'static str, value: T) {
+        if !self.numpy {
+            return self.put(name, value);
+        }
+        let made = numpy_scalar(self.d.py(), value);
+        self.put_made(name, made);
     }
 }
 
@@ -148,13 +152,8 @@ impl FieldVisitor for DictVisitor<'_, '_> {
         // batches numbers and arrays by dtype but a `bool_` as an object array. The two
         // values are read-only arrays made once and shared, like Python's True and False (a
         // new array per flag and step cost a fifth of a one-env step).
-        match flag_array(self.d.py(), value) {
-            Ok(a) => self.put(name, a),
-            Err(e) => {
-                self.err.get_or_insert(e);
-                self.k += 1;
-            }
-        }
+        let made = flag_array(self.d.py(), value);
+        self.put_made(name, made);
     }
     fn int_or_none(&mut self, name: &'static str, value: Option<i64>) {
         match value {

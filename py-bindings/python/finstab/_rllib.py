@@ -31,20 +31,14 @@ def creator(base: Mapping[str, Any], ctx: Mapping[str, Any] | None = None) -> An
     :class:`finstab.FinStabVectorEnv`, else a :class:`finstab.FinStabEnv`."""
     kwargs = {**base, **dict(ctx or {})}
     config = kwargs.pop("config", None)
-    if config is not None and kwargs:
-        if not isinstance(config, Mapping):
-            config = {"preset": config} if isinstance(config, str) else config
-        if isinstance(config, Mapping):
-            kwargs = {**config, **kwargs}
-            config = None
     num_envs = kwargs.pop("num_envs", None)
     if num_envs is None:
         from finstab.env import FinStabEnv
 
-        return FinStabEnv(config if config is not None else kwargs)
+        return FinStabEnv(config, **kwargs)
     from finstab.vector import FinStabVectorEnv
 
-    return FinStabVectorEnv(int(num_envs), config if config is not None else kwargs)
+    return FinStabVectorEnv(int(num_envs), config, **kwargs)
 
 
 def register(_module: Any = None) -> None:

@@ -67,7 +67,7 @@ def test_shell_block_names_real_commands(page: str, index: int, code: str) -> No
             args = words[3:] if words[0] == "python" else words[1:]
             args = [a for a in args if not a.startswith("$(")]
             parser.parse_args(args)  # SystemExit on an unknown command or option
-        elif words[:1] in (["pip"], ["cargo"], ["python"], ["tee"], ["cp"], ["cd"], ["ray"]):
+        elif words[:1] in (["pip"], ["cargo"], ["python"], ["tee"], ["cp"], ["cd"], ["ray"], ["minari"]):
             continue
         else:
             assert (ROOT / words[0]).is_file(), f"{page}: {cmd!r}: {words[0]} is not a file of the checkout"

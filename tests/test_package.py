@@ -131,3 +131,21 @@ def test_the_sb3_extra_trains(tmp_path) -> None:
                                          "--hyperparams", "n_envs=4", "n_steps=256", "batch_size=256"], cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     assert (tmp_path / "run" / "model.zip").is_file()
+
+
+@pytest.mark.slow
+def test_the_offline_extra_builds_a_dataset_learns_from_it_and_evaluates(tmp_path) -> None:
+    """docs/offline.md: `pip install ".[offline]"` is what `finstab dataset`, `finstab offline`
+    and `finstab evaluate` of the learned policy need."""
+    (tmp_path / "short.toml").write_text('preset = "train"\n[sim]\nepisode_s = 10.0\nwarmup_s = 2.0\n')
+    code = """
+from finstab.__main__ import main
+assert main(["dataset", "--policy", "rbf-coop", "--config", "short.toml", "--episodes", "4", "--out", "ds"]) == 0
+assert main(["offline", "--dataset", "finstab/rbf-coop-v0", "--datasets-root", "ds", "--algo", "bc",
+             "--steps", "100", "--out", "bc"]) == 0
+assert main(["evaluate", "--policy", "bc/policy.d3", "--config", "short.toml", "--grid", "default",
+             "--episodes", "1", "--no-bound", "--out", "eval"]) == 0
+"""
+    run = run_with_only_extras(["offline"], code=code, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert "bc/policy.d3" in (tmp_path / "eval" / "evaluation.md").read_text()

@@ -311,3 +311,230 @@ fn commands_as_given(configs: &[Config]) -> Vec<Config> {
         })
         .collect()
 }
+
+/// The random stream of the exploration noise of [`record_cancellable`]: stream `NOISE_STREAM` of the
+/// ChaCha8 generator seeded with the episode's seed (the env's own draws use stream 0 of the
+/// same seed), so an episode's noise depends on its seed alone, not on the batch it ran in.
+pub const NOISE_STREAM: u64 = 0x6e6f_6973_6520_6578; // "noise ex"
+
+/// The generator of the exploration noise of the episode seeded `seed` (see
+/// [`NOISE_STREAM`]): each step draws two standard normals from it, front pair first.
+pub fn noise_rng(seed: u64) -> rand_chacha::ChaCha8Rng {
+    use rand::SeedableRng;
+    let mut g = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    g.set_stream(NOISE_STREAM);
+    g
+}
+
+/// The standard normals [`record_cancellable`] draws for the exploration noise of `num_envs`
+/// episodes seeded `seed + i`, `steps` steps each: `[env][step][2]` (what a loop outside
+/// Rust adds to reproduce its noisy actions bit for bit).
+pub fn exploration_noise(seed: u64, num_envs: usize, steps: usize) -> Result<Vec<f64>, EnvError> {
+    use rand_distr::{Distribution, StandardNormal};
+    let len = records(num_envs, steps, MAX_ROLLOUT_RECORDS, "steps")?;
+    let mut out = try_vec(len * ACT_DIM, 0.0, "steps", "the exploration noise")?;
+    for (i, row) in out
+        .chunks_mut((steps * ACT_DIM).max(1))
+        .enumerate()
+        .take(num_envs)
+    {
+        let mut g = noise_rng(seed.wrapping_add(i as u64));
+        for z in row.iter_mut() {
+            *z = StandardNormal.sample(&mut g);
+        }
+    }
+    Ok(out)
+}
+
+/// Gaussian exploration on a behaviour policy's actions ([`record_cancellable`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Exploration {
+    /// Standard deviation of the noise added to each action component, in action units
+    /// (the action is the command / the angle limit, in [-1, 1]); 0 (default) = none.
+    /// The noisy action is clipped to [-1, 1] and rounded to float32. Valid: finite, ≥ 0.
+    pub noise_std: f64,
+}
+
+/// Every env's first episode of a [`record_cancellable`] call, step by step, row-major `[env][step]`
+/// (entries beyond an env's [`Recording::lengths`] are zeros).
+#[derive(Clone, Debug)]
+pub struct Recording {
+    /// Number of envs (episodes).
+    pub num_envs: usize,
+    /// Steps held per env (the episode length; an episode that terminates early is shorter).
+    pub steps: usize,
+    /// Observation width (the env's observation, with its history and preview).
+    pub obs_dim: usize,
+    /// Each episode's number of steps.
+    pub lengths: Vec<usize>,
+    /// The observations after the reset and after every step, `[env][step + 1][obs_dim]`.
+    pub observations: Vec<f32>,
+    /// The actions sent to the env (with the exploration noise), `[env][step][2]`.
+    pub actions: Vec<f32>,
+    /// The behaviour policy's actions before the noise, `[env][step][2]`.
+    pub behaviour_actions: Vec<f32>,
+    /// Rewards, `[env][step]`.
+    pub rewards: Vec<f64>,
+    /// Whether the step terminated the episode, `[env][step]`.
+    pub terminations: Vec<bool>,
+    /// Whether the step truncated the episode, `[env][step]`.
+    pub truncations: Vec<bool>,
+    /// The info after the reset and after every step (the chosen fields), rows
+    /// `env × (steps + 1) + step`.
+    pub infos: finstab_core::Columns,
+    /// Number of obstacle encounters that reached their fin in each episode.
+    pub encounters: Vec<u64>,
+    /// Each episode's statistics and drawn parameters, in env order.
+    pub episodes: Vec<EpisodeRecord>,
+}
+
+/// Runs one episode on every env (env i seeded `seed + i`, as [`evaluate`] and a
+/// `FinStabVectorEnv` reset with `seed`) and records it step by step: the observations, the
+/// actions sent (the policy's, plus `exploration`'s noise), the policy's own actions, the
+/// rewards, terminations, truncations, the info fields chosen by `wanted` (one flag per
+/// field of [`finstab_core::StepInfo::schema`]; None: all) after the reset and after every
+/// step, and each episode's statistics. The residual control of a config is ignored, as in
+/// [`evaluate`]. Stops with [`EnvError::Interrupted`] once `cancel` is cancelled.
+pub fn record_cancellable(
+    configs: &[Config],
+    policy: &mut dyn Policy,
+    seed: u64,
+    exploration: Exploration,
+    wanted: Option<&[bool]>,
+    num_threads: usize,
+    cancel: &Cancel,
+) -> Result<Recording, EnvError> {
+    use rand_distr::{Distribution, StandardNormal};
+
+    let n = configs.len();
+    check(policy, n)?;
+    let std = exploration.noise_std;
+    if !(std.is_finite() && std >= 0.0) {
+        return Err(EnvError::InvalidArgument {
+            argument: "noise",
+            message: format!("the noise's standard deviation must be finite and ≥ 0, got {std}"),
+        });
+    }
+    let configs = commands_as_given(configs);
+    let mut env = BatchEnv::with_configs(&configs, AutoresetMode::Disabled, num_threads)?;
+    let schema = <finstab_core::StepInfo as finstab_core::Fields>::schema();
+    let steps = usize::try_from(env.max_episode_steps()).unwrap_or(usize::MAX);
+    let rows = records(n, steps.saturating_add(1), MAX_ROLLOUT_RECORDS, "episodes")?;
+    let d = env.obs_dim();
+    let (a, w) = ("episodes", "the recorded episodes");
+    let obs_len = rows.checked_mul(d).ok_or(EnvError::InvalidArgument {
+        argument: a,
+        message: "too many observations".into(),
+    })?;
+    let mut r = Recording {
+        num_envs: n,
+        steps,
+        obs_dim: d,
+        lengths: vec![0; n],
+        observations: try_vec(obs_len, 0.0, a, w)?,
+        actions: try_vec(n * steps * ACT_DIM, 0.0, a, w)?,
+        behaviour_actions: try_vec(n * steps * ACT_DIM, 0.0, a, w)?,
+        rewards: try_vec(n * steps, 0.0, a, w)?,
+        terminations: try_vec(n * steps, false, a, w)?,
+        truncations: try_vec(n * steps, false, a, w)?,
+        infos: finstab_core::Columns::zeroed(&schema, wanted, rows),
+        encounters: vec![0; n],
+        episodes: Vec::with_capacity(n),
+    };
+    env.reset(Seeds::Base(seed), None)?;
+    for i in 0..n {
+        policy.reset_env(i);
+    }
+    let params: Vec<EpisodeParams> = (0..n).map(|i| *env.episode_params(i)).collect();
+    let mut rngs: Vec<rand_chacha::ChaCha8Rng> = (0..n)
+        .map(|i| noise_rng(seed.wrapping_add(i as u64)))
+        .collect();
+    let mut stats: Vec<Option<(EpisodeStats, bool)>> = vec![None; n];
+    let mut active = vec![false; n];
+    {
+        let mut rows_w = r.infos.rows_mut(0);
+        let mut writer = rows_w.first_mut();
+        for (i, act) in active.iter_mut().enumerate() {
+            r.observations[i * (steps + 1) * d..][..d].copy_from_slice(env.observation(i));
+            let info = env.info(i);
+            *act = info.obstacle_active;
+            if let Some(wr) = writer.as_mut() {
+                wr.set(i * (steps + 1), &info);
+            }
+        }
+    }
+    let mut actions = vec![0.0; n * ACT_DIM];
+    let mut obs = env.plain_observations().to_vec();
+    let mut running = vec![true; n];
+    for k in 0..steps {
+        if !running.iter().any(|&x| x) {
+            break;
+        }
+        cancel.check()?;
+        policy.act_cancellable(&obs, &mut actions, cancel);
+        cancel.check()?;
+        for i in 0..n {
+            if !running[i] {
+                continue; // (its action is not recorded, and its noise stream not drawn)
+            }
+            let j = (i * steps + k) * ACT_DIM;
+            for p in 0..ACT_DIM {
+                let beh = actions[i * ACT_DIM + p];
+                r.behaviour_actions[j + p] = beh as f32;
+                if std > 0.0 {
+                    let z: f64 = StandardNormal.sample(&mut rngs[i]);
+                    let a = (beh + std * z).clamp(-1.0, 1.0);
+                    actions[i * ACT_DIM + p] = f64::from(a as f32);
+                }
+                r.actions[j + p] = actions[i * ACT_DIM + p] as f32;
+            }
+        }
+        // Ended envs are frozen: reset them silently (their records are not written).
+        let ended: Vec<bool> = (0..n).map(|i| env.needs_reset(i)).collect();
+        if ended.iter().any(|&e| e) {
+            env.reset(Seeds::Continue, Some(&ended))?;
+        }
+        env.step(&actions)?;
+        let mut rows_w = r.infos.rows_mut(0);
+        let mut writer = rows_w.first_mut();
+        for i in 0..n {
+            if !running[i] {
+                continue;
+            }
+            let j = i * steps + k;
+            r.observations[(i * (steps + 1) + k + 1) * d..][..d]
+                .copy_from_slice(env.observation(i));
+            r.rewards[j] = env.reward(i);
+            r.terminations[j] = env.terminated(i);
+            r.truncations[j] = env.truncated(i);
+            let info = env.info(i);
+            if info.obstacle_active && !active[i] {
+                r.encounters[i] += 1;
+            }
+            active[i] = info.obstacle_active;
+            if let Some(wr) = writer.as_mut() {
+                wr.set(i * (steps + 1) + k + 1, &info);
+            }
+            r.lengths[i] = k + 1;
+            if env.terminated(i) || env.truncated(i) {
+                running[i] = false;
+                stats[i] = info.episode.map(|s| (s, env.terminated(i)));
+            }
+        }
+        obs.copy_from_slice(env.plain_observations());
+    }
+    for (i, s) in stats.into_iter().enumerate() {
+        let (stats, terminated) = s.ok_or_else(|| EnvError::InvalidArgument {
+            argument: "episodes",
+            message: format!("env {i}'s episode did not end within its {steps} steps"),
+        })?;
+        r.episodes.push(EpisodeRecord {
+            env: i,
+            episode: 0,
+            terminated,
+            stats,
+            params: params[i],
+        });
+    }
+    Ok(r)
+}

@@ -88,6 +88,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(config::safe_interval, m)?)?;
     m.add_function(wrap_pyfunction!(config::paper_closed_form, m)?)?;
     m.add_function(wrap_pyfunction!(config::place_sphere, m)?)?;
+    m.add_function(wrap_pyfunction!(policy::exploration_noise, m)?)?;
     m.add_class::<batch::CoreBatch>()?;
     m.add_class::<batch::CoreState>()?;
     m.add_class::<policy::CorePolicy>()?;

@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict};
 
 use finstab_baselines::catalog::{AnyPolicy, Kind};
-use finstab_baselines::runner::{self, Trajectory};
+use finstab_baselines::runner::{self, Exploration, Recording, Trajectory};
 use finstab_baselines::{Cancel, GainRequest, Mode};
 use finstab_core::error::try_vec;
 use finstab_core::{Config, ACT_DIM, MAX_THREADS, OBS_DIM};
@@ -31,7 +31,7 @@ fn opt_int(
 use crate::batch::int_arg;
 use crate::config::parse_configs;
 use crate::guard::{bound_err, env_err, gains_err, Exclusive, Guard, Stop};
-use crate::info::{params_schema, stats_schema, Columns};
+use crate::info::{info_schema, params_schema, stats_schema, Columns};
 
 /// The gains argument: None, a set's name, or a dict of overrides (None or ±inf = inf).
 fn gain_request(gains: Option<&Bound<'_, PyAny>>) -> PyResult<GainRequest> {
@@ -558,4 +558,154 @@ impl CorePolicy {
         }
         Ok(d)
     }
+
+    /// Runs one episode per env (env i seeded `seed + i`) in Rust and records it step by
+    /// step, for datasets: `observations` (n, T + 1, obs_dim) float32 (after the reset and
+    /// every step), `actions` (n, T, 2) float32 (sent: the policy's plus Gaussian noise of
+    /// standard deviation `noise`, in action units, clipped to [-1, 1]),
+    /// `behaviour_actions` (n, T, 2) (the policy's own), `rewards` (n, T), `terminations`
+    /// and `truncations` (n, T), `lengths` (n,), `encounters` (n,), `infos` (the chosen
+    /// info keys, `info`: None for all; rows env × (T + 1) + step) and `episodes` (the
+    /// per-episode statistics and drawn parameters, `terminated`). T is the episode length;
+    /// entries past an env's length are zeros. Stops on Ctrl-C.
+    #[pyo3(signature = (seed=None, noise=None, info=None, num_threads=None))]
+    fn record<'py>(
+        &self,
+        py: Python<'py>,
+        seed: Option<&Bound<'py, PyAny>>,
+        noise: Option<f64>,
+        info: Option<Vec<String>>,
+        num_threads: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let seed = opt_int(seed, "seed", 0, i128::from(u64::MAX), 0)? as u64;
+        let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
+        let noise_std = noise.unwrap_or(0.0);
+        if !(noise_std.is_finite() && noise_std >= 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "noise: the standard deviation of the exploration noise must be finite and ≥ 0 (action units), got {noise_std}"
+            )));
+        }
+        let schema = info_schema(py);
+        let wanted: Option<Vec<bool>> = match &info {
+            None => None,
+            Some(keys) => {
+                for k in keys {
+                    if !schema.specs.iter().any(|f| f.name == k) {
+                        let known: Vec<&str> = schema.specs.iter().map(|f| f.name).collect();
+                        return Err(PyValueError::new_err(format!(
+                            "info: {k:?} is not an info key; the keys are {}",
+                            known.join(", ")
+                        )));
+                    }
+                }
+                Some(
+                    schema
+                        .specs
+                        .iter()
+                        .map(|f| keys.iter().any(|k| k == f.name))
+                        .collect(),
+                )
+            }
+        };
+        let cfgs = &self.configs;
+        let mut st = self.lock()?;
+        let st = &mut *st;
+        let p = &mut st.policy;
+        let w = wanted.as_deref();
+        let r = st
+            .guard
+            .call_interruptible(py, "controller", bound_err, move |c| {
+                p.prepare_cancellable(seed, c)?;
+                Ok(runner::record_cancellable(
+                    cfgs,
+                    p.policy(),
+                    seed,
+                    Exploration { noise_std },
+                    w,
+                    num_threads,
+                    c,
+                )?)
+            });
+        let rec: Recording = st.settle(r)?;
+        let (n, t, dim) = (rec.num_envs, rec.steps, rec.obs_dim);
+        let bad = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());
+        let d = PyDict::new(py);
+        d.set_item(
+            "observations",
+            Array3::from_shape_vec((n, t + 1, dim), rec.observations)
+                .map_err(bad)?
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "actions",
+            Array3::from_shape_vec((n, t, ACT_DIM), rec.actions)
+                .map_err(bad)?
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "behaviour_actions",
+            Array3::from_shape_vec((n, t, ACT_DIM), rec.behaviour_actions)
+                .map_err(bad)?
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "rewards",
+            Array2::from_shape_vec((n, t), rec.rewards)
+                .map_err(bad)?
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "terminations",
+            Array2::from_shape_vec((n, t), rec.terminations)
+                .map_err(bad)?
+                .into_pyarray(py),
+        )?;
+        d.set_item(
+            "truncations",
+            Array2::from_shape_vec((n, t), rec.truncations)
+                .map_err(bad)?
+                .into_pyarray(py),
+        )?;
+        let lengths: Vec<i64> = rec.lengths.iter().map(|&l| l as i64).collect();
+        d.set_item("lengths", PyArray1::from_vec(py, lengths))?;
+        let enc: Vec<i64> = rec.encounters.iter().map(|&k| k as i64).collect();
+        d.set_item("encounters", PyArray1::from_vec(py, enc))?;
+        let infos = PyDict::new(py);
+        Columns::filled(schema, rec.infos, n * (t + 1)).put(&infos, None)?;
+        d.set_item("infos", infos)?;
+        let eps = PyDict::new(py);
+        let terminated: Vec<bool> = rec.episodes.iter().map(|e| e.terminated).collect();
+        eps.set_item("terminated", PyArray1::from_vec(py, terminated))?;
+        let mut stats = Columns::new(stats_schema(py), n);
+        let mut params = Columns::new(params_schema(py), n);
+        for e in &rec.episodes {
+            stats.push(&e.stats);
+            params.push(&e.params);
+        }
+        stats.put(&eps, None)?;
+        params.put(&eps, None)?;
+        d.set_item("episodes", eps)?;
+        Ok(d)
+    }
+}
+
+/// The standard normals of the exploration noise of `record` for `num_envs` episodes seeded
+/// `seed + i`, `steps` steps each, as float64 (num_envs, steps, 2): a Python loop adding
+/// `noise ×` them to its actions reproduces `record`'s noisy actions bit for bit.
+#[pyfunction]
+pub(crate) fn exploration_noise<'py>(
+    py: Python<'py>,
+    seed: &Bound<'py, PyAny>,
+    num_envs: &Bound<'py, PyAny>,
+    steps: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, numpy::PyArray3<f64>>> {
+    let seed = int_arg(seed, "seed", 0, i128::from(u64::MAX))? as u64;
+    let n = int_arg(num_envs, "num_envs", 0, runner::MAX_ROLLOUT_RECORDS as i128)? as usize;
+    let steps = int_arg(steps, "steps", 0, runner::MAX_ROLLOUT_RECORDS as i128)? as usize;
+    let z = py
+        .detach(|| runner::exploration_noise(seed, n, steps))
+        .map_err(env_err)?;
+    Ok(Array3::from_shape_vec((n, steps, ACT_DIM), z)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?
+        .into_pyarray(py))
 }

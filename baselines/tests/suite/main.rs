@@ -8,5 +8,6 @@ mod cancel;
 mod compare;
 mod lyapunov;
 mod mpc;
+mod record;
 mod residual;
 mod robust;

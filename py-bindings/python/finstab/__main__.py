@@ -1,4 +1,4 @@
-"""Command line of finstab: ``finstab {demo,reproduce,bench,train,imitate,evaluate,plot,curves,serve} ...``
+"""Command line of finstab: ``finstab {demo,reproduce,bench,train,imitate,evaluate,plot,curves,dataset,offline,serve} ...``
 (also ``python -m finstab ...``; ``finstab --version``; ``finstab COMMAND --help`` for a command's
 flags).
 
@@ -19,7 +19,7 @@ flags).
 - ``imitate --config FILE --out DIR [--episodes N] [--rounds R] [--episode-s S] [--expert mpc|mpc-wave]``: a policy
   with the wave preview or a history fitted to ``mpc``'s actions by DAgger (see ``finstab.rl.imitate``),
   saved as a PPO model that ``evaluate``, ``plot`` and ``train -i`` take.
-- ``evaluate --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--episodes N] [--out DIR]``: the
+- ``evaluate --policy NAME|PATH.zip|RLLIB_POLICY_DIR|PATH.d3 [...] [--config PRESET] [--episodes N] [--out DIR]``: the
   policies on the same held-out episodes, by sea state and speed, with and without obstacles.
 - ``plot --policy NAME|PATH.zip|RLLIB_POLICY_DIR [...] [--config PRESET] [--seed S] --out FILE.png [--frames]``:
   one episode as time series (roll against the passive twin, fin angles with their allowed
@@ -27,6 +27,12 @@ flags).
   first policy at the first obstacle warning, the first encounter and the largest roll.
 - ``curves RUN_DIR [...] --out FILE.png [--references POLICY ...]``: the held-out evaluation return of ``train`` runs
   against environment steps, with the reference controllers' return on the same episodes.
+- ``dataset --policy NAME|PATH [...] --episodes N [--config PRESET] [--seed S] [--noise EPS] [--out DIR] [--id ID]``:
+  a Minari dataset of the policies' episodes for offline RL (several policies: a mixture;
+  see ``finstab.dataset``).
+- ``offline --dataset ID --algo {bc,td3+bc,iql,cql} --out DIR [--steps N] [--datasets-root DIR]``: a
+  d3rlpy policy learned from a dataset's logs, saved as ``DIR/policy.d3`` that ``evaluate``
+  and ``plot`` take (see ``finstab.rl.offline``).
 - ``serve [--address HOST:PORT] [--token-file FILE] [limits ...]``: an environment server
   (dm_env_rpc on gRPC, loopback by default) whose worlds learners in other processes,
   machines and languages step (see ``finstab.server`` and the manual's *Serving
@@ -217,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="torch threads while training (sb3 backend; default 1, the fastest for these small networks)")
     e = sub.add_parser("evaluate", help="evaluate policies on held-out episodes")
     e.add_argument("--policy", nargs="+", default=["rbf-coop", "pid", "passive"],
-                   help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3) or RUN/policy (RLlib) (several "
+                   help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3), RUN/policy (RLlib) or PATH.d3 (d3rlpy) (several "
                         "allowed; the bound and rbf-coop always run, as the yardstick, unless --no-bound)")
     e.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     e.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
@@ -230,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(SS5, 12 kn, obstacles off)")
     pl = sub.add_parser("plot", help="one episode as time series (PNG)")
     pl.add_argument("--policy", nargs="+", default=["rbf-coop"],
-                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3) or RUN/policy (RLlib) (several allowed; the first one's fins are drawn)")
+                    help="rbf-coop, rbf-avoid, rbf, pid, passive, bound, mpc, mpc-wave, PATH.zip (SB3), RUN/policy (RLlib) or PATH.d3 (d3rlpy) (several allowed; the first one's fins are drawn)")
     pl.add_argument("--config", default="realistic", help="preset or file (default realistic)")
     pl.add_argument("--constraint", default=None, choices=("project", "penalize", "terminate"))
     pl.add_argument("--seed", type=non_negative_int, default=0, help="episode seed (default 0)")
@@ -279,6 +285,46 @@ def build_parser() -> argparse.ArgumentParser:
     lc.add_argument("--references", nargs="+", default=None, metavar="POLICY", choices=POLICIES + SEEDED,
                     help="the reference lines: built-in policy names, bound, mpc, mpc-wave (default: bound rbf-coop "
                          "pid passive)")
+    ds = sub.add_parser("dataset", help="a Minari dataset of policies' episodes, for offline RL")
+    ds.add_argument("--policy", nargs="+", required=True,
+                    help="rbf-coop, pid, passive, mpc, mpc-wave, bound, ..., PATH.zip (SB3), RUN/policy (RLlib) or "
+                         "PATH.d3 (d3rlpy); several make a mixture, --episodes each")
+    ds.add_argument("--config", default="realistic", help="preset or file (default realistic)")
+    ds.add_argument("--episodes", type=envs, default=100, help="episodes per policy (default 100)")
+    ds.add_argument("--seed", type=non_negative_int, default=0, help="seed of the first episode (default 0)")
+    ds.add_argument("--noise", type=non_negative_float, default=0.0,
+                    help="standard deviation of Gaussian exploration noise on the action (action units; default 0)")
+    ds.add_argument("--out", default=None,
+                    help="Minari's dataset root (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    ds.add_argument("--id", default=None, help="dataset id (default finstab/POLICY-v0)")
+    ds.add_argument("--info", nargs="+", default=None, metavar="KEY",
+                    help="info signals recorded per step (default: time_s roll_rad roll_rate_rad_s passive_roll_rad "
+                         "wave_moment_nm fin_angle_rad fin_command_rad clipped violation_m obstacle_active "
+                         "obstacle_warning clearance_m)")
+    ds.add_argument("--eval-env", default=None, metavar="PRESET|FILE",
+                    help="configuration of the evaluation env recorded with it (default: --config)")
+    ds.add_argument("--description", default=None, help="the dataset's description (default: one written for it)")
+    ds.add_argument("--author", default=None)
+    ds.add_argument("--author-email", default=None)
+    ds.add_argument("--code-permalink", default=None)
+    ds.add_argument("--overwrite", action="store_true", help="replace an existing dataset of that id")
+    of = sub.add_parser("offline", help="learn a policy from a Minari dataset (d3rlpy: BC, TD3+BC, IQL, CQL)")
+    of.add_argument("--dataset", required=True, metavar="ID", help="a local Minari dataset id")
+    of.add_argument("--datasets-root", default=None,
+                    help="Minari's dataset root (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    of.add_argument("--algo", default="iql", choices=("bc", "td3+bc", "iql", "cql"), help="default iql")
+    of.add_argument("--steps", type=positive_int, default=100_000, help="gradient steps (default 100000)")
+    of.add_argument("--out", required=True, help="output directory")
+    of.add_argument("--seed", type=non_negative_int, default=0)
+    of.add_argument("--batch-size", type=positive_int, default=256)
+    of.add_argument("--gamma", type=non_negative_float, default=0.99)
+    of.add_argument("--learning-rate", type=positive_float, default=None, help="default: d3rlpy's")
+    of.add_argument("--action", default="actions", choices=("actions", "shielded_action", "behaviour_action"),
+                    help="the action learned: what was sent (default), the command after the shield, or the "
+                         "behaviour policy's own before its exploration noise")
+    of.add_argument("--observation", default="dataset", choices=("dataset", "plain"),
+                    help="dataset: the recorded observation; plain: its first 11 entries (without a preview or "
+                         "history), for the configuration without them")
     p.set_defaults(command_parser=p)
     for q in sub.choices.values():
         q.set_defaults(command_parser=q)  # its usage line in the errors of main()'s checks
@@ -293,7 +339,8 @@ _FLAGS = {
     "eval_episodes": "--eval-episodes", "num_env_runners": "--num-env-runners", "envs_per_runner": "--envs-per-runner",
     "address": "--address", "hyperparams": "--hyperparams", "trained_agent": "-i/--trained-agent",
     "rounds": "--rounds", "expert": "--expert", "epochs": "--epochs", "hidden": "--hidden", "run_dirs": "RUN_DIR",
-    "references": "--references",
+    "references": "--references", "noise": "--noise", "info": "--info", "id": "--id", "dataset": "--dataset",
+    "algo": "--algo", "steps": "--steps", "action": "--action", "gamma": "--gamma", "observation": "--observation",
 }
 #: Seeds SB3 takes (it seeds NumPy's global generator): below 2**32.
 _SB3_SEEDS = 2**32
@@ -405,6 +452,42 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             return _argument_error(cmd, e)
         print(f"{len(info['rounds'])} rounds in {info['wall_s']:.0f} s; model in {Path(args.out).resolve()}")
+        return 0
+    if cmd == "dataset":
+        from finstab import dataset as ds
+
+        _check_policies(q, args.policy)
+        _config(q, args.config)
+        if args.eval_env is not None:
+            _config(q, args.eval_env, flag="--eval-env")
+        _check_seed(q, args.seed, args.episodes * len(args.policy))
+        info_keys = list(ds.DEFAULT_INFO if args.info is None else args.info)
+        try:
+            ds._check_info(info_keys)
+        except ValueError as e:
+            q.error(_one_line(f"--info: {str(e).removeprefix('info: ')}"))
+        if args.out is not None:
+            _check(q, "--out", check_output_dir, args.out)
+        try:
+            d = ds.create(args.policy, args.config, episodes=args.episodes, seed=args.seed, out=args.out,
+                          dataset_id=args.id, noise=args.noise, info=info_keys, eval_config=args.eval_env,
+                          description=args.description, author=args.author, author_email=args.author_email,
+                          code_permalink=args.code_permalink, overwrite=args.overwrite)
+        except ValueError as e:
+            return _argument_error(cmd, e)
+        print(f"{d.spec.dataset_id}: {d.total_episodes} episodes, {d.total_steps} steps in {d.storage.data_path.parent}")
+        return 0
+    if cmd == "offline":
+        from finstab.rl.offline import train_offline
+
+        _check(q, "--out", check_output_dir, args.out)
+        try:
+            run = train_offline(args.dataset, args.out, algo=args.algo, steps=args.steps, seed=args.seed,
+                                batch_size=args.batch_size, gamma=args.gamma, learning_rate=args.learning_rate,
+                                action=args.action, observation=args.observation, root=args.datasets_root)
+        except ValueError as e:
+            return _argument_error(cmd, e)
+        print(f"{run['algo']}: {run['steps']} steps in {run['seconds']:.0f} s; policy {Path(args.out).resolve() / 'policy.d3'}")
         return 0
     if cmd == "curves":
         from finstab.rl.analysis import read_run_dir

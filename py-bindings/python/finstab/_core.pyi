@@ -174,6 +174,7 @@ def safe_interval(
 def paper_closed_form(
     config: str, center: tuple[float, float, float] | list[float], radius: float
 ) -> float | None: ...
+def exploration_noise(seed: int, num_envs: int, steps: int) -> npt.NDArray[np.float64]: ...
 def place_sphere(
     config: str,
     contact_rad: float,
@@ -419,3 +420,10 @@ class CorePolicy:
     def rollout(
         self, steps: int, seed: int | None = None, num_threads: int | None = None
     ) -> dict[str, npt.NDArray[Any]]: ...
+    def record(
+        self,
+        seed: int | None = None,
+        noise: float | None = None,
+        info: list[str] | None = None,
+        num_threads: int | None = None,
+    ) -> dict[str, Any]: ...

@@ -3,7 +3,9 @@
 of a ``.zip``, with the ``vecnormalize.pkl`` beside it applied, or a checkpoint of ``train``
 with the statistics saved with it) and policies of RLlib runs (a
 ``policy/`` or ``best_policy/`` directory of ``train --backend rllib``, see
-:class:`finstab.rl.rllib.RLlibPolicy`), behind one function from observations to actions."""
+:class:`finstab.rl.rllib.RLlibPolicy`) and offline-RL policies (a d3rlpy ``.d3`` of
+``finstab offline``, see :mod:`finstab.rl.offline`), behind one function from observations
+to actions."""
 
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ import numpy as np
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
 __all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "check_model_zip", "check_policy",
-           "is_rllib_policy", "load_model", "model_files", "model_predictor", "policy_config", "policy_label", "predictor",
+           "d3rlpy_predictor", "is_d3rlpy_policy", "is_rllib_policy", "load_model", "model_files", "model_predictor", "policy_config", "policy_label", "predictor",
            "read_run"]
 
 # A checkpoint of `train` (SB3's CheckpointCallback): OUT/checkpoints/PREFIX_N_steps.zip.
@@ -154,12 +156,30 @@ def load_model(path: str | Path) -> tuple[Any, Path | None, dict[str, Any]]:
     return model, vn, run
 
 
+def d3rlpy_predictor(path: str | Path) -> Predict:
+    """The :data:`Predict` of a saved d3rlpy policy (``d3rlpy.load_learnable``, on the CPU,
+    one torch thread): its greedy action, float32."""
+    try:
+        import d3rlpy
+        import torch
+    except ImportError:
+        raise ImportError(f"policy: {path} is a d3rlpy policy; pip install 'finstab[offline]'") from None
+    torch.set_num_threads(1)
+    learner = d3rlpy.load_learnable(str(path), device="cpu:0")
+    return lambda obs: np.asarray(learner.predict(np.ascontiguousarray(obs, dtype=np.float32)), np.float32)
+
+
 def is_rllib_policy(name: str) -> bool:
     """Whether ``name`` is the policy directory of an RLlib run
     (:func:`finstab.rl.rllib.is_policy_dir`)."""
     from finstab.rl.rllib import is_policy_dir  # here: finstab.rl imports this module
 
     return name not in POLICIES and name not in SEEDED and is_policy_dir(name)
+
+
+def is_d3rlpy_policy(name: str) -> bool:
+    """Whether ``name`` names a d3rlpy policy (a ``.d3`` file of ``finstab offline``)."""
+    return name.endswith(".d3")
 
 
 def check_policy(name: str, what: str = "policy") -> None:
@@ -169,14 +189,24 @@ def check_policy(name: str, what: str = "policy") -> None:
     Quick: nothing is loaded."""
     if name in POLICIES or name in SEEDED or is_rllib_policy(name):
         return
+    if is_d3rlpy_policy(name):
+        if not Path(name).is_file():
+            raise ValueError(f"{what}: {name}: no such file")
+        beside = Path(name).with_name("run.json")
+        if beside.is_file():
+            try:
+                read_run(beside)
+            except ValueError as e:
+                raise ValueError(f"{what}: {e}") from None
+        return
     if not name.endswith(".zip"):
         hint = ""
         if (Path(name) / "model.zip").is_file():
             hint = f"; did you mean {Path(name) / 'model.zip'}?"
         elif (Path(name) / "policy").is_dir():
             hint = f"; did you mean {Path(name) / 'policy'}?"
-        raise ValueError(f"{what}: {name!r} is neither one of {', '.join(POLICIES + SEEDED)}, a model .zip nor an "
-                         f"RLlib policy directory (OUT/policy of `train --backend rllib`){hint}")
+        raise ValueError(f"{what}: {name!r} is neither one of {', '.join(POLICIES + SEEDED)}, a model .zip, a "
+                         f"d3rlpy .d3 nor an RLlib policy directory (OUT/policy of `train --backend rllib`){hint}")
     try:
         run_file = model_files(check_model_zip(name))[1]
         if run_file is not None:
@@ -189,7 +219,7 @@ def policy_label(name: str) -> str:
     """A short label: the name, or ``dir/file.zip`` for a model, ``run/policy`` for an RLlib
     policy directory."""
     p = Path(name)
-    return f"{p.parent.name}/{p.name}" if p.suffix == ".zip" or is_rllib_policy(name) else name
+    return f"{p.parent.name}/{p.name}" if p.suffix in (".zip", ".d3") or is_rllib_policy(name) else name
 
 
 def policy_config(name: str, config: Any) -> Any:
@@ -201,7 +231,10 @@ def policy_config(name: str, config: Any) -> Any:
     itself for the reference policies and for runs with neither."""
     if name in POLICIES or name in SEEDED:
         return config
-    run_file = model_files(name)[1] if name.endswith(".zip") else Path(name).parent / "run.json"
+    if name.endswith(".zip"):
+        run_file = model_files(name)[1]
+    else:  # beside a d3rlpy policy, above an RLlib policy directory
+        run_file = Path(name).with_name("run.json") if is_d3rlpy_policy(name) else Path(name).parent / "run.json"
     if run_file is None or not run_file.is_file():
         return config
     from finstab._config import base_config
@@ -240,6 +273,8 @@ def predictor(name: str, config: Any, num_envs: int = 1, seed: int | None = None
 
         return RLlibPolicy(name)
     check_policy(name)
+    if is_d3rlpy_policy(name):
+        return d3rlpy_predictor(name)
     model, vn_path, _ = load_model(name)
     if vn_path is None:
         return model_predictor(model)

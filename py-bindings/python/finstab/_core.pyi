@@ -40,6 +40,7 @@ __all__ = [
     "safe_interval",
     "paper_closed_form",
     "place_sphere",
+    "exploration_noise",
     "CoreBatch",
     "CoreState",
     "CorePolicy",

@@ -151,6 +151,8 @@ def test_bad_arguments_are_refused_naming_them(root: Path) -> None:
         dataset.record("rbf-coop", cfg, noise=-0.1)
     with pytest.raises(ValueError, match=r"^noise: "):
         dataset.record("rbf-coop", cfg, noise=float("nan"))
+    with pytest.raises(ValueError, match=r"^noise: .* a number"):
+        dataset.record("rbf-coop", cfg, noise="loud")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"^info: 'nope' is not an info key"):
         dataset.record("rbf-coop", cfg, info=["roll_rad", "nope"])
     with pytest.raises(ValueError, match=r"^policy: 'nope' is neither"):
@@ -248,3 +250,25 @@ def test_offline_rl_learns_from_a_dataset_and_evaluate_takes_it(root: Path, tmp_
     assert "finstab offline: --dataset: 'finstab/nope-v0' is not a local Minari dataset" in capsys.readouterr().err
     with pytest.raises(ValueError, match=r"^algo: "):
         train_offline("finstab/rbf-coop-noise0p1-v0", tmp_path / "y", algo="sac")
+
+
+def test_a_failure_midway_leaves_no_dataset(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An error (or Ctrl-C) after the first batch was written removes the half-written dataset."""
+    real = dataset.record
+    calls = []
+
+    def failing(*args: Any, **kwargs: Any) -> dict[str, Any]:
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dataset, "_BATCH", 1)
+    monkeypatch.setattr(dataset, "record", failing)
+    with pytest.raises(KeyboardInterrupt):
+        dataset.create("pid", small(), episodes=3, verbose=0)
+    assert len(calls) == 2
+    assert "finstab/pid-v0" not in minari.list_local_datasets()
+    assert not (root / "finstab" / "pid-v0").exists()
+    monkeypatch.setattr(dataset, "record", real)
+    assert dataset.create("pid", small(), episodes=3, verbose=0).total_episodes == 3

@@ -40,6 +40,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 import time
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -100,7 +101,10 @@ def _check_info(info: Sequence[str]) -> list[str]:
 
 
 def _check_noise(noise: float) -> float:
-    noise = float(noise)
+    try:
+        noise = float(noise)
+    except (TypeError, ValueError):
+        raise ValueError(f"noise: the standard deviation of the exploration noise must be a number, got {noise!r}") from None
     if not (np.isfinite(noise) and noise >= 0):
         raise ValueError(f"noise: the standard deviation of the exploration noise must be finite and ≥ 0 "
                          f"(action units), got {noise}")
@@ -379,47 +383,53 @@ def create(
                 raise ValueError(f"id: the dataset {dataset_id} exists already ({where}); give another id or "
                                  f"overwrite it (overwrite=True, --overwrite)")
             minari.delete_dataset(dataset_id)
+        policy_records = [_policy_record(p, cfg) for p in names]  # (a model's hashes before its episodes)
         env, eval_env = _env(cfg), _env(eval_cfg)
-        total = 0
-        for pi, name in enumerate(names):
-            for first in range(0, episodes, _BATCH):
-                m = min(_BATCH, episodes - first)
-                s0 = seed + pi * episodes + first
-                r = record(name, cfg, m, s0, noise, keys, num_threads)
-                buffers = _buffers(r, s0, max_angle, keys)
-                if ds is None:
-                    with warnings.catch_warnings():
-                        warnings.filterwarnings("ignore", message=r"`(code_permalink|author|author_email)` is set to None")
-                        ds = minari.create_dataset_from_buffers(
-                            dataset_id, buffers, env=env, eval_env=eval_env,
-                            algorithm_name=" + ".join(_label(n) for n in names),
-                            author=author, author_email=author_email, code_permalink=code_permalink,
-                            description=description or _description(names, episodes, noise, cfg),
-                            data_format=data_format, requirements=[f"finstab=={finstab.__version__}"],
-                        )
-                else:
-                    ds.storage.update_episodes(buffers)
-                ds.storage.update_episode_metadata(_episode_metadata(r, _label(name), noise),
-                                                   range(total, total + m))
-                total += m
-                if verbose:
-                    rate = total / (time.perf_counter() - start)
-                    print(f"dataset {dataset_id}: {total}/{episodes * len(names)} episodes ({rate:.1f} per s)",
-                          flush=True)
-        env.close()
-        eval_env.close()
-        assert ds is not None
-        ds.storage.update_metadata({"finstab": {
-            "version": finstab.__version__,
-            "config": cfg,
-            "eval_config": eval_cfg,
-            "policies": [_policy_record(p, cfg) for p in names],
-            "episodes_per_policy": episodes,
-            "seed": seed,
-            "episode_seeds": f"episode j (0-based, over the policies in order) is seeded {seed} + j",
-            "noise": noise,
-            "info": keys + list(EXTRA_INFO),
-        }})
+        try:
+            total = 0
+            for pi, name in enumerate(names):
+                for first in range(0, episodes, _BATCH):
+                    m = min(_BATCH, episodes - first)
+                    s0 = seed + pi * episodes + first
+                    r = record(name, cfg, m, s0, noise, keys, num_threads)
+                    buffers = _buffers(r, s0, max_angle, keys)
+                    if ds is None:
+                        with warnings.catch_warnings():
+                            warnings.filterwarnings("ignore", message=r"`(code_permalink|author|author_email)` is set to None")
+                            ds = minari.create_dataset_from_buffers(
+                                dataset_id, buffers, env=env, eval_env=eval_env,
+                                algorithm_name=" + ".join(_label(n) for n in names),
+                                author=author, author_email=author_email, code_permalink=code_permalink,
+                                description=description or _description(names, episodes, noise, cfg),
+                                data_format=data_format, requirements=[f"finstab=={finstab.__version__}"],
+                            )
+                    else:
+                        ds.storage.update_episodes(buffers)
+                    ds.storage.update_episode_metadata(_episode_metadata(r, _label(name), noise),
+                                                       range(total, total + m))
+                    total += m
+                    if verbose:
+                        rate = total / (time.perf_counter() - start)
+                        print(f"dataset {dataset_id}: {total}/{episodes * len(names)} episodes ({rate:.1f} per s)",
+                              flush=True)
+            assert ds is not None
+            ds.storage.update_metadata({"finstab": {
+                "version": finstab.__version__,
+                "config": cfg,
+                "eval_config": eval_cfg,
+                "policies": policy_records,
+                "episodes_per_policy": episodes,
+                "seed": seed,
+                "episode_seeds": f"episode j (0-based, over the policies in order) is seeded {seed} + j",
+                "noise": noise,
+                "info": keys + list(EXTRA_INFO),
+            }})
+        except BaseException:  # an error or Ctrl-C: no half-written dataset under that id
+            shutil.rmtree(where, ignore_errors=True)
+            raise
+        finally:
+            env.close()
+            eval_env.close()
         return minari.load_dataset(dataset_id)
 
 

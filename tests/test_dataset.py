@@ -250,6 +250,12 @@ def test_offline_rl_learns_from_a_dataset_and_evaluate_takes_it(root: Path, tmp_
     assert "finstab offline: --dataset: 'finstab/nope-v0' is not a local Minari dataset" in capsys.readouterr().err
     with pytest.raises(ValueError, match=r"^algo: "):
         train_offline("finstab/rbf-coop-noise0p1-v0", tmp_path / "y", algo="sac")
+    # IQL and CQL train too (a few steps: that they run and save a policy evaluate takes).
+    for algo in ("iql", "cql"):
+        run = train_offline("finstab/rbf-coop-noise0p1-v0", tmp_path / algo, algo=algo, steps=20, verbose=0)
+        assert run["algo"] == f"d3rlpy-{algo}"
+        act = predictor(str(tmp_path / algo / "policy.d3"), cfg, num_envs=2)(np.zeros((2, _core.OBS_DIM), np.float32))
+        assert act.shape == (2, 2) and np.all(np.abs(act) <= 1)
 
 
 def test_a_failure_midway_leaves_no_dataset(root: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -392,7 +392,7 @@ pub struct Recording {
 /// `FinStabVectorEnv` reset with `seed`) and records it step by step: the observations, the
 /// actions sent (the policy's, plus `exploration`'s noise), the policy's own actions, the
 /// rewards, terminations, truncations, the info fields chosen by `wanted` (one flag per
-/// field of [`finstab_core::StepInfo::schema`]; None: all) after the reset and after every
+/// field of [`finstab_core::Fields::schema`] of `StepInfo`; None: all) after the reset and after every
 /// step, and each episode's statistics. The residual control of a config is ignored, as in
 /// [`evaluate`]. Stops with [`EnvError::Interrupted`] once `cancel` is cancelled.
 pub fn record_cancellable(

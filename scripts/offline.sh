@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Regenerates the datasets and the results of the manual's "Offline RL" (docs/offline.md):
 # Minari datasets of rbf-coop (clean and with exploration noise, the `train` preset) and of mpc
-# (with its 5 s wave and uncertainty preview in the observation), d3rlpy's BC and TD3+BC
-# trained on them (one torch thread each, two at a time; mpc's with and without the preview), and the learned policies evaluated
-# beside rbf-coop on the 16 held-out default-sea episodes and on the 96-episode grid. Not
-# part of CI: about 1 h 40 min on a 2-core machine (the training), of which the datasets take
-# 20 s (rbf-coop) and 15 min (mpc).
+# (with its 5 s wave and uncertainty preview in the observation), d3rlpy's BC, TD3+BC and IQL
+# trained on them (one torch thread each, two at a time; on mpc's logs with and without the
+# preview), and the learned policies evaluated beside rbf-coop on the 16 held-out default-sea
+# episodes and on the 96-episode grid. Not part of CI: about 2 h on a 2-core machine (the
+# training), of which the datasets take 20 s (rbf-coop) and 20 min (mpc).
 #
 #   scripts/offline.sh [OUT_DIR]    (default: offline_runs/; finished runs are kept)
 set -euo pipefail
@@ -36,7 +36,10 @@ offline td3bc_rbf_noise finstab/rbf-coop-noise0p2-v0 --algo td3+bc --steps 60000
 offline td3bc_mpc_preview finstab/mpc-preview5-v0 --algo td3+bc --steps 40000 & b=$!
 wait "$a"; wait "$b"
 offline td3bc_mpc_plain finstab/mpc-preview5-v0 --algo td3+bc --steps 40000 --observation plain
-policies=(rbf-coop pid {bc_rbf,td3bc_rbf,td3bc_rbf_noise,bc_mpc_plain,td3bc_mpc_plain,bc_mpc_preview,td3bc_mpc_preview}/policy.d3)
+offline iql_rbf finstab/rbf-coop-v0 --algo iql --steps 40000 & a=$!
+offline iql_rbf_noise finstab/rbf-coop-noise0p2-v0 --algo iql --steps 40000 & b=$!
+wait "$a"; wait "$b"
+policies=(rbf-coop pid {bc_rbf,td3bc_rbf,td3bc_rbf_noise,iql_rbf,iql_rbf_noise,bc_mpc_plain,td3bc_mpc_plain,bc_mpc_preview,td3bc_mpc_preview}/policy.d3)
 python -m finstab evaluate --policy "${policies[@]}" --grid default --episodes 16 --no-bound --out eval_default \
   | tee eval_default.log
 python -m finstab evaluate --policy "${policies[@]}" --episodes 2 --no-bound --out eval_grid | tee eval_grid.log

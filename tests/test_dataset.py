@@ -62,7 +62,6 @@ def test_rust_recorder_and_python_loop_give_the_same_episodes(noise: float) -> N
     rust = dataset.record("rbf-coop", cfg, episodes=6, seed=11, noise=noise, info=keys)
     py = dataset._record_predict("rbf-coop", cfg, 6, 11, noise, list(dict.fromkeys([*keys, "fin_command_rad"])))
     steps = py["rewards"].shape[1]
-    py["infos"] = {k: v.reshape(6, steps + 1, *v.shape[1:]) for k, v in py["infos"].items()}
     _assert_records_identical(rust, py)
     assert rust["terminations"].any(), "some episodes capsize"
     assert (rust["encounters"] > 0).any()

@@ -251,11 +251,7 @@ pub fn rollout_cancellable<P: Policy + ?Sized>(
         cancel.check()?;
         policy.act_cancellable(&obs, &mut actions, cancel);
         cancel.check()?;
-        // Ended envs are frozen: reset them silently (their records stay invalid).
-        let ended: Vec<bool> = (0..n).map(|i| env.needs_reset(i)).collect();
-        if ended.iter().any(|&e| e) {
-            env.reset(Seeds::Continue, Some(&ended))?;
-        }
+        reset_ended(&mut env)?; // (their records stay invalid)
         env.step(&actions)?;
         on_step(k, policy);
         for (i, run) in running.iter_mut().enumerate() {
@@ -285,6 +281,17 @@ pub fn rollout_cancellable<P: Policy + ?Sized>(
     }
     debug_assert_eq!(obs.len(), n * OBS_DIM);
     Ok(t)
+}
+
+/// Resets the envs of a `Disabled`-mode batch whose episode has ended, silently (continuing
+/// their streams), so that the batch can step: a closed loop that records one episode per env
+/// keeps stepping them, frozen, until every env's episode has ended.
+fn reset_ended(env: &mut BatchEnv) -> Result<(), EnvError> {
+    let ended: Vec<bool> = (0..env.num_envs()).map(|i| env.needs_reset(i)).collect();
+    if ended.iter().any(|&e| e) {
+        env.reset(Seeds::Continue, Some(&ended))?;
+    }
+    Ok(())
 }
 
 fn check<P: Policy + ?Sized>(policy: &P, n: usize) -> Result<(), EnvError> {
@@ -355,6 +362,24 @@ pub struct Exploration {
     pub noise_std: f64,
 }
 
+impl Exploration {
+    /// `Ok` if the noise's standard deviation is valid (finite, ≥ 0), else the error naming
+    /// the argument `noise`.
+    pub fn check(&self) -> Result<(), EnvError> {
+        let std = self.noise_std;
+        if std.is_finite() && std >= 0.0 {
+            return Ok(());
+        }
+        Err(EnvError::InvalidArgument {
+            argument: "noise",
+            message: format!(
+                "the standard deviation of the exploration noise must be finite and ≥ 0 \
+                 (action units), got {std}"
+            ),
+        })
+    }
+}
+
 /// Every env's first episode of a [`record_cancellable`] call, step by step, row-major `[env][step]`
 /// (entries beyond an env's [`Recording::lengths`] are zeros).
 #[derive(Clone, Debug)]
@@ -408,13 +433,8 @@ pub fn record_cancellable(
 
     let n = configs.len();
     check(policy, n)?;
+    exploration.check()?;
     let std = exploration.noise_std;
-    if !(std.is_finite() && std >= 0.0) {
-        return Err(EnvError::InvalidArgument {
-            argument: "noise",
-            message: format!("the noise's standard deviation must be finite and ≥ 0, got {std}"),
-        });
-    }
     let configs = commands_as_given(configs);
     let mut env = BatchEnv::with_configs(&configs, AutoresetMode::Disabled, num_threads)?;
     let schema = <finstab_core::StepInfo as finstab_core::Fields>::schema();
@@ -489,11 +509,7 @@ pub fn record_cancellable(
                 r.actions[j + p] = actions[i * ACT_DIM + p] as f32;
             }
         }
-        // Ended envs are frozen: reset them silently (their records are not written).
-        let ended: Vec<bool> = (0..n).map(|i| env.needs_reset(i)).collect();
-        if ended.iter().any(|&e| e) {
-            env.reset(Seeds::Continue, Some(&ended))?;
-        }
+        reset_ended(&mut env)?; // (their records are not written)
         env.step(&actions)?;
         let mut rows_w = r.infos.rows_mut(0);
         let mut writer = rows_w.first_mut();

@@ -579,12 +579,10 @@ impl CorePolicy {
     ) -> PyResult<Bound<'py, PyDict>> {
         let seed = opt_int(seed, "seed", 0, i128::from(u64::MAX), 0)? as u64;
         let num_threads = opt_int(num_threads, "num_threads", 0, MAX_THREADS as i128, 0)? as usize;
-        let noise_std = noise.unwrap_or(0.0);
-        if !(noise_std.is_finite() && noise_std >= 0.0) {
-            return Err(PyValueError::new_err(format!(
-                "noise: the standard deviation of the exploration noise must be finite and ≥ 0 (action units), got {noise_std}"
-            )));
-        }
+        let exploration = Exploration {
+            noise_std: noise.unwrap_or(0.0),
+        };
+        exploration.check().map_err(env_err)?; // (before a seeded policy prepares)
         let schema = info_schema(py);
         let wanted: Option<Vec<bool>> = match &info {
             None => None,
@@ -620,7 +618,7 @@ impl CorePolicy {
                     cfgs,
                     p.policy(),
                     seed,
-                    Exploration { noise_std },
+                    exploration,
                     w,
                     num_threads,
                     c,
@@ -628,44 +626,18 @@ impl CorePolicy {
             });
         let rec: Recording = st.settle(r)?;
         let (n, t, dim) = (rec.num_envs, rec.steps, rec.obs_dim);
-        let bad = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());
         let d = PyDict::new(py);
-        d.set_item(
-            "observations",
-            Array3::from_shape_vec((n, t + 1, dim), rec.observations)
-                .map_err(bad)?
-                .into_pyarray(py),
-        )?;
-        d.set_item(
-            "actions",
-            Array3::from_shape_vec((n, t, ACT_DIM), rec.actions)
-                .map_err(bad)?
-                .into_pyarray(py),
-        )?;
-        d.set_item(
+        put_array(&d, "observations", &[n, t + 1, dim], rec.observations)?;
+        put_array(&d, "actions", &[n, t, ACT_DIM], rec.actions)?;
+        put_array(
+            &d,
             "behaviour_actions",
-            Array3::from_shape_vec((n, t, ACT_DIM), rec.behaviour_actions)
-                .map_err(bad)?
-                .into_pyarray(py),
+            &[n, t, ACT_DIM],
+            rec.behaviour_actions,
         )?;
-        d.set_item(
-            "rewards",
-            Array2::from_shape_vec((n, t), rec.rewards)
-                .map_err(bad)?
-                .into_pyarray(py),
-        )?;
-        d.set_item(
-            "terminations",
-            Array2::from_shape_vec((n, t), rec.terminations)
-                .map_err(bad)?
-                .into_pyarray(py),
-        )?;
-        d.set_item(
-            "truncations",
-            Array2::from_shape_vec((n, t), rec.truncations)
-                .map_err(bad)?
-                .into_pyarray(py),
-        )?;
+        put_array(&d, "rewards", &[n, t], rec.rewards)?;
+        put_array(&d, "terminations", &[n, t], rec.terminations)?;
+        put_array(&d, "truncations", &[n, t], rec.truncations)?;
         let lengths: Vec<i64> = rec.lengths.iter().map(|&l| l as i64).collect();
         d.set_item("lengths", PyArray1::from_vec(py, lengths))?;
         let enc: Vec<i64> = rec.encounters.iter().map(|&k| k as i64).collect();
@@ -687,6 +659,19 @@ impl CorePolicy {
         d.set_item("episodes", eps)?;
         Ok(d)
     }
+}
+
+/// Puts `values` into `d` under `key` as a numpy array of shape `shape` (row-major), without
+/// a copy.
+fn put_array<T: numpy::Element>(
+    d: &Bound<'_, PyDict>,
+    key: &str,
+    shape: &[usize],
+    values: Vec<T>,
+) -> PyResult<()> {
+    let a = numpy::ndarray::ArrayD::from_shape_vec(shape, values)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    d.set_item(key, a.into_pyarray(d.py()))
 }
 
 /// The standard normals of the exploration noise of `record` for `num_envs` episodes seeded

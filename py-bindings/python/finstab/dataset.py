@@ -138,15 +138,14 @@ def record(
     if policy in POLICIES or policy in SEEDED:
         pol = make_policy(policy, n, config, seed=seed) if policy in SEEDED else make_policy(policy, n, config)
         r = pol._core.record(seed, noise, want, num_threads)
-    else:
-        r = _record_predict(policy, config, n, seed, noise, want)
-    steps = r["rewards"].shape[1]
-    r["infos"] = {k: v.reshape(n, steps + 1, *v.shape[1:]) for k, v in r["infos"].items()}
-    return r
+        steps = r["rewards"].shape[1]  # the core's info rows are env × (T + 1) + step
+        r["infos"] = {k: v.reshape(n, steps + 1, *v.shape[1:]) for k, v in r["infos"].items()}
+        return r
+    return _record_predict(policy, config, n, seed, noise, want)
 
 
 def _record_predict(policy: str, config: Any, n: int, seed: int, noise: float, keys: list[str]) -> dict[str, Any]:
-    """:func:`record` of a saved model: a Python loop over a vector env."""
+    """:func:`record` of a saved model: a Python loop over a vector env (the same layout)."""
     from finstab.policies import policy_config, predictor
     from finstab.vector import FinStabVectorEnv
 
@@ -205,7 +204,7 @@ def _record_predict(policy: str, config: Any, n: int, seed: int, noise: float, k
             alive = a & ~ended
     finally:
         env.close()
-    out["infos"] = {k: v.reshape(n * (steps + 1), *v.shape[2:]) for k, v in infos.items()}
+    out["infos"] = infos
     eps: dict[str, Any] = {"terminated": terminated}
     eps.update(stats)
     for name in _core.EPISODE_PARAM_KEYS:
@@ -366,11 +365,10 @@ def create(
     if len(cfgs) > 1:
         raise ValueError("policies: the models were trained with different observations (sensors); a dataset "
                          "has one observation space")
-    cfg = json.loads(cfgs.pop()) if cfgs else base
-    cfg = base_config(cfg)
-    eval_cfg = base_config(eval_config) if eval_config is not None else cfg
-    if eval_config is not None:
-        eval_cfg = base_config({**eval_cfg, "observation": cfg["observation"]})
+    cfg = base_config(json.loads(cfgs.pop())) if cfgs else base
+    # The evaluation env observes what the dataset's policies observed.
+    eval_cfg = cfg if eval_config is None else base_config({**base_config(eval_config),
+                                                             "observation": cfg["observation"]})
     max_angle = float(np.deg2rad(cfg["fins"]["max_angle_deg"]))
     ds = None
     start = time.perf_counter()

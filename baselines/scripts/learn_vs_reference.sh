@@ -146,6 +146,41 @@ python -m finstab evaluate --policy dagger_wave_hist8/model.zip dagger_hist32/mo
   --grid default --episodes 16 --out eval_default_memory | tee eval_default_memory.log
 python -m finstab evaluate --policy forecast64/model.zip --episodes 2 --out eval_grid_forecast64 \
   | tee eval_grid_forecast64.log
+# Imitating mpc-observer (docs/learning.md, "Imitating mpc-observer"): the controller without
+# clairvoyance as the teacher of a policy with 6.4 s of memory and no preview, 8 rounds of 16
+# whole episodes each, on the default sea and on the train preset's seas, each with exact and
+# with realistic sensors (two or three side by side, ~47 min each), then their evaluations
+# with exact and with realistic sensors.
+observer() {  # out config
+  [ -f "$1/model.zip" ] && return 0
+  rm -rf "$1"
+  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/$2" --expert mpc-observer --episodes 16 \
+    --rounds 8 --out "$1" > "$1.log" 2>&1
+}
+observer dagger_observer realistic_history64.toml & p7=$!
+observer dagger_observer_sensors sensors_realistic_history64.toml & p8=$!
+both "$p7" "$p8"
+observer dagger_observer_train history64.toml & p7=$!
+observer dagger_observer_train_sensors sensors_history64.toml & p8=$!
+both "$p7" "$p8"
+students="dagger_observer/model.zip dagger_observer_sensors/model.zip dagger_observer_train/model.zip"
+students="$students dagger_observer_train_sensors/model.zip"
+for c in realistic sensors-realistic; do
+  # shellcheck disable=SC2086
+  python -m finstab evaluate --policy rbf-coop mpc-observer $students --config "$c" --grid default --episodes 16 \
+    --out "eval_default_observer_$c" | tee "eval_default_observer_$c.log"
+  # shellcheck disable=SC2086
+  python -m finstab evaluate --policy rbf-coop $students --config "$c" --episodes 2 --no-bound \
+    --out "eval_grid_observer_$c" | tee "eval_grid_observer_$c.log"
+done
+# What a real radar buys PPO: preview5.toml's run again with the radar's error.
+run_cfg ppo_preview5_radar "$configs/preview5_radar.toml"
+for c in realistic_preview5.toml realistic_preview5_radar.toml; do
+  python -m finstab evaluate --policy ppo_preview5/model.zip ppo_preview5_radar/model.zip --config "$configs/$c" \
+    --grid default --episodes 16 --no-bound --out "eval_default_radar_${c%.toml}" | tee "eval_default_radar_${c%.toml}.log"
+  python -m finstab evaluate --policy ppo_preview5/model.zip ppo_preview5_radar/model.zip --config "$configs/$c" \
+    --episodes 2 --no-bound --out "eval_grid_radar_${c%.toml}" | tee "eval_grid_radar_${c%.toml}.log"
+done
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames
 python -m finstab plot --policy ppo_penalize/model.zip ppo_project/model.zip rbf-coop --config realistic \

@@ -1,15 +1,23 @@
-"""Imitation of the receding-horizon controller with preview (``mpc``) by DAgger
-(``python -m finstab imitate``).
+"""Imitation of a receding-horizon controller by DAgger (``python -m finstab imitate``).
 
-A learned policy with the same preview as ``mpc`` could in principle act as ``mpc`` does;
-whether PPO's shortfall with preview is a lack of information or of optimisation is what
+A learned policy with the same information as its teacher could in principle act as the
+teacher does; whether a learner's shortfall is a lack of information or of optimisation is what
 this answers. DAgger (Ross, Gordon and Bagnell, 2011): round 0 rolls out the expert itself
 and records its actions; every later round rolls out the policy fitted so far and records
 what the expert would have done in the states the policy reached; the policy is refitted on
-all the rounds' data by least squares (its mean action against the expert's). The expert is
-:class:`finstab.baselines.MpcPolicy`: it plays seeded episodes (env i of round r: seed
-``seed + 1000 r + i``, the first episode of its config) and re-plans from the observed state
-every ``replan_steps`` steps, so its label is valid in any state the policy reaches.
+all the rounds' data by least squares (its mean action against the expert's). The experts:
+
+- ``mpc`` and ``mpc-wave`` (:class:`finstab.baselines.MpcPolicy`, with and without the
+  uncertainty's preview): they play seeded episodes (env i of round r: seed
+  ``seed + 1000 r + i``, the first episode of its config) and re-plan from the observed state
+  every ``replan_steps`` steps, so their label is valid in any state the policy reaches.
+  They read the episode's recorded future, so their student needs the preview to follow.
+- ``mpc-observer`` (:class:`finstab.baselines.MpcObserverPolicy`), the controller without
+  clairvoyance: its actions depend only on the (measured) observations and its own past
+  commands, and it is told the commands the policy sends (``sent``), so that its filter
+  follows the fins they move and its label is what it would do in the policy's place. A
+  student with a long enough history (``observation.history_steps`` 64, 6.4 s) has all the
+  information the teacher has: see the manual's *Imitating mpc-observer*.
 
 The policy is a stable-baselines3 PPO ``MlpPolicy`` (log std −1, as ``ppo.yml``'s) behind
 ``VecNormalize`` statistics of the recorded observations, saved as ``model.zip`` and

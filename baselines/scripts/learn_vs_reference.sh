@@ -149,7 +149,7 @@ python -m finstab evaluate --policy forecast64/model.zip --episodes 2 --out eval
 # Imitating mpc-observer (docs/learning.md, "Imitating mpc-observer"): the controller without
 # clairvoyance as the teacher of a policy with 6.4 s of memory and no preview, 8 rounds of 16
 # whole episodes each, on the default sea and on the train preset's seas, each with exact and
-# with realistic sensors (two or three side by side, ~47 min each), then their evaluations
+# with realistic sensors (two side by side, ~30-47 min each), then their evaluations
 # with exact and with realistic sensors.
 observer() {  # out config
   [ -f "$1/model.zip" ] && return 0

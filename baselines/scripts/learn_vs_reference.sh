@@ -163,8 +163,12 @@ both "$p7" "$p8"
 observer dagger_observer_train history64.toml & p7=$!
 observer dagger_observer_train_sensors sensors_history64.toml & p8=$!
 both "$p7" "$p8"
+if [ ! -f dagger_observer_train_sensors32/model.zip ]; then  # 32 episodes a round, 5 rounds (~22 min alone)
+  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/sensors_history64.toml" --expert mpc-observer \
+    --episodes 32 --rounds 5 --out dagger_observer_train_sensors32 > dagger_observer_train_sensors32.log 2>&1
+fi
 students="dagger_observer/model.zip dagger_observer_sensors/model.zip dagger_observer_train/model.zip"
-students="$students dagger_observer_train_sensors/model.zip"
+students="$students dagger_observer_train_sensors/model.zip dagger_observer_train_sensors32/model.zip"
 for c in realistic sensors-realistic; do
   # shellcheck disable=SC2086
   python -m finstab evaluate --policy rbf-coop mpc-observer $students --config "$c" --grid default --episodes 16 \

@@ -149,13 +149,14 @@ python -m finstab evaluate --policy forecast64/model.zip --episodes 2 --out eval
 # Imitating mpc-observer (docs/learning.md, "Imitating mpc-observer"): the controller without
 # clairvoyance as the teacher of a policy with 6.4 s of memory and no preview, 8 rounds of 16
 # whole episodes each, on the default sea and on the train preset's seas, each with exact and
-# with realistic sensors (two side by side, ~30-47 min each), then their evaluations
-# with exact and with realistic sensors.
-observer() {  # out config
+# with realistic sensors (two side by side, ~30-47 min each), and on the train preset's seas
+# with 32 episodes a round for 5 rounds (~22 min alone); then their evaluations with exact and
+# with realistic sensors.
+observer() {  # out config [episodes rounds]; keeps a finished run
   [ -f "$1/model.zip" ] && return 0
   rm -rf "$1"
-  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/$2" --expert mpc-observer --episodes 16 \
-    --rounds 8 --out "$1" > "$1.log" 2>&1
+  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/$2" --expert mpc-observer --episodes "${3:-16}" \
+    --rounds "${4:-8}" --out "$1" > "$1.log" 2>&1
 }
 observer dagger_observer realistic_history64.toml & p7=$!
 observer dagger_observer_sensors sensors_realistic_history64.toml & p8=$!
@@ -163,10 +164,7 @@ both "$p7" "$p8"
 observer dagger_observer_train history64.toml & p7=$!
 observer dagger_observer_train_sensors sensors_history64.toml & p8=$!
 both "$p7" "$p8"
-if [ ! -f dagger_observer_train_sensors32/model.zip ]; then  # 32 episodes a round, 5 rounds (~22 min alone)
-  OMP_NUM_THREADS=1 python -m finstab imitate --config "$configs/sensors_history64.toml" --expert mpc-observer \
-    --episodes 32 --rounds 5 --out dagger_observer_train_sensors32 > dagger_observer_train_sensors32.log 2>&1
-fi
+observer dagger_observer_train_sensors32 sensors_history64.toml 32 5
 students="dagger_observer/model.zip dagger_observer_sensors/model.zip dagger_observer_train/model.zip"
 students="$students dagger_observer_train_sensors/model.zip dagger_observer_train_sensors32/model.zip"
 for c in realistic sensors-realistic; do
@@ -179,11 +177,14 @@ for c in realistic sensors-realistic; do
 done
 # What a real radar buys PPO: preview5.toml's run again with the radar's error.
 run_cfg ppo_preview5_radar "$configs/preview5_radar.toml"
-for c in realistic_preview5.toml realistic_preview5_radar.toml; do
-  python -m finstab evaluate --policy ppo_preview5/model.zip ppo_preview5_radar/model.zip --config "$configs/$c" \
-    --grid default --episodes 16 --no-bound --out "eval_default_radar_${c%.toml}" | tee "eval_default_radar_${c%.toml}.log"
-  python -m finstab evaluate --policy ppo_preview5/model.zip ppo_preview5_radar/model.zip --config "$configs/$c" \
-    --episodes 2 --no-bound --out "eval_grid_radar_${c%.toml}" | tee "eval_grid_radar_${c%.toml}.log"
+radar="ppo_preview5/model.zip ppo_preview5_radar/model.zip"
+for c in realistic_preview5 realistic_preview5_radar; do
+  # shellcheck disable=SC2086
+  python -m finstab evaluate --policy $radar --config "$configs/$c.toml" --grid default --episodes 16 --no-bound \
+    --out "eval_default_radar_$c" | tee "eval_default_radar_$c.log"
+  # shellcheck disable=SC2086
+  python -m finstab evaluate --policy $radar --config "$configs/$c.toml" --episodes 2 --no-bound \
+    --out "eval_grid_radar_$c" | tee "eval_grid_radar_$c.log"
 done
 python -m finstab plot --policy ppo_project/model.zip rbf-coop --config realistic --seed 1000000 \
   --window 0 100 --out plot_ppo_project.png --frames

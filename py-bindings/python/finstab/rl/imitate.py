@@ -5,13 +5,14 @@ teacher does; whether a learner's shortfall is a lack of information or of optim
 this answers. DAgger (Ross, Gordon and Bagnell, 2011): round 0 rolls out the expert itself
 and records its actions; every later round rolls out the policy fitted so far and records
 what the expert would have done in the states the policy reached; the policy is refitted on
-all the rounds' data by least squares (its mean action against the expert's). The experts:
+all the rounds' data by least squares (its mean action against the expert's). Every round
+plays seeded episodes (env i of round r: seed ``seed + 1000 r + i``, the first episode of its
+config). The experts:
 
 - ``mpc`` and ``mpc-wave`` (:class:`finstab.baselines.MpcPolicy`, with and without the
-  uncertainty's preview): they play seeded episodes (env i of round r: seed
-  ``seed + 1000 r + i``, the first episode of its config) and re-plan from the observed state
-  every ``replan_steps`` steps, so their label is valid in any state the policy reaches.
-  They read the episode's recorded future, so their student needs the preview to follow.
+  uncertainty's preview) re-plan from the observed state every ``replan_steps`` steps, so
+  their label is valid in any state the policy reaches. They read the episode's recorded
+  future, so their student needs the preview to follow.
 - ``mpc-observer`` (:class:`finstab.baselines.MpcObserverPolicy`), the controller without
   clairvoyance: its actions depend only on the (measured) observations and its own past
   commands, and it is told the commands the policy sends (``sent``), so that its filter

@@ -110,7 +110,10 @@ def test_sb3_evaluate_policy_runs_the_reference_policies() -> None:
 
 def test_controller_state_and_gains() -> None:
     p = RbfSmcPolicy(2, "paper")
-    assert p.gains == {"c": 15.0, "eta": 12.0, "delta": 1.2, "gamma": 0.4, "width": 1.0, "mode": "cooperative"}
+    assert p.gains == {
+        "c": 15.0, "eta": 12.0, "delta": 1.2, "gamma": 0.4, "width": 1.0, "latency_compensation": 1.0,
+        "mode": "cooperative",
+    }
     t = RbfSmcPolicy(2, "realistic").gains
     assert t["gamma"] == float("inf") and t["c"] == 2.0
     env = FinStabVectorEnv(2, "paper")
@@ -134,6 +137,8 @@ def test_controller_state_and_gains() -> None:
         (lambda: RbfSmcPolicy(1, gains={"k": 1.0}), ValueError, "unknown key"),
         (lambda: PidPolicy(1, gains={"kp": float("nan")}), ValueError, r"gains\.kp"),
         (lambda: PidPolicy(1, gains={"kp": float("inf")}), ValueError, r"gains\.kp"),
+        (lambda: RbfSmcPolicy(1, gains={"latency_compensation": 0.5}), ValueError, r"gains\.latency_compensation"),
+        (lambda: PidPolicy(1, gains={"latency_compensation": 2}), ValueError, r"gains\.latency_compensation"),
         (lambda: RbfSmcPolicy(0), ValueError, "num_envs"),
         (lambda: make_policy("lqr", 1), ValueError, "policy"),
     ],

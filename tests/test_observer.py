@@ -46,6 +46,7 @@ def test_it_beats_rbf_coop_on_short_episodes(sensors: dict[str, Any]) -> None:
 
 @pytest.mark.parametrize(("options", "key"), [({"modes": 0}, "modes"), ({"horizon_s": -1.0}, "horizon_s"),
                                              ({"model_noise_rad_s2": 2.0}, "model_noise_rad_s2"),
+                                             ({"measurement_noise_factor": 0.0}, "measurement_noise_factor"),
                                              ({"nope": 1.0}, "nope")])
 def test_bad_options_name_the_option(options: dict[str, Any], key: str) -> None:
     with pytest.raises(ValueError, match=key):

@@ -254,6 +254,7 @@ def test_residual_command_is_rbf_coop_plus_the_scaled_action(measured: bool) -> 
     o, _ = env.reset(seed=8)
     p, _ = plain.reset(seed=8)
     starts = np.ones(n, bool)
+    resetting = np.zeros(n, bool)
     ends = 0
     for a in action_sequence(n, 300, seed=9).clip(-1, 1):
         u, _ = ref.predict(p, episode_start=starts)
@@ -264,9 +265,12 @@ def test_residual_command_is_rbf_coop_plus_the_scaled_action(measured: bool) -> 
         np.testing.assert_array_equal(r, r2)
         np.testing.assert_array_equal(info["fin_command_rad"], info2["fin_command_rad"])
         np.testing.assert_array_equal(info["clipped"], info2["clipped"])
-        # NextStep: an env that ended resets on the next step, where its reference restarts.
-        starts = te | tr
-        ends += int(starts.sum())
+        # NextStep: an env that ended resets on the next step (its command ignored, the
+        # reference acting on the final observation as on any other), and its reference
+        # restarts on the reset observation that step returns.
+        starts = resetting
+        resetting = te | tr
+        ends += int(resetting.sum())
     assert ends >= 5
 
 
@@ -402,6 +406,30 @@ def test_the_rust_loop_and_a_python_loop_see_the_same_measured_ship() -> None:
     # And the noise matters to it: exact sensors give other episodes.
     exact = make_policy("rbf-coop", config=busy_config() | {"sim": cfg["sim"]}, num_envs=n)
     assert list(exact.evaluate(episodes=1, seed=30)["roll_reduction"]) != list(want["roll_reduction"])
+
+
+@pytest.mark.parametrize("cls", ["rbf", "pid"])
+def test_the_feedback_controllers_carry_late_measurements_to_the_present(cls: str) -> None:
+    """With latency rbf-coop and PID carry the measurement to the present by default
+    (``latency_compensation`` 1); 0 reads it as it is. Without latency the flag changes
+    nothing, bit for bit."""
+    from finstab.baselines import PidPolicy, RbfSmcPolicy
+
+    make = RbfSmcPolicy if cls == "rbf" else PidPolicy
+    exact = {"preset": "realistic", "sim": {"episode_s": 60.0}, "obstacles": {"enabled": False}}
+    late = exact | {"observation": {"latency_steps": 1}}
+    n = 4
+
+    def rr(cfg: dict[str, Any], on: int | None) -> np.ndarray:
+        gains = None if on is None else {"latency_compensation": on}
+        return make(n, cfg, gains=gains).evaluate(episodes=1, seed=5)["roll_reduction"]
+
+    np.testing.assert_array_equal(rr(exact, 0), rr(exact, 1))
+    np.testing.assert_array_equal(rr(late, None), rr(late, 1))
+    assert make(1, late).gains["latency_compensation"] == 1.0
+    assert make(1, late, gains={"latency_compensation": 0}).gains["latency_compensation"] == 0.0
+    base, on, off = rr(exact, 1).mean(), rr(late, 1).mean(), rr(late, 0).mean()
+    assert off < base - 0.02 and base - on < 0.5 * (base - off), (base, on, off)
 
 
 def test_checkers_pass_with_realistic_sensors_and_a_radar() -> None:

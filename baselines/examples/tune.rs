@@ -59,7 +59,7 @@ fn parse_gains(s: &str) -> Option<RbfSmcGains> {
         eta: get("eta")?,
         delta: get("delta")?,
         gamma: get("gamma")?,
-        width: 1.0,
+        ..RbfSmcGains::TUNED
     })
 }
 
@@ -102,7 +102,7 @@ fn main() {
                             eta,
                             delta,
                             gamma,
-                            width: 1.0,
+                            ..RbfSmcGains::TUNED
                         };
                         grid.push((
                             format!("c={c:<5} eta={eta:<5} delta={delta:<5} gamma={gamma:<5}"),
@@ -134,6 +134,7 @@ fn main() {
                         ki,
                         kd,
                         i_limit: 0.5,
+                        ..PidGains::TUNED_REALISTIC
                     };
                     grid.push((
                         format!("kp={kp:<5} ki={ki:<5} kd={kd:<5}"),

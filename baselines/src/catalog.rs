@@ -222,6 +222,6 @@ mod tests {
         )
         .unwrap();
         assert_eq!(p.kind(), Kind::Pid);
-        assert_eq!(p.gains().len(), 4);
+        assert_eq!(p.gains().len(), 5);
     }
 }

@@ -4,8 +4,11 @@
 //!
 //! | controller | sets | keys |
 //! |---|---|---|
-//! | RBF-SMC | `paper` (the paper's published gains), `tuned` (tuned on the `realistic` presets) | `c` > 0, `eta` ≥ 0, `delta` > 0, `gamma` > 0 (∞: no adaptation), `width` > 0 |
-//! | PID | `paper` (tuned on the `paper` preset: the paper prints no PID gains), `realistic` (tuned on the `realistic` presets), `tuned` (the one for the preset) | `kp`, `ki`, `kd`, `i_limit`, finite |
+//! | RBF-SMC | `paper` (the paper's published gains), `tuned` (tuned on the `realistic` presets) | `c` > 0, `eta` ≥ 0, `delta` > 0, `gamma` > 0 (∞: no adaptation), `width` > 0, `latency_compensation` 0 or 1 |
+//! | PID | `paper` (tuned on the `paper` preset: the paper prints no PID gains), `realistic` (tuned on the `realistic` presets), `tuned` (the one for the preset) | `kp`, `ki`, `kd`, `i_limit`, finite; `latency_compensation` 0 or 1 |
+//!
+//! `latency_compensation` (default 1 in every set) carries measurements that the sensors'
+//! latency made late to the present ([`crate::latency`]); it acts only with latency.
 //!
 //! Without a name, each controller takes the set for its config's preset: the paper's
 //! gains (RBF) or those tuned on it (PID) for `paper`, the `realistic` ones otherwise.
@@ -143,9 +146,38 @@ pub(crate) fn check(
     }
 }
 
+/// A flag as a gain's value: 1 or 0.
+fn flag(on: bool) -> f64 {
+    if on {
+        1.0
+    } else {
+        0.0
+    }
+}
+
+/// The feedback controllers' flag `latency_compensation` takes 0 (off) or 1 (on).
+fn check_flag(key: &str, value: f64) -> Result<(), GainsError> {
+    match key {
+        "latency_compensation" => check(
+            "latency_compensation",
+            value,
+            value == 0.0 || value == 1.0,
+            "0 (read late measurements as they are) or 1 (carry them to the present)",
+        ),
+        _ => Ok(()),
+    }
+}
+
 impl Gains for RbfSmcGains {
     const SETS: &'static [&'static str] = &["paper", "tuned"];
-    const KEYS: &'static [&'static str] = &["c", "eta", "delta", "gamma", "width"];
+    const KEYS: &'static [&'static str] = &[
+        "c",
+        "eta",
+        "delta",
+        "gamma",
+        "width",
+        "latency_compensation",
+    ];
 
     fn for_preset(preset: &str) -> Self {
         RbfSmcGains::for_preset(preset)
@@ -164,6 +196,7 @@ impl Gains for RbfSmcGains {
             "delta" => self.delta,
             "gamma" => self.gamma,
             "width" => self.width,
+            "latency_compensation" => flag(self.latency_compensation),
             _ => return None,
         })
     }
@@ -174,10 +207,17 @@ impl Gains for RbfSmcGains {
             "delta" => &mut self.delta,
             "gamma" => &mut self.gamma,
             "width" => &mut self.width,
+            "latency_compensation" => {
+                self.latency_compensation = value != 0.0;
+                return true;
+            }
             _ => return false,
         };
         *slot = value;
         true
+    }
+    fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
+        check_flag(key, value)
     }
     fn validate(&self) -> Result<(), GainsError> {
         let fin = f64::is_finite;
@@ -216,7 +256,7 @@ impl Gains for RbfSmcGains {
 
 impl Gains for PidGains {
     const SETS: &'static [&'static str] = &["paper", "realistic", "tuned"];
-    const KEYS: &'static [&'static str] = &["kp", "ki", "kd", "i_limit"];
+    const KEYS: &'static [&'static str] = &["kp", "ki", "kd", "i_limit", "latency_compensation"];
 
     fn for_preset(preset: &str) -> Self {
         PidGains::for_preset(preset)
@@ -235,6 +275,7 @@ impl Gains for PidGains {
             "ki" => self.ki,
             "kd" => self.kd,
             "i_limit" => self.i_limit,
+            "latency_compensation" => flag(self.latency_compensation),
             _ => return None,
         })
     }
@@ -244,10 +285,17 @@ impl Gains for PidGains {
             "ki" => &mut self.ki,
             "kd" => &mut self.kd,
             "i_limit" => &mut self.i_limit,
+            "latency_compensation" => {
+                self.latency_compensation = value != 0.0;
+                return true;
+            }
             _ => return false,
         };
         *slot = value;
         true
+    }
+    fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
+        check_flag(key, value)
     }
     fn validate(&self) -> Result<(), GainsError> {
         check("kp", self.kp, self.kp.is_finite(), "finite")?;
@@ -301,7 +349,8 @@ mod tests {
     #[test]
     fn tables_list_every_key() {
         let t = RbfSmcGains::PAPER.table();
-        assert_eq!(t.len(), 5);
+        assert_eq!(t.len(), 6);
+        assert_eq!(t[5], ("latency_compensation", 1.0));
         assert_eq!(t[0], ("c", 15.0));
         assert_eq!(PidGains::TUNED_REALISTIC.table()[2], ("kd", 16.0));
     }

@@ -9,6 +9,7 @@
 //! - [`pid::Pid`]: a PID on the roll angle (the paper's comparison);
 //! - [`Passive`]: fins held at zero;
 //! - [`residual`]: the reference controllers of residual control, attached to a batch;
+//! - [`latency`]: how the feedback controllers carry late measurements to the present;
 //!
 //! and a closed-loop [`runner`] that steps a [`finstab_core::BatchEnv`] under a policy without
 //! Python in the loop (evaluation, sweeps, trajectories for the paper's figures). Gain sets,
@@ -28,6 +29,7 @@ pub mod bound;
 pub mod cancel;
 pub mod catalog;
 pub mod gains;
+pub mod latency;
 pub mod mpc;
 pub mod nominal;
 pub mod observer;

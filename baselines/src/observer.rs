@@ -30,8 +30,9 @@
 //! ([`EpisodeInputs::roll_step`]) with the mode bank's mean disturbance over the step and
 //! the fins' servo run from the controller's own commands, linearised by finite differences
 //! (roll and rate) and through the disturbance at mid-step (the modes); the measurement noise
-//! is the configured one (floored at the float32 observation's rounding), the process noise
-//! the modes' and `model_noise_rad_s2` on the roll acceleration. With `latency_steps` = L the
+//! is the configured one times `measurement_noise_factor` (4: the filter trusts noisy
+//! measurements less than their datasheet; floored at the float32 observation's rounding),
+//! the process noise the modes' and `model_noise_rad_s2` on the roll acceleration. With `latency_steps` = L the
 //! filter runs L steps behind (the measurement at step k is of step k − L) and its estimate
 //! is carried to the present through the last L commands.
 //!
@@ -92,6 +93,13 @@ pub struct ObserverOptions {
     /// step (the filter's process noise on the roll rate: `model_noise_rad_s2` × dt),
     /// rad/s². Default 0.002, valid [0, 1].
     pub model_noise_rad_s2: f64,
+    /// Factor on the configured measurement noise variances that the filter assumes (R =
+    /// factor × σ² for roll and roll rate; with exact sensors R stays at the float32 floor and
+    /// the factor does nothing). Above 1 the filter trusts the measured motion less than the
+    /// sensors' datasheet says: the margin for what the nominal model and the disturbance
+    /// model cannot explain in it. Default 4 (chosen by measurement, see the manual's
+    /// *Without clairvoyance*), valid [0.01, 100].
+    pub measurement_noise_factor: f64,
 }
 
 impl Default for ObserverOptions {
@@ -105,6 +113,7 @@ impl Default for ObserverOptions {
             num_threads: 0,
             modes: 128,
             model_noise_rad_s2: 0.002,
+            measurement_noise_factor: 4.0,
         }
     }
 }
@@ -120,6 +129,7 @@ impl Gains for ObserverOptions {
         "num_threads",
         "modes",
         "model_noise_rad_s2",
+        "measurement_noise_factor",
     ];
 
     fn for_preset(_preset: &str) -> Self {
@@ -140,6 +150,7 @@ impl Gains for ObserverOptions {
             "num_threads" => self.num_threads as f64,
             "modes" => self.modes as f64,
             "model_noise_rad_s2" => self.model_noise_rad_s2,
+            "measurement_noise_factor" => self.measurement_noise_factor,
             _ => return None,
         })
     }
@@ -154,6 +165,7 @@ impl Gains for ObserverOptions {
             "num_threads" => self.num_threads = count(value),
             "modes" => self.modes = count(value),
             "model_noise_rad_s2" => self.model_noise_rad_s2 = value,
+            "measurement_noise_factor" => self.measurement_noise_factor = value,
             _ => return false,
         }
         true
@@ -185,6 +197,13 @@ impl Gains for ObserverOptions {
             q,
             (0.0..=1.0).contains(&q),
             "[0, 1] rad/s²",
+        )?;
+        let r = self.measurement_noise_factor;
+        check(
+            "measurement_noise_factor",
+            r,
+            (0.01..=100.0).contains(&r),
+            "[0.01, 100]",
         )?;
         check(
             "num_threads",
@@ -376,7 +395,10 @@ impl Model {
         };
         let modes = disturbance_modes(cfg, params, opts.modes);
         let o = &cfg.observation;
-        let std = |x: f64| x.to_radians().max(MIN_MEASUREMENT_STD);
+        // The configured standard deviation scaled by √factor, floored at the float32
+        // rounding (so that exact sensors keep the floor whatever the factor).
+        let k = opts.measurement_noise_factor.sqrt();
+        let std = |x: f64| (k * x.to_radians()).max(MIN_MEASUREMENT_STD);
         Model {
             one: inputs(1),
             window: inputs(0),

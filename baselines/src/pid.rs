@@ -6,6 +6,7 @@
 use finstab_core::obs;
 use finstab_core::Config;
 
+use crate::latency::Carry;
 use crate::{distribute, row, write_action, Mode, Policy};
 
 /// PID gains.
@@ -19,6 +20,10 @@ pub struct PidGains {
     pub kd: f64,
     /// Clamp of the integral ∫φ dt, rad·s.
     pub i_limit: f64,
+    /// Whether the controller carries late measurements to the present
+    /// ([`crate::latency`]) when the config has `observation.latency_steps` > 0. Acts only
+    /// with latency. Default true in every set (key `latency_compensation`, 1 or 0).
+    pub latency_compensation: bool,
 }
 
 impl PidGains {
@@ -32,6 +37,7 @@ impl PidGains {
         ki: 0.0,
         kd: 16.0,
         i_limit: 0.5,
+        latency_compensation: true,
     };
 
     /// Gains for the `paper` preset (no rate limit), tuned the same way on that preset
@@ -43,6 +49,7 @@ impl PidGains {
         ki: 0.0,
         kd: 64.0,
         i_limit: 0.5,
+        latency_compensation: true,
     };
 
     /// The gains for a preset.
@@ -62,6 +69,8 @@ pub struct Pid {
     dt: Vec<f64>,
     max: Vec<f64>,
     integral: Vec<f64>,
+    carry: Carry,
+    last_rate: Vec<Option<f64>>,
 }
 
 impl Pid {
@@ -75,6 +84,8 @@ impl Pid {
                 .map(|c| c.fins.max_angle_deg.to_radians())
                 .collect(),
             integral: vec![0.0; configs.len()],
+            carry: Carry::new(configs),
+            last_rate: vec![None; configs.len()],
         }
     }
 
@@ -91,14 +102,19 @@ impl Policy for Pid {
 
     fn reset_env(&mut self, i: usize) {
         self.integral[i] = 0.0;
+        self.last_rate[i] = None;
     }
 
     fn act(&mut self, obs_all: &[f32], actions: &mut [f64]) {
         let g = self.gains;
         for i in 0..self.integral.len() {
             let o = row(obs_all, i);
-            let phi = f64::from(o[obs::ROLL]);
-            let rate = f64::from(o[obs::ROLL_RATE]);
+            let (phi, rate) = (f64::from(o[obs::ROLL]), f64::from(o[obs::ROLL_RATE]));
+            let (phi, rate) = if g.latency_compensation {
+                self.carry.carry(i, phi, rate, &mut self.last_rate[i])
+            } else {
+                (phi, rate)
+            };
             self.integral[i] = (self.integral[i] + phi * self.dt[i]).clamp(-g.i_limit, g.i_limit);
             let u = g.kp * phi + g.ki * self.integral[i] + g.kd * rate;
             let pair = distribute(Mode::Avoid, u, o, self.max[i]);

@@ -26,6 +26,7 @@
 use finstab_core::obs;
 use finstab_core::Config;
 
+use crate::latency::Carry;
 use crate::nominal::Nominal;
 use crate::{distribute, row, write_action, Mode, Policy};
 
@@ -43,6 +44,10 @@ pub struct RbfSmcGains {
     pub gamma: f64,
     /// Width b of the Gaussian nodes. Paper: 1.0.
     pub width: f64,
+    /// Whether the controller carries late measurements to the present
+    /// ([`crate::latency`]) when the config has `observation.latency_steps` > 0. Acts only
+    /// with latency. Default true in every set (key `latency_compensation`, 1 or 0).
+    pub latency_compensation: bool,
 }
 
 impl RbfSmcGains {
@@ -53,6 +58,7 @@ impl RbfSmcGains {
         delta: 1.2,
         gamma: 0.40,
         width: 1.0,
+        latency_compensation: true,
     };
 
     /// Gains tuned for the `realistic` presets (20°/s rate limit) by the search of
@@ -67,6 +73,7 @@ impl RbfSmcGains {
         delta: 0.02,
         gamma: f64::INFINITY,
         width: 1.0,
+        latency_compensation: true,
     };
 
     /// The default gains for a preset: paper gains for `paper`, tuned gains otherwise.
@@ -98,19 +105,27 @@ pub struct RbfState {
     pub f_hat: f64,
     /// Unconstrained command u at the last step, rad.
     pub u: f64,
+    /// The roll rate measured at the last step, rad/s, for the latency compensation
+    /// ([`crate::latency`]; `None` before the episode's first step or without latency).
+    pub last_rate_rad_s: Option<f64>,
 }
 
 impl RbfState {
     /// Number of values of [`RbfState::to_values`].
-    pub const VALUES: usize = 8;
+    pub const VALUES: usize = 9;
 
-    /// The state as values: the weights, then s, f̂ and u.
+    /// The state as values: the weights, then s, f̂, u and the last measured roll rate (NaN
+    /// for none).
     pub fn to_values(&self) -> [f64; Self::VALUES] {
         let w = self.weights;
-        [w[0], w[1], w[2], w[3], w[4], self.s, self.f_hat, self.u]
+        let last = self.last_rate_rad_s.unwrap_or(f64::NAN);
+        [
+            w[0], w[1], w[2], w[3], w[4], self.s, self.f_hat, self.u, last,
+        ]
     }
 
-    /// The state of [`RbfState::to_values`]' values (missing values read as 0).
+    /// The state of [`RbfState::to_values`]' values (missing values read as 0, a missing
+    /// or NaN last roll rate as none).
     pub fn from_values(v: &[f64]) -> RbfState {
         let at = |k: usize| v.get(k).copied().unwrap_or(0.0);
         RbfState {
@@ -118,6 +133,7 @@ impl RbfState {
             s: at(5),
             f_hat: at(6),
             u: at(7),
+            last_rate_rad_s: v.get(8).copied().filter(|r| !r.is_nan()),
         }
     }
 }
@@ -128,6 +144,7 @@ pub struct RbfSmc {
     gains: RbfSmcGains,
     mode: Mode,
     nominal: Vec<Nominal>,
+    carry: Carry,
     state: Vec<RbfState>,
 }
 
@@ -138,6 +155,7 @@ impl RbfSmc {
             gains,
             mode,
             nominal: configs.iter().map(Nominal::from_config).collect(),
+            carry: Carry::new(configs),
             state: vec![RbfState::default(); configs.len()],
         }
     }
@@ -206,8 +224,13 @@ impl Policy for RbfSmc {
     fn act(&mut self, obs_all: &[f32], actions: &mut [f64]) {
         for i in 0..self.state.len() {
             let o = row(obs_all, i);
-            let phi = f64::from(o[obs::ROLL]);
-            let rate = f64::from(o[obs::ROLL_RATE]);
+            let (phi, rate) = (f64::from(o[obs::ROLL]), f64::from(o[obs::ROLL_RATE]));
+            let (phi, rate) = if self.gains.latency_compensation {
+                let last = &mut self.state[i].last_rate_rad_s;
+                self.carry.carry(i, phi, rate, last)
+            } else {
+                (phi, rate)
+            };
             // The nominal model divides by the fins' effectiveness ∝ v²: below half the
             // slowest configurable speed (which no env observes) it is held there.
             let v = f64::from(o[obs::SPEED]).max(MIN_MODEL_SPEED_M_S);

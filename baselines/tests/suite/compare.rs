@@ -202,3 +202,69 @@ fn why_the_papers_gains_fail_on_the_realistic_hull() {
     assert!(neither > no_adapt && neither > no_rate && neither > 0.0);
     assert!(tuned > neither);
 }
+
+#[test]
+fn latency_compensation_recovers_most_of_what_latency_costs() {
+    // rbf-coop and PID on the realistic hull with 0.1 s of latency: carrying the late
+    // measurement to the present (the default) wins back most of what the latency costs; the
+    // flag changes nothing without latency (bit-identical episodes).
+    let mut exact = Config::default();
+    exact.obstacles.enabled = false;
+    exact.sim.episode_s = 120.0;
+    let mut late = exact.clone();
+    late.observation.latency_steps = 1;
+    let rbf = |on: bool| {
+        move |cf: &[Config]| {
+            let g = RbfSmcGains {
+                latency_compensation: on,
+                ..RbfSmcGains::TUNED
+            };
+            Box::new(RbfSmc::new(cf, Mode::Cooperative, g)) as Box<dyn Policy>
+        }
+    };
+    let pid = |on: bool| {
+        move |cf: &[Config]| {
+            let g = PidGains {
+                latency_compensation: on,
+                ..PidGains::TUNED_REALISTIC
+            };
+            Box::new(Pid::new(cf, g)) as Box<dyn Policy>
+        }
+    };
+    let n = 8;
+    for (name, on, off) in [
+        (
+            "rbf-coop",
+            mean_rr(&late, n, rbf(true)),
+            mean_rr(&late, n, rbf(false)),
+        ),
+        (
+            "pid",
+            mean_rr(&late, n, pid(true)),
+            mean_rr(&late, n, pid(false)),
+        ),
+    ] {
+        let base = if name == "pid" {
+            mean_rr(&exact, n, pid(true))
+        } else {
+            mean_rr(&exact, n, rbf(true))
+        };
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let base_off = if name == "pid" {
+            mean_rr(&exact, n, pid(false))
+        } else {
+            mean_rr(&exact, n, rbf(false))
+        };
+        assert_eq!(
+            bits(&base),
+            bits(&base_off),
+            "{name}: the flag acts without latency"
+        );
+        let (b, on, off) = (mean(&base), mean(&on), mean(&off));
+        assert!(off < b - 0.02, "{name}: latency costs {b} -> {off}");
+        assert!(
+            b - on < 0.4 * (b - off),
+            "{name}: exact {b}, compensated {on}, late {off}"
+        );
+    }
+}

@@ -259,11 +259,9 @@ fn it_beats_rbf_coop_stays_below_the_bound_and_keeps_clear_of_obstacles() {
     assert!(ob.gains().iter().any(|(k, v)| *k == "modes" && *v == 128.0));
 }
 
-#[test]
-fn realistic_sensors_cost_it_little_on_a_short_episode() {
-    let seed = 50;
-    let exact = vec![short(60.0); 2];
-    let noisy: Vec<Config> = exact
+/// `configs` with the `sensors-realistic` preset's noise and latency.
+fn with_realistic_sensors(configs: &[Config]) -> Vec<Config> {
+    configs
         .iter()
         .map(|c| {
             let mut v = c.to_value();
@@ -281,13 +279,25 @@ fn realistic_sensors_cost_it_little_on_a_short_episode() {
             }
             Config::from_value(&v).unwrap()
         })
+        .collect()
+}
+
+/// mpc-observer's roll reductions on `cfgs` (env i seeded `seed + i`).
+fn observer_rr(cfgs: &[Config], opts: ObserverOptions, seed: u64) -> Vec<f64> {
+    let mut ob = MpcObserver::new(cfgs, opts).unwrap();
+    ob.prepare(seed).unwrap();
+    rr(&runner::evaluate(cfgs, &mut ob, 1, seed, 1).unwrap())
+}
+
+#[test]
+fn realistic_sensors_cost_it_little_on_a_short_episode() {
+    let seed = 50;
+    let exact = vec![short(60.0); 2];
+    let noisy = with_realistic_sensors(&exact);
+    let out: Vec<Vec<f64>> = [&exact, &noisy]
+        .into_iter()
+        .map(|cfgs| observer_rr(cfgs, ObserverOptions::default(), seed))
         .collect();
-    let mut out = Vec::new();
-    for cfgs in [&exact, &noisy] {
-        let mut ob = MpcObserver::new(cfgs, ObserverOptions::default()).unwrap();
-        ob.prepare(seed).unwrap();
-        out.push(rr(&runner::evaluate(cfgs, &mut ob, 1, seed, 1).unwrap()));
-    }
     for i in 0..2 {
         // A few points at most (the manual's tables measure it on 16 full episodes).
         assert!(out[1][i] > out[0][i] - 0.1, "env {i}: {:?}", out);
@@ -326,6 +336,20 @@ fn unprepared_or_bad_options_are_refused_by_name() {
                 ..ObserverOptions::default()
             },
             "model_noise_rad_s2",
+        ),
+        (
+            ObserverOptions {
+                measurement_noise_factor: 0.0,
+                ..ObserverOptions::default()
+            },
+            "measurement_noise_factor",
+        ),
+        (
+            ObserverOptions {
+                measurement_noise_factor: f64::NAN,
+                ..ObserverOptions::default()
+            },
+            "measurement_noise_factor",
         ),
     ] {
         match MpcObserver::new(&cfgs, bad) {
@@ -399,4 +423,26 @@ fn told_what_another_policy_sent_its_filter_follows_the_ship() {
             other => panic!("{other:?}"),
         }
     }
+}
+
+#[test]
+fn the_measurement_noise_factor_acts_only_on_noisy_sensors() {
+    // With exact sensors the filter's R stays at the float32 floor whatever the factor:
+    // bit-identical episodes. With noisy ones the factor changes what it does.
+    let seed = 60;
+    let exact = vec![short(20.0); 2];
+    let noisy = with_realistic_sensors(&exact);
+    let factor = |f: f64| ObserverOptions {
+        measurement_noise_factor: f,
+        ..ObserverOptions::default()
+    };
+    let bits = |v: Vec<f64>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(
+        bits(observer_rr(&exact, factor(1.0), seed)),
+        bits(observer_rr(&exact, factor(4.0), seed))
+    );
+    assert_ne!(
+        bits(observer_rr(&noisy, factor(1.0), seed)),
+        bits(observer_rr(&noisy, factor(4.0), seed))
+    );
 }

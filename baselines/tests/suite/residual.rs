@@ -138,12 +138,20 @@ fn identical_for_any_thread_count_and_after_a_snapshot() {
 
 #[test]
 fn a_snapshot_through_bytes_carries_the_references_state() {
+    // The paper's gains adapt the RBF weights (γ finite): the reference has a state to carry;
+    // with latency also the last measured roll rate of its latency compensation.
+    for latency in [0, 1] {
+        snapshot_round_trip(latency);
+    }
+}
+
+fn snapshot_round_trip(latency: u32) {
     let n = 3;
-    // The paper's gains adapt the RBF weights (γ finite): the reference has a state to carry.
     let mut cfg = Config::preset("paper").unwrap();
     cfg.sim.episode_s = 8.0;
     cfg.residual.policy = ResidualPolicy::RbfCoop;
     cfg.residual.action_scale = 0.4;
+    cfg.observation.latency_steps = latency;
     let steps = |env: &mut BatchEnv, from: usize, count: usize| {
         let mut a = vec![0.0; n * ACT_DIM];
         let mut out = Vec::new();

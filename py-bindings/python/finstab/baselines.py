@@ -120,7 +120,9 @@ class RbfSmcPolicy(_Policy):
         gains: ``None`` (the preset's: ``"paper"`` for the ``paper`` preset, ``"tuned"``
             otherwise), ``"paper"`` (c = 15, η = 12, Δ = 1.2, γ = 0.4), ``"tuned"``, or a dict
             with any of ``c``, ``eta``, ``delta``, ``gamma`` (``inf`` or None: no adaptation),
-            ``width``.
+            ``width``, ``latency_compensation`` (1, the default in every set, or 0: whether the
+            controller carries measurements that ``observation.latency_steps`` made late to the
+            present; it acts only with latency).
         env_configs, overrides: as for :class:`finstab.FinStabVectorEnv`.
     """
 
@@ -148,7 +150,8 @@ class PidPolicy(_Policy):
     """A PID on the roll angle, δ = k_p φ + k_i ∫φ + k_d φ̇, held in the allowed intervals.
 
     ``gains``: None / ``"tuned"`` (the preset's tuned gains), ``"paper"``, ``"realistic"``, or
-    a dict with any of ``kp``, ``ki``, ``kd``, ``i_limit``.
+    a dict with any of ``kp``, ``ki``, ``kd``, ``i_limit``, ``latency_compensation`` (as for
+    :class:`RbfSmcPolicy`).
     """
 
     _kind = "pid"
@@ -302,7 +305,8 @@ class MpcObserverPolicy(_Seeded):
             ``max_iterations`` (4), ``terminal_s`` (5), ``regularization`` (1e-7),
             ``num_threads`` (0 = every core), ``modes`` (oscillators of the disturbance
             model, 128), ``model_noise_rad_s2`` (the roll acceleration the nominal model
-            misses, per step, 0.002).
+            misses, per step, 0.002), ``measurement_noise_factor`` (the factor on the
+            configured measurement noise variances the filter assumes, 4; [0.01, 100]).
     """
 
     _kind = "mpc-observer"

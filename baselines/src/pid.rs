@@ -1,7 +1,8 @@
 //! A PID controller on the roll angle, the paper's comparison:
 //! δ = k_p φ + k_i ∫φ dt + k_d φ̇ (a positive pair angle makes a negative roll moment, so
 //! positive gains oppose the roll), the integral clamped to ±`i_limit` (anti-windup), the
-//! command held in each pair's allowed interval (like the `avoid` mode).
+//! command held in each pair's allowed interval (like the `avoid` mode). With the sensors'
+//! latency it reads the late measurement carried to the present ([`crate::latency`]).
 
 use finstab_core::obs;
 use finstab_core::Config;

@@ -22,6 +22,10 @@
 //! Obstacle modes ([`crate::Mode`]): the command u goes to both pairs (`rbf`), or each pair is
 //! held in its allowed interval (`avoid`, (18)), or the other pair takes up the lost moment
 //! (`cooperative`, (27)).
+//!
+//! With the sensors' latency the law reads the late measurement carried to the present
+//! ([`crate::latency`], gain `latency_compensation`); without latency it reads the
+//! observation as it is.
 
 use finstab_core::obs;
 use finstab_core::Config;

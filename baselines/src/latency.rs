@@ -13,9 +13,10 @@
 //! every configuration without latency do not depend on the flag. Chosen by measurement on
 //! the 16 held-out default-sea episodes with the `sensors-realistic` preset (0.1 s of latency
 //! and the sensors' noise): rbf-coop 47.5 % without it, 50.5 % with it (51.3 % with exact
-//! sensors); carrying the roll alone (φₘ + τ φ̇ₘ) gave 47.8 %. The noise of the differenced
-//! rate (0.05 °/s rms on each reading, 0.07 °/s on the difference) reaches the carried rate
-//! attenuated by τ / dt = L, and costs nothing measurable at one step.
+//! sensors); carrying the roll alone (φₘ + τ φ̇ₘ) gave 47.8 %. The carried rate holds the
+//! difference of two readings, τ a = L (φ̇ₘ − φ̇ₘ⁻): the gyro's noise (0.05 °/s rms on each
+//! reading) enters it L times over and √2 larger; at one step it costs rbf-coop 0.4 points
+//! (50.9 % with the latency alone).
 
 use finstab_core::Config;
 

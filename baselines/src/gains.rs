@@ -146,22 +146,21 @@ pub(crate) fn check(
     }
 }
 
-/// A flag as a gain's value: 1 or 0.
-fn flag(on: bool) -> f64 {
-    if on {
-        1.0
-    } else {
-        0.0
-    }
+/// A flag given as a gain's value: 0 or 1 (`valid` says what each means).
+pub(crate) fn check_flag(
+    key: &'static str,
+    value: f64,
+    valid: &'static str,
+) -> Result<(), GainsError> {
+    check(key, value, value == 0.0 || value == 1.0, valid)
 }
 
-/// The feedback controllers' flag `latency_compensation` takes 0 (off) or 1 (on).
-fn check_flag(key: &str, value: f64) -> Result<(), GainsError> {
+/// The feedback controllers' [`Gains::check_value`]: their flag `latency_compensation`.
+fn check_latency_flag(key: &str, value: f64) -> Result<(), GainsError> {
     match key {
-        "latency_compensation" => check(
+        "latency_compensation" => check_flag(
             "latency_compensation",
             value,
-            value == 0.0 || value == 1.0,
             "0 (read late measurements as they are) or 1 (carry them to the present)",
         ),
         _ => Ok(()),
@@ -196,7 +195,7 @@ impl Gains for RbfSmcGains {
             "delta" => self.delta,
             "gamma" => self.gamma,
             "width" => self.width,
-            "latency_compensation" => flag(self.latency_compensation),
+            "latency_compensation" => f64::from(u8::from(self.latency_compensation)),
             _ => return None,
         })
     }
@@ -217,7 +216,7 @@ impl Gains for RbfSmcGains {
         true
     }
     fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
-        check_flag(key, value)
+        check_latency_flag(key, value)
     }
     fn validate(&self) -> Result<(), GainsError> {
         let fin = f64::is_finite;
@@ -275,7 +274,7 @@ impl Gains for PidGains {
             "ki" => self.ki,
             "kd" => self.kd,
             "i_limit" => self.i_limit,
-            "latency_compensation" => flag(self.latency_compensation),
+            "latency_compensation" => f64::from(u8::from(self.latency_compensation)),
             _ => return None,
         })
     }
@@ -295,7 +294,7 @@ impl Gains for PidGains {
         true
     }
     fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
-        check_flag(key, value)
+        check_latency_flag(key, value)
     }
     fn validate(&self) -> Result<(), GainsError> {
         check("kp", self.kp, self.kp.is_finite(), "finite")?;

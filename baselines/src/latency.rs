@@ -18,32 +18,42 @@
 //! reading) enters it L times over and √2 larger; at one step it costs rbf-coop 0.4 points
 //! (50.9 % with the latency alone).
 
-use finstab_core::Config;
+use finstab_core::{obs, Config};
 
-/// The carry of each env of a batch: its latency, control step and last measured roll rate.
+/// The carry of each env of a batch: its latency and control step (the last measured roll
+/// rate is the controller's state, passed to [`Carry::carry`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Carry {
-    /// Control steps of latency per env (`observation.latency_steps`).
+    /// Control steps carried per env: `observation.latency_steps`, or 0 with the
+    /// compensation off.
     steps: Vec<u32>,
     /// Control step per env, s.
     dt_s: Vec<f64>,
 }
 
 impl Carry {
-    /// The carry of envs of `configs` (one per env).
-    pub fn new(configs: &[Config]) -> Self {
+    /// The carry of envs of `configs` (one per env); with `on` false (the gain
+    /// `latency_compensation` 0) it passes every measurement unchanged.
+    pub fn new(configs: &[Config], on: bool) -> Self {
         Carry {
             steps: configs
                 .iter()
-                .map(|c| c.observation.latency_steps)
+                .map(|c| if on { c.observation.latency_steps } else { 0 })
                 .collect(),
             dt_s: configs.iter().map(|c| c.sim.dt_s).collect(),
         }
     }
 
-    /// Whether env `i`'s measurements are late (L > 0).
+    /// Whether env `i`'s measurements are late and carried (L > 0, compensation on).
     pub fn is_late(&self, i: usize) -> bool {
         self.steps.get(i).is_some_and(|&l| l > 0)
+    }
+
+    /// The roll (rad) and roll rate (rad/s) of env `i`'s observation row `o`, carried to the
+    /// present ([`Carry::carry`]).
+    pub fn measured(&self, i: usize, o: &[f32], last_rate: &mut Option<f64>) -> (f64, f64) {
+        let (phi, rate) = (f64::from(o[obs::ROLL]), f64::from(o[obs::ROLL_RATE]));
+        self.carry(i, phi, rate, last_rate)
     }
 
     /// Env `i`'s measured roll `phi` (rad) and roll rate `rate` (rad/s) carried to the present,
@@ -79,7 +89,7 @@ mod tests {
     fn late(steps: u32) -> Carry {
         let mut c = Config::default();
         c.observation.latency_steps = steps;
-        Carry::new(&[c])
+        Carry::new(&[c], true)
     }
 
     #[test]
@@ -89,6 +99,11 @@ mod tests {
         assert_eq!(c.carry(0, 0.1, -0.2, &mut last), (0.1, -0.2));
         assert_eq!(last, None);
         assert!(!c.is_late(0) && !c.is_late(5));
+        let mut c = Config::default();
+        c.observation.latency_steps = 2;
+        let off = Carry::new(&[c], false);
+        assert_eq!(off.carry(0, 0.1, -0.2, &mut last), (0.1, -0.2));
+        assert!(!off.is_late(0) && last.is_none());
     }
 
     #[test]

@@ -37,7 +37,7 @@ use finstab_core::waves::slope_at;
 use finstab_core::{obs, AutoresetMode, BatchEnv, Config, EnvError, Seeds, OBS_DIM};
 
 use crate::bound::{action_for, sqp, thread_pool, BoundError, Problem};
-use crate::gains::{check, count, Gains, GainsError};
+use crate::gains::{check, check_flag, count, Gains, GainsError};
 use crate::{Cancel, Policy};
 
 /// Options of [`Mpc`]; [`Default`] holds every default. Like the bound's, they are its
@@ -127,10 +127,9 @@ impl Gains for MpcOptions {
 
     fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
         match key {
-            "uncertainty_preview" => check(
+            "uncertainty_preview" => check_flag(
                 "uncertainty_preview",
                 value,
-                value == 0.0 || value == 1.0,
                 "0 (plan with f = 0) or 1 (preview f)",
             ),
             _ => Ok(()),

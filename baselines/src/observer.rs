@@ -32,9 +32,9 @@
 //! (roll and rate) and through the disturbance at mid-step (the modes); the measurement noise
 //! is the configured one times `measurement_noise_factor` (4: the filter trusts noisy
 //! measurements less than their datasheet; floored at the float32 observation's rounding),
-//! the process noise the modes' and `model_noise_rad_s2` on the roll acceleration. With `latency_steps` = L the
-//! filter runs L steps behind (the measurement at step k is of step k − L) and its estimate
-//! is carried to the present through the last L commands.
+//! the process noise the modes' and `model_noise_rad_s2` on the roll acceleration. With
+//! `latency_steps` = L the filter runs L steps behind (the measurement at step k is of step
+//! k − L) and its estimate is carried to the present through the last L commands.
 //!
 //! # The plan
 //! The forecast of d over the horizon is the mode bank's mean (each mode a damped

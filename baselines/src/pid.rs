@@ -4,7 +4,6 @@
 //! command held in each pair's allowed interval (like the `avoid` mode). With the sensors'
 //! latency it reads the late measurement carried to the present ([`crate::latency`]).
 
-use finstab_core::obs;
 use finstab_core::Config;
 
 use crate::latency::Carry;
@@ -85,7 +84,7 @@ impl Pid {
                 .map(|c| c.fins.max_angle_deg.to_radians())
                 .collect(),
             integral: vec![0.0; configs.len()],
-            carry: Carry::new(configs),
+            carry: Carry::new(configs, gains.latency_compensation),
             last_rate: vec![None; configs.len()],
         }
     }
@@ -110,12 +109,7 @@ impl Policy for Pid {
         let g = self.gains;
         for i in 0..self.integral.len() {
             let o = row(obs_all, i);
-            let (phi, rate) = (f64::from(o[obs::ROLL]), f64::from(o[obs::ROLL_RATE]));
-            let (phi, rate) = if g.latency_compensation {
-                self.carry.carry(i, phi, rate, &mut self.last_rate[i])
-            } else {
-                (phi, rate)
-            };
+            let (phi, rate) = self.carry.measured(i, o, &mut self.last_rate[i]);
             self.integral[i] = (self.integral[i] + phi * self.dt[i]).clamp(-g.i_limit, g.i_limit);
             let u = g.kp * phi + g.ki * self.integral[i] + g.kd * rate;
             let pair = distribute(Mode::Avoid, u, o, self.max[i]);

@@ -159,7 +159,7 @@ impl RbfSmc {
             gains,
             mode,
             nominal: configs.iter().map(Nominal::from_config).collect(),
-            carry: Carry::new(configs),
+            carry: Carry::new(configs, gains.latency_compensation),
             state: vec![RbfState::default(); configs.len()],
         }
     }
@@ -228,13 +228,9 @@ impl Policy for RbfSmc {
     fn act(&mut self, obs_all: &[f32], actions: &mut [f64]) {
         for i in 0..self.state.len() {
             let o = row(obs_all, i);
-            let (phi, rate) = (f64::from(o[obs::ROLL]), f64::from(o[obs::ROLL_RATE]));
-            let (phi, rate) = if self.gains.latency_compensation {
-                let last = &mut self.state[i].last_rate_rad_s;
-                self.carry.carry(i, phi, rate, last)
-            } else {
-                (phi, rate)
-            };
+            let (phi, rate) = self
+                .carry
+                .measured(i, o, &mut self.state[i].last_rate_rad_s);
             // The nominal model divides by the fins' effectiveness ∝ v²: below half the
             // slowest configurable speed (which no env observes) it is held there.
             let v = f64::from(o[obs::SPEED]).max(MIN_MODEL_SPEED_M_S);

@@ -213,53 +213,35 @@ fn latency_compensation_recovers_most_of_what_latency_costs() {
     exact.sim.episode_s = 120.0;
     let mut late = exact.clone();
     late.observation.latency_steps = 1;
-    let rbf = |on: bool| {
-        move |cf: &[Config]| {
-            let g = RbfSmcGains {
-                latency_compensation: on,
-                ..RbfSmcGains::TUNED
-            };
-            Box::new(RbfSmc::new(cf, Mode::Cooperative, g)) as Box<dyn Policy>
-        }
-    };
-    let pid = |on: bool| {
-        move |cf: &[Config]| {
-            let g = PidGains {
-                latency_compensation: on,
-                ..PidGains::TUNED_REALISTIC
-            };
-            Box::new(Pid::new(cf, g)) as Box<dyn Policy>
+    // The controller `name` with the flag `on`.
+    let make = |name: &'static str, on: bool| {
+        move |cf: &[Config]| -> Box<dyn Policy> {
+            if name == "pid" {
+                let g = PidGains {
+                    latency_compensation: on,
+                    ..PidGains::TUNED_REALISTIC
+                };
+                Box::new(Pid::new(cf, g))
+            } else {
+                let g = RbfSmcGains {
+                    latency_compensation: on,
+                    ..RbfSmcGains::TUNED
+                };
+                Box::new(RbfSmc::new(cf, Mode::Cooperative, g))
+            }
         }
     };
     let n = 8;
-    for (name, on, off) in [
-        (
-            "rbf-coop",
-            mean_rr(&late, n, rbf(true)),
-            mean_rr(&late, n, rbf(false)),
-        ),
-        (
-            "pid",
-            mean_rr(&late, n, pid(true)),
-            mean_rr(&late, n, pid(false)),
-        ),
-    ] {
-        let base = if name == "pid" {
-            mean_rr(&exact, n, pid(true))
-        } else {
-            mean_rr(&exact, n, rbf(true))
-        };
-        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        let base_off = if name == "pid" {
-            mean_rr(&exact, n, pid(false))
-        } else {
-            mean_rr(&exact, n, rbf(false))
-        };
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for name in ["rbf-coop", "pid"] {
+        let rr = |cfg: &Config, on: bool| mean_rr(cfg, n, make(name, on));
+        let base = rr(&exact, true);
         assert_eq!(
             bits(&base),
-            bits(&base_off),
+            bits(&rr(&exact, false)),
             "{name}: the flag acts without latency"
         );
+        let (on, off) = (rr(&late, true), rr(&late, false));
         let (b, on, off) = (mean(&base), mean(&on), mean(&off));
         assert!(off < b - 0.02, "{name}: latency costs {b} -> {off}");
         assert!(

@@ -179,6 +179,58 @@ def test_uncertainty_preview_is_f_at_the_previews_times() -> None:
     np.testing.assert_array_equal(o1[:, : OBS_DIM + p], o2)
 
 
+SEA_NAMES = ["sea_hs_m", "sea_t0_s", "sea_heading_rad", "sea_slope_factor", "sea_jonswap_gamma"]
+
+
+def test_sea_statistics_are_the_episodes_drawn_sea() -> None:
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    from finstab._config import base_config
+    from finstab.policies import policy_config
+
+    cfg = with_sensors(wave_preview_s=1.0, sea_statistics=True)
+    env = FinStabVectorEnv(3, cfg)
+    plain = FinStabVectorEnv(3, with_sensors(wave_preview_s=1.0))
+    d0 = plain.single_observation_space.shape[0]
+    assert env.single_observation_space.shape == (d0 + 5,)
+    assert env._core.observation_names()[d0:] == SEA_NAMES
+    space = env.single_observation_space
+    assert (space.low[d0:].tolist(), space.high[d0:2 + d0].tolist()) == (
+        [0.0, 2.0, np.float32(-2 * np.pi), 0.0, 1.0], [20.0, 30.0])
+    obs, _ = env.reset(seed=2)
+    o0, _ = plain.reset(seed=2)
+    seas = set()
+    for a in action_sequence(3, 150, seed=3):
+        obs, *_ = env.step(a)
+        o0, *_ = plain.step(a)
+        assert env.observation_space.contains(obs)
+        np.testing.assert_array_equal(obs[:, :d0], o0)  # the rest is unchanged
+        for i in range(3):
+            p = env._core.episode_params(i)
+            want = [p["hs_m"], p["t0_s"], np.radians(p["heading_deg"]), p["slope_factor"], p["jonswap_gamma"]]
+            np.testing.assert_array_equal(obs[i, d0:], np.float32(want))
+            seas.add(tuple(want))
+    assert len(seas) > 3  # each episode its own sea
+    check_env(FinStabEnv(config=cfg), skip_render_check=True)
+    sb3_check_env(FinStabEnv(config=cfg), warn=True)
+    with pytest.raises(ValueError, match=r"observation\.sea_statistics"):
+        FinStabEnv(config={"observation": {"sea_statistics": 1.5}})
+    # A policy trained with them is evaluated with them.
+    trained = base_config("train")
+    trained["observation"]["sea_statistics"] = True
+    assert policy_config_from(trained, policy_config)["observation"]["sea_statistics"] is True
+
+
+def policy_config_from(trained: dict[str, Any], policy_config: Any) -> Any:
+    import json
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "run.json").write_text(json.dumps({"algo": "ppo", "config": trained}))
+        return policy_config(str(Path(tmp) / "model.zip"), "realistic")
+
+
 def test_checkers_pass_with_sensors() -> None:
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 

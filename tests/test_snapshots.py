@@ -121,7 +121,7 @@ def test_a_state_describes_itself() -> None:
     with pytest.raises(ValueError, match="index: 3 is out of range for 3 envs"):
         s.config_json(3)
     assert repr(s) == "CoreState(num_envs=3, autoreset_mode='same_step')"
-    assert CoreState.FORMAT_VERSION == 2
+    assert CoreState.FORMAT_VERSION == 3
     data = s.to_bytes()
     # The prelude as documented: magic, format version, CRC-32 (zlib's) of the rest.
     assert data[:8] == b"FINSTABS"
@@ -256,7 +256,7 @@ def test_bytes_that_are_not_a_fitting_state_are_refused() -> None:
         (good[: len(good) // 2], "state: checksum"),
         (good + b"\0", "state: checksum"),
         (bytes(flipped), "state: checksum"),
-        (bytes(future), "state: format_version: 3 is newer than this finstab"),
+        (bytes(future), "state: format_version: 4 is newer than this finstab"),
     ]
     before = _fingerprint(env)
     for data, msg in cases:

@@ -561,7 +561,26 @@ pub struct ObservationConfig {
     /// p: how the preview's error grows between lead 0 and τ_h. Default 2. Valid
     /// [0.5, 10].
     pub wave_preview_error_exponent: f64,
+    /// Whether every observation ends with the episode's sea statistics (entries
+    /// `sea_hs_m`, m; `sea_t0_s`, s; `sea_heading_rad`, rad; `sea_slope_factor`;
+    /// `sea_jonswap_gamma`: [`crate::env::sensors::SEA_NAMES`]), the episode's drawn Hs, T0,
+    /// heading, slope factor r and JONSWAP γ, constant over the episode: what a ship's wave
+    /// estimator or a forecast gives, and what the `mpc-observer` controller reads. Never the
+    /// waves' components or phases. Default false.
+    pub sea_statistics: bool,
 }
+
+/// Valid range of `waves.hs_m`, m (also the bounds of the observation's `sea_hs_m`).
+pub const HS_RANGE_M: (f64, f64) = (0.0, 20.0);
+/// Valid range of `waves.t0_s`, s (also the bounds of the observation's `sea_t0_s`).
+pub const T0_RANGE_S: (f64, f64) = (2.0, 30.0);
+/// Valid range of `waves.heading_deg`, deg (the observation's `sea_heading_rad` is bounded
+/// by it in rad).
+pub const HEADING_RANGE_DEG: (f64, f64) = (-360.0, 360.0);
+/// Valid range of `waves.slope_factor` (also the bounds of `sea_slope_factor`).
+pub const SLOPE_FACTOR_RANGE: (f64, f64) = (0.0, 2.0);
+/// Valid range of `waves.jonswap_gamma` (also the bounds of `sea_jonswap_gamma`).
+pub const JONSWAP_GAMMA_RANGE: (f64, f64) = (1.0, 10.0);
 
 /// Most control steps of latency [`ObservationConfig::latency_steps`] may ask for.
 pub const MAX_LATENCY_STEPS: u32 = 50;
@@ -643,6 +662,7 @@ impl Default for ObservationConfig {
             wave_preview_error_rms: 0.2,
             wave_preview_error_horizon_s: 20.0,
             wave_preview_error_exponent: 2.0,
+            sea_statistics: false,
         }
     }
 }
@@ -1139,11 +1159,28 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
     check_dynamics(c)?;
 
     let w = &c.waves;
-    check_sampled("waves.hs_m", &w.hs_m, 0.0, 20.0, "m")?;
-    check_sampled("waves.t0_s", &w.t0_s, 2.0, 30.0, "s")?;
-    check_sampled("waves.heading_deg", &w.heading_deg, -360.0, 360.0, "deg")?;
-    check_sampled("waves.slope_factor", &w.slope_factor, 0.0, 2.0, "")?;
-    check_sampled("waves.jonswap_gamma", &w.jonswap_gamma, 1.0, 10.0, "")?;
+    let range =
+        |f: &str, v: &Sampled, r: (f64, f64), unit: &str| check_sampled(f, v, r.0, r.1, unit);
+    range("waves.hs_m", &w.hs_m, HS_RANGE_M, "m")?;
+    range("waves.t0_s", &w.t0_s, T0_RANGE_S, "s")?;
+    range(
+        "waves.heading_deg",
+        &w.heading_deg,
+        HEADING_RANGE_DEG,
+        "deg",
+    )?;
+    range(
+        "waves.slope_factor",
+        &w.slope_factor,
+        SLOPE_FACTOR_RANGE,
+        "",
+    )?;
+    range(
+        "waves.jonswap_gamma",
+        &w.jonswap_gamma,
+        JONSWAP_GAMMA_RANGE,
+        "",
+    )?;
     if w.components < 1 || w.components > 1024 {
         return Err(ConfigError::invalid(
             "waves.components",

@@ -87,7 +87,8 @@ pub use env::episode::EpisodeParams;
 pub use env::info::{FieldKind, FieldSink, FieldSpec, FieldVisitor, Fields, FieldsMut, StepInfo};
 pub use env::observation::{frame_bounds, obs, MAX_SPEED_M_S, OBS_DIM, OBS_NAMES};
 pub use env::sensors::{
-    observation_bounds, observation_dim, observation_names, preview_error_rms, SENSOR_STREAM,
+    observation_bounds, observation_dim, observation_names, preview_error_rms, sea_bounds,
+    sea_entries, SEA_DIM, SEA_NAMES, SENSOR_STREAM,
 };
 pub use env::stats::EpisodeStats;
 pub use env::ACT_DIM;

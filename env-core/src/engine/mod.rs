@@ -35,7 +35,7 @@ use crate::env::columns::Columns;
 use crate::env::episode::EpisodeParams;
 use crate::env::info::{Fields, StepInfo};
 use crate::env::observation::OBS_DIM;
-use crate::env::sensors::{Event, Layout, Sensors};
+use crate::env::sensors::{sea_entries, Event, Layout, NewEpisode, Sensors};
 use crate::env::{Cold, Consts, Hot, ACT_DIM};
 use crate::error::{try_reserve, try_vec, EnvError};
 use crate::kernel::Simd;
@@ -122,7 +122,7 @@ pub enum Seeds<'a> {
 /// [`BatchEnv::with_configs`]) in which `c` differs from `c0`.
 fn unshared_field(c: &Config, c0: &Config) -> Option<&'static str> {
     let (o, o0) = (&c.observation, &c0.observation);
-    let checks: [(&'static str, bool); 17] = [
+    let checks: [(&'static str, bool); 18] = [
         ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
         ("sim.substeps", c.sim.substeps == c0.sim.substeps),
         ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
@@ -178,6 +178,10 @@ fn unshared_field(c: &Config, c0: &Config) -> Option<&'static str> {
             "observation.wave_preview_error",
             o.wave_preview_error == o0.wave_preview_error,
         ),
+        (
+            "observation.sea_statistics",
+            o.sea_statistics == o0.sea_statistics,
+        ),
         ("residual.policy", c.residual.policy == c0.residual.policy),
     ];
     checks.iter().find(|(_, ok)| !ok).map(|(field, _)| *field)
@@ -221,7 +225,8 @@ impl BatchEnv {
     /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`, the `observation`
     /// section (`encounter_horizon_s`, `history_steps`, `history_padding`, `wave_preview_s`,
     /// `wave_preview_spacing_s`, `uncertainty_preview`, the three `*_noise_std_*`,
-    /// `latency_steps`, `wave_preview_error`; the radar error's ε₀, τ_h and p may differ)
+    /// `latency_steps`, `wave_preview_error`, `sea_statistics`; the radar error's ε₀, τ_h and
+    /// p may differ)
     /// and `residual.policy`.
     ///
     /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
@@ -489,7 +494,11 @@ impl BatchEnv {
                 let k = &self.consts[hot.consts_index as usize];
                 let ev = Event {
                     frame: &*row,
-                    reset: Some((&cold.components, k.uncertainty(&cold.params))),
+                    reset: Some(NewEpisode {
+                        components: &cold.components,
+                        uncertainty: k.uncertainty(&cold.params),
+                        sea: sea_entries(&cold.params),
+                    }),
                     seed,
                     final_frame: None,
                     step: hot.step,
@@ -562,9 +571,11 @@ impl BatchEnv {
                 let k = &consts[h.consts_index as usize];
                 let ev = Event {
                     frame: &obs[i * OBS_DIM..(i + 1) * OBS_DIM],
-                    reset: h
-                        .was_reset
-                        .then(|| (&c.components[..], k.uncertainty(&c.params))),
+                    reset: h.was_reset.then(|| NewEpisode {
+                        components: &c.components[..],
+                        uncertainty: k.uncertainty(&c.params),
+                        sea: sea_entries(&c.params),
+                    }),
                     seed: None,
                     final_frame: h.has_final.then_some(&c.final_obs[..]),
                     step: h.step,

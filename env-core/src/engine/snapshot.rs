@@ -67,7 +67,7 @@ use super::{unshared_field, AutoresetMode, BatchEnv, LANES, MAX_ENVS};
 pub const MAGIC: [u8; 8] = *b"FINSTABS";
 
 /// The format version this build writes, and the only one it reads.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Length of the fixed prelude: magic, format version, checksum.
 pub const PRELUDE_LEN: usize = 16;

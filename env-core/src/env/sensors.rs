@@ -11,6 +11,7 @@
 //! | `11·k .. 11·(k+1)`, k = 1..=K | the observation of k steps ago (newest first) |
 //! | `11·(K+1) + j`, j = 0..P−1 | α_m(t + j·Δ), rad: the effective wave slope now and every Δ = `wave_preview_spacing_s` up to `wave_preview_s` ahead |
 //! | `11·(K+1) + P + j`, j = 0..P−1 | f(t + j·Δ), rad/s²: the model uncertainty at the same times (`uncertainty_preview` only) |
+//! | the last 5 (`sea_statistics` only) | the episode's sea statistics [`SEA_NAMES`]: Hs (m), T0 (s), heading (rad), slope factor r, JONSWAP γ |
 //!
 //! K = `history_steps`; P = `wave_preview_s / wave_preview_spacing_s + 1` when the preview is
 //! on, else 0. The frames are newest first, the reverse of Gymnasium's
@@ -18,6 +19,13 @@
 //! `(K + 1, 11)` and reversed along the first axis, the history equals theirs over the
 //! plain env (tested), with `history_padding = "reset"` for Gymnasium's default padding and
 //! `"zero"` for SB3's.
+//!
+//! # The sea statistics
+//! With `sea_statistics` the row ends with the episode's drawn sea parameters (those of
+//! [`crate::EpisodeParams`]), written at the reset and constant until the next: what a
+//! ship's wave estimator or a forecast gives, and exactly what `mpc-observer` reads of the
+//! sea, so that a learned policy can be given the same information as that controller. They
+//! are exact (as `mpc-observer`'s) and never carry the waves' components or phases.
 //!
 //! # Measurement noise and latency
 //! With `roll_noise_std_deg`, `roll_rate_noise_std_deg_s`, `fin_angle_noise_std_deg` or
@@ -91,6 +99,50 @@ pub const UNCERTAINTY_BOUND_RAD_S2: f32 = crate::config::MAX_UNCERTAINTY_RAD_S2 
 /// The sensors' random stream: stream `SENSOR_STREAM` of the ChaCha8 generator seeded with
 /// the env's seed (the env's physics uses stream 0).
 pub const SENSOR_STREAM: u64 = 0x7365_6e73_6f72_7321; // "sensors!"
+
+/// Entries of the sea statistics ([`crate::config::ObservationConfig::sea_statistics`]).
+pub const SEA_DIM: usize = 5;
+
+/// Names of the sea statistics' entries, in order (units in the names).
+pub const SEA_NAMES: [&str; SEA_DIM] = [
+    "sea_hs_m",
+    "sea_t0_s",
+    "sea_heading_rad",
+    "sea_slope_factor",
+    "sea_jonswap_gamma",
+];
+
+/// The sea statistics' entries of an episode: Hs (m), T0 (s), heading (rad), slope factor,
+/// JONSWAP γ, in [`SEA_NAMES`]' order.
+pub fn sea_entries(p: &crate::EpisodeParams) -> [f64; SEA_DIM] {
+    [
+        p.hs_m,
+        p.t0_s,
+        p.heading_deg.to_radians(),
+        p.slope_factor,
+        p.jonswap_gamma,
+    ]
+}
+
+/// Bounds of the sea statistics' entries: the valid ranges of the config keys they are
+/// drawn from ([`crate::config::HS_RANGE_M`] …, the heading's in rad).
+pub fn sea_bounds() -> ([f32; SEA_DIM], [f32; SEA_DIM]) {
+    use crate::config::{
+        HEADING_RANGE_DEG, HS_RANGE_M, JONSWAP_GAMMA_RANGE, SLOPE_FACTOR_RANGE, T0_RANGE_S,
+    };
+    let h = (
+        HEADING_RANGE_DEG.0.to_radians(),
+        HEADING_RANGE_DEG.1.to_radians(),
+    );
+    let r = [
+        HS_RANGE_M,
+        T0_RANGE_S,
+        h,
+        SLOPE_FACTOR_RANGE,
+        JONSWAP_GAMMA_RANGE,
+    ];
+    (r.map(|x| x.0 as f32), r.map(|x| x.1 as f32))
+}
 
 /// Entries of a frame that the ship's sensors measure: roll, roll rate, front and rear fin
 /// angle (0–3).
@@ -192,6 +244,9 @@ pub struct Layout {
     pub latency: usize,
     /// Whether the preview has the radar's error (only with a preview).
     pub radar_error: bool,
+    /// Whether the row ends with the sea statistics ([`SEA_NAMES`]).
+    #[serde(default)]
+    pub sea: bool,
 }
 
 impl Layout {
@@ -216,6 +271,7 @@ impl Layout {
                 || o.fin_angle_noise_std_deg > 0.0,
             latency: o.latency_steps as usize,
             radar_error: o.wave_preview_error && preview > 0,
+            sea: o.sea_statistics,
         }
     }
 
@@ -231,6 +287,11 @@ impl Layout {
 
     /// Length of one observation.
     pub fn dim(&self) -> usize {
+        self.sea_start() + if self.sea { SEA_DIM } else { 0 }
+    }
+
+    /// Where the sea statistics start (the end of the preview).
+    pub fn sea_start(&self) -> usize {
         self.frames * OBS_DIM + self.preview_len()
     }
 
@@ -244,9 +305,9 @@ impl Layout {
     }
 
     /// Whether the observation is the plain one (no history, no preview, exact and current
-    /// measurements).
+    /// measurements, no sea statistics).
     pub fn is_plain(&self) -> bool {
-        self.frames == 1 && self.preview == 0 && !self.measured()
+        self.frames == 1 && self.preview == 0 && !self.measured() && !self.sea
     }
 
     /// Control steps the preview looks ahead (0 without one).
@@ -262,7 +323,8 @@ pub fn observation_dim(cfg: &Config) -> usize {
 
 /// The names of a config's observation entries, in order: [`OBS_NAMES`], then
 /// `"<name>[t-k]"` for the history (k = 1..=K), then `"wave_slope_rad[t+<s>s]"` for the
-/// preview and `"uncertainty_rad_s2[t+<s>s]"` for the uncertainty's.
+/// preview and `"uncertainty_rad_s2[t+<s>s]"` for the uncertainty's, then [`SEA_NAMES`]
+/// with the sea statistics.
 pub fn observation_names(cfg: &Config) -> Vec<String> {
     let lay = Layout::of(cfg);
     let mut out = Vec::with_capacity(lay.dim());
@@ -279,12 +341,16 @@ pub fn observation_names(cfg: &Config) -> Vec<String> {
             out.push(format!("uncertainty_rad_s2[t+{}s]", j as f64 * spacing));
         }
     }
+    if lay.sea {
+        out.extend(SEA_NAMES.iter().map(|s| s.to_string()));
+    }
     out
 }
 
 /// Bounds of a config's observation space: the plain bounds
 /// ([`super::observation::frame_bounds`]) for every frame, ±[`PREVIEW_BOUND_RAD`] for the
-/// wave preview, ±[`UNCERTAINTY_BOUND_RAD_S2`] for the uncertainty's.
+/// wave preview, ±[`UNCERTAINTY_BOUND_RAD_S2`] for the uncertainty's, [`sea_bounds`] for
+/// the sea statistics.
 pub fn observation_bounds(cfg: &Config) -> (Vec<f32>, Vec<f32>) {
     let lay = Layout::of(cfg);
     let (lo, hi) = frame_bounds(cfg);
@@ -297,8 +363,13 @@ pub fn observation_bounds(cfg: &Config) -> (Vec<f32>, Vec<f32>) {
     let waves = lay.frames * OBS_DIM + lay.preview;
     low.resize(waves, -PREVIEW_BOUND_RAD);
     high.resize(waves, PREVIEW_BOUND_RAD);
-    low.resize(lay.dim(), -UNCERTAINTY_BOUND_RAD_S2);
-    high.resize(lay.dim(), UNCERTAINTY_BOUND_RAD_S2);
+    low.resize(lay.sea_start(), -UNCERTAINTY_BOUND_RAD_S2);
+    high.resize(lay.sea_start(), UNCERTAINTY_BOUND_RAD_S2);
+    if lay.sea {
+        let (lo, hi) = sea_bounds();
+        low.extend_from_slice(&lo);
+        high.extend_from_slice(&hi);
+    }
     (low, high)
 }
 
@@ -613,13 +684,22 @@ fn head_of(frame: &[f32]) -> [f32; MEASURED] {
     [frame[0], frame[1], frame[2], frame[3]]
 }
 
+/// What one env's sensors need of a new episode.
+pub(crate) struct NewEpisode<'a> {
+    /// Its wave.
+    pub components: &'a [WaveComponent],
+    /// Its uncertainty f = A sin(ω t): (A rad/s², ω rad/s).
+    pub uncertainty: (f64, f64),
+    /// Its sea statistics ([`sea_entries`]).
+    pub sea: [f64; SEA_DIM],
+}
+
 /// What one env's sensors need from the step or reset that just happened.
 pub(crate) struct Event<'a> {
     /// The env's new plain observation (true values).
     pub frame: &'a [f32],
-    /// The new episode's wave and its uncertainty f = A sin(ω t), (A rad/s², ω rad/s), if
-    /// the env was reset (its step is then `step`).
-    pub reset: Option<(&'a [WaveComponent], (f64, f64))>,
+    /// The new episode, if the env was reset (its step is then `step`).
+    pub reset: Option<NewEpisode<'a>>,
     /// The seed of a seeded reset (restarts the sensor stream).
     pub seed: Option<u64>,
     /// The final plain observation of an episode that ended and was reset in this step
@@ -676,11 +756,19 @@ impl EnvSensors<'_> {
             shift_in(self.final_row, lay, &fin);
             if let Some(p) = self.preview.as_deref_mut() {
                 p.advance();
-                p.write_all(&mut self.final_row[lay.frames * OBS_DIM..], lay, eps);
+                p.write_all(
+                    &mut self.final_row[lay.frames * OBS_DIM..lay.sea_start()],
+                    lay,
+                    eps,
+                );
             }
         }
         match ev.reset {
-            Some((components, uncertainty)) => {
+            Some(NewEpisode {
+                components,
+                uncertainty,
+                sea,
+            }) => {
                 let mut error = None;
                 if let Some(m) = self.meter.as_deref_mut() {
                     m.start(ev.seed, ev.frame, lay.latency);
@@ -699,6 +787,13 @@ impl EnvSensors<'_> {
                     match lay.padding {
                         HistoryPadding::Reset => dst.copy_from_slice(&frame),
                         HistoryPadding::Zero => dst.fill(0.0),
+                    }
+                }
+                if lay.sea {
+                    let (lo, hi) = sea_bounds();
+                    let out = &mut self.row[lay.sea_start()..];
+                    for (j, o) in out.iter_mut().enumerate() {
+                        *o = (sea[j] as f32).clamp(lo[j], hi[j]);
                     }
                 }
                 if let Some(p) = self.preview.as_deref_mut() {
@@ -724,7 +819,11 @@ impl EnvSensors<'_> {
             }
         }
         if let Some(p) = self.preview.as_deref() {
-            p.write_all(&mut self.row[lay.frames * OBS_DIM..], lay, eps);
+            p.write_all(
+                &mut self.row[lay.frames * OBS_DIM..lay.sea_start()],
+                lay,
+                eps,
+            );
         }
     }
 }

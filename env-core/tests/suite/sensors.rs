@@ -456,3 +456,91 @@ fn uncertainty_preview_keys_names_and_bounds() {
         Ok(_) => panic!("accepted"),
     }
 }
+
+#[test]
+fn sea_statistics_are_each_episodes_drawn_parameters_and_change_nothing_else() {
+    use finstab_core::{sea_bounds, sea_entries, SEA_DIM, SEA_NAMES};
+    let n = 4;
+    let mut base = with_sensors(busy(), 2, HistoryPadding::Reset, 1.0);
+    base.observation.uncertainty_preview = true;
+    base.observation.roll_noise_std_deg = 0.05;
+    base.observation.latency_steps = 1;
+    base.waves.heading_deg = Sampled::Range(30.0, 150.0);
+    let mut cfg = base.clone();
+    cfg.observation.sea_statistics = true;
+    let d0 = observation_dim(&base);
+    let d = observation_dim(&cfg);
+    assert_eq!(d, d0 + SEA_DIM);
+    let names = observation_names(&cfg);
+    assert_eq!(names[..d0], observation_names(&base)[..]);
+    assert_eq!(names[d0..], SEA_NAMES.map(String::from)[..]);
+    let (lo, hi) = observation_bounds(&cfg);
+    let (slo, shi) = sea_bounds();
+    assert_eq!((&lo[d0..], &hi[d0..]), (&slo[..], &shi[..]));
+    assert_eq!((slo[0], shi[0], slo[1], shi[1]), (0.0, 20.0, 2.0, 30.0));
+    for mode in AutoresetMode::ALL {
+        let mut with = BatchEnv::new(n, &cfg, mode, 1).unwrap();
+        let mut without = BatchEnv::new(n, &base, mode, 1).unwrap();
+        with.reset(Seeds::Base(7), None).unwrap();
+        without.reset(Seeds::Base(7), None).unwrap();
+        let (mut finals, mut resets) = (0, 0);
+        let mut last: Vec<[f64; SEA_DIM]> = (0..n)
+            .map(|i| sea_entries(with.episode_params(i)))
+            .collect();
+        for step in 0..400 {
+            let a = actions(n, step);
+            if mode == AutoresetMode::Disabled {
+                let ended: Vec<bool> = (0..n).map(|i| with.needs_reset(i)).collect();
+                if ended.iter().any(|&e| e) {
+                    with.reset(Seeds::Continue, Some(&ended)).unwrap();
+                    without.reset(Seeds::Continue, Some(&ended)).unwrap();
+                }
+            }
+            with.step(&a).unwrap();
+            without.step(&a).unwrap();
+            for (i, last) in last.iter_mut().enumerate() {
+                let (o, o0) = (with.observation(i), without.observation(i));
+                // Everything else is bit for bit the observation without them.
+                assert_eq!(&o[..d0], o0, "{mode:?} step {step} env {i}");
+                let want = sea_entries(with.episode_params(i));
+                let got: Vec<f64> = o[d0..].iter().map(|&x| f64::from(x)).collect();
+                let want32: Vec<f64> = want.iter().map(|&x| f64::from(x as f32)).collect();
+                assert_eq!(got, want32, "{mode:?} step {step} env {i}");
+                if want != *last {
+                    resets += 1;
+                }
+                if let Some((fin, _)) = with.final_step(i) {
+                    // The ended episode's final observation keeps its own statistics.
+                    let old: Vec<f64> = last.iter().map(|&x| f64::from(x as f32)).collect();
+                    let f: Vec<f64> = fin[d0..].iter().map(|&x| f64::from(x)).collect();
+                    assert_eq!(f, old, "{mode:?} step {step} env {i}");
+                    finals += 1;
+                }
+                *last = want;
+            }
+        }
+        assert!(resets > 10, "{mode:?}: {resets} new seas");
+        assert_eq!(finals > 0, mode == AutoresetMode::SameStep, "{mode:?}");
+    }
+    // The heading is in rad; a batch's configs agree on the key.
+    let p = {
+        let mut e = BatchEnv::new(1, &cfg, AutoresetMode::NextStep, 1).unwrap();
+        e.reset(Seeds::Base(3), None).unwrap();
+        (*e.episode_params(0), e.observation(0)[d0 + 2])
+    };
+    assert_eq!(p.1, p.0.heading_deg.to_radians() as f32);
+    match BatchEnv::with_configs(&[cfg.clone(), base.clone()], AutoresetMode::NextStep, 1) {
+        Err(EnvError::IncompatibleConfig { env: 1, field }) => {
+            assert_eq!(field, "observation.sea_statistics")
+        }
+        other => panic!("{:?}", other.err()),
+    }
+    // On their own they make the observation 16 entries.
+    let mut only = Config::default();
+    only.observation.sea_statistics = true;
+    assert_eq!(observation_dim(&only), OBS_DIM + SEA_DIM);
+    let mut e = BatchEnv::new(2, &only, AutoresetMode::NextStep, 1).unwrap();
+    e.reset(Seeds::Base(0), None).unwrap();
+    e.step(&actions(2, 0)).unwrap();
+    assert_eq!(&e.observation(1)[OBS_DIM..OBS_DIM + 2], &[3.3f32, 9.7][..]);
+}

@@ -117,6 +117,9 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     noise to entries 0–3, and ``observation.latency_steps`` reports them that many steps
     late; the physics, rewards and infos keep the true state. The preset
     ``"sensors-realistic"`` turns them on together (0.05°, 0.05 °/s, 0.1°, one step).
+    ``observation.sea_statistics = True`` ends the observation with the episode's sea
+    statistics, constant over the episode: Hs (m), T0 (s), heading (rad), slope factor and
+    JONSWAP γ (``sea_hs_m`` … ``sea_jonswap_gamma``), what ``mpc-observer`` reads of the sea.
 
     With ``residual.policy = "rbf-coop"`` the action corrects the reference controller: the
     command is rbf-coop's (computed in Rust in the step) plus ``residual.action_scale`` (0.5)

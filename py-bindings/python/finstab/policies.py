@@ -83,6 +83,7 @@ SENSOR_KEYS = (
     "wave_preview_s",
     "wave_preview_spacing_s",
     "uncertainty_preview",
+    "sea_statistics",
 )
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as (``ppo_lstm``:

@@ -63,6 +63,7 @@ def wrong(tmp_path_factory) -> Path:
     (d / "afile").write_text("x")
     (d / "adir").mkdir()
     (d / "bad_key.toml").write_text("[sim]\nbogus = 1\n")
+    (d / "hist.toml").write_text("preset = \"train\"\n[observation]\nhistory_steps = 4\n")
     (d / "broken.toml").write_text("[sim\n")
     (d / "corrupt.zip").write_bytes(b"not a zip")
     (d / "badtoken").write_text("jeton-sécurisé-0123456789\n")  # not ASCII: gRPC metadata cannot carry it
@@ -170,6 +171,14 @@ MISTAKES = [
     (IMITATE + ["--horizon-s", "inf"], "argument --horizon-s: inf is not a finite number"),
     (IMITATE + ["--horizon-s", "100"], "--horizon-s: gains.horizon_s: 100 is out of range"),
     (IMITATE + ["--seed", str(2**32)], "--seed: 4294967296 is too large"),
+    (IMITATE + ["--expert-options", "[1]"], "argument --expert-options: '[1]' is not a JSON object"),
+    (IMITATE + ["--expert-options", "{{x"], "argument --expert-options: '{{x' is not JSON"),
+    (["imitate", "--config", "{d}/hist.toml", "--out", "x", "--expert", "mpc-observer", "--expert-options",
+      '{{"measurement_noise_factor": 1000}}'], "--expert-options: gains.measurement_noise_factor: 1000 is out of range"),
+    (["imitate", "--config", "{d}/hist.toml", "--out", "x", "--expert-options", '{{"bogus": 1}}'],
+     "--expert-options: gains: unknown key \"bogus\""),
+    (["imitate", "--config", "{d}/hist.toml", "--out", "x", "--expert-options", '{{"uncertainty_preview": 1}}'],
+     "--expert-options: uncertainty_preview is set by expert"),
     (IMITATE + ["--expert", "pid"], "argument --expert: invalid choice: 'pid'"),
     (["imitate", "--config", "train", "--out", "{d}/afile"], "--out: {d}/afile exists and is not a directory"),
     (["imitate", "--config", "{d}/missing.toml", "--out", "x"], "--config: cannot read config file"),

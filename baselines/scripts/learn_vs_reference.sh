@@ -165,8 +165,14 @@ observer dagger_observer_train history64.toml & p7=$!
 observer dagger_observer_train_sensors sensors_history64.toml & p8=$!
 both "$p7" "$p8"
 observer dagger_observer_train_sensors32 sensors_history64.toml 32 5
+# The same two with the sea's statistics in the observation (observation.sea_statistics: what
+# the teacher knows of the sea), 32 episodes a round for 5 rounds, side by side (~35 min each).
+observer dagger_observer_train_sea history64_sea.toml 32 5 & p7=$!
+observer dagger_observer_train_sensors_sea sensors_history64_sea.toml 32 5 & p8=$!
+both "$p7" "$p8"
 students="dagger_observer/model.zip dagger_observer_sensors/model.zip dagger_observer_train/model.zip"
 students="$students dagger_observer_train_sensors/model.zip dagger_observer_train_sensors32/model.zip"
+students="$students dagger_observer_train_sea/model.zip dagger_observer_train_sensors_sea/model.zip"
 for c in realistic sensors-realistic; do
   # shellcheck disable=SC2086
   python -m finstab evaluate --policy rbf-coop mpc-observer $students --config "$c" --grid default --episodes 16 \

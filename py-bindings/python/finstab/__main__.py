@@ -17,7 +17,7 @@ flags).
   ``--backend rllib [--num-env-runners K] [--envs-per-runner N] [--address auto|HOST:PORT]``
   trains PPO or SAC with Ray RLlib instead, on this machine or a Ray cluster (see
   ``finstab.rl.rllib``).
-- ``imitate --config FILE --out DIR [--episodes N] [--rounds R] [--episode-s S] [--expert mpc|mpc-wave|mpc-observer]``: a policy
+- ``imitate --config FILE --out DIR [--episodes N] [--rounds R] [--episode-s S] [--expert mpc|mpc-wave|mpc-observer] [--expert-options JSON]``: a policy
   with the wave preview or a history fitted to ``mpc``'s actions by DAgger (see ``finstab.rl.imitate``),
   saved as a PPO model that ``evaluate``, ``plot`` and ``train -i`` take.
 - ``evaluate --policy NAME|PATH.zip|RLLIB_POLICY_DIR|PATH.d3 [...] [--config PRESET] [--episodes N] [--out DIR]``: the
@@ -56,8 +56,8 @@ from typing import Any
 import numpy as np
 
 from finstab import _core
-from finstab._args import (bounded_int, check_output_dir, check_output_file, finite_float, non_negative_float,
-                           non_negative_int, positive_float, positive_int)
+from finstab._args import (bounded_int, check_output_dir, check_output_file, finite_float, json_object,
+                           non_negative_float, non_negative_int, positive_float, positive_int)
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
 DEMO_POLICIES = ("rbf-coop", "pid", "passive")
@@ -286,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--expert", choices=("mpc", "mpc-wave", "mpc-observer"), default="mpc",
                     help="the teacher: mpc (previews the wave and f), mpc-wave (the wave alone) or mpc-observer "
                          "(no preview: the observations alone); default mpc")
+    im.add_argument("--expert-options", type=json_object, default=None, metavar="JSON",
+                    help="the teacher's options as a JSON object, e.g. '{\"measurement_noise_factor\": 1}' "
+                         "(default: its defaults)")
     im.add_argument("--epochs", type=positive_int, default=40, help="passes over the data per fit (default 40)")
     im.add_argument("--hidden", type=positive_int, nargs="+", default=[256, 256], help="hidden layers (default 256 256)")
     im.add_argument("--seed", type=non_negative_int, default=0)
@@ -444,14 +447,21 @@ def main(argv: list[str] | None = None) -> int:
         if args.episode_s is not None:
             cfg["sim"]["episode_s"] = args.episode_s
             cfg = _config(q, cfg, flag="--episode-s")
-        opts = {} if args.horizon_s is None else {"horizon_s": args.horizon_s}
-        if opts:
+        opts = dict(args.expert_options or {})
+        if args.horizon_s is not None:
             from finstab.baselines import MpcPolicy
 
             try:
-                MpcPolicy(1, cfg, options=opts)
+                MpcPolicy(1, cfg, options={"horizon_s": args.horizon_s})
             except ValueError as e:
                 q.error(f"--horizon-s: {e}")
+            opts["horizon_s"] = args.horizon_s
+        from finstab.rl.imitate import teacher_options
+
+        try:
+            teacher_options(cfg, args.expert, opts)
+        except ValueError as e:
+            q.error(_one_line(f"--expert-options: {str(e).removeprefix('expert_options: ')}"))
         _check_seed(q, args.seed, 1, _SB3_SEEDS)
         _check(q, "--out", check_output_dir, args.out)
         from finstab.rl.imitate import imitate

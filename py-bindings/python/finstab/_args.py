@@ -5,6 +5,7 @@
   :func:`non_negative_float`): they raise ``argparse.ArgumentTypeError``, which argparse
   reports as ``finstab CMD: error: argument --flag: 0 is not a positive integer`` after the
   usage line, with exit status 2;
+- :func:`json_object`, a JSON object given on the command line (a controller's options);
 - checks of output paths (:func:`check_output_dir`, :func:`check_output_file`), run before
   any long work starts: a ValueError whose message names the path and the cause, for the
   caller to report with its flag (``parser.error(f"--out: {e}")``). They look at the file
@@ -14,9 +15,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 from collections.abc import Callable, Collection
+from typing import Any
 from pathlib import Path
 
 __all__ = [
@@ -24,6 +27,7 @@ __all__ = [
     "check_output_dir",
     "check_output_file",
     "finite_float",
+    "json_object",
     "non_negative_float",
     "non_negative_int",
     "positive_float",
@@ -45,6 +49,17 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{text} is not a finite number")
+    return value
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """``text`` as a JSON object (an argparse ``type=``: ``'{"horizon_s": 2}'``)."""
+    try:
+        value = json.loads(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not JSON ({e})") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a JSON object ({{\"key\": value, ...}})")
     return value
 
 

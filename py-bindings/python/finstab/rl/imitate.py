@@ -77,6 +77,29 @@ def _rollout(
     return np.concatenate(xs), np.concatenate(ys), rr
 
 
+def teacher_options(config: Any, expert: str, expert_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The options :func:`imitate`'s teacher ``expert`` runs with on ``config``:
+    ``expert_options`` over its defaults (for ``mpc`` and ``mpc-wave`` ``replan_steps`` 1,
+    and ``uncertainty_preview`` set by the expert). Raises ValueError naming ``expert`` or
+    the bad option (``gains.KEY``) before anything long runs."""
+    from finstab._config import base_config
+    from finstab.baselines import MPC, MPC_OBSERVER, MPC_WAVE, MpcObserverPolicy, MpcPolicy
+
+    if expert not in (MPC, MPC_WAVE, MPC_OBSERVER):
+        raise ValueError(f"expert: {expert!r} is not one of {MPC!r}, {MPC_WAVE!r}, {MPC_OBSERVER!r}")
+    if "uncertainty_preview" in (expert_options or {}):
+        raise ValueError("expert_options: uncertainty_preview is set by expert ('mpc' previews f, 'mpc-wave' not)")
+    cfg = base_config(config)
+    if expert == MPC_OBSERVER:
+        opts = dict(expert_options or {})
+        MpcObserverPolicy(1, cfg, options=opts)  # its options checked (by name) first
+    else:
+        opts = {"replan_steps": 1, **(expert_options or {}),
+                **({"uncertainty_preview": 0} if expert == MPC_WAVE else {})}
+        MpcPolicy(1, cfg, options=opts)  # its options checked (by name) before anything is imported or written
+    return opts
+
+
 def imitate(
     config: Any,
     out: str | Path,
@@ -116,19 +139,7 @@ def imitate(
     if not ob["wave_preview_s"] and not ob["history_steps"]:
         raise ValueError("config: observation.wave_preview_s and observation.history_steps are both 0; the policy "
                          "would neither see what mpc previews nor remember the motion to infer it from")
-    from finstab.baselines import MPC, MPC_OBSERVER, MPC_WAVE, MpcObserverPolicy, MpcPolicy
-
-    if expert not in (MPC, MPC_WAVE, MPC_OBSERVER):
-        raise ValueError(f"expert: {expert!r} is not one of {MPC!r}, {MPC_WAVE!r}, {MPC_OBSERVER!r}")
-    if "uncertainty_preview" in (expert_options or {}):
-        raise ValueError("expert_options: uncertainty_preview is set by expert ('mpc' previews f, 'mpc-wave' not)")
-    if expert == MPC_OBSERVER:
-        opts = dict(expert_options or {})
-        MpcObserverPolicy(1, cfg, options=opts)  # its options checked (by name) first
-    else:
-        opts = {"replan_steps": 1, **(expert_options or {}),
-                **({"uncertainty_preview": 0} if expert == MPC_WAVE else {})}
-        MpcPolicy(1, cfg, options=opts)  # its options checked (by name) before anything is imported or written
+    opts = teacher_options(cfg, expert, expert_options)
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.running_mean_std import RunningMeanStd

@@ -35,7 +35,7 @@ from typing import Any, cast
 
 import numpy as np
 
-__all__ = ["imitate"]
+__all__ = ["imitate", "teacher_options"]
 
 
 def _rollout(

@@ -166,7 +166,7 @@ observer dagger_observer_train_sensors sensors_history64.toml & p8=$!
 both "$p7" "$p8"
 observer dagger_observer_train_sensors32 sensors_history64.toml 32 5
 # The same two with the sea's statistics in the observation (observation.sea_statistics: what
-# the teacher knows of the sea), 32 episodes a round for 5 rounds, side by side (~35 min each).
+# the teacher knows of the sea), 32 episodes a round for 5 rounds, side by side (~40 min each).
 observer dagger_observer_train_sea history64_sea.toml 32 5 & p7=$!
 observer dagger_observer_train_sensors_sea sensors_history64_sea.toml 32 5 & p8=$!
 both "$p7" "$p8"

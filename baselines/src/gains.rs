@@ -110,7 +110,7 @@ pub trait Gains: Copy + Sized {
                 g
             }
         };
-        g.validate()?;
+        g.validate().map_err(|e| as_given(e, request))?;
         Ok(g)
     }
 
@@ -120,6 +120,23 @@ pub trait Gains: Copy + Sized {
             .iter()
             .map(|&k| (k, self.get(k).unwrap_or(f64::NAN)))
             .collect()
+    }
+}
+
+/// `e` with the value as the request gave it when it is about an overridden key: a count
+/// ([`count`]) stores a value it cannot hold (2.5, −1, 10¹²) as a sentinel that the range
+/// check refuses, and the error must name what was given, not the sentinel.
+fn as_given(e: GainsError, request: &GainRequest) -> GainsError {
+    match (e, request) {
+        (GainsError::OutOfRange { key, value, valid }, GainRequest::Overrides(over)) => {
+            let given = over.iter().rev().find(|(k, _)| k == key).map(|(_, v)| *v);
+            GainsError::OutOfRange {
+                key,
+                value: given.unwrap_or(value),
+                valid,
+            }
+        }
+        (e, _) => e,
     }
 }
 
@@ -332,6 +349,18 @@ mod tests {
         assert!(matches!(bad, Err(GainsError::OutOfRange { key: "c", .. })));
         let nan = PidGains::resolve(&GainRequest::Overrides(vec![("kd".into(), f64::NAN)]), "x");
         assert!(matches!(nan, Err(GainsError::OutOfRange { key: "kd", .. })));
+        // A count that is not one is named as given, not as the sentinel it is stored as.
+        for (v, shown) in [
+            (2.5, "2.5"),
+            (-1.0, "-1"),
+            (1e26, "100000000000000000000000000"),
+        ] {
+            let over = GainRequest::Overrides(vec![("replan_steps".into(), v)]);
+            let e = crate::mpc::MpcOptions::resolve(&over, "x").unwrap_err();
+            let want =
+                format!("gains.replan_steps: {shown} is out of range (valid: an integer in 1–100)");
+            assert_eq!(e.to_string(), want);
+        }
         let key = PidGains::resolve(&GainRequest::Overrides(vec![("c".into(), 1.0)]), "x");
         assert!(matches!(key, Err(GainsError::UnknownKey { .. })));
         let set = PidGains::resolve(&GainRequest::Named("nope".into()), "x");

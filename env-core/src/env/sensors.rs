@@ -23,9 +23,10 @@
 //! # The sea statistics
 //! With `sea_statistics` the row ends with the episode's drawn sea parameters (those of
 //! [`crate::EpisodeParams`]), written at the reset and constant until the next: what a
-//! ship's wave estimator or a forecast gives, and exactly what `mpc-observer` reads of the
-//! sea, so that a learned policy can be given the same information as that controller. They
-//! are exact (as `mpc-observer`'s) and never carry the waves' components or phases.
+//! ship's wave estimator or a forecast gives, and what `mpc-observer` reads of the sea beside
+//! the spectrum family (the config's `waves.spectrum`), so that a learned policy can be given
+//! the same information as that controller. They are exact (as `mpc-observer`'s) and never
+//! carry the waves' components or phases.
 //!
 //! # Measurement noise and latency
 //! With `roll_noise_std_deg`, `roll_rate_noise_std_deg_s`, `fin_angle_noise_std_deg` or

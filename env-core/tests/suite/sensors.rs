@@ -535,6 +535,23 @@ fn sea_statistics_are_each_episodes_drawn_parameters_and_change_nothing_else() {
         }
         other => panic!("{:?}", other.err()),
     }
+    // A snapshot through bytes carries them, through the new seas of later resets.
+    let mut env = BatchEnv::new(n, &cfg, AutoresetMode::SameStep, 1).unwrap();
+    env.reset(Seeds::Base(11), None).unwrap();
+    for step in 0..50 {
+        env.step(&actions(n, step)).unwrap();
+    }
+    let bytes = env.snapshot().to_bytes().unwrap();
+    let mut copy = BatchEnv::new(n, &cfg, AutoresetMode::SameStep, 1).unwrap();
+    copy.restore(&finstab_core::Snapshot::from_bytes(&bytes).unwrap())
+        .unwrap();
+    assert_eq!(copy.observations(), env.observations());
+    for step in 50..250 {
+        let a = actions(n, step);
+        env.step(&a).unwrap();
+        copy.step(&a).unwrap();
+        assert_eq!(copy.observations(), env.observations(), "step {step}");
+    }
     // On their own they make the observation 16 entries.
     let mut only = Config::default();
     only.observation.sea_statistics = true;

@@ -282,7 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--episodes", type=envs, default=32, help="episodes per round (default 32)")
     im.add_argument("--rounds", type=positive_int, default=3, help="rounds, the first driven by mpc (default 3)")
     im.add_argument("--episode-s", type=positive_float, default=None, help="episode length, s (default: the config's)")
-    im.add_argument("--horizon-s", type=positive_float, default=None, help="mpc's preview horizon, s (default 5)")
+    im.add_argument("--horizon-s", type=positive_float, default=None,
+                    help="the teacher's horizon, s (default: its own, 5 for mpc and mpc-wave, 1.5 for mpc-observer)")
     im.add_argument("--expert", choices=("mpc", "mpc-wave", "mpc-observer"), default="mpc",
                     help="the teacher: mpc (previews the wave and f), mpc-wave (the wave alone) or mpc-observer "
                          "(no preview: the observations alone); default mpc")
@@ -447,21 +448,21 @@ def main(argv: list[str] | None = None) -> int:
         if args.episode_s is not None:
             cfg["sim"]["episode_s"] = args.episode_s
             cfg = _config(q, cfg, flag="--episode-s")
-        opts = dict(args.expert_options or {})
-        if args.horizon_s is not None:
-            from finstab.baselines import MpcPolicy
+        from finstab.rl.imitate import teacher_options
 
+        opts = dict(args.expert_options or {})
+        try:
+            teacher_options(cfg, args.expert, opts)
+        except (ValueError, TypeError) as e:
+            q.error(_one_line(f"--expert-options: {str(e).removeprefix('expert_options: ')}"))
+        if args.horizon_s is not None:
+            if "horizon_s" in opts:
+                q.error("--horizon-s: also given as horizon_s in --expert-options; give it once")
             try:
-                MpcPolicy(1, cfg, options={"horizon_s": args.horizon_s})
+                teacher_options(cfg, args.expert, {"horizon_s": args.horizon_s})
             except ValueError as e:
                 q.error(f"--horizon-s: {e}")
             opts["horizon_s"] = args.horizon_s
-        from finstab.rl.imitate import teacher_options
-
-        try:
-            teacher_options(cfg, args.expert, opts)
-        except ValueError as e:
-            q.error(_one_line(f"--expert-options: {str(e).removeprefix('expert_options: ')}"))
         _check_seed(q, args.seed, 1, _SB3_SEEDS)
         _check(q, "--out", check_output_dir, args.out)
         from finstab.rl.imitate import imitate

@@ -170,9 +170,11 @@ observer dagger_observer_train_sensors32 sensors_history64.toml 32 5
 observer dagger_observer_train_sea history64_sea.toml 32 5 & p7=$!
 observer dagger_observer_train_sensors_sea sensors_history64_sea.toml 32 5 & p8=$!
 both "$p7" "$p8"
+observer dagger_observer_train_sensors_sea48 sensors_history64_sea.toml 48 5  # ~43 min
 students="dagger_observer/model.zip dagger_observer_sensors/model.zip dagger_observer_train/model.zip"
 students="$students dagger_observer_train_sensors/model.zip dagger_observer_train_sensors32/model.zip"
 students="$students dagger_observer_train_sea/model.zip dagger_observer_train_sensors_sea/model.zip"
+students="$students dagger_observer_train_sensors_sea48/model.zip"
 for c in realistic sensors-realistic; do
   # shellcheck disable=SC2086
   python -m finstab evaluate --policy rbf-coop mpc-observer $students --config "$c" --grid default --episodes 16 \

@@ -246,7 +246,6 @@ pub struct Layout {
     /// Whether the preview has the radar's error (only with a preview).
     pub radar_error: bool,
     /// Whether the row ends with the sea statistics ([`SEA_NAMES`]).
-    #[serde(default)]
     pub sea: bool,
 }
 

@@ -19,8 +19,8 @@ import json
 import math
 import os
 from collections.abc import Callable, Collection
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "bounded_int",

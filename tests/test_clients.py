@@ -125,8 +125,9 @@ def test_single_env_info_values_have_the_vector_dtypes() -> None:
     assert type(info["obstacle_fin"]) is np.int64
     assert isinstance(info["obstacle_active"], np.ndarray) and info["obstacle_active"].shape == ()
     assert info["obstacle_active"].dtype == np.bool_
-    assert not info["obstacle_active"].flags.writeable  # shared, like True and False
-    assert bool(info["obstacle_active"]) is False and info["obstacle_active"] is info["obstacle_warning"]
+    # A new array for every flag and call (Gymnasium >= 1.4 refuses shared data): the user's.
+    assert info["obstacle_active"].flags.writeable and info["obstacle_active"].flags.owndata
+    assert bool(info["obstacle_active"]) is False and info["obstacle_active"] is not info["obstacle_warning"]
     assert type(reward) is float and type(terminated) is bool and type(truncated) is bool
     sync = gym.vector.SyncVectorEnv([lambda: FinStabEnv() for _ in range(2)])
     ours = FinStabVectorEnv(2)
@@ -170,6 +171,15 @@ def test_a_config_mapping_takes_flat_keys_and_the_constructors_keywords() -> Non
     assert creator({"config": "paper"}, {"speed_kn": 9}).config["preset"] == "paper"
     v = creator({}, {"speed_kn": 9, "num_envs": 3})
     assert isinstance(v, FinStabVectorEnv) and v.num_envs == 3
+    # The class path (RLlib calls FinStabEnv(env_config)) takes what the id path takes: the
+    # constructors' keywords with `config`, overridden by flat keys beside it.
+    ctx = {"config": "smoke", "max_episode_steps": 7, "speed_kn": 9}
+    by_class, by_id = FinStabEnv(ctx), creator({}, ctx)
+    assert by_class.config == by_id.config == FinStabEnv("smoke", max_episode_steps=7, speed_kn=9).config
+    assert by_class.max_episode_steps == by_id.max_episode_steps == 7
+    assert FinStabVectorEnv(2, ctx).config(1) == by_class.config
+    with pytest.raises(ValueError, match="'config' and 'preset' both"):
+        FinStabEnv({"config": "smoke", "preset": "paper"})
 
 
 @pytest.mark.parametrize(

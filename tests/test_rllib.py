@@ -95,7 +95,9 @@ def test_env_creator_takes_an_empty_or_flat_env_config() -> None:
     assert env.unwrapped.config(2)["waves"]["sea_state"] == 6 and env.unwrapped.config(0)["ship"]["speed_kn"] == 9
     env = rllib.env_creator({"config": "train", "speed_kn": 9, "seed": 4})
     assert env.unwrapped.config(0)["preset"] == "train" and env.base_seed == 4
-    with pytest.raises(TypeError, match="bogus"):
+    # The env_config is read as the env class reads it (issue 39): a bad key is a bad value
+    # of that mapping, named.
+    with pytest.raises(ValueError, match="unknown config key `bogus`"):
         rllib.env_creator({"bogus": 1})
 
 
@@ -111,8 +113,11 @@ def test_hyperparameters_and_bad_arguments(tmp_path) -> None:
             rllib.train("ppo", 100, "train", tmp_path, **kw)
     # An env_config without `config` is the default configuration (issue 27); a key that is
     # not a configuration key is refused naming it.
-    with pytest.raises(TypeError, match="bogus"):
+    with pytest.raises(ValueError, match="unknown config key `bogus`"):
         rllib.env_creator({"num_envs": 2, "bogus": 1})
+    # build_config checks its env_config in the driver, before any EnvRunner exists.
+    with pytest.raises(ValueError, match="unknown config key `bogus`"):
+        rllib.build_config("ppo", rllib.hyperparams("ppo"), {"config": "train", "bogus": 1}, 0, 1, 1)
     with pytest.raises(SystemExit):
         main(["train", "--algo", "td3", "--backend", "rllib", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
@@ -386,10 +391,15 @@ from finstab import FinStabEnv
 
 ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
 out = []
-for env in ("finstab/FinStab-v0", FinStabEnv):
-    cfg = (PPOConfig().environment(env, env_config={"sea_state": 6, "max_episode_steps": 50})
+# Flat configuration keys, and the constructors' own keywords with `config` (the smoke
+# preset's 200-step episodes): the same env_config on the id path and the class path.
+runs = [(env, env_config, batch) for env_config, batch in (({"sea_state": 6, "max_episode_steps": 50}, 200),
+                                                            ({"config": "smoke"}, 400))
+        for env in ("finstab/FinStab-v0", FinStabEnv)]
+for env, env_config, batch in runs:
+    cfg = (PPOConfig().environment(env, env_config=env_config)
            .env_runners(num_env_runners=1, num_envs_per_env_runner=2)
-           .training(train_batch_size_per_learner=200, minibatch_size=100, num_epochs=1))
+           .training(train_batch_size_per_learner=batch, minibatch_size=100, num_epochs=1))
     algo = cfg.build_algo()
     r = algo.train()["env_runners"]
     out.append((int(r["num_episodes"]), float(r["episode_len_mean"])))
@@ -403,12 +413,13 @@ print(out)
 def test_rllib_trains_on_the_plain_id_and_the_env_class_with_a_flat_env_config() -> None:
     """RLlib's own documented patterns, in a user's script: `.environment("finstab/FinStab-v0",
     env_config=...)` (the EnvRunner, another process, builds it from RLlib's registry) and
-    `.environment(FinStabEnv, env_config=...)` with flat configuration keys; both run
-    50-step episodes (the env_config reaches the env) on a remote EnvRunner."""
+    `.environment(FinStabEnv, env_config=...)`, each with flat configuration keys and with
+    `{"config": "smoke"}` (the constructors' keywords, issue 39): every run's episodes have
+    the env_config's length (it reaches the env) on a remote EnvRunner."""
     import subprocess
     import sys
 
     env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0", RAY_USAGE_STATS_ENABLED="0", OMP_NUM_THREADS="1")
     r = subprocess.run([sys.executable, "-c", _USER_SCRIPT], capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip().splitlines()[-1] == "[(4, 50.0), (4, 50.0)]", r.stdout[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "[(4, 50.0), (4, 50.0), (2, 200.0), (2, 200.0)]", r.stdout[-2000:]

@@ -18,11 +18,15 @@ pub(crate) struct Schema {
     pub specs: Vec<FieldSpec>,
     names: Vec<Py<PyString>>,
     masks: Vec<Py<PyString>>,
+    /// A dict with every key of the schema, in order, each holding None: a record's dict is
+    /// a copy of it with the values replaced (copying a dict of the final size and replacing
+    /// its values costs a third of growing a new one key by key).
+    template: Py<PyDict>,
 }
 
 impl Schema {
     fn new(py: Python<'_>, specs: Vec<FieldSpec>) -> Self {
-        let names = specs
+        let names: Vec<Py<PyString>> = specs
             .iter()
             .map(|f| PyString::intern(py, f.name).unbind())
             .collect();
@@ -30,10 +34,16 @@ impl Schema {
             .iter()
             .map(|f| PyString::intern(py, &format!("_{}", f.name)).unbind())
             .collect();
+        let template = PyDict::new(py);
+        for k in &names {
+            // Cannot fail: the keys are strings and the dict is new.
+            let _ = template.set_item(k.bind(py), py.None());
+        }
         Schema {
             specs,
             names,
             masks,
+            template: template.unbind(),
         }
     }
 }
@@ -67,21 +77,17 @@ struct DictVisitor<'a, 'py> {
     numpy: bool,
 }
 
-/// The shared, read-only 0-d bool array holding `value` (see [`DictVisitor::flag`]).
-fn flag_array(py: Python<'_>, value: bool) -> PyResult<Bound<'_, PyAny>> {
-    static FLAGS: PyOnceLock<[Py<PyAny>; 2]> = PyOnceLock::new();
-    let flags = FLAGS.get_or_try_init(py, || -> PyResult<[Py<PyAny>; 2]> {
-        let make = |v: bool| -> PyResult<Py<PyAny>> {
-            let a = numpy::PyArray0::<bool>::zeros(py, (), false);
-            // SAFETY: `a` is a new 0-d array nothing else references; its data pointer
-            // points at its one element.
-            unsafe { *a.data() = v };
-            a.call_method1("setflags", (false,))?;
-            Ok(a.into_any().unbind())
-        };
-        Ok([make(false)?, make(true)?])
-    })?;
-    Ok(flags[usize::from(value)].bind(py).clone())
+/// A new 0-d bool array holding `value` (see [`DictVisitor::flag`]): made directly by
+/// numpy's `PyArray_NewFromDescr`, a new object on every call (Gymnasium >= 1.4's checkers
+/// refuse an info that shares a mutable object with an earlier one).
+fn flag_array(py: Python<'_>, value: bool) -> Bound<'_, PyAny> {
+    // SAFETY: the new 0-d array owns its one uninitialised element, which is written before
+    // the array is handed out.
+    unsafe {
+        let a = numpy::PyArray0::<bool>::new(py, (), false);
+        *a.data() = value;
+        a.into_any()
+    }
 }
 
 /// A numpy scalar of `T`'s dtype holding `value` (numpy's `PyArray_Scalar`, which copies it).
@@ -149,11 +155,10 @@ impl FieldVisitor for DictVisitor<'_, '_> {
             return self.put(name, value);
         }
         // A 0-d bool array, not a `numpy.bool_`: Gymnasium's vector info (`SyncVectorEnv`)
-        // batches numbers and arrays by dtype but a `bool_` as an object array. The two
-        // values are read-only arrays made once and shared, like Python's True and False (a
-        // new array per flag and step cost a fifth of a one-env step).
+        // batches numbers and arrays by dtype but a `bool_` as an object array. A new array
+        // on every call, as every array an env returns.
         let made = flag_array(self.d.py(), value);
-        self.put_made(name, made);
+        self.put(name, made);
     }
     fn int_or_none(&mut self, name: &'static str, value: Option<i64>) {
         match value {
@@ -209,8 +214,9 @@ pub(crate) fn step_info_dict<'py>(
     py: Python<'py>,
     info: &StepInfo,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    add_fields(&d, info, info_schema(py), true)?;
+    let schema = info_schema(py);
+    let d = schema.template.bind(py).copy()?;
+    add_fields(&d, info, schema, true)?;
     if let Some(e) = &info.episode {
         add_fields(&d, e, stats_schema(py), true)?;
     }

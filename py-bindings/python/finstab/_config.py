@@ -124,9 +124,19 @@ def nested(config: Mapping[str, Any], owner: str = "FinStabEnv") -> dict[str, An
 
 
 def _base(config: Any) -> dict[str, Any]:
-    """The user's config as a (partial) dict: a layer, not yet merged into its preset."""
+    """The user's config as a (partial) dict: a layer, not yet merged into its preset.
+
+    A mapping with a ``config`` key holds the constructors' keyword arguments, as an
+    RLlib ``env_config`` does on the id path (``{"config": "smoke", "sea_state": 6}``):
+    ``config`` is the configuration (a preset name, a path, a dict) and the other keys
+    override it by their keyword names, as ``FinStabEnv("smoke", sea_state=6)``."""
     if config is None:
         return {}
+    if isinstance(config, Mapping) and "config" in config:
+        rest = {k: v for k, v in config.items() if k != "config"}
+        if "preset" in rest:
+            raise ValueError("config: keys 'config' and 'preset' both choose the base configuration")
+        return resolve_layers(_base(config["config"]), nested(rest))
     if isinstance(config, Mapping):
         return nested(config)
     if isinstance(config, (str, os.PathLike)):

@@ -25,20 +25,21 @@ REGISTRY_MODULE = "ray.tune.registry"
 
 def creator(base: Mapping[str, Any], ctx: Mapping[str, Any] | None = None) -> Any:
     """RLlib's env creator for one of finstab's ids: ``base`` is the id's registered keyword
-    arguments, ``ctx`` RLlib's ``env_config`` (an ``EnvContext``; flat configuration keys and
-    the front ends' keyword arguments, as for :class:`finstab.FinStabEnv`'s ``config``).
-    With ``num_envs`` in ``ctx`` (RLlib's vector entry point) it returns a
+    arguments, ``ctx`` RLlib's ``env_config`` (an ``EnvContext``). Both together are one
+    configuration mapping, read exactly as :class:`finstab.FinStabEnv` reads its ``config``
+    when RLlib hands it the env_config on the env-class path: flat configuration keys, the
+    front ends' keyword arguments, and ``config`` (the configuration they override). With
+    ``num_envs`` in ``ctx`` (RLlib's vector entry point) it returns a
     :class:`finstab.FinStabVectorEnv`, else a :class:`finstab.FinStabEnv`."""
-    kwargs = {**base, **dict(ctx or {})}
-    config = kwargs.pop("config", None)
-    num_envs = kwargs.pop("num_envs", None)
+    mapping = {**base, **dict(ctx or {})}
+    num_envs = mapping.pop("num_envs", None)
     if num_envs is None:
         from finstab.env import FinStabEnv
 
-        return FinStabEnv(config, **kwargs)
+        return FinStabEnv(mapping)
     from finstab.vector import FinStabVectorEnv
 
-    return FinStabVectorEnv(int(num_envs), config, **kwargs)
+    return FinStabVectorEnv(int(num_envs), mapping)
 
 
 def register(_module: Any = None) -> None:

@@ -142,9 +142,10 @@ def env_creator(ctx: Mapping[str, Any]) -> gym.vector.VectorEnv[Any, Any, Any]:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - RLlib's torch stack needs it anyway
         pass
-    rest = {k: v for k, v in ctx.items() if k not in ("num_envs", "seed", "num_threads", "config")}
-    env = FinStabVectorEnv(int(ctx.get("num_envs", 1)), ctx.get("config"), info="episode",
-                           num_threads=int(ctx.get("num_threads", 1)), **rest)
+    # The rest of ctx is a configuration mapping, read as the env class reads RLlib's
+    # env_config (finstab._config._base).
+    mapping = {"num_threads": 1, **{k: v for k, v in ctx.items() if k not in ("num_envs", "seed")}}
+    env = FinStabVectorEnv(int(ctx.get("num_envs", 1)), mapping, info="episode")
     return RunnerSeeds(env, int(ctx.get("seed", 0)))
 
 
@@ -196,8 +197,13 @@ def _runner_report(runner: Any) -> dict[str, Any]:
 
 def build_config(algo: str, hp: Mapping[str, Any], env_config: Mapping[str, Any], seed: int, num_env_runners: int,
                  envs_per_runner: int) -> Any:
-    """The RLlib ``AlgorithmConfig`` of a run (see :func:`train`)."""
+    """The RLlib ``AlgorithmConfig`` of a run (see :func:`train`). ``env_config`` is checked
+    here, by building one env of it as every EnvRunner will (:func:`env_creator`), so that a
+    bad key is finstab's error naming it, raised in the driver, not an EnvRunner's failure
+    that RLlib's driver shows as an ``IndexError``."""
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+
+    env_creator({**env_config, "num_envs": 1}).close()
 
     config_class: Any
     if algo == "ppo":

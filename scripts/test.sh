@@ -1,24 +1,38 @@
 #!/usr/bin/env bash
 # Runs every test of finstab: formatting and lints, the crates' documentation with warnings as
-# errors, the Rust tests of the workspace, short smokes of the safety soak and the benchmark, a
-# rebuild of the Python extension from this checkout, the pytest suite, and the manual's build
-# with warnings as errors.
+# errors, the Rust tests of the workspace, short smokes of the safety soak and the benchmark,
+# the Python extension built once as a wheel, the pytest suite in the two venvs users have, and
+# the manual's build with warnings as errors.
 #
 #   scripts/test.sh           everything (what CI runs; ≈ 30 min on 2 cores from a fresh machine)
-#   scripts/test.sh --quick   the tier for iterating (a few minutes once the full set-up has run
-#                             once): fmt, clippy, the Rust unit tests, a rebuild of the
-#                             extension, and the pytest tests not marked slow, stopping at the
-#                             first failure
+#   scripts/test.sh --quick   the tier for iterating (a few minutes once the full run has made
+#                             the venvs): fmt, clippy, the Rust unit tests, the wheel rebuilt
+#                             into the users' venv, and the pytest tests not marked slow or
+#                             rllib there, stopping at the first failure
+#   scripts/test.sh --lowest  the quick tier's pytest in a venv of the lowest versions
+#                             finstab's bounds allow (uv's --resolution lowest-direct)
+#
+# The test venvs live outside the checkout, in $FINSTAB_TEST_VENVS (default
+# ${TMPDIR:-/tmp}/finstab-test-venvs), made with uv (installed with pip if missing):
+#   users   the newest versions pyproject's bounds allow, without Ray: what a user who installs
+#           finstab without Ray gets (`pip install ".[dev]"`: every extra but rllib, and the
+#           test tools). Every test not marked `rllib` runs here.
+#   rllib   Ray RLlib and the Gymnasium it pins (`pip install ".[dev-rllib]"`): the tests
+#           marked `rllib`.
+# A full run makes both anew from a fresh resolution, printed at the start of its log, so that
+# a new release of a dependency that breaks finstab fails here, not for a user. The quick tier
+# reuses the users' venv (and makes it if it is missing).
 #
 # Each stage prints one line to stderr naming it and the time since the start.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-quick=0
+mode=full
 case "${1:-}" in
     "") ;;
-    --quick) quick=1 ;;
-    *) echo "usage: scripts/test.sh [--quick]" >&2; exit 2 ;;
+    --quick) mode=quick ;;
+    --lowest) mode=lowest ;;
+    *) echo "usage: scripts/test.sh [--quick | --lowest]" >&2; exit 2 ;;
 esac
 
 start=$SECONDS
@@ -27,67 +41,111 @@ stage() {
     printf '== test.sh [%dm%02ds] %s\n' $((t / 60)) $((t % 60)) "$1" >&2
 }
 
-if [[ $quick == 1 ]]; then
-    stage "1/4 cargo fmt --check, clippy"
-    cargo fmt --all -- --check
-    cargo clippy --workspace --all-targets --quiet -- -D warnings
+PY=$(command -v python3 || command -v python)
+if ! "$PY" -m uv --version > /dev/null 2>&1; then
+    "$PY" -m pip install --quiet --disable-pip-version-check "uv>=0.5"
+fi
+uv() { "$PY" -m uv "$@"; }
+VENVS=${FINSTAB_TEST_VENVS:-${TMPDIR:-/tmp}/finstab-test-venvs}
+mkdir -p "$VENVS"
+
+# resolve VENV EXTRA [ARGS]: the versions VENV gets (finstab's requirements with EXTRA, the
+# newest the bounds allow unless ARGS say otherwise), pinned in $VENVS/VENV.lock and printed.
+resolve() {
+    local venv=$1 extra=$2
+    shift 2
+    "$PY" scripts/requirements.py "$extra" \
+        | uv pip compile --quiet --no-header --no-annotate --python "$PY" "$@" - -o "$VENVS/$venv.lock"
+    echo "== venv $venv ($VENVS/$venv, finstab[$extra]): the versions it installs" >&2
+    paste -sd ' ' "$VENVS/$venv.lock" >&2
+}
+# provision VENV: VENV made anew with exactly its lock.
+provision() {
+    uv venv --quiet --clear --python "$PY" "$VENVS/$1"
+    uv pip sync --quiet --python "$VENVS/$1/bin/python" "$VENVS/$1.lock"
+}
+# wheel: builds the extension (release) once, as a wheel, and prints its path.
+wheel() {
+    rm -rf "$VENVS/wheel"
+    uv build --quiet --wheel --out-dir "$VENVS/wheel" . >&2
+    ls "$VENVS"/wheel/finstab-*.whl
+}
+# install_wheel VENV WHEEL: finstab from WHEEL into VENV (its dependencies are the lock's), checked.
+install_wheel() {
+    uv pip install --quiet --python "$VENVS/$1/bin/python" --no-deps --reinstall "$2"
+    uv pip check --quiet --python "$VENVS/$1/bin/python"
+}
+# inside VENV CMD...: runs CMD with VENV activated.
+inside() {
+    local venv=$1
+    shift
+    PATH="$VENVS/$venv/bin:$PATH" VIRTUAL_ENV="$VENVS/$venv" "$@"
+}
+
+if [[ $mode != full ]]; then
+    venv=users
+    [[ $mode == lowest ]] && venv=lowest
+    if [[ $mode == lowest ]]; then
+        stage "1/4 the venv of the lowest versions the bounds allow"
+        resolve lowest dev --resolution lowest-direct
+        provision lowest
+    else
+        stage "1/4 cargo fmt --check, clippy"
+        cargo fmt --all -- --check
+        cargo clippy --workspace --all-targets --quiet -- -D warnings
+        if [[ ! -x $VENVS/users/bin/python ]]; then
+            resolve users dev
+            provision users
+        fi
+    fi
     stage "2/4 Rust unit tests (cargo test --workspace --lib)"
     cargo test --workspace --lib --quiet
-    stage "3/4 rebuild of the Python extension (pip install -e . --no-deps)"
-    python -m pip install --quiet --disable-pip-version-check --no-deps -e .
-    stage "4/4 pytest -m 'not slow' -x"
-    python -m pytest -q -x -m "not slow"
-    stage "quick tier passed"
+    stage "3/4 the extension's wheel into the $venv venv"
+    install_wheel "$venv" "$(wheel)"
+    stage "4/4 pytest -m 'not slow and not rllib' -x (the $venv venv)"
+    inside "$venv" python -m pytest -q -x -m "not slow and not rllib"
+    stage "quick tier passed ($venv venv)"
     exit 0
 fi
 
-# The test extras (torch and ray among them: ~7 GB installed, minutes of download on a fresh
-# machine) install in the background while cargo builds; stage 6 waits for them, then builds
-# the extension. (Python 3.10 has no tomllib: there stage 6 installs them.)
-mapfile -t extras < <(python - <<'EOF'
-try:
-    import tomllib
-except ImportError:
-    raise SystemExit(0)
-with open("pyproject.toml", "rb") as f:
-    project = tomllib.load(f)["project"]
-print("\n".join(project["dependencies"] + project["optional-dependencies"]["dev"]))
-EOF
-)
-extras_log=$(mktemp)
-extras_pid=""
-if ((${#extras[@]})); then
-    python -m pip install --quiet --disable-pip-version-check "${extras[@]}" > "$extras_log" 2>&1 &
-    extras_pid=$!
-    trap 'kill "$extras_pid" 2> /dev/null || true' EXIT
-fi
+stage "0/10 the test venvs: resolved now, installed while cargo builds"
+resolve users dev
+resolve rllib dev-rllib
+venvs_log=$VENVS/provision.log
+(provision users && provision rllib) > "$venvs_log" 2>&1 &
+venvs_pid=$!
+trap 'kill "$venvs_pid" 2> /dev/null || true' EXIT
 
-stage "1/9 cargo fmt --check, clippy (with and without the renderer)"
+stage "1/10 cargo fmt --check, clippy (with and without the renderer)"
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo clippy -p finstab-core --no-default-features --all-targets --quiet -- -D warnings  # the core without the renderer
-stage "2/9 cargo doc (warnings are errors)"
+stage "2/10 cargo doc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --quiet
-stage "3/9 Rust tests of the workspace (cargo test --workspace; the examples are clippy's)"
+stage "3/10 Rust tests of the workspace (cargo test --workspace; the examples are clippy's)"
 cargo test --workspace --quiet --lib --bins --tests
 cargo test --workspace --quiet --doc
 # Short smokes of the safety soak (full run: --example soak, 1e7 steps) and of the criterion
 # benchmark of the core (full run: cargo bench -p finstab-core).
-stage "4/9 smoke of the safety soak"
+stage "4/10 smoke of the safety soak"
 cargo run --release --quiet -p finstab-core --example soak -- 200000 64
-stage "5/9 smoke of the criterion benchmark"
+stage "5/10 smoke of the criterion benchmark"
 cargo bench --quiet -p finstab-core --bench step -- --test > /dev/null
-stage "6/9 pip install -e .[dev] (the extension's release build and the test extras)"
-if [[ -n $extras_pid ]] && ! wait "$extras_pid"; then
-    cat "$extras_log" >&2
-    echo "test.sh: installing the test extras in the background failed (above)" >&2
+stage "6/10 the extension's wheel (release build), installed into both venvs"
+whl=$(wheel)
+if ! wait "$venvs_pid"; then
+    cat "$venvs_log" >&2
+    echo "test.sh: making the test venvs failed (above)" >&2
     exit 1
 fi
-python -m pip install --quiet --disable-pip-version-check -e ".[dev]"
-stage "7/9 pytest (the whole suite)"
-python -m pytest -q
+install_wheel users "$whl"
+install_wheel rllib "$whl"
+stage "7/10 pytest -m 'not rllib' (the users' venv: the whole suite but RLlib's)"
+inside users python -m pytest -q -m "not rllib"
+stage "8/10 pytest -m rllib (the RLlib venv)"
+inside rllib python -m pytest -q -m rllib
 # The manual (docs/, Sphinx + MyST, API reference from the docstrings): a warning — a broken
 # link or cross-reference, a public name without a docstring — fails the build.
-stage "8/9 the manual (sphinx -W)"
-python -m sphinx -W --keep-going -q -b html docs build/docs
-stage "9/9 all tests passed"
+stage "9/10 the manual (sphinx -W)"
+inside users python -m sphinx -W --keep-going -q -b html docs build/docs
+stage "10/10 all tests passed"

@@ -17,6 +17,20 @@ else:
     torch.set_num_threads(1)
 
 
+def pytest_collection_modifyitems(config: Any, items: list[Any]) -> None:
+    """Tests marked ``rllib`` need Ray, which the users' test venv does not have (Ray pins its
+    own Gymnasium): scripts/test.sh runs them in its RLlib venv; elsewhere they are skipped,
+    saying so."""
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is not None:
+        return
+    skip = pytest.mark.skip(reason="needs Ray RLlib (pip install '.[dev-rllib]'): scripts/test.sh runs it in its RLlib venv")
+    for item in items:
+        if "rllib" in item.keywords:
+            item.add_marker(skip)
+
+
 def busy_config() -> dict[str, Any]:
     """Short episodes, frequent obstacles, random seas and some capsizes: many autoresets."""
     return {

@@ -286,7 +286,8 @@ def test_torchrl_gym_wrapper_and_parallel_env(tmp_path) -> None:
 
 
 def _cleanrl_make_env(env_id: str, gamma: float = 0.99):
-    """CleanRL's ppo_continuous_action.py make_env, as it is for Gymnasium 1.x."""
+    """The make_env of CleanRL's ppo_continuous_action.py on its branch gym-v1.1 (commit
+    d32feb38, the one that runs on Gymnasium 1.x), with short episodes (max_episode_steps)."""
 
     def thunk():
         env = gym.make(env_id, max_episode_steps=30)
@@ -303,8 +304,9 @@ def _cleanrl_make_env(env_id: str, gamma: float = 0.99):
 
 
 def test_a_cleanrl_style_loop() -> None:
-    """CleanRL's loop: a SyncVectorEnv of wrapped single envs, the episode returns read from
-    RecordEpisodeStatistics' `episode` info with its `_episode` mask."""
+    """CleanRL's loop: a SyncVectorEnv (CleanRL's SameModelSyncVectorEnv is not on PyPI) of
+    wrapped single envs, the episode returns read from RecordEpisodeStatistics' `episode`
+    info with its `_episode` mask."""
     envs = gym.vector.SyncVectorEnv([_cleanrl_make_env(ID) for _ in range(2)])
     assert isinstance(envs.single_action_space, gym.spaces.Box)
     envs.reset(seed=1)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 import shlex
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,8 +32,14 @@ def test_pages_have_examples() -> None:
     assert len(PYTHON) >= 8 and len(SHELL) >= 5
 
 
+def _needs_ray(code: str) -> list[Any]:
+    """A block that imports Ray runs in the RLlib venv."""
+    return [pytest.mark.rllib] if re.search(r"^\s*(import|from) ray\b", code, flags=re.M) else []
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("page, index, code", PYTHON, ids=[f"{p}[{k}]" for p, k, _ in PYTHON])
+@pytest.mark.parametrize("page, index, code", [pytest.param(p, k, c, marks=_needs_ray(c)) for p, k, c in PYTHON],
+                         ids=[f"{p}[{k}]" for p, k, _ in PYTHON])
 def test_python_block_runs(page: str, index: int, code: str, tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)  # examples that write files write them here
     exec(compile(code, f"{page}[python {index}]", "exec"), {"__name__": "__docs__"})
@@ -90,31 +97,73 @@ def _pyproject_bound(package: str) -> str | None:
     return found.pop() if found else None
 
 
-def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
-    """docs/clients.md: every test it names exists; every test of tests/test_clients.py is
-    named; each "needs" is pyproject's own bound and the installed version satisfies it."""
-    import ast
-    from importlib import metadata
+def _requirements(*extras: str) -> list[str]:
+    """finstab's requirements with ``extras`` (scripts/requirements.py, which scripts/test.sh
+    makes its venvs from)."""
+    import importlib.util
 
-    from packaging.version import Version
+    spec = importlib.util.spec_from_file_location("_requirements", ROOT / "scripts" / "requirements.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return list(module.requirements(*extras))
 
+
+def _canon(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _client_rows() -> list[list[str]]:
     page = (ROOT / "docs" / "clients.md").read_text()
     rows = [line for line in page.splitlines() if line.startswith("| ") and not line.startswith("| client")]
     assert len(rows) >= 9
+    cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows]
+    return [c for c in cells if len(c) == 5]
+
+
+def _rllib_only() -> set[str]:
+    """The packages only the RLlib venv has (Ray's): their rows are checked there."""
+    from packaging.requirements import Requirement
+
+    def names(extra: str) -> set[str]:
+        return {_canon(Requirement(r).name) for r in _requirements(extra)}
+
+    return names("dev-rllib") - names("dev")
+
+
+def _check_last_run(package: str, last: str) -> None:
+    """A row's *last run* is the version this venv (CI's fresh one) has, or says that the row
+    was run by hand, and when."""
+    from importlib import metadata
+
+    if re.fullmatch(r"by hand, \d{4}-\d\d-\d\d(?: \(.*\))?", last):
+        return
+    installed = metadata.version(package)
+    assert last == installed, (
+        f"docs/clients.md: {package} last ran with {last}, this venv has {installed}: the suite runs on the "
+        "newest versions the bounds allow; once it passes, update the row's *last run*"
+    )
+
+
+def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
+    """docs/clients.md: every test it names exists; every test of tests/test_clients.py is
+    named; each "needs" is pyproject's own bound, and "last run" is the version this venv
+    has (the users' venv; Ray's rows are checked in the RLlib venv, below) or a dated run
+    by hand."""
+    import ast
+
     named: set[tuple[str, str]] = set()
-    for row in rows:
-        cells = [c.strip() for c in row.strip("|").split("|")]
-        if len(cells) != 5:
-            continue
+    rllib_only = _rllib_only()
+    for cells in _client_rows():
         _, needs, last, _, tests = cells
         refs = re.findall(r"`(test_\w+\.py)::(\w+)`", tests)
-        assert refs, row
+        assert refs or last.startswith("by hand"), cells
         named |= set(refs)
         if needs:
             package, bound = re.fullmatch(r"([\w.-]+) ≥ ([0-9.]+)", needs).groups()
             assert _pyproject_bound(package) == bound, f"{package}: page says ≥ {bound}"
-            assert Version(metadata.version(package)) >= Version(bound), package
-            assert re.fullmatch(r"[0-9][0-9.]*", last), row
+            if _canon(package) not in rllib_only:
+                _check_last_run(package, last)
     defined: dict[str, set[str]] = {}
     for file in {f for f, _ in named} | {"test_clients.py"}:
         tree = ast.parse((ROOT / "tests" / file).read_text())
@@ -123,6 +172,15 @@ def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
     assert not missing, f"docs/clients.md names tests that do not exist: {missing}"
     unnamed = sorted(t for t in defined["test_clients.py"] if t.startswith("test_") and ("test_clients.py", t) not in named)
     assert not unnamed, f"tests/test_clients.py tests missing from docs/clients.md: {unnamed}"
+
+
+@pytest.mark.rllib
+def test_the_client_matrix_ray_rows_name_the_rllib_venvs_versions() -> None:
+    rllib_only = _rllib_only()
+    rows = [c for c in _client_rows() if c[1] and _canon(c[1].split(" ")[0]) in rllib_only]
+    assert rows, "docs/clients.md has no Ray row"
+    for _, needs, last, _, _ in rows:
+        _check_last_run(needs.split(" ")[0], last)
 
 
 def test_the_docs_episode_figures_are_what_todays_code_draws() -> None:

@@ -19,8 +19,8 @@ import pytest
 # cluster of machines (read when ray is imported; the test cluster's nodes still join).
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-pytest.importorskip("ray.rllib")
-pytest.importorskip("stable_baselines3")
+# Every test here needs Ray: scripts/test.sh runs them in its RLlib venv (conftest.py).
+pytestmark = pytest.mark.rllib
 
 import gymnasium as gym  # noqa: E402
 

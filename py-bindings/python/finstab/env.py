@@ -156,9 +156,10 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     ``roll_rms_rad``, ``roll_std_rad``, ``passive_roll_rms_rad``, ``passive_roll_std_rad``,
     ``max_abs_roll_rad``, ``episode_length``, ``episode_return``, ``violation_steps``,
     ``max_violation_m``, ``clipped_steps``, ``fin_travel_rad``. Numbers are numpy scalars
-    of the vector env's dtypes (``float64``, ``int64``), flags read-only 0-d ``bool`` arrays (numpy's
+    of the vector env's dtypes (``float64``, ``int64``), flags 0-d ``bool`` arrays (numpy's
     ``bool_`` would batch as objects in Gymnasium's ``SyncVectorEnv``): what TorchRL's, SB3's
-    and Gymnasium's info readers take. Arrays are ``float64`` and ``bool``.
+    and Gymnasium's info readers take. Arrays are ``float64`` and ``bool``. Every array and
+    dict returned is new: nothing a later call returns shares it.
 
     ## Arguments
 

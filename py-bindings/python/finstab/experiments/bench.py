@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["main", "ppo_cycle", "render_rates", "report", "rllib_rates", "run"]
+__all__ = ["main", "ppo_cycle", "render_rates", "report", "rllib_rates", "rllib_report", "run"]
 
 BATCHES = (1, 16, 256, 1024, 4096)
 THREADS = (1, 2)
@@ -573,17 +573,23 @@ def report(res: dict[str, Any]) -> str:
         out.append(f"| 1-env Step round trip ≤ 150 µs median | {1e6 * first:.0f} µs | {'yes' if first <= 150e-6 else 'no'} |")
     rl = res.get("rllib")
     if rl:
-        out += ["", f"RLlib (Ray {rl['ray_version']}; every EnvRunner one native FinStabVectorEnv; PPO, observation filter on) "
-                "beside SB3's PPO rollout on FinStabVecEnv with the same envs:", "",
-                "| EnvRunners × envs | RLlib sampling env-steps/s | SB3 PPO rollout env-steps/s | RLlib / SB3 | RLlib PPO iteration | env's share of it |",
-                "|---|---|---|---|---|---|"]
-        for r in rl["rows"]:
-            out.append(f"| {r['env_runners']} × {r['envs_per_runner']} | {r['rllib_sample_steps_per_s']:,.0f} | "
-                       f"{r['sb3_rollout_steps_per_s']:,.0f} | {r['rllib_sample_steps_per_s'] / r['sb3_rollout_steps_per_s']:.2f}× | "
-                       f"{r['iteration_s']:.1f} s ({r['iteration_env_steps']} steps) | {100 * r['iteration_env_share']:.1f} % |")
+        out += rllib_report(rl)
     out += ["", f"Peak memory of the benchmark process: {res['peak_memory_mb']:.0f} MB; finstab envs' resident-set growth: "
             + ", ".join(f"{r['batch']} envs {r['memory_mb']:.1f} MB" for r in rows if r["env"] == ours and r["threads"] == threads[0] and r["memory_mb"] is not None)]
     return "\n".join(out)
+
+
+def rllib_report(rl: dict[str, Any]) -> list[str]:
+    """The report's lines of :func:`rllib_rates`' result."""
+    out = ["", f"RLlib (Ray {rl['ray_version']}; every EnvRunner one native FinStabVectorEnv; PPO, observation filter on) "
+           "beside SB3's PPO rollout on FinStabVecEnv with the same envs:", "",
+           "| EnvRunners × envs | RLlib sampling env-steps/s | SB3 PPO rollout env-steps/s | RLlib / SB3 | RLlib PPO iteration | env's share of it |",
+           "|---|---|---|---|---|---|"]
+    for r in rl["rows"]:
+        out.append(f"| {r['env_runners']} × {r['envs_per_runner']} | {r['rllib_sample_steps_per_s']:,.0f} | "
+                   f"{r['sb3_rollout_steps_per_s']:,.0f} | {r['rllib_sample_steps_per_s'] / r['sb3_rollout_steps_per_s']:.2f}× | "
+                   f"{r['iteration_s']:.1f} s ({r['iteration_env_steps']} steps) | {100 * r['iteration_env_share']:.1f} % |")
+    return out
 
 
 def main(quick: bool, as_json: str | None) -> int:

@@ -9,8 +9,9 @@
 #                             the venvs): fmt, clippy, the Rust unit tests, the wheel rebuilt
 #                             into the users' venv, and the pytest tests not marked slow or
 #                             rllib there, stopping at the first failure
-#   scripts/test.sh --lowest  the quick tier's pytest in a venv of the lowest versions
-#                             finstab's bounds allow (uv's --resolution lowest-direct)
+#   scripts/test.sh --lowest  the quick tier's pytest (and the RLlib tests not marked slow) in
+#                             venvs of the lowest versions finstab's bounds allow (uv's
+#                             --resolution lowest-direct): the bounds are true (≈ 10 min)
 #
 # The test venvs live outside the checkout, in $FINSTAB_TEST_VENVS (default
 # ${TMPDIR:-/tmp}/finstab-test-venvs), made with uv (installed with pip if missing):
@@ -82,29 +83,45 @@ inside() {
     PATH="$VENVS/$venv/bin:$PATH" VIRTUAL_ENV="$VENVS/$venv" "$@"
 }
 
-if [[ $mode != full ]]; then
-    venv=users
-    [[ $mode == lowest ]] && venv=lowest
-    if [[ $mode == lowest ]]; then
-        stage "1/4 the venv of the lowest versions the bounds allow"
-        resolve lowest dev --resolution lowest-direct
-        provision lowest
-    else
-        stage "1/4 cargo fmt --check, clippy"
-        cargo fmt --all -- --check
-        cargo clippy --workspace --all-targets --quiet -- -D warnings
-        if [[ ! -x $VENVS/users/bin/python ]]; then
-            resolve users dev
-            provision users
-        fi
+if [[ $mode == lowest ]]; then
+    # The lowest versions the bounds allow (uv's lowest-direct: each of finstab's own
+    # requirements at its bound, or at the lowest version that installs beside the others).
+    stage "1/4 the venvs of the lowest versions the bounds allow"
+    resolve lowest dev --resolution lowest-direct
+    resolve lowest-rllib dev-rllib --resolution lowest-direct
+    provision lowest
+    provision lowest-rllib
+    stage "2/4 the extension's wheel into both"
+    whl=$(wheel)
+    install_wheel lowest "$whl"
+    install_wheel lowest-rllib "$whl"
+    # The client matrix's "last run" names CI's venvs, not these.
+    stage "3/4 pytest -m 'not slow and not rllib' -x (the lowest venv)"
+    inside lowest python -m pytest -q -x -m "not slow and not rllib" \
+        --deselect tests/test_docs.py::test_the_client_matrix_last_run_is_this_venvs
+    stage "4/4 pytest -m 'rllib and not slow' -x (the lowest RLlib venv)"
+    mapfile -t rllib_files < <(grep -l "mark\.rllib" tests/test_*.py)
+    inside lowest-rllib python -m pytest -q -x -m "rllib and not slow" "${rllib_files[@]}" \
+        --deselect tests/test_docs.py::test_the_client_matrix_ray_rows_name_the_rllib_venvs_versions
+    stage "the lowest bounds passed"
+    exit 0
+fi
+
+if [[ $mode == quick ]]; then
+    stage "1/4 cargo fmt --check, clippy"
+    cargo fmt --all -- --check
+    cargo clippy --workspace --all-targets --quiet -- -D warnings
+    if [[ ! -x $VENVS/users/bin/python ]]; then
+        resolve users dev
+        provision users
     fi
     stage "2/4 Rust unit tests (cargo test --workspace --lib)"
     cargo test --workspace --lib --quiet
-    stage "3/4 the extension's wheel into the $venv venv"
-    install_wheel "$venv" "$(wheel)"
-    stage "4/4 pytest -m 'not slow and not rllib' -x (the $venv venv)"
-    inside "$venv" python -m pytest -q -x -m "not slow and not rllib"
-    stage "quick tier passed ($venv venv)"
+    stage "3/4 the extension's wheel into the users' venv"
+    install_wheel users "$(wheel)"
+    stage "4/4 pytest -m 'not slow and not rllib' -x (the users' venv)"
+    inside users python -m pytest -q -x -m "not slow and not rllib"
+    stage "quick tier passed"
     exit 0
 fi
 
@@ -143,7 +160,9 @@ install_wheel rllib "$whl"
 stage "7/10 pytest -m 'not rllib' (the users' venv: the whole suite but RLlib's)"
 inside users python -m pytest -q -m "not rllib"
 stage "8/10 pytest -m rllib (the RLlib venv)"
-inside rllib python -m pytest -q -m rllib
+# Only the files with tests marked rllib: the others import what this venv lacks.
+mapfile -t rllib_files < <(grep -l "mark\.rllib" tests/test_*.py)
+inside rllib python -m pytest -q -m rllib "${rllib_files[@]}"
 # The manual (docs/, Sphinx + MyST, API reference from the docstrings): a warning — a broken
 # link or cross-reference, a public name without a docstring — fails the build.
 stage "9/10 the manual (sphinx -W)"

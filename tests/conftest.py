@@ -31,6 +31,20 @@ def pytest_collection_modifyitems(config: Any, items: list[Any]) -> None:
             item.add_marker(skip)
 
 
+def requirements_module() -> Any:
+    """scripts/requirements.py (finstab's requirements with extras, which scripts/test.sh
+    makes its venvs from) as a module: ``requirements(*extras)``, ``extras``."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "requirements.py"
+    spec = importlib.util.spec_from_file_location("_requirements", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def busy_config() -> dict[str, Any]:
     """Short episodes, frequent obstacles, random seas and some capsizes: many autoresets."""
     return {

@@ -129,6 +129,9 @@ MISTAKES = [
     (["reproduce", "--out", "{d}/afile/paper"], "--out: cannot create {d}/afile/paper: {d}/afile is not a directory"),
     (["reproduce", "--seed", "-1"], "argument --seed: -1 is not a non-negative integer"),
     (["bench", "--json", "{d}/adir"], "--json: {d}/adir is a directory, not a file"),
+    (["bench", "--repeats", "2"], "--repeats: only with --signals"),
+    (["bench", "--signals", "--quick"], "--quick: not with --signals"),
+    (["bench", "--signals", "--repeats", "0"], "argument --repeats: 0 is not a positive integer"),
     # train
     (["train", "--algo", "dqn", "--out", "x"], "argument --algo: invalid choice: 'dqn'"),
     (TRAIN + ["--timesteps", "0"], "argument --timesteps: 0 is not a positive integer"),

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import requirements_module
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md"] + sorted((ROOT / "docs").rglob("*.md"))
@@ -97,18 +98,6 @@ def _pyproject_bound(package: str) -> str | None:
     return found.pop() if found else None
 
 
-def _requirements(*extras: str) -> list[str]:
-    """finstab's requirements with ``extras`` (scripts/requirements.py, which scripts/test.sh
-    makes its venvs from)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("_requirements", ROOT / "scripts" / "requirements.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return list(module.requirements(*extras))
-
-
 def _canon(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
@@ -126,7 +115,7 @@ def _rllib_only() -> set[str]:
     from packaging.requirements import Requirement
 
     def names(extra: str) -> set[str]:
-        return {_canon(Requirement(r).name) for r in _requirements(extra)}
+        return {_canon(Requirement(r).name) for r in requirements_module().requirements(extra)}
 
     return names("dev-rllib") - names("dev")
 
@@ -147,13 +136,10 @@ def _check_last_run(package: str, last: str) -> None:
 
 def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
     """docs/clients.md: every test it names exists; every test of tests/test_clients.py is
-    named; each "needs" is pyproject's own bound, and "last run" is the version this venv
-    has (the users' venv; Ray's rows are checked in the RLlib venv, below) or a dated run
-    by hand."""
+    named; each "needs" is pyproject's own bound."""
     import ast
 
     named: set[tuple[str, str]] = set()
-    rllib_only = _rllib_only()
     for cells in _client_rows():
         _, needs, last, _, tests = cells
         refs = re.findall(r"`(test_\w+\.py)::(\w+)`", tests)
@@ -162,8 +148,6 @@ def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
         if needs:
             package, bound = re.fullmatch(r"([\w.-]+) ≥ ([0-9.]+)", needs).groups()
             assert _pyproject_bound(package) == bound, f"{package}: page says ≥ {bound}"
-            if _canon(package) not in rllib_only:
-                _check_last_run(package, last)
     defined: dict[str, set[str]] = {}
     for file in {f for f, _ in named} | {"test_clients.py"}:
         tree = ast.parse((ROOT / "tests" / file).read_text())
@@ -172,6 +156,16 @@ def test_the_client_matrix_matches_the_tests_and_the_extras() -> None:
     assert not missing, f"docs/clients.md names tests that do not exist: {missing}"
     unnamed = sorted(t for t in defined["test_clients.py"] if t.startswith("test_") and ("test_clients.py", t) not in named)
     assert not unnamed, f"tests/test_clients.py tests missing from docs/clients.md: {unnamed}"
+
+
+def test_the_client_matrix_last_run_is_this_venvs() -> None:
+    """docs/clients.md: each row's "last run" is the version this venv has (the users' venv,
+    made anew by every full run; Ray's rows are checked in the RLlib venv, below), or a dated
+    run by hand. (scripts/test.sh --lowest leaves it out: that venv is not CI's.)"""
+    rllib_only = _rllib_only()
+    for _, needs, last, _, _ in _client_rows():
+        if needs and _canon(needs.split(" ")[0]) not in rllib_only:
+            _check_last_run(needs.split(" ")[0], last)
 
 
 @pytest.mark.rllib

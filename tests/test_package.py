@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import finstab
-from conftest import run_with_only_extras
+from conftest import requirements_module, run_with_only_extras
 from finstab import _core
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,21 +71,27 @@ def test_console_script() -> None:
 
 
 def _extras() -> dict[str, set[str]]:
-    """pyproject.toml's extras: the distribution names each one requires."""
-    tomllib = pytest.importorskip("tomllib")
+    """pyproject.toml's extras: the distribution names each one requires, its references to
+    finstab's own extras expanded (scripts/requirements.py)."""
+    pytest.importorskip("tomllib")
     from packaging.requirements import Requirement
 
-    with open(ROOT / "pyproject.toml", "rb") as f:
-        extras = tomllib.load(f)["project"]["optional-dependencies"]
-    return {k: {re.sub(r"[-_.]+", "-", Requirement(r).name).lower() for r in v} for k, v in extras.items()}
+    module = requirements_module()
+    return {k: {re.sub(r"[-_.]+", "-", Requirement(r).name).lower() for r in module.requirements(k)}
+            for k in module.extras}
 
 
-def test_dev_installs_every_extra() -> None:
-    """`dev`, the test extra, installs what every other extra does, so that the suite can run
-    each extra's commands."""
+def test_the_test_venvs_install_every_extra() -> None:
+    """`dev` (the users' test venv) installs what every extra but `rllib` does, and no Ray
+    (whose Gymnasium pin would decide what the suite runs on); `dev-rllib` (the RLlib venv)
+    what `rllib` does: so that the suite can run each extra's commands."""
     extras = _extras()
     for name, reqs in extras.items():
+        if name in ("rllib", "dev-rllib"):
+            continue
         assert reqs <= extras["dev"], f"dev lacks {sorted(reqs - extras['dev'])} of the {name} extra"
+    assert "ray" not in extras["dev"]
+    assert extras["rllib"] <= extras["dev-rllib"]
 
 
 def _block(page: str, needle: str) -> str:

@@ -20,8 +20,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils import passive_env_checker
 from gymnasium.utils.env_checker import check_env
-from gymnasium.utils.passive_env_checker import data_shares_objects
 
 from finstab import FinStabEnv, FinStabVectorEnv
 from finstab.sb3 import FinStabVecEnv
@@ -83,9 +83,11 @@ def assert_nothing_shared(calls: list[tuple[str, Any]]) -> None:
         a2 = [(p, o) for p, o in m2 if isinstance(o, np.ndarray) and o.dtype != object]
         for (p1, x), (p2, y) in itertools.product(a1, a2):
             assert not np.shares_memory(x, y), f"{n1}{p1} shares memory with {n2}{p2}"
-    # Gymnasium's own walk, on what it walks (observations and infos).
-    for (n1, r1), (n2, r2) in itertools.combinations(calls, 2):
-        assert not data_shares_objects(r1, r2), f"{n1} and {n2} share an object (Gymnasium)"
+    # Gymnasium's own walk, on what it walks (observations and infos), where it has one (1.4).
+    shares = getattr(passive_env_checker, "data_shares_objects", None)
+    if shares is not None:
+        for (n1, r1), (n2, r2) in itertools.combinations(calls, 2):
+            assert not shares(r1, r2), f"{n1} and {n2} share an object (Gymnasium)"
 
 
 def _single_calls(env: FinStabEnv) -> list[tuple[str, Any]]:

@@ -18,7 +18,7 @@ PKG = Path(__file__).resolve().parents[1] / "py-bindings" / "python"
 def test_stubtest_core() -> None:
     env = dict(os.environ, MYPYPATH=str(PKG))
     r = subprocess.run(
-        [sys.executable, "-m", "mypy.stubtest", "finstab._core"],
+        [sys.executable, "-m", "mypy.stubtest", "--mypy-config-file", str(PKG.parents[1] / "pyproject.toml"), "finstab._core"],
         capture_output=True,
         text=True,
         env=env,

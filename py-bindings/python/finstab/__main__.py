@@ -10,7 +10,8 @@ flags).
 - ``reproduce --out DIR [--quick]``: the paper's figures and tables regenerated on our model
   (see ``finstab.experiments.paper``).
 - ``bench [--quick] [--json FILE]``: env-steps/s against the comparators, in the same process
-  (see ``finstab.experiments.bench``).
+  (see ``finstab.experiments.bench``); ``bench --signals``: the latency of Ctrl-C and SIGTERM
+  (``finstab.experiments.signals``).
 - ``train --algo {ppo,sac,td3,ppo_lstm} [--timesteps N] [--config PRESET] --out DIR [--seed S]``: an
   SB3 agent with the hyperparameters of ``finstab/data/hyperparams/ALGO.yml`` (see ``finstab.rl``;
   ``ppo_lstm``: sb3-contrib's ``RecurrentPPO``; ``-i MODEL.zip`` continues a saved model);
@@ -204,6 +205,10 @@ def build_parser() -> argparse.ArgumentParser:
     bq = sub.add_parser("bench", help="speed against Gymnasium, SB3 and EnvPool environments")
     bq.add_argument("--quick", action="store_true", help="a short smoke (for CI)")
     bq.add_argument("--json", default=None, help="also write the raw results to FILE ('-': stdout)")
+    bq.add_argument("--signals", action="store_true",
+                    help="instead: how soon Ctrl-C and SIGTERM take effect (long calls, the CLI, a remote call, "
+                         "serve), against their 1 s target")
+    bq.add_argument("--repeats", type=positive_int, default=None, help="--signals: runs of each scenario (default 3)")
     t = sub.add_parser("train", help="train an SB3 agent (or an RLlib one: --backend rllib)")
     t.add_argument("--algo", required=True, choices=("ppo", "sac", "td3", "ppo_lstm"),
                    help="ppo_lstm: sb3-contrib's RecurrentPPO (an LSTM policy; sb3 backend only)")
@@ -632,6 +637,15 @@ def main(argv: list[str] | None = None) -> int:
     if cmd == "bench":
         if args.json is not None and args.json != "-":
             _check(q, "--json", check_output_file, args.json)
+        if args.signals:
+            for flag, given in (("--quick", args.quick), ("--json", args.json is not None)):
+                if given:
+                    q.error(f"{flag}: not with --signals")
+            from finstab.experiments.signals import main as signals_main
+
+            return signals_main(3 if args.repeats is None else args.repeats)
+        if args.repeats is not None:
+            q.error("--repeats: only with --signals")
         from finstab.experiments.bench import main as bench_main
 
         return bench_main(args.quick, args.json)

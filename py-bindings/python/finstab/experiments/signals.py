@@ -130,6 +130,23 @@ def spawn(args: list[str], **kwargs: Any) -> subprocess.Popen[str]:
         return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
 
 
+def _reap(p: subprocess.Popen[str]) -> None:
+    """Kills ``p`` if it still runs, and waits for it."""
+    if p.poll() is None:
+        p.kill()
+        p.communicate()
+
+
+def _signal_and_wait(p: subprocess.Popen[str], sig: int = signal.SIGINT) -> tuple[str, str]:
+    """Sends ``sig`` to ``p``, waits for its end (bounded) and returns its output; a ``p``
+    still running when this raises is killed."""
+    try:
+        p.send_signal(sig)
+        return p.communicate(timeout=DEADLINE_S)
+    finally:
+        _reap(p)
+
+
 def _threads(pid: int) -> set[str]:
     names = set()
     for t in Path(f"/proc/{pid}/task").glob("*/comm"):
@@ -173,12 +190,10 @@ def interrupt(args: list[str], ready: str | None, deadline_s: float = DEADLINE_S
             time.sleep(0.02)
         time.sleep(into_s)
         t_sig = time.monotonic()
-        p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=deadline_s)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
+    except BaseException:
+        _reap(p)
+        raise
+    out, err = _signal_and_wait(p)
     return subprocess.CompletedProcess(args, p.returncode, out, err), t_sig
 
 
@@ -295,12 +310,9 @@ def ctrl_c_remote_wait() -> dict[str, Any]:
         c.stdin.flush()
         _wait(lambda: request_pending(port), "the step's request to reach the stopped server")
         sent = time.monotonic()
-        c.send_signal(signal.SIGINT)
-        out, err = c.communicate(timeout=DEADLINE_S)
+        out, err = _signal_and_wait(c)
     finally:
-        if c.poll() is None:
-            c.kill()
-            c.communicate()
+        _reap(c)
         stop(p)
     lines = out.split("\n")
     interrupted = lines[0].startswith("interrupted")
@@ -324,14 +336,11 @@ def serve_stop(sig: int) -> dict[str, Any]:
         env.reset(seed=0)
         env.step(np.zeros((2, 2)))
         t0 = time.monotonic()
-        p.send_signal(sig)
-        _, err = p.communicate(timeout=DEADLINE_S)
+        _, err = _signal_and_wait(p, sig)
         return {"returncode": p.returncode, "latency_s": time.monotonic() - t0,
                 "last_line": (err.strip().splitlines() or [""])[-1]}
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
+        _reap(p)
         env.close()
 
 

@@ -64,64 +64,64 @@ impl Simd {
 /// Hot integrator state of `L` envs (struct of arrays).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub(crate) struct Block<const L: usize> {
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub roll: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub rate: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub proll: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub prate: [f64; L],
     /// Actual pair angles at the start of the step (updated to its end).
-    #[serde(with = "crate::engine::snapshot::lane_pairs")]
+    #[serde(with = "crate::serde_lanes::lane_pairs")]
     pub fin: [[f64; L]; 2],
     /// Pair angles at the start of the current step.
-    #[serde(with = "crate::engine::snapshot::lane_pairs")]
+    #[serde(with = "crate::serde_lanes::lane_pairs")]
     pub fin_prev: [[f64; L]; 2],
     /// Commands of the current step.
-    #[serde(with = "crate::engine::snapshot::lane_pairs")]
+    #[serde(with = "crate::serde_lanes::lane_pairs")]
     pub cmd: [[f64; L]; 2],
     /// α_m now.
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub alpha: [f64; L],
     /// f now, and its phasor and rotation.
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub unc: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub unc_re: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub unc_im: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub unc_rot_re: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub unc_rot_im: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub inv_i: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub b1: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub b2: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub c1: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub c2: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub c3: [f64; L],
     /// Pair moment per rad of effective angle, N·m/rad.
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub gain: [f64; L],
     /// l_f / v, s.
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub lv: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub stall: [f64; L],
     /// Ship speed, m/s (observation only).
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub speed: [f64; L],
     /// Fin rate limit, rad/s (0 for unlimited lanes, whose `unlimited` is set).
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub rate_lim: [f64; L],
-    #[serde(with = "crate::engine::snapshot::lane")]
+    #[serde(with = "crate::serde_lanes::lane")]
     pub unlimited: [bool; L],
 }
 

@@ -73,6 +73,7 @@ pub mod obstacles;
 #[cfg(feature = "render")]
 pub mod render;
 pub mod sampled;
+mod serde_lanes;
 pub mod shield;
 pub mod ship;
 pub mod waves;

@@ -1,182 +1,25 @@
-//! `CoreBatch`: the handle every Python front end holds on a [`BatchEnv`].
+//! `CoreBatch`: the one handle every Python front end holds on a batch, in this process
+//! (a [`BatchEnv`]) or in a world on a finstab server (a [`World`] of
+//! [`finstab_server::client`]): the same methods, the same results bit for bit. Snapshots,
+//! rendering, `episode_params` and `encounter` need the state itself, so a batch on a server
+//! does not serve them (`NotImplementedError`).
 
 use numpy::ndarray::{Array1, Array2, Array4};
-use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray4, PyArrayDescrMethods, PyReadonlyArray1,
-    PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods,
-};
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1};
+use pyo3::exceptions::{PyNotImplementedError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::pybacked::PyBackedBytes;
-use pyo3::types::{PyBool, PyByteArray, PyBytes, PyDict, PyInt, PyList, PyTuple};
+use pyo3::types::{PyByteArray, PyBytes, PyDict};
 
 use finstab_core::{
-    AutoresetMode, BatchEnv, EnvError, Seeds, Snapshot, ACT_DIM, MAX_ENVS, MAX_THREADS,
+    AutoresetMode, BatchEnv, Config, EnvError, Snapshot, ACT_DIM, MAX_ENVS, MAX_THREADS,
 };
+use finstab_server::client::{Connect, World};
 
+use crate::args::{int_arg, parse_seeds, type_name, ActionArray};
 use crate::config::parse_configs;
-use crate::guard::{env_err, unguarded_call, Exclusive, Guard};
-use crate::info::{batch_vector_info, params_schema, record_dict, step_info_dict};
-
-/// Actions from Python: a float64 or float32 numpy array (float32, the action space's dtype,
-/// widens to f64 exactly: the same values as converting it in numpy first).
-pub(crate) enum ActionArray<'py> {
-    /// float64.
-    F64(PyReadonlyArrayDyn<'py, f64>),
-    /// float32.
-    F32(PyReadonlyArrayDyn<'py, f32>),
-}
-
-impl<'a, 'py> FromPyObject<'a, 'py> for ActionArray<'py> {
-    type Error = PyErr;
-
-    // The dtype is looked at first: a failed typed extraction builds an error message,
-    // which costs more than a step of one env.
-    fn extract(obj: Borrowed<'a, 'py, PyAny>) -> PyResult<Self> {
-        let py = obj.py();
-        if let Ok(arr) = obj.cast::<PyUntypedArray>() {
-            if !arr.is_aligned() {
-                // ndarray reads only aligned data: read an aligned copy (numpy's `copy`).
-                let copy = arr.call_method0("copy")?;
-                if copy.cast::<PyUntypedArray>().is_ok_and(|c| c.is_aligned()) {
-                    return ActionArray::extract(copy.as_borrowed());
-                }
-                return Err(PyTypeError::new_err("expected an aligned array"));
-            }
-            let dt = arr.dtype();
-            if dt.is_equiv_to(&numpy::dtype::<f64>(py)) {
-                return Ok(ActionArray::F64(obj.extract()?));
-            }
-            if dt.is_equiv_to(&numpy::dtype::<f32>(py)) {
-                return Ok(ActionArray::F32(obj.extract()?));
-            }
-            return Err(PyTypeError::new_err(format!(
-                "expected a float64 or float32 array, got dtype {dt}"
-            )));
-        }
-        Err(PyTypeError::new_err(format!(
-            "expected a float64 or float32 numpy array, got {}",
-            type_name(&obj.to_owned())
-        )))
-    }
-}
-
-impl ActionArray<'_> {
-    /// The values in C order, if the array has shape `shape` (else a ValueError naming
-    /// `what` and both shapes).
-    pub(crate) fn values(&self, shape: &[usize], what: &str) -> PyResult<Vec<f64>> {
-        let got = match self {
-            ActionArray::F64(a) => a.shape().to_vec(),
-            ActionArray::F32(a) => a.shape().to_vec(),
-        };
-        if got != shape {
-            let want = match shape {
-                [d] => format!("({d},)"),
-                _ => format!(
-                    "({})",
-                    shape
-                        .iter()
-                        .map(usize::to_string)
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ),
-            };
-            return Err(PyValueError::new_err(format!(
-                "{what}: expected shape {want}, got {got:?}"
-            )));
-        }
-        Ok(match self {
-            ActionArray::F64(a) => match a.as_slice() {
-                Ok(s) => s.to_vec(),
-                Err(_) => a.as_array().iter().copied().collect(),
-            },
-            ActionArray::F32(a) => match a.as_slice() {
-                Ok(s) => s.iter().map(|&x| f64::from(x)).collect(),
-                Err(_) => a.as_array().iter().map(|&x| f64::from(x)).collect(),
-            },
-        })
-    }
-}
-
-/// Seeds from Python: None, an int (env i gets seed + i) or a list of int-or-None.
-pub(crate) enum PySeeds {
-    Continue,
-    Base(u64),
-    PerEnv(Vec<Option<u64>>),
-}
-
-fn type_name(v: &Bound<'_, PyAny>) -> String {
-    v.get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_else(|_| "?".into())
-}
-
-/// An integer argument in `[lo, hi]`: a `TypeError` for a non-integer (bools included), a
-/// `ValueError` naming the argument and the range for any integer outside it, however large.
-pub(crate) fn int_arg(v: &Bound<'_, PyAny>, what: &str, lo: i128, hi: i128) -> PyResult<i128> {
-    let is_int = v.is_instance_of::<PyInt>() || v.hasattr("__index__")?;
-    if v.is_instance_of::<PyBool>() || !is_int {
-        return Err(PyTypeError::new_err(format!(
-            "{what}: expected an int, got {}",
-            type_name(v)
-        )));
-    }
-    let out_of_range = || {
-        PyValueError::new_err(format!(
-            "{what}: {} is outside the valid range [{lo}, {hi}]",
-            v.str().map(|s| s.to_string()).unwrap_or_default()
-        ))
-    };
-    let i: i128 = v.extract().map_err(|_| out_of_range())?;
-    if i < lo || i > hi {
-        return Err(out_of_range());
-    }
-    Ok(i)
-}
-
-/// A seed: an integer in [0, 2**64) (TypeError / ValueError naming `what` otherwise).
-pub(crate) fn seed_arg(v: &Bound<'_, PyAny>, what: &str) -> PyResult<u64> {
-    if v.is_instance_of::<PyBool>() || !(v.is_instance_of::<PyInt>() || v.hasattr("__index__")?) {
-        return Err(PyTypeError::new_err(format!(
-            "{what}: expected an int or None, got {}",
-            type_name(v)
-        )));
-    }
-    let i = int_arg(v, what, 0, i128::from(u64::MAX)).map_err(|_| {
-        PyValueError::new_err(format!(
-            "{what}: {} is not a seed (an integer in [0, 2**64))",
-            v.str().map(|s| s.to_string()).unwrap_or_default()
-        ))
-    })?;
-    Ok(i as u64)
-}
-
-/// Reads `seed` (None, an int, or a list or tuple of int-or-None), naming it in errors.
-pub(crate) fn parse_seeds(seed: Option<&Bound<'_, PyAny>>) -> PyResult<PySeeds> {
-    let Some(s) = seed else {
-        return Ok(PySeeds::Continue);
-    };
-    if s.is_none() {
-        return Ok(PySeeds::Continue);
-    }
-    if let Ok(list) = s.cast::<PyList>() {
-        let mut out = Vec::with_capacity(list.len());
-        for (i, item) in list.iter().enumerate() {
-            out.push(if item.is_none() {
-                None
-            } else {
-                Some(seed_arg(&item, &format!("seed[{i}]"))?)
-            });
-        }
-        return Ok(PySeeds::PerEnv(out));
-    }
-    if let Ok(t) = s.cast::<PyTuple>() {
-        let l = PyList::new(s.py(), t.iter())?;
-        return parse_seeds(Some(l.as_any()));
-    }
-    Ok(PySeeds::Base(seed_arg(s, "seed")?))
-}
+use crate::guard::{client_err, env_err, python_signals, unguarded_call, Exclusive, Guard};
+use crate::info::{batch_vector_info, params_schema, record_dict, step_info_dict, Source};
 
 /// A snapshot of a batch's whole state (`CoreBatch.get_state`), to put back with
 /// `set_state` into that batch or one built the same way, in this process or another: it
@@ -297,17 +140,28 @@ impl CoreState {
     }
 }
 
-/// A batch of finstab environments stepped in Rust (the handle the Python classes hold).
+/// A batch of finstab environments (the handle the Python classes hold): in this process,
+/// or, built with `address`, in a world on a finstab server.
 ///
 /// Its state is [`Exclusive`]: a call from a second thread while one runs (the GIL released)
 /// raises the `RuntimeError` that names the front end (`owner`) and the concurrent use.
 #[pyclass(module = "finstab._core", frozen)]
 pub(crate) struct CoreBatch {
-    state: Exclusive<BatchState>,
+    state: Exclusive<Backend>,
 }
 
-/// What a [`CoreBatch`] holds.
-struct BatchState {
+/// Where a [`CoreBatch`]'s envs run. (One per batch object, moved never: the variants'
+/// sizes do not matter.)
+#[allow(clippy::large_enum_variant)]
+enum Backend {
+    /// In this process.
+    Local(Local),
+    /// In a world on a server.
+    Remote(Remote),
+}
+
+/// A batch in this process.
+struct Local {
     /// None once closed.
     env: Option<BatchEnv>,
     guard: Guard,
@@ -315,54 +169,46 @@ struct BatchState {
     renderers: Vec<finstab_core::render::Renderer>,
 }
 
+/// A batch in a world on a server.
+struct Remote {
+    world: World,
+    /// The threads asked for (the server decides: its `threads` setting).
+    num_threads: usize,
+}
+
 fn closed_err() -> PyErr {
     PyRuntimeError::new_err("this batch is closed: create a new one")
 }
 
+fn not_served(what: &str) -> PyErr {
+    PyNotImplementedError::new_err(format!(
+        "{what}: not available on a batch that runs on a server (the protocol carries \
+         actions and observations only); run the env in-process for it"
+    ))
+}
+
 impl CoreBatch {
     /// A handle on `env` (None: closed) for the front end `owner`.
-    fn with_env(owner: &str, env: Option<BatchEnv>) -> Self {
+    fn local(owner: &str, env: Option<BatchEnv>) -> Self {
+        let local = Local {
+            env,
+            guard: Guard::default(),
+            renderers: Vec::new(),
+        };
         CoreBatch {
-            state: Exclusive::new(
-                owner,
-                "env",
-                BatchState {
-                    env,
-                    guard: Guard::default(),
-                    renderers: Vec::new(),
-                },
-            ),
+            state: Exclusive::new(owner, "env", Backend::Local(local)),
         }
     }
 
     /// The state, or the error of a concurrent call from another thread.
-    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, BatchState>> {
+    fn lock(&self) -> PyResult<std::sync::MutexGuard<'_, Backend>> {
         self.state.lock()
     }
 }
 
-impl BatchState {
+impl Local {
     fn env(&self) -> PyResult<&BatchEnv> {
         self.env.as_ref().ok_or_else(closed_err)
-    }
-
-    fn check_env_index(&self, i: usize) -> PyResult<()> {
-        let n = self.env()?.num_envs();
-        if i >= n {
-            return Err(PyValueError::new_err(format!(
-                "index: {i} is out of range for {n} envs"
-            )));
-        }
-        Ok(())
-    }
-
-    fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let env = self.env()?;
-        let n = env.num_envs();
-        let d = env.obs_dim();
-        let a = Array2::from_shape_vec((n, d), env.observations().to_vec())
-            .unwrap_or_else(|_| Array2::zeros((n, d)));
-        Ok(a.into_pyarray(py))
     }
 
     /// Runs `f` on the batch under the guard (refused when closed or poisoned).
@@ -376,6 +222,81 @@ impl BatchState {
     }
 }
 
+impl Backend {
+    /// What the envs hold after the last call (refused once closed).
+    fn view(&self) -> PyResult<&dyn Source> {
+        match self {
+            Backend::Local(l) => Ok(l.env()?),
+            Backend::Remote(r) if r.world.closed() => Err(closed_err()),
+            Backend::Remote(r) => Ok(r.world.last()),
+        }
+    }
+
+    fn num_envs(&self) -> PyResult<usize> {
+        Ok(self.view()?.num_envs())
+    }
+
+    /// The configuration of env `i`.
+    fn config(&self, i: usize) -> PyResult<&Config> {
+        let n = self.num_envs()?;
+        if i >= n {
+            return Err(PyValueError::new_err(format!(
+                "index: {i} is out of range for {n} envs"
+            )));
+        }
+        Ok(match self {
+            Backend::Local(l) => l.env()?.config(i),
+            Backend::Remote(r) => r.world.config(i),
+        })
+    }
+
+    /// The in-process batch, for what needs its state (`what` names the call).
+    fn local(&mut self, what: &str) -> PyResult<&mut Local> {
+        match self {
+            Backend::Local(l) => Ok(l),
+            Backend::Remote(_) => Err(not_served(what)),
+        }
+    }
+
+    fn obs_array<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let v = self.view()?;
+        let (n, obs) = (v.num_envs(), v.observations());
+        let d = obs.len() / n.max(1);
+        let a = Array2::from_shape_vec((n, d), obs.to_vec())
+            .map_err(|e| PyRuntimeError::new_err(format!("observation: {e}")))?;
+        Ok(a.into_pyarray(py))
+    }
+
+    /// Steps every env with `a` (n × 2, row-major).
+    fn step(&mut self, py: Python<'_>, a: Vec<f64>) -> PyResult<()> {
+        match self {
+            Backend::Local(l) => l.call(py, move |env| env.step(&a)),
+            Backend::Remote(r) => {
+                let world = &mut r.world;
+                py.detach(|| world.step(a, &mut python_signals))
+                    .map_err(client_err)
+            }
+        }
+    }
+}
+
+/// The environments of `configs` and `index`, as [`CoreBatch::new`] reads them: at most
+/// `MAX_ENVS`.
+fn env_index(configs: &[String], index: Option<PyReadonlyArray1<'_, u32>>) -> PyResult<Vec<u32>> {
+    let n = index
+        .as_ref()
+        .map_or(configs.len(), |ix| ix.as_array().len());
+    if n > MAX_ENVS {
+        return Err(PyValueError::new_err(format!(
+            "num_envs: {n} envs is more than the limit of {MAX_ENVS}"
+        )));
+    }
+    Ok(match index {
+        Some(ix) => ix.as_array().iter().copied().collect(),
+        None => (0..configs.len() as u32).collect(),
+    })
+}
+
 #[pymethods]
 impl CoreBatch {
     /// `configs`: JSON texts (complete configurations, or overrides of the preset named by
@@ -384,8 +305,15 @@ impl CoreBatch {
     /// "disabled". `num_threads`: 0 = one per core, 1 = the calling thread, at most
     /// `MAX_THREADS`. At most `MAX_ENVS` envs. `owner`: the front end's class name, which
     /// errors name (default `CoreBatch`).
+    ///
+    /// With `address` (`HOST:PORT`, or `https://HOST:PORT` for TLS with the CA certificate
+    /// file `tls_ca`) the batch is a world created and joined on the finstab server there.
+    /// `token`: the server's token. `per_step`: request the per-step info signals too.
+    /// `timeout_s`: how long to wait for an answer, s (0 < `timeout_s` ≤ 1e9; default 60).
+    /// `num_threads` is then only recorded (the server decides).
     #[new]
-    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=None, index=None, *, owner="CoreBatch"))]
+    #[pyo3(signature = (configs, autoreset_mode="next_step", num_threads=None, index=None, *, owner="CoreBatch", address=None, token=None, per_step=true, tls_ca=None, timeout_s=60.0))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         configs: Vec<String>,
@@ -393,107 +321,156 @@ impl CoreBatch {
         num_threads: Option<&Bound<'_, PyAny>>,
         index: Option<PyReadonlyArray1<'_, u32>>,
         owner: &str,
+        address: Option<String>,
+        token: Option<String>,
+        per_step: bool,
+        tls_ca: Option<String>,
+        timeout_s: f64,
     ) -> PyResult<Self> {
         let mode = AutoresetMode::parse(autoreset_mode).map_err(env_err)?;
         let threads = match num_threads {
             Some(t) => int_arg(t, "num_threads", 0, MAX_THREADS as i128)? as usize,
             None => 0,
         };
-        let index: Vec<u32> = match index {
-            Some(ix) => {
-                if ix.len() > MAX_ENVS {
-                    return Err(PyValueError::new_err(format!(
-                        "num_envs: {} envs is more than the limit of {MAX_ENVS}",
-                        ix.len()
-                    )));
-                }
-                ix.as_array().iter().copied().collect()
-            }
-            None => {
-                if configs.len() > MAX_ENVS {
-                    return Err(PyValueError::new_err(format!(
-                        "num_envs: {} envs is more than the limit of {MAX_ENVS}",
-                        configs.len()
-                    )));
-                }
-                (0..configs.len() as u32).collect()
-            }
+        let Some(address) = address else {
+            let index = env_index(&configs, index)?;
+            let cfgs = parse_configs(&configs)?;
+            let env = unguarded_call(py, "core", || {
+                let mut env =
+                    BatchEnv::with_shared_configs(&cfgs, &index, mode, threads).map_err(env_err)?;
+                // Residual control's reference controller, computed in Rust inside each step.
+                finstab_baselines::residual::attach(&mut env).map_err(env_err)?;
+                Ok(env)
+            })?;
+            return Ok(CoreBatch::local(owner, Some(env)));
         };
+        let connect = Connect {
+            address,
+            token,
+            tls_ca,
+            timeout_s,
+        };
+        connect.check_timeout().map_err(client_err)?;
+        let index = env_index(&configs, index)?;
         let cfgs = parse_configs(&configs)?;
-        let env = unguarded_call(py, "core", || {
-            let mut env =
-                BatchEnv::with_shared_configs(&cfgs, &index, mode, threads).map_err(env_err)?;
-            // Residual control's reference controller, computed in Rust inside each step.
-            finstab_baselines::residual::attach(&mut env).map_err(env_err)?;
-            Ok(env)
-        })?;
-        Ok(CoreBatch::with_env(owner, Some(env)))
+        let world = py
+            .detach(|| World::create(&connect, cfgs, index, mode, per_step, &mut python_signals))
+            .map_err(client_err)?;
+        let remote = Remote {
+            world,
+            num_threads: threads,
+        };
+        Ok(CoreBatch {
+            state: Exclusive::new(owner, "env", Backend::Remote(remote)),
+        })
+    }
+
+    /// The server's address, or None for a batch in this process.
+    #[getter]
+    fn address(&self) -> PyResult<Option<String>> {
+        Ok(match &*self.lock()? {
+            Backend::Local(_) => None,
+            Backend::Remote(r) => Some(r.world.address().to_string()),
+        })
+    }
+
+    /// The world's name on the server, or None for a batch in this process.
+    #[getter]
+    fn world_name(&self) -> PyResult<Option<String>> {
+        Ok(match &*self.lock()? {
+            Backend::Local(_) => None,
+            Backend::Remote(r) => Some(r.world.name().to_string()),
+        })
     }
 
     /// Number of envs.
     #[getter]
     fn num_envs(&self) -> PyResult<usize> {
-        let st = self.lock()?;
-        Ok(st.env()?.num_envs())
+        self.lock()?.num_envs()
     }
 
     /// Truncation length, steps.
     #[getter]
     fn max_episode_steps(&self) -> PyResult<u64> {
-        let st = self.lock()?;
-        Ok(st.env()?.max_episode_steps())
+        Ok(match &*self.lock()? {
+            Backend::Local(l) => l.env()?.max_episode_steps(),
+            Backend::Remote(r) => r.world.config(0).episode_steps(),
+        })
     }
 
     /// The autoreset mode ("next_step", "same_step" or "disabled").
     #[getter]
     fn autoreset_mode(&self) -> PyResult<&'static str> {
-        let st = self.lock()?;
-        Ok(st.env()?.autoreset_mode().name())
+        Ok(match &*self.lock()? {
+            Backend::Local(l) => l.env()?.autoreset_mode().name(),
+            Backend::Remote(r) => r.world.autoreset_mode().name(),
+        })
     }
 
-    /// Worker threads.
+    /// Worker threads (on a server: the threads asked for; the server decides).
     #[getter]
     fn num_threads(&self) -> PyResult<usize> {
-        let st = self.lock()?;
-        Ok(st.env()?.num_threads())
+        Ok(match &*self.lock()? {
+            Backend::Local(l) => l.env()?.num_threads(),
+            Backend::Remote(r) => r.num_threads,
+        })
     }
 
     /// Sets the worker threads (0 = one per core, at most `MAX_THREADS`). Results do not
-    /// depend on it.
+    /// depend on it. On a server it is only recorded.
     #[setter]
     fn set_num_threads(&self, py: Python<'_>, n: &Bound<'_, PyAny>) -> PyResult<()> {
         let mut st = self.lock()?;
         let n = int_arg(n, "num_threads", 0, MAX_THREADS as i128)? as usize;
-        st.call(py, move |env| env.set_num_threads(n))
+        match &mut *st {
+            Backend::Local(l) => l.call(py, move |env| env.set_num_threads(n)),
+            Backend::Remote(r) => {
+                r.num_threads = n;
+                Ok(())
+            }
+        }
     }
 
     /// Whether `close` was called.
     #[getter]
     fn closed(&self) -> PyResult<bool> {
-        Ok(self.lock()?.env.is_none())
+        Ok(match &*self.lock()? {
+            Backend::Local(l) => l.env.is_none(),
+            Backend::Remote(r) => r.world.closed(),
+        })
     }
 
-    /// Frees the batch (its memory and threads). Every later call but `close` and `closed`
-    /// raises; closing twice is fine.
-    fn close(&self) -> PyResult<()> {
-        let mut st = self.lock()?;
-        st.env = None;
-        st.renderers.clear();
-        Ok(())
+    /// Frees the batch (its memory and threads; on a server, destroys the world and closes
+    /// the stream, waiting at most 2 s for the server, which frees the world anyway). Every
+    /// later call but `close` and `closed` raises; closing twice is fine. Only an interrupt
+    /// (Ctrl-C) is raised.
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        match &mut *self.lock()? {
+            Backend::Local(l) => {
+                l.env = None;
+                l.renderers.clear();
+                Ok(())
+            }
+            Backend::Remote(r) => {
+                let world = &mut r.world;
+                py.detach(|| world.close(&mut python_signals))
+            }
+        }
     }
 
     /// Frees the renderers kept between `render` calls (their frame buffers); the batch
     /// stays usable and the next `render` makes new ones.
     fn release_renderers(&self) -> PyResult<()> {
-        self.lock()?.renderers = Vec::new();
+        if let Backend::Local(l) = &mut *self.lock()? {
+            l.renderers = Vec::new();
+        }
         Ok(())
     }
 
     /// Names of the observation entries (`OBS_NAMES`, then the sensors' history and
     /// preview entries if the config has them).
     fn observation_names(&self) -> PyResult<Vec<String>> {
-        let st = self.lock()?;
-        Ok(st.env()?.observation_names())
+        Ok(finstab_core::observation_names(self.lock()?.config(0)?))
     }
 
     /// `(low, high)` bounds of one observation, float32.
@@ -502,21 +479,19 @@ impl CoreBatch {
         &self,
         py: Python<'py>,
     ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>)> {
-        let st = self.lock()?;
-        let (lo, hi) = st.env()?.observation_bounds();
+        let (lo, hi) = finstab_core::observation_bounds(self.lock()?.config(0)?);
         Ok((PyArray1::from_slice(py, &lo), PyArray1::from_slice(py, &hi)))
     }
 
     /// The complete configuration of env `index` as JSON text.
     fn config_json(&self, index: usize) -> PyResult<String> {
-        let st = self.lock()?;
-        st.check_env_index(index)?;
-        Ok(st.env()?.config(index).to_value().to_string())
+        Ok(self.lock()?.config(index)?.to_value().to_string())
     }
 
     /// Resets every env, or those selected by `mask` (bool array of length num_envs).
     /// `seed`: None (continue each env's stream), an int (env i gets seed + i) or a list of
     /// int-or-None. Returns the observations of all envs, shape (num_envs, obs_dim), float32.
+    /// On a server: a Reset of the world, then its first step.
     #[pyo3(signature = (seed=None, mask=None))]
     fn reset<'py>(
         &self,
@@ -527,14 +502,14 @@ impl CoreBatch {
         let mut st = self.lock()?;
         let seeds = parse_seeds(seed)?;
         let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        st.call(py, move |env| {
-            let s = match &seeds {
-                PySeeds::Continue => Seeds::Continue,
-                PySeeds::Base(b) => Seeds::Base(*b),
-                PySeeds::PerEnv(v) => Seeds::PerEnv(v),
-            };
-            env.reset(s, mask.as_deref())
-        })?;
+        match &mut *st {
+            Backend::Local(l) => l.call(py, move |env| env.reset(seeds.core(), mask.as_deref()))?,
+            Backend::Remote(r) => {
+                let (world, seeds) = (&mut r.world, seeds.client());
+                py.detach(|| world.reset(&seeds, mask, &mut python_signals))
+                    .map_err(client_err)?
+            }
+        }
         st.obs_array(py)
     }
 
@@ -552,19 +527,19 @@ impl CoreBatch {
         Bound<'py, PyArray1<bool>>,
     )> {
         let mut st = self.lock()?;
-        let n = st.env()?.num_envs();
+        let n = st.num_envs()?;
         let a = actions.values(&[n, ACT_DIM], "actions")?;
-        st.call(py, move |env| env.step(&a))?;
+        st.step(py, a)?;
         let obs = st.obs_array(py)?;
-        let env = st.env()?;
+        let v = st.view()?;
         // One pass over the envs for the three outputs.
         let mut r = vec![0.0f64; n];
         let mut te = vec![false; n];
         let mut tr = vec![false; n];
         for i in 0..n {
-            r[i] = env.reward(i);
-            te[i] = env.terminated(i);
-            tr[i] = env.truncated(i);
+            r[i] = v.reward(i);
+            te[i] = v.terminated(i);
+            tr[i] = v.truncated(i);
         }
         let (r, te, tr) = (Array1::from(r), Array1::from(te), Array1::from(tr));
         Ok((
@@ -590,46 +565,40 @@ impl CoreBatch {
         Bound<'py, PyDict>,
     )> {
         let mut st = self.lock()?;
-        if st.env()?.num_envs() != 1 {
+        if st.num_envs()? != 1 {
             return Err(PyValueError::new_err(
                 "step_single: the batch has more than one env",
             ));
         }
         let a = action.values(&[ACT_DIM], "action")?;
-        st.call(py, move |env| env.step(&a))?;
-        let env = st.env()?;
-        let obs = PyArray1::from_slice(py, env.observation(0));
-        let info = step_info_dict(py, &env.info(0))?;
-        Ok((
-            obs,
-            env.reward(0),
-            env.terminated(0),
-            env.truncated(0),
-            info,
-        ))
+        st.step(py, a)?;
+        let v = st.view()?;
+        let obs = PyArray1::from_slice(py, v.observations());
+        let info = step_info_dict(py, &v.info(0))?;
+        Ok((obs, v.reward(0), v.terminated(0), v.truncated(0), info))
     }
 
     /// Whether each env was reset by the last call, bool array (num_envs,).
     fn was_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         let st = self.lock()?;
-        let env = st.env()?;
-        let v: Array1<bool> = (0..env.num_envs()).map(|i| env.was_reset(i)).collect();
-        Ok(v.into_pyarray(py))
+        let v = st.view()?;
+        let a: Array1<bool> = (0..v.num_envs()).map(|i| v.was_reset(i)).collect();
+        Ok(a.into_pyarray(py))
     }
 
     /// Whether each env has ended and awaits a reset, bool array (num_envs,).
     fn needs_reset<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<bool>>> {
         let st = self.lock()?;
-        let env = st.env()?;
-        let v: Array1<bool> = (0..env.num_envs()).map(|i| env.needs_reset(i)).collect();
-        Ok(v.into_pyarray(py))
+        let v = st.view()?;
+        let a: Array1<bool> = (0..v.num_envs()).map(|i| v.needs_reset(i)).collect();
+        Ok(a.into_pyarray(py))
     }
 
     /// The info dict of env `index` for the last call (Python scalars and small arrays).
     fn env_info<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
         let st = self.lock()?;
-        st.check_env_index(index)?;
-        step_info_dict(py, &st.env()?.info(index))
+        st.config(index)?;
+        step_info_dict(py, &st.view()?.info(index))
     }
 
     /// `SameStep` mode: `(final_obs (11,), final_info dict)` of env `index` if its episode
@@ -641,8 +610,8 @@ impl CoreBatch {
         index: usize,
     ) -> PyResult<Option<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)>> {
         let st = self.lock()?;
-        st.check_env_index(index)?;
-        match st.env()?.final_step(index) {
+        st.config(index)?;
+        match st.view()?.final_step(index) {
             Some((o, info)) => Ok(Some((
                 PyArray1::from_slice(py, o),
                 step_info_dict(py, info)?,
@@ -664,9 +633,8 @@ impl CoreBatch {
         per_step: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         let st = self.lock()?;
-        let env = st.env.as_ref().ok_or_else(closed_err)?;
         let sel: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        batch_vector_info(py, env, sel.as_deref(), per_step)
+        batch_vector_info(py, st.view()?, sel.as_deref(), per_step)
     }
 
     /// RGB frames of the envs `indices` (all if None): uint8 array (k, height, width, 3);
@@ -681,6 +649,7 @@ impl CoreBatch {
         height: Option<u32>,
     ) -> PyResult<Bound<'py, PyArray4<u8>>> {
         let mut st = self.lock()?;
+        let st = st.local("render")?;
         let width = width.unwrap_or(finstab_core::render::DEFAULT_WIDTH_PX);
         let height = height.unwrap_or(finstab_core::render::DEFAULT_HEIGHT_PX);
         let idx: Vec<usize> = match indices {
@@ -692,7 +661,6 @@ impl CoreBatch {
         // refused like any error, and the renderers, which it may have left half-drawn,
         // are dropped.
         st.guard.check()?;
-        let st = &mut *st;
         let env = st.env.as_ref().ok_or_else(closed_err)?;
         let cache = &mut st.renderers;
         let data = unguarded_call(py, "renderer", || {
@@ -706,9 +674,10 @@ impl CoreBatch {
 
     /// The parameters drawn for env `index`'s current episode, as a dict.
     fn episode_params<'py>(&self, py: Python<'py>, index: usize) -> PyResult<Bound<'py, PyDict>> {
-        let st = self.lock()?;
-        st.check_env_index(index)?;
-        record_dict(py, st.env()?.episode_params(index), params_schema(py))
+        let mut st = self.lock()?;
+        st.config(index)?;
+        let env = st.local("episode_params")?.env()?;
+        record_dict(py, env.episode_params(index), params_schema(py))
     }
 
     /// The current or next encounter of env `index` as a dict, or None.
@@ -717,9 +686,9 @@ impl CoreBatch {
         py: Python<'py>,
         index: usize,
     ) -> PyResult<Option<Bound<'py, PyDict>>> {
-        let st = self.lock()?;
-        st.check_env_index(index)?;
-        let Some(e) = st.env()?.encounter(index) else {
+        let mut st = self.lock()?;
+        st.config(index)?;
+        let Some(e) = st.local("encounter")?.env()?.encounter(index) else {
             return Ok(None);
         };
         let d = PyDict::new(py);
@@ -737,7 +706,8 @@ impl CoreBatch {
     /// A snapshot of the whole state (every env, random streams included): `set_state`
     /// puts it back, and the batch then continues bit for bit as it would have from here.
     fn get_state(&self, py: Python<'_>) -> PyResult<CoreState> {
-        let st = self.lock()?;
+        let mut st = self.lock()?;
+        let st = st.local("get_state")?;
         st.guard.check()?;
         let env = st.env()?;
         let snap = unguarded_call(py, "core", || Ok(env.snapshot()))?;
@@ -747,23 +717,32 @@ impl CoreBatch {
     /// Restores a snapshot of `get_state` (of this batch or one with the same number of
     /// envs, configs and autoreset mode, here or in another process; ValueError naming what
     /// differs, and no change, otherwise).
-    fn set_state(&self, py: Python<'_>, state: &Bound<'_, CoreState>) -> PyResult<()> {
+    fn set_state(&self, py: Python<'_>, state: &Bound<'_, PyAny>) -> PyResult<()> {
         let mut st = self.lock()?;
+        let st = st.local("set_state")?;
+        let state = state.cast::<CoreState>().map_err(|_| {
+            PyTypeError::new_err(format!(
+                "state: expected a CoreState from get_state(), got {}",
+                type_name(state)
+            ))
+        })?;
         let src = &state.get().snap;
         st.call(py, move |env| env.restore(src))
     }
 
     /// A full copy (`copy.copy` and `copy.deepcopy` both give one): the same state, its own
-    /// memory and threads (a closed batch's copy is closed).
+    /// memory and threads (a closed batch's copy is closed). Not served on a server (a copy
+    /// would need the world's state).
     fn __copy__(&self, py: Python<'_>) -> PyResult<CoreBatch> {
-        let st = self.lock()?;
+        let mut st = self.lock()?;
+        let st = st.local("copy")?;
         st.guard.check()?;
         let owner = self.state.owner();
         let Some(env) = st.env.as_ref() else {
-            return Ok(CoreBatch::with_env(owner, None));
+            return Ok(CoreBatch::local(owner, None));
         };
         let copy = unguarded_call(py, "core", || env.try_clone().map_err(env_err))?;
-        Ok(CoreBatch::with_env(owner, Some(copy)))
+        Ok(CoreBatch::local(owner, Some(copy)))
     }
 
     /// See `__copy__`.
@@ -775,19 +754,53 @@ impl CoreBatch {
     /// exception and poisons the batch).
     fn _panic_for_tests(&self, py: Python<'_>) -> PyResult<()> {
         let mut st = self.lock()?;
-        st.call(py, |_| -> Result<(), EnvError> {
-            panic!("deliberate test panic")
-        })
+        st.local("_panic_for_tests")?
+            .call(py, |_| -> Result<(), EnvError> {
+                panic!("deliberate test panic")
+            })
     }
 
     /// Test hook: makes env `index`'s state non-finite (its next step fails as a blown-up
     /// integration would).
     fn _corrupt_for_tests(&self, py: Python<'_>, index: usize) -> PyResult<()> {
         let mut st = self.lock()?;
-        st.check_env_index(index)?;
-        st.call(py, move |env| {
+        st.config(index)?;
+        st.local("_corrupt_for_tests")?.call(py, move |env| {
             env.corrupt_state_for_tests(index);
             Ok(())
         })
     }
+}
+
+/// `RemoteBatch(address, configs, ...)`: a [`CoreBatch`] in a world on the server at
+/// `address` (the earlier class's signature, kept for its callers).
+#[pyfunction]
+#[pyo3(name = "RemoteBatch", signature = (address, configs, autoreset_mode="next_step", index=None, token=None, per_step=true, num_threads=None, tls_ca=None, timeout_s=60.0, *, owner="RemoteBatch"))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn remote_batch(
+    py: Python<'_>,
+    address: String,
+    configs: Vec<String>,
+    autoreset_mode: &str,
+    index: Option<PyReadonlyArray1<'_, u32>>,
+    token: Option<String>,
+    per_step: bool,
+    num_threads: Option<&Bound<'_, PyAny>>,
+    tls_ca: Option<String>,
+    timeout_s: f64,
+    owner: &str,
+) -> PyResult<CoreBatch> {
+    CoreBatch::new(
+        py,
+        configs,
+        autoreset_mode,
+        num_threads,
+        index,
+        owner,
+        Some(address),
+        token,
+        per_step,
+        tls_ca,
+        timeout_s,
+    )
 }

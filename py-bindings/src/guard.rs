@@ -61,6 +61,49 @@ pub(crate) fn env_err(e: EnvError) -> PyErr {
     }
 }
 
+/// The exception for a refusal of the server (`google.rpc.Status`, its message after
+/// `server: `).
+pub(crate) fn status_err(code: i32, message: &str) -> PyErr {
+    use pyo3::exceptions::{
+        PyConnectionError, PyLookupError, PyNotImplementedError, PyPermissionError, PyTimeoutError,
+    };
+    let msg = format!("server: {message}");
+    match code {
+        3 | 9 | 11 => PyValueError::new_err(msg), // INVALID_ARGUMENT, FAILED_PRECONDITION, OUT_OF_RANGE
+        5 => PyLookupError::new_err(msg),         // NOT_FOUND
+        7 | 16 => PyPermissionError::new_err(msg), // PERMISSION_DENIED, UNAUTHENTICATED
+        8 => PyValueError::new_err(msg),          // RESOURCE_EXHAUSTED: names the limit
+        4 => PyTimeoutError::new_err(msg),        // DEADLINE_EXCEEDED
+        12 => PyNotImplementedError::new_err(msg), // UNIMPLEMENTED
+        14 | 1 => PyConnectionError::new_err(msg), // UNAVAILABLE, CANCELLED
+        _ => PyRuntimeError::new_err(msg),
+    }
+}
+
+/// The exception for an error of a client of the server (a batch in a world there): the
+/// kind its variant names. Exhaustive on purpose, as [`env_err`].
+pub(crate) fn client_err(e: finstab_server::client::ClientError<PyErr>) -> PyErr {
+    use finstab_server::client::ClientError as E;
+    use pyo3::exceptions::{PyConnectionError, PyOSError, PyTimeoutError};
+    match e {
+        E::Interrupted(e) => e,
+        E::Refused { code, message } => status_err(code, &message),
+        E::Value(m) => PyValueError::new_err(m),
+        E::Os(m) => PyOSError::new_err(m),
+        E::Connection(m) => PyConnectionError::new_err(m),
+        E::Timeout(m) => PyTimeoutError::new_err(m),
+        E::Runtime(m) => PyRuntimeError::new_err(m),
+        E::Env(e) => env_err(e),
+    }
+}
+
+/// Python's signal handlers, run from a wait with the GIL released (a client's check):
+/// the handler's exception (`KeyboardInterrupt` on Ctrl-C). While the interpreter
+/// finalizes (a batch closed by the garbage collector at exit) there are none to run.
+pub(crate) fn python_signals() -> PyResult<()> {
+    Python::try_attach(|py| py.check_signals()).unwrap_or(Ok(()))
+}
+
 /// The exception for a configuration error (always a `ValueError` naming the key).
 pub(crate) fn config_err(e: ConfigError) -> PyErr {
     match e {

@@ -11,6 +11,7 @@ use pyo3::types::{PyDict, PyString};
 use finstab_core::{
     BatchEnv, EpisodeParams, EpisodeStats, FieldSpec, FieldVisitor, Fields, StepInfo,
 };
+use finstab_server::client::Last;
 
 /// The field list of a record type with its keys as Python strings, made once (creating
 /// and hashing the key strings anew for every record and step was most of an info's cost).
@@ -356,11 +357,24 @@ pub(crate) fn vector_info(
     Ok(())
 }
 
-/// What [`batch_vector_info`] reads of a batch: the in-process [`BatchEnv`], or the last
-/// answer of a world on a server (`remote.rs`).
+/// What the Python methods of a batch read of it: the in-process [`BatchEnv`], or the last
+/// answer of a world on a server ([`finstab_server::client::Last`]). The same values either
+/// way, bit for bit.
 pub(crate) trait Source: Sync {
     /// Number of envs.
     fn num_envs(&self) -> usize;
+    /// Every env's observation, row-major (num_envs × the observation's length).
+    fn observations(&self) -> &[f32];
+    /// The reward of env `i` in the last call.
+    fn reward(&self, i: usize) -> f64;
+    /// Whether env `i`'s episode terminated in the last call.
+    fn terminated(&self, i: usize) -> bool;
+    /// Whether env `i`'s episode was truncated in the last call.
+    fn truncated(&self, i: usize) -> bool;
+    /// Whether env `i` was reset by the last call.
+    fn was_reset(&self, i: usize) -> bool;
+    /// Whether env `i` has ended and awaits a reset.
+    fn needs_reset(&self, i: usize) -> bool;
     /// The info of env `i` (computed on demand in-process).
     fn info(&self, i: usize) -> StepInfo;
     /// Whether the info of env `i` holds the statistics of an episode that ended in the last
@@ -390,6 +404,24 @@ impl Source for BatchEnv {
     fn num_envs(&self) -> usize {
         BatchEnv::num_envs(self)
     }
+    fn observations(&self) -> &[f32] {
+        BatchEnv::observations(self)
+    }
+    fn reward(&self, i: usize) -> f64 {
+        BatchEnv::reward(self, i)
+    }
+    fn terminated(&self, i: usize) -> bool {
+        BatchEnv::terminated(self, i)
+    }
+    fn truncated(&self, i: usize) -> bool {
+        BatchEnv::truncated(self, i)
+    }
+    fn was_reset(&self, i: usize) -> bool {
+        BatchEnv::was_reset(self, i)
+    }
+    fn needs_reset(&self, i: usize) -> bool {
+        BatchEnv::needs_reset(self, i)
+    }
     fn info(&self, i: usize) -> StepInfo {
         BatchEnv::info(self, i)
     }
@@ -406,13 +438,46 @@ impl Source for BatchEnv {
     }
 }
 
+impl Source for Last {
+    fn num_envs(&self) -> usize {
+        self.n
+    }
+    fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+    fn reward(&self, i: usize) -> f64 {
+        self.reward[i]
+    }
+    fn terminated(&self, i: usize) -> bool {
+        self.terminated[i]
+    }
+    fn truncated(&self, i: usize) -> bool {
+        self.truncated[i]
+    }
+    fn was_reset(&self, i: usize) -> bool {
+        self.was_reset[i]
+    }
+    fn needs_reset(&self, i: usize) -> bool {
+        self.needs_reset[i]
+    }
+    fn info(&self, i: usize) -> StepInfo {
+        self.infos[i]
+    }
+    fn final_step(&self, i: usize) -> Option<(&[f32], &StepInfo)> {
+        self.finals[i].as_ref().map(|(o, f)| (&o[..], f))
+    }
+    fn has_episode(&self, i: usize) -> bool {
+        self.infos[i].episode.is_some()
+    }
+}
+
 /// The Gymnasium vector info of a batch's last call for the envs selected by `mask` (all if
 /// None); `per_step`: the per-step signals too (else only the episode statistics). In
 /// `same_step` mode it also holds `final_obs` and `final_info`. The per-step columns are
 /// written with the GIL released (on the batch's threads in-process).
-pub(crate) fn batch_vector_info<'py, S: Source>(
+pub(crate) fn batch_vector_info<'py>(
     py: Python<'py>,
-    env: &S,
+    env: &dyn Source,
     mask: Option<&[bool]>,
     per_step: bool,
 ) -> PyResult<Bound<'py, PyDict>> {

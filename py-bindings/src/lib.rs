@@ -4,19 +4,21 @@
 //! | module | what |
 //! |---|---|
 //! | `guard.rs` | the one GIL-release + `catch_unwind` + poison helper; the exhaustive mapping of the core's errors to Python exceptions |
+//! | `args.rs` | arguments from Python (actions, seeds, bounded integers), read naming them |
 //! | `config.rs` | presets, config resolution and files, the fin geometry |
-//! | `batch.rs` | `CoreBatch`, the handle of the Gymnasium and SB3 front ends |
+//! | `batch.rs` | `CoreBatch`, the one handle of the Gymnasium and SB3 front ends, in this process or in a world on a server (`finstab_server::client`) |
 //! | `info.rs` | the encoders of infos and episode records, driven by the core's field lists |
 //! | `policy.rs` | `CorePolicy`: the reference controllers and their closed loops |
-//! | `remote.rs` | `RemoteBatch` (a batch in a world on a finstab server) and `Server` (a server in this process) |
+//! | `server.rs` | `Server` (a server in this process) |
 #![warn(missing_docs)]
 
+mod args;
 mod batch;
 mod config;
 mod guard;
 mod info;
 mod policy;
-mod remote;
+mod server;
 
 use pyo3::prelude::*;
 
@@ -92,7 +94,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<batch::CoreBatch>()?;
     m.add_class::<batch::CoreState>()?;
     m.add_class::<policy::CorePolicy>()?;
-    m.add_class::<remote::RemoteBatch>()?;
-    m.add_class::<remote::Server>()?;
+    m.add_function(wrap_pyfunction!(batch::remote_batch, m)?)?;
+    m.add_class::<server::Server>()?;
     Ok(())
 }

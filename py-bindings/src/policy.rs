@@ -28,7 +28,7 @@ fn opt_int(
     }
 }
 
-use crate::batch::int_arg;
+use crate::args::int_arg;
 use crate::config::parse_configs;
 use crate::guard::{bound_err, env_err, gains_err, Exclusive, Guard, Stop};
 use crate::info::{info_schema, params_schema, stats_schema, Columns};

@@ -119,3 +119,16 @@ pub enum ServerError {
     #[error("server: {0}")]
     Transport(String),
 }
+
+/// An error with its sources, `a: b: c` (tonic's transport errors say only "transport
+/// error" on their own).
+pub fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(x) = src {
+        s.push_str(": ");
+        s.push_str(&x.to_string());
+        src = x.source();
+    }
+    s
+}

@@ -25,7 +25,9 @@
 #![warn(missing_docs)]
 
 pub mod catalog;
+pub mod client;
 pub mod config;
+pub mod connection;
 pub mod error;
 pub mod inbound;
 pub mod serve;

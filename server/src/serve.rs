@@ -11,6 +11,7 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tokio_stream::StreamExt;
 
 use crate::config::ServerConfig;
+use crate::connection::Io;
 use crate::error::ServerError;
 use crate::service::{EnvironmentService, Shared, Stats};
 
@@ -133,104 +134,6 @@ fn tls_identity(
     Ok(tonic::transport::Identity::from_pem(cert_pem, key_pem))
 }
 
-/// A connection the server can cut: a second handle on its socket, so that a stream whose
-/// client reads nothing can end the whole connection (hyper would otherwise keep its
-/// undelivered answers as long as the client keeps the connection open).
-#[derive(Clone, Debug)]
-pub struct Connection(Arc<std::net::TcpStream>);
-
-impl Connection {
-    /// Shuts the socket down both ways: the connection's reads and writes fail, hyper drops
-    /// it and every stream on it.
-    pub fn cut(&self) {
-        let _ = self.0.shutdown(std::net::Shutdown::Both);
-    }
-
-    /// The connection of a request (its extensions, as tonic fills them), if it came through
-    /// [`Io`].
-    pub fn of(ext: &tonic::Extensions) -> Option<Connection> {
-        ext.get::<Connection>().cloned().or_else(|| {
-            ext.get::<tonic::transport::server::TlsConnectInfo<Connection>>()
-                .map(|t| t.get_ref().clone())
-        })
-    }
-}
-
-/// An accepted connection: the socket, and a [`Connection`] to cut it.
-pub struct Io {
-    inner: tokio::net::TcpStream,
-    conn: Connection,
-}
-
-impl Io {
-    fn new(tcp: tokio::net::TcpStream) -> std::io::Result<Io> {
-        let _ = tcp.set_nodelay(true);
-        let std = tcp.into_std()?;
-        let second = std.try_clone()?;
-        Ok(Io {
-            inner: tokio::net::TcpStream::from_std(std)?,
-            conn: Connection(Arc::new(second)),
-        })
-    }
-}
-
-impl Drop for Io {
-    fn drop(&mut self) {
-        // The second handle keeps the socket open: close it now, as dropping the socket
-        // alone would.
-        self.conn.cut();
-    }
-}
-
-impl tonic::transport::server::Connected for Io {
-    type ConnectInfo = Connection;
-    fn connect_info(&self) -> Connection {
-        self.conn.clone()
-    }
-}
-
-impl tokio::io::AsyncRead for Io {
-    fn poll_read(
-        self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        buf: &mut tokio::io::ReadBuf<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.get_mut().inner).poll_read(cx, buf)
-    }
-}
-
-impl tokio::io::AsyncWrite for Io {
-    fn poll_write(
-        self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        buf: &[u8],
-    ) -> std::task::Poll<std::io::Result<usize>> {
-        std::pin::Pin::new(&mut self.get_mut().inner).poll_write(cx, buf)
-    }
-    fn poll_flush(
-        self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.get_mut().inner).poll_flush(cx)
-    }
-    fn poll_shutdown(
-        self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-    ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.get_mut().inner).poll_shutdown(cx)
-    }
-    fn poll_write_vectored(
-        self: std::pin::Pin<&mut Self>,
-        cx: &mut std::task::Context<'_>,
-        bufs: &[std::io::IoSlice<'_>],
-    ) -> std::task::Poll<std::io::Result<usize>> {
-        std::pin::Pin::new(&mut self.get_mut().inner).poll_write_vectored(cx, bufs)
-    }
-    fn is_write_vectored(&self) -> bool {
-        self.inner.is_write_vectored()
-    }
-}
-
 /// HTTP/2 flow-control window of a stream, bytes (the clients use the same).
 pub const STREAM_WINDOW_BYTES: u32 = 8 << 20;
 /// HTTP/2 flow-control window of a connection, bytes.
@@ -296,7 +199,9 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     if let Some(id) = tls {
         builder = builder
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(id))
-            .map_err(|e| ServerError::Transport(format!("--tls-cert/--tls-key: {}", chain(&e))))?;
+            .map_err(|e| {
+                ServerError::Transport(format!("--tls-cert/--tls-key: {}", crate::error::chain(&e)))
+            })?;
     }
     let stop_rx = shared.stop_receiver();
     let thread = std::thread::Builder::new()
@@ -317,7 +222,7 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
                     tokio::time::sleep(std::time::Duration::from_secs_f64(SHUTDOWN_DRAIN_S)).await;
                 };
                 tokio::select! {
-                    r = serve => r.map_err(|e| ServerError::Transport(chain(&e))),
+                    r = serve => r.map_err(|e| ServerError::Transport(crate::error::chain(&e))),
                     () = cut => Ok(()),
                 }
             });
@@ -334,17 +239,4 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
         shared,
         thread: Some(thread),
     })
-}
-
-/// An error with its sources, `a: b: c` (tonic's transport errors say only "transport
-/// error" on their own).
-fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut src = e.source();
-    while let Some(x) = src {
-        s.push_str(": ");
-        s.push_str(&x.to_string());
-        src = x.source();
-    }
-    s
 }

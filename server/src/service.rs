@@ -630,7 +630,7 @@ impl Shared {
                 self.cfg.max_streams, self.cfg.max_streams
             )));
         };
-        let cut = crate::serve::Connection::of(request.extensions());
+        let cut = crate::connection::Connection::of(request.extensions());
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel::<Queued>(self.cfg.max_in_flight);
         lock(&self.registry).connections += 1;
@@ -710,7 +710,7 @@ async fn serve_stream(
     mut conn: Conn,
     mut inbound: Streaming<Inbound>,
     tx: mpsc::Sender<Queued>,
-    cut: Option<crate::serve::Connection>,
+    cut: Option<crate::connection::Connection>,
 ) {
     let shared = Arc::clone(&conn.shared);
     let cfg = &shared.cfg;

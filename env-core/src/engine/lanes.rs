@@ -50,7 +50,7 @@ pub(crate) struct Lanes<const L: usize> {
     /// phasors at the end of its block's buffered steps.
     pub banks: Vec<f64>,
     /// α_m computed ahead, one buffer per block: [step][half-substep][lane].
-    #[serde(with = "super::snapshot::lane_vec")]
+    #[serde(with = "crate::serde_lanes::lane_vec")]
     pub slopes: Vec<[f64; L]>,
     /// Each block's position in its buffer.
     pub cursors: Vec<SlopeCursor>,

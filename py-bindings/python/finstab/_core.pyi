@@ -211,6 +211,10 @@ class CoreState:
 
 @final
 class CoreBatch:
+    """A batch of finstab environments: in this process, or (``address`` given) in a world
+    on a finstab server, with the same results bit for bit (there, snapshots, copies,
+    rendering, ``episode_params`` and ``encounter`` raise NotImplementedError)."""
+
     def __new__(
         cls,
         configs: list[str],
@@ -219,7 +223,16 @@ class CoreBatch:
         index: npt.NDArray[np.uint32] | None = None,
         *,
         owner: str = "CoreBatch",
+        address: str | None = None,
+        token: str | None = None,
+        per_step: bool = True,
+        tls_ca: str | None = None,
+        timeout_s: float = 60.0,
     ) -> CoreBatch: ...
+    @property
+    def address(self) -> str | None: ...
+    @property
+    def world_name(self) -> str | None: ...
     @property
     def closed(self) -> bool: ...
     def close(self) -> None: ...
@@ -272,77 +285,21 @@ class CoreBatch:
     def encounter(self, index: int) -> Encounter | None: ...
     def _panic_for_tests(self) -> None: ...
 
-@final
-class RemoteBatch:
-    """A batch run in a world on a finstab server: ``CoreBatch``'s methods, the same results
-    (snapshots, copies, rendering, ``episode_params`` and ``encounter`` raise
-    NotImplementedError)."""
-
-    def __new__(
-        cls,
-        address: str,
-        configs: list[str],
-        autoreset_mode: str = "next_step",
-        index: npt.NDArray[np.uint32] | None = None,
-        token: str | None = None,
-        per_step: bool = True,
-        num_threads: int = 0,
-        tls_ca: str | None = None,
-        timeout_s: float = 60.0,
-        *,
-        owner: str = "RemoteBatch",
-    ) -> RemoteBatch: ...
-    @property
-    def world_name(self) -> str: ...
-    @property
-    def address(self) -> str: ...
-    @property
-    def closed(self) -> bool: ...
-    def close(self) -> None: ...
-    def get_state(self) -> CoreState: ...
-    def set_state(self, state: CoreState) -> None: ...
-    def __copy__(self) -> RemoteBatch: ...
-    def __deepcopy__(self, _memo: Any) -> RemoteBatch: ...
-    @property
-    def num_envs(self) -> int: ...
-    @property
-    def max_episode_steps(self) -> int: ...
-    @property
-    def autoreset_mode(self) -> str: ...
-    @property
-    def num_threads(self) -> int: ...
-    @num_threads.setter
-    def num_threads(self, n: int) -> None: ...
-    def observation_bounds(self) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
-    def config_json(self, index: int) -> str: ...
-    def reset(
-        self,
-        seed: int | list[int | None] | tuple[int | None, ...] | None = None,
-        mask: npt.NDArray[np.bool_] | None = None,
-    ) -> npt.NDArray[np.float32]: ...
-    def step(
-        self, actions: npt.NDArray[np.float64] | npt.NDArray[np.float32]
-    ) -> tuple[
-        npt.NDArray[np.float32],
-        npt.NDArray[np.float64],
-        npt.NDArray[np.bool_],
-        npt.NDArray[np.bool_],
-    ]: ...
-    def step_single(
-        self, action: npt.NDArray[np.float64] | npt.NDArray[np.float32]
-    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, StepInfo]: ...
-    def was_reset(self) -> npt.NDArray[np.bool_]: ...
-    def needs_reset(self) -> npt.NDArray[np.bool_]: ...
-    def env_info(self, index: int) -> StepInfo: ...
-    def env_final(self, index: int) -> tuple[npt.NDArray[np.float32], StepInfo] | None: ...
-    def vector_info(
-        self, mask: npt.NDArray[np.bool_] | None = None, per_step: bool = True
-    ) -> dict[str, Any]: ...
-    def render(
-        self, indices: list[int] | None = None, width: int | None = None, height: int | None = None
-    ) -> npt.NDArray[np.uint8]: ...
-    def episode_params(self, index: int) -> EpisodeParams: ...
-    def encounter(self, index: int) -> Encounter | None: ...
+def RemoteBatch(
+    address: str,
+    configs: list[str],
+    autoreset_mode: str = "next_step",
+    index: npt.NDArray[np.uint32] | None = None,
+    token: str | None = None,
+    per_step: bool = True,
+    num_threads: int | None = None,
+    tls_ca: str | None = None,
+    timeout_s: float = 60.0,
+    *,
+    owner: str = "RemoteBatch",
+) -> CoreBatch:
+    """``CoreBatch(configs, ..., address=address)``: a batch in a world on a finstab server
+    (the earlier class's signature, kept for its callers)."""
 
 @type_check_only
 class ServerStats(TypedDict):

@@ -10,10 +10,11 @@ import numpy as np
 from gymnasium import spaces as gym_spaces
 
 from finstab import _core
-from finstab._core import CoreBatch, CoreState, RemoteBatch
+from finstab._core import CoreBatch, CoreState
 
-#: What a front end holds: a batch in this process, or one in a world on a finstab server.
-Core = CoreBatch | RemoteBatch
+#: What a front end holds: a batch in this process, or one in a world on a finstab server
+#: (``address`` set).
+Core = CoreBatch
 
 #: Episode length in steps of the default (``realistic``) configuration; the registered
 #: ``finstab/FinStab-v0`` uses it as ``max_episode_steps``.
@@ -55,8 +56,8 @@ def make_core(
         raise TypeError(f"address: expected 'HOST:PORT', got {address!r}")
     if token is not None and not isinstance(token, str):
         raise TypeError(f"token: expected a str, got {type(token).__name__}")
-    return _core.RemoteBatch(
-        address, texts, mode, index, token=token, per_step=per_step, num_threads=threads, owner=owner
+    return _core.CoreBatch(
+        texts, mode, threads, index, owner=owner, address=address, token=token, per_step=per_step
     )
 
 

@@ -363,7 +363,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         core = getattr(self, "_core", None)  # None when the constructor raised before building it
         if core is None or core.closed:
             return
-        if isinstance(core, _core.CoreBatch):
+        if core.address is None:
             core.release_renderers()
         else:
             core.close()

@@ -8,31 +8,23 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use finstab_core::{AutoresetMode, BatchEnv, Config, Seeds, OBS_DIM};
-use finstab_server::proto::dm_env_rpc::v1::environment_client::EnvironmentClient;
 use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
 use finstab_server::proto::dm_env_rpc::v1::tensor::Payload;
 use finstab_server::proto::dm_env_rpc::v1::*;
 use finstab_server::{tensor, ServerConfig};
-use tokio::sync::mpsc;
 
-type Stream = (
-    mpsc::Sender<EnvironmentRequest>,
-    tonic::Streaming<EnvironmentResponse>,
-);
+type Stream = finstab_server::client::Halves;
 
+/// A stream of the server's own client on `channel`.
 async fn open(channel: tonic::transport::Channel) -> Stream {
-    let mut client = EnvironmentClient::new(channel);
-    let (tx, rx) = mpsc::channel(4);
-    let resp = client
-        .process(tokio_stream::wrappers::ReceiverStream::new(rx))
+    finstab_server::client::open(channel, None, 4)
         .await
-        .expect("process");
-    (tx, resp.into_inner())
+        .expect("process")
 }
 
 async fn call(s: &mut Stream, p: Req) -> Resp {
-    s.0.send(EnvironmentRequest { payload: Some(p) })
+    s.0.send(finstab_server::client::encode(p))
         .await
         .expect("send");
     let m = tokio::time::timeout(Duration::from_secs(10), s.1.message())
@@ -204,10 +196,7 @@ async fn tls_serves_clients_that_trust_its_certificate() {
             .unwrap()
             .connect()
             .await?;
-        let mut client = EnvironmentClient::new(ch);
-        let (_tx, rx) = mpsc::channel::<EnvironmentRequest>(1);
-        client
-            .process(tokio_stream::wrappers::ReceiverStream::new(rx))
+        finstab_server::client::open(ch, None, 1)
             .await
             .map(|_| ())
             .map_err(|e| Box::new(e) as Box<dyn std::error::Error>)

@@ -1,19 +1,17 @@
 //! What the server's integration tests share: a server on loopback, and a client that sends
-//! raw request bytes (well-formed or not) on one stream and reads the answers, every wait
-//! bounded.
+//! raw request bytes (well-formed or not) on one stream of the server's own client
+//! ([`finstab_server::client`]) and reads the answers, every wait bounded.
 #![allow(dead_code)]
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use bytes::{BufMut, Bytes};
+use bytes::Bytes;
 use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
 use finstab_server::proto::dm_env_rpc::v1::*;
 use finstab_server::{Running, ServerConfig};
-use prost::Message;
 use tokio::sync::mpsc;
-use tonic::codec::{DecodeBuf, Decoder, EncodeBuf, Encoder};
 use tonic::Status;
 
 /// The machine, as the tests of one binary share it: the tests that measure time or load both
@@ -50,50 +48,6 @@ pub fn server(cfg: ServerConfig) -> Running {
     .expect("start")
 }
 
-/// Sends request bytes as they are.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct RawCodec;
-
-/// The encoder of [`RawCodec`].
-#[derive(Debug, Default)]
-pub struct RawEncoder;
-
-impl Encoder for RawEncoder {
-    type Item = Bytes;
-    type Error = Status;
-    fn encode(&mut self, item: Bytes, dst: &mut EncodeBuf<'_>) -> Result<(), Status> {
-        dst.put_slice(&item);
-        Ok(())
-    }
-}
-
-/// The decoder of [`RawCodec`].
-#[derive(Debug, Default)]
-pub struct AnswerDecoder;
-
-impl Decoder for AnswerDecoder {
-    type Item = EnvironmentResponse;
-    type Error = Status;
-    fn decode(&mut self, buf: &mut DecodeBuf<'_>) -> Result<Option<Self::Item>, Status> {
-        EnvironmentResponse::decode(buf)
-            .map(Some)
-            .map_err(|e| Status::internal(e.to_string()))
-    }
-}
-
-impl tonic::codec::Codec for RawCodec {
-    type Encode = Bytes;
-    type Decode = EnvironmentResponse;
-    type Encoder = RawEncoder;
-    type Decoder = AnswerDecoder;
-    fn encoder(&mut self) -> RawEncoder {
-        RawEncoder
-    }
-    fn decoder(&mut self) -> AnswerDecoder {
-        AnswerDecoder
-    }
-}
-
 /// One stream to a server.
 pub struct Client {
     pub tx: mpsc::Sender<Bytes>,
@@ -110,27 +64,11 @@ pub async fn channel(addr: std::net::SocketAddr) -> tonic::transport::Channel {
 }
 
 impl Client {
-    /// Opens a stream on `ch` (`Err`: the server refused the stream).
+    /// Opens a stream on `ch` (`Err`: the server refused the stream): the client's own
+    /// stream ([`finstab_server::client::open`]), with room for 64 pipelined requests.
     pub async fn open(ch: tonic::transport::Channel) -> Result<Client, Status> {
-        let mut grpc = tonic::client::Grpc::new(ch).max_decoding_message_size(usize::MAX);
-        grpc.ready()
-            .await
-            .map_err(|e| Status::unavailable(e.to_string()))?;
-        let (tx, rx) = mpsc::channel::<Bytes>(64);
-        let path = tonic::codegen::http::uri::PathAndQuery::from_static(
-            "/dm_env_rpc.v1.Environment/Process",
-        );
-        let resp = grpc
-            .streaming(
-                tonic::Request::new(tokio_stream::wrappers::ReceiverStream::new(rx)),
-                path,
-                RawCodec,
-            )
-            .await?;
-        Ok(Client {
-            tx,
-            rx: resp.into_inner(),
-        })
+        let (tx, rx) = finstab_server::client::open(ch, None, 64).await?;
+        Ok(Client { tx, rx })
     }
 
     /// A stream to the server at `addr`.
@@ -225,12 +163,7 @@ pub fn float64_actions() -> HashMap<String, Tensor> {
     .collect()
 }
 
-/// The bytes of a request.
-pub fn encode(p: Req) -> Bytes {
-    EnvironmentRequest { payload: Some(p) }
-        .encode_to_vec()
-        .into()
-}
+pub use finstab_server::client::encode;
 
 /// The refusal in an answer: (code, message).
 pub fn refusal(r: &Resp) -> Option<(i32, &str)> {

@@ -4,12 +4,11 @@ the docstrings. Built by the test command with warnings as errors:
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 from typing import Any
 
-# Document this checkout's package (its compiled core is built in place by `pip install -e`).
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "py-bindings" / "python"))
+# The API reference documents the installed package (the test command installs the wheel it
+# built from this checkout into the venv that builds the manual; `pip install -e ".[docs]"`
+# does the same by hand). The source tree itself holds no compiled core to import.
 
 project = "finstab"
 author = "finstab developers"

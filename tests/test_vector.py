@@ -164,6 +164,53 @@ def test_per_env_configs() -> None:
         FinStabVectorEnv(2, env_configs=[None])
 
 
+def _other_value(path: str, default: object) -> object:
+    """A valid value of ``path`` other than its default (for the keys of a shared check)."""
+    special = {
+        "sim.dt_s": 0.05,
+        "sim.episode_s": 100.0,
+        "observation.history_padding": "zero",
+        "residual.policy": "rbf-coop",
+        "observation.wave_preview_spacing_s": 1.0,
+        "uncertainty.hull_spread": 0.1,
+    }
+    if path in special:
+        return special[path]
+    if isinstance(default, bool):
+        return not default
+    if isinstance(default, int):
+        return default + 1
+    assert isinstance(default, float), (path, default)
+    return default * 0.5 if default else 1.0
+
+
+def test_every_declared_shared_key_must_agree_and_only_those() -> None:
+    """The keys a batch must share are those declared ``x-batch = "shared"`` in Rust: each is
+    refused naming it when one env differs, and a key that is not shared may differ."""
+    from finstab._config import SETTINGS
+
+    shared = [p for p, s in SETTINGS.items() if s["shared"]]
+    assert {"sim.dt_s", "waves.components", "observation.history_steps", "residual.policy"} <= set(shared)
+    base = {"observation": {"wave_preview_s": 2.0}}  # the preview's keys need it on
+    for path in shared:
+        section, key = path.split(".")
+        if path == "observation.wave_preview_s":
+            value: object = 4.0
+        else:
+            value = _other_value(path, SETTINGS[path]["default"])
+        other = {section: {key: value}}
+        if section == "observation":
+            other["observation"] = {**base["observation"], key: value}
+        with pytest.raises(ValueError, match=rf"configs\[1\]\.{section}\.{key}"):
+            FinStabVectorEnv(2, base, env_configs=[None, other])
+    # Not shared: per-env speed, sea, hull spread, reward weights and the radar's error model.
+    for path in ["ship.speed_kn", "waves.hs_m", "uncertainty.hull_spread", "reward.roll_weight",
+                 "observation.wave_preview_error_rms"]:
+        assert not SETTINGS[path]["shared"], path
+        section, key = path.split(".")
+        FinStabVectorEnv(2, base, env_configs=[None, {section: {key: _other_value(path, SETTINGS[path]["default"])}}])
+
+
 def test_threads_step_concurrently_and_release_the_gil() -> None:
     big = FinStabVectorEnv(2048, num_threads=1)
     small = FinStabVectorEnv(2048, num_threads=1)

@@ -13,13 +13,16 @@
 
 use std::path::Path;
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::error::ConfigError;
 use crate::sampled::{RateLimit, Sampled, SampledInt};
 
+mod declared;
 mod parse;
+pub use declared::{schema, setting, settings, settings_json, shared_keys, valid_range, Setting};
 pub use parse::{MAX_CONFIG_BYTES, MAX_CONFIG_ELEMENTS, MAX_KEY_BYTES};
 
 /// Standard gravity used by the `realistic` preset's conversion of the paper's kgf-based
@@ -30,7 +33,7 @@ pub const G_STD: f64 = 9.81;
 pub const KNOT_M_S: f64 = 1852.0 / 3600.0;
 
 /// The complete configuration of one environment.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     /// Name of the preset these values started from (informational when read back; when
@@ -61,26 +64,32 @@ pub struct Config {
 }
 
 /// Time stepping.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Control step, s. Default 0.1 (`paper`: 0.01). Valid [1e-4, 1] (and see
     /// [`MAX_RATE_TIMES_SUBSTEP`]).
+    #[schemars(range(min = MIN_DT_S, max = 1.0), extend("x-unit" = "s", "x-batch" = "shared"))]
     pub dt_s: f64,
     /// RK4 substeps per control step. Default 2 (`paper`: 1). Valid 1–100.
+    #[schemars(range(min = 1, max = 100), extend("x-batch" = "shared"))]
     pub substeps: u32,
     /// Episode length, s; the episode is truncated after `episode_s / dt_s` steps (must be a
     /// whole number). Default 200. Valid [dt_s, 1e6].
+    #[schemars(range(max = 1e6), extend("x-unit" = "s", "x-minimum-key" = "sim.dt_s", "x-batch" = "shared"))]
     pub episode_s: f64,
     /// Capsize angle: |roll| beyond it terminates the episode, deg. Default 45. Valid (0, 90].
+    #[schemars(range(max = 90.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "deg"))]
     pub capsize_deg: f64,
     /// Gravitational acceleration, m/s² (wave numbers k = ω²/g, encounter frequency).
     /// Default 9.81. Valid [9, 10.5].
+    #[schemars(range(min = 9.0, max = 10.5), extend("x-unit" = "m/s²"))]
     pub gravity_m_s2: f64,
     /// Warm-up excluded from the episode's roll statistics (roll reduction, RMS, std, max),
     /// s: the decay of the initial roll is not the response to the sea. Statistics cover the
     /// whole episode if it ends within the warm-up (shorter episodes, capsizes). Default 20.
     /// Valid [0, 1e6].
+    #[schemars(range(min = 0.0, max = 1e6), extend("x-unit" = "s"))]
     pub warmup_s: f64,
 }
 
@@ -98,13 +107,15 @@ impl Default for SimConfig {
 }
 
 /// Initial state at reset (sampled per episode).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct InitialConfig {
     /// Initial roll angle, rad (sampled). Default 0.2 (the paper's); `train`: [-0.2, 0.2].
     /// Valid |roll| < capsize.
+    #[schemars(extend("x-unit" = "rad"))]
     pub roll_rad: Sampled,
     /// Initial roll rate, rad/s (sampled). Default 0; `train`: [-0.05, 0.05]. Valid [-2, 2].
+    #[schemars(range(min = -2.0, max = 2.0), extend("x-unit" = "rad/s"))]
     pub roll_rate_rad_s: Sampled,
 }
 
@@ -121,29 +132,38 @@ impl Default for InitialConfig {
 ///
 /// The `realistic` preset uses the paper's printed values multiplied by g = 9.81 (they are
 /// printed in kgf-based units); `paper` uses them exactly as printed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ShipConfig {
     /// Ship speed, kn (sampled). Default 12; `train`: [8, 18]. Valid [1, 40].
+    #[schemars(range(min = 1.0, max = 40.0), extend("x-unit" = "kn"))]
     pub speed_kn: Sampled,
     /// Displacement D, kg. Default 1.4573e6 (paper). Valid > 0.
+    #[schemars(range(max = 1e12), extend("exclusiveMinimum" = 0.0, "x-unit" = "kg"))]
     pub displacement_kg: f64,
     /// Initial metacentric height h, m. Default 1.15 (paper). Valid > 0.
+    #[schemars(range(max = 100.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "m"))]
     pub gm_m: f64,
     /// Roll inertia including added inertia, I_x + ΔI_x, kg·m². Default 3.4383e6·g
     /// (`paper`: 3.4383e6). Valid > 0.
+    #[schemars(range(max = 1e15), extend("exclusiveMinimum" = 0.0, "x-unit" = "kg·m²"))]
     pub inertia_kg_m2: f64,
     /// Linear roll damping B1, N·m·s/rad. Default 0.636e6·g (`paper`: 0.636e6). Valid >= 0.
+    #[schemars(range(min = 0.0, max = 1e15), extend("x-unit" = "N·m·s/rad"))]
     pub b1: f64,
     /// Quadratic roll damping B2, N·m·s²/rad². Default 0.790e6·g (`paper`: 0.790e6). Valid >= 0.
+    #[schemars(range(min = 0.0, max = 1e15), extend("x-unit" = "N·m·s²/rad²"))]
     pub b2: f64,
     /// Linear restoring coefficient C1, N·m/rad; `null` means D·g·h from `displacement_kg`
     /// and `gm_m` (the default). `paper`: D·h = 1.675895e6 (as printed). Valid > 0. The wave
     /// moment is C1·α_m in both presets.
+    #[schemars(range(max = 1e15), extend("exclusiveMinimum" = 0.0, "x-unit" = "N·m/rad"))]
     pub c1: Option<f64>,
     /// Cubic restoring coefficient C2, N·m/rad³. Default 2.097e6·g (`paper`: 2.097e6).
+    #[schemars(range(min = -1e15, max = 1e15), extend("x-unit" = "N·m/rad³"))]
     pub c2: f64,
     /// Quintic restoring coefficient C3, N·m/rad⁵. Default 4.814e6·g (`paper`: 4.814e6).
+    #[schemars(range(min = -1e15, max = 1e15), extend("x-unit" = "N·m/rad⁵"))]
     pub c3: f64,
 }
 
@@ -180,34 +200,45 @@ impl ShipConfig {
 
 /// The fins: hydrodynamics of the moment (2), the geometry of the equivalent cuboid used for
 /// obstacle clearance, and the actuator limits. All four fins are identical.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct FinConfig {
     /// Lift area A_f of one fin, m². Default 4.0 (≈ span × chord). Valid (0, 50].
+    #[schemars(range(max = 50.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "m²"))]
     pub area_m2: f64,
     /// Lift-curve slope C_Lα, 1/rad. Default 2.6 (aspect ratio ≈ 2). Valid (0, 7].
+    #[schemars(range(max = 7.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "1/rad"))]
     pub lift_slope_per_rad: f64,
     /// Roll moment arm l_f of the fin's lift, m; also the arm of the roll-rate-induced
     /// angle of attack φ̇·l_f/v. Default 4.5. Valid (0, 30].
+    #[schemars(range(max = 30.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "m"))]
     pub arm_m: f64,
     /// Chord of the equivalent cuboid (x, aft), m. Default 2.49 (paper). Valid (0, 10].
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "m"))]
     pub chord_m: f64,
     /// Span of the equivalent cuboid (y, outboard), m. Default 1.6. Valid (0, 10].
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "m"))]
     pub span_m: f64,
     /// Thickness of the equivalent cuboid (z), m. Default 0.3. Valid (0, chord].
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "m", "x-maximum-key" = "fins.chord_m"))]
     pub thickness_m: f64,
     /// Position of the stock (rotation axis) behind the leading edge, as a fraction of the
     /// chord. Default 0.2 (paper: 1/5 from the leading edge). Valid (0, 1).
+    #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
     pub stock_fraction: f64,
     /// Stall angle: the effective angle of attack is clamped to ±stall (lift held
     /// constant beyond it), deg. Default 23. Valid (0, 45].
+    #[schemars(range(max = 45.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "deg"))]
     pub stall_deg: f64,
     /// Mechanical fin angle limit ±max, deg. Default 20. Valid (0, 45].
+    #[schemars(range(max = 45.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "deg", "x-batch" = "shared"))]
     pub max_angle_deg: f64,
     /// Fin rate limit, deg/s, or `"unlimited"`. Default 20; `paper`: `"unlimited"`.
     /// Valid (0, 1000] or `"unlimited"`.
+    #[schemars(range(max = 1000.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "deg/s"))]
     pub max_rate_deg_s: RateLimit,
     /// Sea-water density ρ, kg/m³. Default 1025. Valid [900, 1100].
+    #[schemars(range(min = 900.0, max = 1100.0), extend("x-unit" = "kg/m³"))]
     pub water_density_kg_m3: f64,
 }
 
@@ -230,7 +261,7 @@ impl Default for FinConfig {
 }
 
 /// Wave spectrum family.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Spectrum {
     /// ITTC two-parameter (modified Pierson–Moskowitz) spectrum in (Hs, T0).
@@ -242,7 +273,7 @@ pub enum Spectrum {
 }
 
 /// Irregular waves: α_m(t) = r·sin β·Σ a_i k_i sin(ω_e,i t + ε_i).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct WaveConfig {
     /// Spectrum family. Default `"ittc"`.
@@ -253,24 +284,32 @@ pub struct WaveConfig {
     /// `realistic` defaults is an error. Presets `ss3`…`ss6` set it; `train`: [3, 6].
     pub sea_state: Option<SampledInt>,
     /// Significant wave height Hs, m (sampled). Default 3.3 (sea state 5). Valid [0, 20].
+    #[schemars(range(min = HS_RANGE_M.0, max = HS_RANGE_M.1), extend("x-unit" = "m"))]
     pub hs_m: Sampled,
     /// Modal (peak) period T0, s (sampled). Default 9.7 (sea state 5). Valid [2, 30].
+    #[schemars(range(min = T0_RANGE_S.0, max = T0_RANGE_S.1), extend("x-unit" = "s"))]
     pub t0_s: Sampled,
     /// Heading β, deg (sampled): 90 = beam sea, 0 = following, 180 = head sea. Default 90;
     /// `train`: [45, 135]. Valid [-360, 360].
+    #[schemars(range(min = HEADING_RANGE_DEG.0, max = HEADING_RANGE_DEG.1), extend("x-unit" = "deg"))]
     pub heading_deg: Sampled,
     /// Number of wave components. Default 64 (use more than 50 for a statistically
     /// irregular sea). Valid 1–1024.
+    #[schemars(range(min = 1, max = 1024), extend("x-batch" = "shared"))]
     pub components: u32,
     /// Effective wave-slope factor r (sampled). Default 1. Valid [0, 2].
+    #[schemars(range(min = SLOPE_FACTOR_RANGE.0, max = SLOPE_FACTOR_RANGE.1))]
     pub slope_factor: Sampled,
     /// JONSWAP peak-enhancement factor γ (sampled). Default 3.3. Valid [1, 10].
+    #[schemars(range(min = JONSWAP_GAMMA_RANGE.0, max = JONSWAP_GAMMA_RANGE.1))]
     pub jonswap_gamma: Sampled,
     /// Lowest wave frequency of the discretisation, as a multiple of the peak frequency
     /// 2π/T0. Default 0.5. Valid (0, 1).
+    #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
     pub omega_min_factor: f64,
     /// Highest wave frequency of the discretisation, as a multiple of the peak frequency.
     /// Default 3.0. Valid (1, 10].
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 1.0))]
     pub omega_max_factor: f64,
 }
 
@@ -292,7 +331,7 @@ impl Default for WaveConfig {
 }
 
 /// How encounters arrive.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Arrivals {
     /// A renewal process: after each encounter (and from t = 0) the next warning starts
@@ -303,7 +342,7 @@ pub enum Arrivals {
 }
 
 /// Which side of the fin the obstacle is placed on when its centre is sampled.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Placement {
     /// Random: upper or lower with equal probability.
@@ -316,28 +355,34 @@ pub enum Placement {
 }
 
 /// One scheduled encounter.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct EncounterSpec {
     /// Time the obstacle reaches the fin, s. The warning starts `warning_s` earlier and must
     /// not start before t = 0. Required.
+    #[schemars(range(min = 0.0), extend("x-unit" = "s"))]
     pub start_s: f64,
     /// How long the obstacle stays at the fin, s. Required. Valid (0, episode].
+    #[schemars(range(max = 1e6), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub duration_s: f64,
     /// Fin index: 0 front port, 1 front starboard, 2 rear port, 3 rear starboard. Default 1.
     #[serde(default = "default_fin")]
+    #[schemars(range(max = 3))]
     pub fin: u8,
-    /// Equivalent-sphere radius R, m. Default 0.25. Valid (0, 2].
+    /// Equivalent-sphere radius R, m. Default 0.25. Valid [0.001, 2].
     #[serde(default = "default_radius")]
+    #[schemars(range(min = 1e-3, max = 2.0), extend("x-unit" = "m"))]
     pub radius_m: f64,
     /// Sphere centre P in the fin frame, m (x aft along the chord, y outboard along the
     /// span, z up; origin on the stock at the hull). If absent, the centre is placed so
     /// that the exact bound equals `bound_deg`.
     #[serde(default)]
+    #[schemars(extend("x-unit" = "m", "items" = {"type": "number", "minimum": -100.0, "maximum": 100.0}))]
     pub center_m: Option<[f64; 3]>,
     /// Target safe bound of the fin's own angle, deg, used when `center_m` is absent.
     /// If absent, drawn from `obstacles.bound_deg`.
     #[serde(default)]
+    #[schemars(range(min = -MAX_FIN_ANGLE_DEG, max = MAX_FIN_ANGLE_DEG), extend("x-unit" = "deg"))]
     pub bound_deg: Option<f64>,
     /// Side used when `center_m` is absent. Default `"upper"`.
     #[serde(default = "default_upper")]
@@ -355,7 +400,7 @@ fn default_upper() -> Placement {
 }
 
 /// Obstacle encounters and the geometry sampler.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObstacleConfig {
     /// Whether obstacles occur at all. Default true; `paper`: true (one scheduled encounter).
@@ -364,23 +409,29 @@ pub struct ObstacleConfig {
     pub arrivals: Arrivals,
     /// Mean gap between the end of one encounter and the warning of the next, s (sampled
     /// per encounter). Default 60. Valid [0, 1e6].
+    #[schemars(range(min = 0.0, max = 1e6), extend("x-unit" = "s"))]
     pub mean_gap_s: Sampled,
     /// Warning time before an encounter starts, s (sampled per encounter). Default 5. In
     /// `project` mode it must be at least the time to traverse the full fin range plus one
     /// control step, so that the shield can always close in time. Valid [dt, 600].
+    #[schemars(range(max = 600.0), extend("x-unit" = "s", "x-minimum-key" = "sim.dt_s"))]
     pub warning_s: Sampled,
     /// Duration of a Poisson encounter, s (sampled). Default [3, 10]. Valid (0, 600].
+    #[schemars(range(max = 600.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub duration_s: Sampled,
-    /// Equivalent-sphere radius R, m (sampled). Default [0.15, 0.40]. Valid (0, 2].
+    /// Equivalent-sphere radius R, m (sampled). Default [0.15, 0.40]. Valid [0.001, 2].
+    #[schemars(range(min = 1e-3, max = 2.0), extend("x-unit" = "m"))]
     pub radius_m: Sampled,
     /// Target safe bound of the encountering fin's own angle, deg (sampled): the sphere's
     /// centre is placed so that the exact bound equals it. Default [-0.5, 7] (the paper's
     /// range). Valid (-max_angle, max_angle).
+    #[schemars(range(min = -MAX_FIN_ANGLE_DEG, max = MAX_FIN_ANGLE_DEG), extend("x-unit" = "deg"))]
     pub bound_deg: Sampled,
     /// Side of the fin for sampled obstacles. Default `"random"`.
     pub placement: Placement,
     /// Fins that Poisson encounters may hit (indices 0–3, see [`EncounterSpec::fin`]).
     /// Default all four.
+    #[schemars(extend("items" = {"type": "integer", "minimum": 0, "maximum": 3}))]
     pub fins: Vec<u8>,
     /// Explicit encounters, used when `arrivals = "schedule"`, sorted by start time and not
     /// overlapping (including their warning times).
@@ -407,16 +458,19 @@ impl Default for ObstacleConfig {
 /// Model uncertainty: f(t) = amplitude·sin(frequency·t) added to the roll acceleration of
 /// both the ship and its passive twin (the paper's f = 0.02 sin t), and an optional
 /// per-episode spread of the hull coefficients.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct UncertaintyConfig {
     /// Amplitude of f, rad/s² (sampled). Default 0.02 (paper). Valid [0,
     /// [`MAX_UNCERTAINTY_RAD_S2`]].
+    #[schemars(range(min = 0.0, max = MAX_UNCERTAINTY_RAD_S2), extend("x-unit" = "rad/s²"))]
     pub amplitude_rad_s2: Sampled,
     /// Angular frequency of f, rad/s. Default 1.0 (paper). Valid [0, 100].
+    #[schemars(range(min = 0.0, max = 100.0), extend("x-unit" = "rad/s"))]
     pub frequency_rad_s: f64,
     /// Relative spread s of I, B1, B2, C1, C2, C3: each is multiplied by an independent
     /// uniform factor in [1 - s, 1 + s] per episode. Default 0. Valid [0, 0.5].
+    #[schemars(range(min = 0.0, max = 0.5))]
     pub hull_spread: f64,
 }
 
@@ -431,7 +485,7 @@ impl Default for UncertaintyConfig {
 }
 
 /// How the safe fin region is enforced.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ConstraintMode {
     /// The shield projects every command into the allowed interval (which closes during the
@@ -444,13 +498,14 @@ pub enum ConstraintMode {
 }
 
 /// Constraint enforcement.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ConstraintConfig {
     /// `"project"` (default), `"penalize"` or `"terminate"`.
     pub mode: ConstraintMode,
     /// `penalize`: reward penalty per metre of penetration per step; `terminate`: the
     /// one-off penalty at contact. Default 100. Valid [0, 1e9].
+    #[schemars(range(min = 0.0, max = 1e9))]
     pub penalty: f64,
 }
 
@@ -464,22 +519,27 @@ impl Default for ConstraintConfig {
 }
 
 /// Reward r = −w_roll (φ/φ_ref)² − w_rate Σ_pairs (Δδ/δ_max)² − constraint, capsize and shield terms.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
     /// Roll normalisation φ_ref, rad. Default 0.1. Valid [1e-4, 1.6].
+    #[schemars(range(min = 1e-4, max = 1.6), extend("x-unit" = "rad"))]
     pub roll_ref_rad: f64,
     /// Weight of the roll term. Default 1. Valid [0, 1e6].
+    #[schemars(range(min = 0.0, max = 1e6))]
     pub roll_weight: f64,
     /// Weight of the fin-rate term (per-step fin travel over the angle limit, squared,
     /// summed over both pairs). Default 0.01. Valid [0, 1e6].
+    #[schemars(range(min = 0.0, max = 1e6))]
     pub fin_rate_weight: f64,
     /// One-off penalty when the ship capsizes. Default 100. Valid [0, 1e9].
+    #[schemars(range(min = 0.0, max = 1e9))]
     pub capsize_penalty: f64,
     /// Weight of Σ_pairs ((a·δ_max − δ_cmd)/δ_max)², the squared distance the shield moved
     /// each pair's command in `project` mode (normalised by the mechanical limit): teaches a
     /// policy to command inside the allowed interval it observes. Default 0 (off). Valid
     /// [0, 1e6].
+    #[schemars(range(min = 0.0, max = 1e6))]
     pub shield_weight: f64,
 }
 
@@ -496,52 +556,62 @@ impl Default for RewardConfig {
 }
 
 /// Observation options.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObservationConfig {
     /// Clip of the "time to the next encounter" entry, s; also its value when no encounter
     /// is announced. Default 10. Valid (0, 1e4].
+    #[schemars(range(max = 1e4), extend("exclusiveMinimum" = 0.0, "x-unit" = "s", "x-batch" = "shared"))]
     pub encounter_horizon_s: f64,
     /// Past observations carried in each observation beside the current one (a frame stack
     /// kept in Rust, newest first: see [`crate::env::sensors`]). Default 0 (off). Valid
     /// 0–[`MAX_HISTORY_STEPS`].
+    #[schemars(range(min = 0, max = MAX_HISTORY_STEPS), extend("x-unit" = "steps", "x-batch" = "shared", "x-shapes-observation" = true))]
     pub history_steps: u32,
     /// What fills the history after a reset: `reset` (copies of the reset observation, as
     /// Gymnasium's `FrameStackObservation`) or `zero` (zeros, as SB3's `VecFrameStack`).
     /// Default `reset`.
+    #[schemars(extend("x-batch" = "shared", "x-shapes-observation" = true))]
     pub history_padding: HistoryPadding,
     /// Wave preview: the effective wave slope α_m over the next `wave_preview_s` seconds,
     /// sampled every `wave_preview_spacing_s` from now (an idealised wave radar, a
     /// deterministic sea-wave prediction that is exact; off at 0), s. Default 0 (off). Valid
     /// [0, [`MAX_WAVE_PREVIEW_S`]], a whole number of spacings.
+    #[schemars(range(min = 0.0, max = MAX_WAVE_PREVIEW_S), extend("x-unit" = "s", "x-batch" = "shared", "x-shapes-observation" = true))]
     pub wave_preview_s: f64,
     /// Spacing of the wave preview's samples, s. Default 0.5. Valid (0, 10], a whole number
     /// of control steps `sim.dt_s` (checked when the preview is on).
+    #[schemars(range(max = 10.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "s", "x-batch" = "shared", "x-shapes-observation" = true))]
     pub wave_preview_spacing_s: f64,
     /// Whether the preview also carries the model uncertainty f(t) (rad/s²) at the same
     /// times as α_m: what the `mpc` controller and the bound know beside the waves. No
     /// sensor measures it (f is the paper's model error, here a known function of time):
     /// report results with it apart from those with the wave preview alone. Default false.
     /// Needs `wave_preview_s` > 0.
+    #[schemars(extend("x-batch" = "shared", "x-shapes-observation" = true))]
     pub uncertainty_preview: bool,
     /// Measurement noise on the observed roll φ (entry 0 of every frame): white Gaussian,
     /// standard deviation in deg. Default 0 (exact). Valid [0, 10]. A marine motion
     /// reference unit measures roll to ≈ 0.02–0.05° rms (`sensors-realistic`: 0.05°). Drawn
     /// from the env's sensor stream ([`crate::env::sensors`]), so the physics does not
     /// change with it.
+    #[schemars(range(min = 0.0, max = 10.0), extend("x-unit" = "deg", "x-batch" = "shared"))]
     pub roll_noise_std_deg: f64,
     /// Measurement noise on the observed roll rate φ̇ (entry 1), standard deviation in
     /// deg/s. Default 0 (exact). Valid [0, 50] (`sensors-realistic`: 0.05 °/s).
+    #[schemars(range(min = 0.0, max = 50.0), extend("x-unit" = "deg/s", "x-batch" = "shared"))]
     pub roll_rate_noise_std_deg_s: f64,
     /// Measurement noise on each observed fin pair angle (entries 2 and 3, the fin stocks'
     /// angle transducers), standard deviation in deg. Default 0 (exact). Valid [0, 10]
     /// (`sensors-realistic`: 0.1°).
+    #[schemars(range(min = 0.0, max = 10.0), extend("x-unit" = "deg", "x-batch" = "shared"))]
     pub fin_angle_noise_std_deg: f64,
     /// Latency of the ship's measurements (entries 0–3: roll, roll rate, fin angles), whole
     /// control steps: the observation after step t reports them as they were after step
     /// t − `latency_steps` (the reset values until then). The other entries (the shield's
     /// intervals, the encounter warning, the speed) stay current. Default 0. Valid
     /// 0–[`MAX_LATENCY_STEPS`] (`sensors-realistic`: 1, i.e. 0.1 s).
+    #[schemars(range(min = 0, max = MAX_LATENCY_STEPS), extend("x-unit" = "steps", "x-batch" = "shared"))]
     pub latency_steps: u32,
     /// Whether the wave preview has the error of a real deterministic sea-wave prediction
     /// (a radar), growing with the lead time τ as
@@ -550,16 +620,20 @@ pub struct ObservationConfig {
     /// `wave_preview_error_horizon_s`, p = `wave_preview_error_exponent`. Default false
     /// (the preview is exact). Acts only with `wave_preview_s` > 0; the uncertainty
     /// preview stays exact.
+    #[schemars(extend("x-batch" = "shared"))]
     pub wave_preview_error: bool,
     /// ε₀: the preview's relative rms error at lead 0 (with `wave_preview_error`). Default
     /// 0.2. Valid [0, 1].
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub wave_preview_error_rms: f64,
     /// τ_h: the lead at which the preview's relative rms error reaches 1, i.e. nothing is
     /// predicted any more (the edge of the predictable zone), s. Default 20. Valid
     /// (0, 600].
+    #[schemars(range(max = 600.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub wave_preview_error_horizon_s: f64,
     /// p: how the preview's error grows between lead 0 and τ_h. Default 2. Valid
     /// [0.5, 10].
+    #[schemars(range(min = 0.5, max = 10.0))]
     pub wave_preview_error_exponent: f64,
     /// Whether every observation ends with the episode's sea statistics (entries
     /// `sea_hs_m`, m; `sea_t0_s`, s; `sea_heading_rad`, rad; `sea_slope_factor`;
@@ -567,6 +641,7 @@ pub struct ObservationConfig {
     /// heading, slope factor r and JONSWAP γ, constant over the episode: what a ship's wave
     /// estimator or a forecast gives, and what the `mpc-observer` controller reads. Never the
     /// waves' components or phases. Default false.
+    #[schemars(extend("x-batch" = "shared", "x-shapes-observation" = true))]
     pub sea_statistics: bool,
 }
 
@@ -586,7 +661,7 @@ pub const JONSWAP_GAMMA_RANGE: (f64, f64) = (1.0, 10.0);
 pub const MAX_LATENCY_STEPS: u32 = 50;
 
 /// The reference controller of residual control ([`ResidualConfig::policy`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum ResidualPolicy {
     /// No reference: the action is the command (the default).
     #[default]
@@ -605,13 +680,15 @@ pub enum ResidualPolicy {
 /// lives in `finstab_baselines` and is attached to the batch by the front ends
 /// (`finstab_baselines::residual::attach`); a [`crate::BatchEnv`] without one refuses to
 /// step.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ResidualConfig {
     /// The reference: `none` (off) or `rbf-coop`. Default `none`.
+    #[schemars(extend("x-batch" = "shared"))]
     pub policy: ResidualPolicy,
     /// Scale of the action added to the reference's command, fraction of the mechanical
     /// limit per unit of action. Default 0.5. Valid (0, 2].
+    #[schemars(range(max = 2.0), extend("exclusiveMinimum" = 0.0))]
     pub action_scale: f64,
 }
 
@@ -635,7 +712,7 @@ pub const MAX_UNCERTAINTY_RAD_S2: f64 = 1.0;
 pub const MAX_WAVE_PREVIEW_S: f64 = 60.0;
 
 /// What fills the observation history after a reset ([`ObservationConfig::history_padding`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum HistoryPadding {
     /// Copies of the reset observation (Gymnasium's `FrameStackObservation` default).
@@ -788,11 +865,12 @@ impl Config {
         Ok(c)
     }
 
-    /// Builds and validates a configuration from a JSON-like value: a table whose optional
-    /// `preset` key names the base preset and whose other keys override it. Sections and
-    /// the entries of lists of tables must be tables (a list is refused, never read
-    /// positionally); an error about a key's type also says its valid range.
-    pub fn from_value(value: &Value) -> Result<Config, ConfigError> {
+    /// Builds a configuration from a JSON-like value without validating it: a table whose
+    /// optional `preset` key names the base preset and whose other keys override it. Sections
+    /// and the entries of lists of tables must be tables (a list is refused, never read
+    /// positionally); an error about a key's type also says its declared range. The loaders
+    /// that validate ([`Config::from_value`] and the others) are in [`crate::validate`].
+    pub fn merged(value: &Value) -> Result<Config, ConfigError> {
         let obj = value.as_object().ok_or_else(|| ConfigError::Parse {
             field: String::new(),
             message: "a configuration must be a table (dict) of sections".into(),
@@ -817,36 +895,17 @@ impl Config {
         if let Some(m) = merged.as_object_mut() {
             m.insert("preset".into(), Value::String(preset));
         }
-        let check = |v: Value| deserialize_with_path(v).and_then(|c: Config| c.validate());
-        let cfg: Config = match deserialize_with_path(merged.clone()) {
-            Ok(c) => c,
+        match deserialize_with_path(merged) {
+            Ok(c) => Ok(c),
             Err(ConfigError::Parse { field, message }) if !field.is_empty() => {
-                let message = match parse::valid_range(&merged, &field, check) {
+                let message = match valid_range(&field) {
                     Some(range) => format!("{message} (valid: {range})"),
                     None => message,
                 };
-                return Err(ConfigError::Parse { field, message });
+                Err(ConfigError::Parse { field, message })
             }
-            Err(e) => return Err(e),
-        };
-        cfg.validate()?;
-        Ok(cfg)
-    }
-
-    /// Parses TOML text (see [`Config::from_value`]).
-    pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
-        Config::from_value(&toml_value(text)?)
-    }
-
-    /// Parses JSON text (see [`Config::from_value`]); a key given twice is refused.
-    pub fn from_json_str(text: &str) -> Result<Config, ConfigError> {
-        Config::from_value(&json_value(text)?)
-    }
-
-    /// Reads a `.toml` or `.json` file (by extension; anything else is tried as TOML): a
-    /// regular file of at most [`MAX_CONFIG_BYTES`] (checked before reading).
-    pub fn load(path: impl AsRef<Path>) -> Result<Config, ConfigError> {
-        Config::from_value(&load_value(path)?)
+            Err(e) => Err(e),
+        }
     }
 
     /// This configuration as a JSON value (every key present).
@@ -863,11 +922,6 @@ impl Config {
     /// Number of control steps in an episode.
     pub fn episode_steps(&self) -> u64 {
         (self.sim.episode_s / self.sim.dt_s).round() as u64
-    }
-
-    /// Checks every value against its valid range and the cross-field rules.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        validate(self)
     }
 }
 
@@ -962,17 +1016,6 @@ pub fn load_value(path: impl AsRef<Path>) -> Result<Value, ConfigError> {
     }
 }
 
-/// What validation says is the valid range of a key (a dotted path, `"sim.dt_s"`), as
-/// text (`"is outside the valid range [0.0001, 1] s"`), or None for a key that is not a
-/// number or has no range of its own. Found by validating the default configuration with the
-/// key set to an absurd value, so that it is what validation enforces.
-pub fn valid_range(field: &str) -> Option<String> {
-    let base = Config::default().to_value();
-    parse::valid_range(&base, field, |v| {
-        deserialize_with_path(v).and_then(|c: Config| c.validate())
-    })
-}
-
 /// The schema's shape: a complete configuration with an entry in every list of tables (the
 /// `paper` preset has a scheduled encounter).
 fn schema_template() -> Value {
@@ -1049,17 +1092,6 @@ fn check_whole(field: &str, v: f64, unit: f64, what: &str) -> Result<(), ConfigE
     Ok(())
 }
 
-fn check_pos(field: &str, v: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 && v <= hi {
-        Ok(())
-    } else {
-        Err(ConfigError::invalid(
-            field,
-            format!("{v} must be > 0 and <= {hi} {unit}"),
-        ))
-    }
-}
-
 fn check_sampled(
     field: &str,
     v: &Sampled,
@@ -1071,26 +1103,27 @@ fn check_sampled(
         .map_err(|m| ConfigError::invalid(field, m))
 }
 
-fn validate(c: &Config) -> Result<(), ConfigError> {
-    let s = &c.sim;
-    check_num("sim.dt_s", s.dt_s, MIN_DT_S, 1.0, "s")?;
-    if s.substeps < 1 || s.substeps > 100 {
-        return Err(ConfigError::invalid(
-            "sim.substeps",
-            format!("{} is outside the valid range [1, 100]", s.substeps),
-        ));
+/// Checks every value against its declared range ([`declared::check`]) and the rules that
+/// relate keys beyond a declared bound; the physical rules, which need the fin geometry and
+/// the hull model, are [`crate::validate`]'s.
+pub(crate) fn check_rules(c: &Config) -> Result<(), ConfigError> {
+    declared::check(&c.to_value())?;
+    // An optional number that is NaN or infinite reads back as null (absent) from JSON.
+    if let Some(c1) = c.ship.c1 {
+        if !c1.is_finite() {
+            return Err(ConfigError::invalid(
+                "ship.c1",
+                format!("{c1} is not a finite number (or null)"),
+            ));
+        }
     }
-    check_num("sim.episode_s", s.episode_s, s.dt_s, 1e6, "s")?;
+    let s = &c.sim;
     check_whole(
         "sim.episode_s",
         s.episode_s,
         s.dt_s,
         &format!("control steps of {} s", s.dt_s),
     )?;
-    check_pos("sim.capsize_deg", s.capsize_deg, 90.0, "deg")?;
-    check_num("sim.warmup_s", s.warmup_s, 0.0, 1e6, "s")?;
-    check_num("sim.gravity_m_s2", s.gravity_m_s2, 9.0, 10.5, "m/s²")?;
-
     let capsize = s.capsize_deg.to_radians();
     check_sampled(
         "initial.roll_rad",
@@ -1099,106 +1132,8 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         capsize,
         "rad (|roll| must be below the capsize angle)",
     )?;
-    check_sampled(
-        "initial.roll_rate_rad_s",
-        &c.initial.roll_rate_rad_s,
-        -2.0,
-        2.0,
-        "rad/s",
-    )?;
-
-    let sh = &c.ship;
-    check_sampled("ship.speed_kn", &sh.speed_kn, 1.0, 40.0, "kn")?;
-    check_pos("ship.displacement_kg", sh.displacement_kg, 1e12, "kg")?;
-    check_pos("ship.gm_m", sh.gm_m, 100.0, "m")?;
-    check_pos("ship.inertia_kg_m2", sh.inertia_kg_m2, 1e15, "kg·m²")?;
-    check_num("ship.b1", sh.b1, 0.0, 1e15, "N·m·s/rad")?;
-    check_num("ship.b2", sh.b2, 0.0, 1e15, "N·m·s²/rad²")?;
-    if let Some(c1) = sh.c1 {
-        check_pos("ship.c1", c1, 1e15, "N·m/rad")?;
-    }
-    check_num("ship.c2", sh.c2, -1e15, 1e15, "N·m/rad³")?;
-    check_num("ship.c3", sh.c3, -1e15, 1e15, "N·m/rad⁵")?;
-
-    let f = &c.fins;
-    check_pos("fins.area_m2", f.area_m2, 50.0, "m²")?;
-    check_pos(
-        "fins.lift_slope_per_rad",
-        f.lift_slope_per_rad,
-        7.0,
-        "1/rad",
-    )?;
-    check_pos("fins.arm_m", f.arm_m, 30.0, "m")?;
-    check_pos("fins.chord_m", f.chord_m, 10.0, "m")?;
-    check_pos("fins.span_m", f.span_m, 10.0, "m")?;
-    check_pos(
-        "fins.thickness_m",
-        f.thickness_m,
-        f.chord_m,
-        "m (at most the chord)",
-    )?;
-    if !(f.stock_fraction > 0.0 && f.stock_fraction < 1.0) {
-        return Err(ConfigError::invalid(
-            "fins.stock_fraction",
-            format!("{} must be strictly between 0 and 1", f.stock_fraction),
-        ));
-    }
-    check_pos("fins.stall_deg", f.stall_deg, 45.0, "deg")?;
-    check_pos("fins.max_angle_deg", f.max_angle_deg, 45.0, "deg")?;
-    if let RateLimit::DegPerS(r) = f.max_rate_deg_s {
-        check_pos("fins.max_rate_deg_s", r, 1000.0, "deg/s")?;
-    }
-    check_num(
-        "fins.water_density_kg_m3",
-        f.water_density_kg_m3,
-        900.0,
-        1100.0,
-        "kg/m³",
-    )?;
-
-    check_dynamics(c)?;
 
     let w = &c.waves;
-    let range =
-        |f: &str, v: &Sampled, r: (f64, f64), unit: &str| check_sampled(f, v, r.0, r.1, unit);
-    range("waves.hs_m", &w.hs_m, HS_RANGE_M, "m")?;
-    range("waves.t0_s", &w.t0_s, T0_RANGE_S, "s")?;
-    range(
-        "waves.heading_deg",
-        &w.heading_deg,
-        HEADING_RANGE_DEG,
-        "deg",
-    )?;
-    range(
-        "waves.slope_factor",
-        &w.slope_factor,
-        SLOPE_FACTOR_RANGE,
-        "",
-    )?;
-    range(
-        "waves.jonswap_gamma",
-        &w.jonswap_gamma,
-        JONSWAP_GAMMA_RANGE,
-        "",
-    )?;
-    if w.components < 1 || w.components > 1024 {
-        return Err(ConfigError::invalid(
-            "waves.components",
-            format!("{} is outside the valid range [1, 1024]", w.components),
-        ));
-    }
-    if !(w.omega_min_factor > 0.0 && w.omega_min_factor < 1.0) {
-        return Err(ConfigError::invalid(
-            "waves.omega_min_factor",
-            format!("{} must be strictly between 0 and 1", w.omega_min_factor),
-        ));
-    }
-    if !(w.omega_max_factor > 1.0 && w.omega_max_factor <= 10.0) {
-        return Err(ConfigError::invalid(
-            "waves.omega_max_factor",
-            format!("{} must be > 1 and <= 10", w.omega_max_factor),
-        ));
-    }
     if let Some(ss) = w.sea_state {
         let (lo, hi) = ss.bounds();
         if lo > hi {
@@ -1225,14 +1160,8 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         }
     }
 
-    let max_angle = f.max_angle_deg;
+    let max_angle = c.fins.max_angle_deg;
     let o = &c.obstacles;
-    check_sampled("obstacles.mean_gap_s", &o.mean_gap_s, 0.0, 1e6, "s")?;
-    check_sampled("obstacles.duration_s", &o.duration_s, 1e-9, 600.0, "s")?;
-    if o.duration_s.min() <= 0.0 {
-        return Err(ConfigError::invalid("obstacles.duration_s", "must be > 0"));
-    }
-    check_sampled("obstacles.radius_m", &o.radius_m, 1e-3, 2.0, "m")?;
     check_sampled(
         "obstacles.bound_deg",
         &o.bound_deg,
@@ -1241,7 +1170,6 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         "deg (strictly inside the mechanical limit)",
     )?;
     let min_warning = min_warning_s(c);
-    check_sampled("obstacles.warning_s", &o.warning_s, s.dt_s, 600.0, "s")?;
     if c.constraint.mode == ConstraintMode::Project
         && o.enabled
         && o.warning_s.min() < min_warning - 1e-12
@@ -1261,14 +1189,6 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
             "must list at least one fin (0-3)",
         ));
     }
-    for (i, &fin) in o.fins.iter().enumerate() {
-        if fin > 3 {
-            return Err(ConfigError::invalid(
-                format!("obstacles.fins[{i}]"),
-                format!("{fin} is not a fin index (0 front port, 1 front starboard, 2 rear port, 3 rear starboard)"),
-            ));
-        }
-    }
     if o.arrivals == Arrivals::Schedule {
         let mut prev_end = f64::NEG_INFINITY;
         for (i, e) in o.schedule.iter().enumerate() {
@@ -1280,14 +1200,6 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
                 s.episode_s.max(0.0) + 1e6,
                 "s",
             )?;
-            check_pos(&p("duration_s"), e.duration_s, 1e6, "s")?;
-            if e.fin > 3 {
-                return Err(ConfigError::invalid(
-                    p("fin"),
-                    format!("{} is not a fin index (0-3)", e.fin),
-                ));
-            }
-            check_num(&p("radius_m"), e.radius_m, 1e-3, 2.0, "m")?;
             if let Some(b) = e.bound_deg {
                 check_num(
                     &p("bound_deg"),
@@ -1296,21 +1208,6 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
                     max_angle - 1e-6,
                     "deg",
                 )?;
-            }
-            if let Some(cen) = e.center_m {
-                for (k, v) in cen.iter().enumerate() {
-                    check_num(&format!("{}[{k}]", p("center_m")), *v, -100.0, 100.0, "m")?;
-                }
-                let geo = crate::geometry::FinGeometry::from_config(f);
-                if geo
-                    .allowed_interval(cen, e.radius_m, max_angle.to_radians())
-                    .is_none()
-                {
-                    return Err(ConfigError::invalid(
-                        p("center_m"),
-                        "no fin angle within the mechanical limit clears this obstacle",
-                    ));
-                }
             }
             let w_max = o.warning_s.max();
             if e.start_s - w_max < -1e-9 {
@@ -1329,132 +1226,28 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
         }
     }
 
-    let u = &c.uncertainty;
-    check_sampled(
-        "uncertainty.amplitude_rad_s2",
-        &u.amplitude_rad_s2,
-        0.0,
-        MAX_UNCERTAINTY_RAD_S2,
-        "rad/s²",
-    )?;
-    check_num(
-        "uncertainty.frequency_rad_s",
-        u.frequency_rad_s,
-        0.0,
-        100.0,
-        "rad/s",
-    )?;
-    check_num("uncertainty.hull_spread", u.hull_spread, 0.0, 0.5, "")?;
-
-    check_num("constraint.penalty", c.constraint.penalty, 0.0, 1e9, "")?;
-    let r = &c.reward;
-    // At least 1e-4 rad, so that (φ/φ_ref)² stays finite for any roll up to capsize.
-    check_num("reward.roll_ref_rad", r.roll_ref_rad, 1e-4, 1.6, "rad")?;
-    check_num("reward.roll_weight", r.roll_weight, 0.0, 1e6, "")?;
-    check_num("reward.fin_rate_weight", r.fin_rate_weight, 0.0, 1e6, "")?;
-    check_num("reward.capsize_penalty", r.capsize_penalty, 0.0, 1e9, "")?;
-    check_num("reward.shield_weight", r.shield_weight, 0.0, 1e6, "")?;
-    check_pos(
-        "observation.encounter_horizon_s",
-        c.observation.encounter_horizon_s,
-        1e4,
-        "s",
-    )?;
-    let o = &c.observation;
-    if o.history_steps > MAX_HISTORY_STEPS {
-        return Err(ConfigError::invalid(
-            "observation.history_steps",
-            format!(
-                "{} is outside the valid range [0, {MAX_HISTORY_STEPS}]",
-                o.history_steps
-            ),
-        ));
-    }
-    check_num(
-        "observation.wave_preview_s",
-        o.wave_preview_s,
-        0.0,
-        MAX_WAVE_PREVIEW_S,
-        "s",
-    )?;
-    check_pos(
-        "observation.wave_preview_spacing_s",
-        o.wave_preview_spacing_s,
-        10.0,
-        "s",
-    )?;
-    check_pos("residual.action_scale", c.residual.action_scale, 2.0, "")?;
-    check_num(
-        "observation.roll_noise_std_deg",
-        o.roll_noise_std_deg,
-        0.0,
-        10.0,
-        "deg",
-    )?;
-    check_num(
-        "observation.roll_rate_noise_std_deg_s",
-        o.roll_rate_noise_std_deg_s,
-        0.0,
-        50.0,
-        "deg/s",
-    )?;
-    check_num(
-        "observation.fin_angle_noise_std_deg",
-        o.fin_angle_noise_std_deg,
-        0.0,
-        10.0,
-        "deg",
-    )?;
-    if o.latency_steps > MAX_LATENCY_STEPS {
-        return Err(ConfigError::invalid(
-            "observation.latency_steps",
-            format!(
-                "{} is outside the valid range [0, {MAX_LATENCY_STEPS}]",
-                o.latency_steps
-            ),
-        ));
-    }
-    check_num(
-        "observation.wave_preview_error_rms",
-        o.wave_preview_error_rms,
-        0.0,
-        1.0,
-        "",
-    )?;
-    check_pos(
-        "observation.wave_preview_error_horizon_s",
-        o.wave_preview_error_horizon_s,
-        600.0,
-        "s",
-    )?;
-    check_num(
-        "observation.wave_preview_error_exponent",
-        o.wave_preview_error_exponent,
-        0.5,
-        10.0,
-        "",
-    )?;
-    if o.uncertainty_preview && o.wave_preview_s <= 0.0 {
+    let ob = &c.observation;
+    if ob.uncertainty_preview && ob.wave_preview_s <= 0.0 {
         return Err(ConfigError::invalid(
             "observation.uncertainty_preview",
             "needs the wave preview on (observation.wave_preview_s > 0): it shares its times"
                 .to_string(),
         ));
     }
-    if o.wave_preview_s > 0.0 {
+    if ob.wave_preview_s > 0.0 {
         check_whole(
             "observation.wave_preview_spacing_s",
-            o.wave_preview_spacing_s,
+            ob.wave_preview_spacing_s,
             s.dt_s,
             &format!("control steps of {} s", s.dt_s),
         )?;
         check_whole(
             "observation.wave_preview_s",
-            o.wave_preview_s,
-            o.wave_preview_spacing_s,
+            ob.wave_preview_s,
+            ob.wave_preview_spacing_s,
             &format!(
                 "spacings of {} s (observation.wave_preview_spacing_s)",
-                o.wave_preview_spacing_s
+                ob.wave_preview_spacing_s
             ),
         )?;
     }
@@ -1463,6 +1256,9 @@ fn validate(c: &Config) -> Result<(), ConfigError> {
 
 /// Smallest control step, s.
 pub const MIN_DT_S: f64 = 1e-4;
+/// Largest |obstacle bound| any configuration may ask for, deg (the largest mechanical fin
+/// limit; each configuration's `fins.max_angle_deg` bounds it further, strictly).
+pub const MAX_FIN_ANGLE_DEG: f64 = 45.0;
 /// Range of the hull's natural roll period 2π √(I / C1), s.
 pub const NATURAL_PERIOD_RANGE_S: (f64, f64) = (1.0, 120.0);
 /// Largest linear damping ratio B1 / (2 √(I C1)).
@@ -1474,114 +1270,6 @@ pub const MAX_QUADRATIC_DAMPING_RATIO: f64 = 20.0;
 /// substep h = dt / substeps: RK4 is stable up to ≈ 2.8 (a margin of almost 2 here) and
 /// fourth-order accurate below it (the tests check the convergence at 0.8).
 pub const MAX_RATE_TIMES_SUBSTEP: f64 = 1.5;
-
-/// Checks that the roll dynamics make physical sense and can be integrated with the
-/// configured step: a righting (positive) restoring moment C1 φ + C2 φ³ + C3 φ⁵ for
-/// 0 < |φ| ≤ capsize, a natural period in [`NATURAL_PERIOD_RANGE_S`], damping ratios below
-/// [`MAX_DAMPING_RATIO`] and [`MAX_QUADRATIC_DAMPING_RATIO`], and the fastest rate of the
-/// dynamics (the restoring stiffness at any roll up to capsize, the damping of the hull and of
-/// the fins' roll-rate-induced lift at the highest speed) times the RK4 substep below
-/// [`MAX_RATE_TIMES_SUBSTEP`], for the nominal hull and its per-episode spread.
-fn check_dynamics(c: &Config) -> Result<(), ConfigError> {
-    let sh = &c.ship;
-    let cap = c.sim.capsize_deg.to_radians();
-    let x_max = cap * cap;
-    let spread = c.uncertainty.hull_spread.clamp(0.0, 0.5);
-    let (lo, hi) = (1.0 - spread, 1.0 + spread);
-    let inertia = sh.inertia_kg_m2;
-    let c1 = sh.c1_value(c.sim.gravity_m_s2);
-    // The restoring curve divided by φ, q(x) = C1 + C2 x + C3 x² with x = φ², must stay > 0
-    // on [0, cap²] for every spread of the coefficients: check it at the worst corners.
-    for f1 in [lo, hi] {
-        for f2 in [lo, hi] {
-            for f3 in [lo, hi] {
-                let (a, b, cc) = (c1 * f1, sh.c2 * f2, sh.c3 * f3);
-                let q = |x: f64| a + x * (b + x * cc);
-                let mut xs = vec![x_max];
-                if cc != 0.0 {
-                    let v = -b / (2.0 * cc);
-                    if v > 0.0 && v < x_max {
-                        xs.push(v);
-                    }
-                }
-                if xs.iter().any(|&x| q(x).is_nan() || q(x) <= 0.0) {
-                    return Err(ConfigError::invalid(
-                        "ship.c3",
-                        format!(
-                            "with C1 = {c1}, C2 = {}, C3 = {} (and the hull spread {spread}) the \
-                             restoring moment C1 φ + C2 φ³ + C3 φ⁵ is not righting (positive) for \
-                             every roll up to the capsize angle {} deg",
-                            sh.c2, sh.c3, c.sim.capsize_deg
-                        ),
-                    ));
-                }
-            }
-        }
-    }
-    let period = 2.0 * std::f64::consts::PI * (inertia / c1).sqrt();
-    let (pmin, pmax) = NATURAL_PERIOD_RANGE_S;
-    if !(period >= pmin && period <= pmax) {
-        return Err(ConfigError::invalid(
-            "ship.inertia_kg_m2",
-            format!(
-                "the natural roll period 2π √(I / C1) = {period} s (I = {inertia}, C1 = {c1}) is \
-                 outside [{pmin}, {pmax}] s"
-            ),
-        ));
-    }
-    let critical = 2.0 * (inertia * c1).sqrt();
-    let zeta = sh.b1 / critical;
-    if zeta.is_nan() || zeta > MAX_DAMPING_RATIO {
-        return Err(ConfigError::invalid(
-            "ship.b1",
-            format!("the damping ratio B1 / (2 √(I C1)) = {zeta} is more than {MAX_DAMPING_RATIO}"),
-        ));
-    }
-    let zeta2 = sh.b2 * std::f64::consts::PI / critical;
-    if zeta2.is_nan() || zeta2 > MAX_QUADRATIC_DAMPING_RATIO {
-        return Err(ConfigError::invalid(
-            "ship.b2",
-            format!(
-                "the quadratic damping ratio B2 π / (2 √(I C1)) = {zeta2} is more than \
-                 {MAX_QUADRATIC_DAMPING_RATIO}"
-            ),
-        ));
-    }
-    // Fastest rates, with the spread at its worst (I low, the rest high).
-    let i_min = inertia * lo;
-    let stiff_max = [0.0, x_max]
-        .iter()
-        .map(|&x| (c1 + 3.0 * sh.c2.abs() * x + 5.0 * sh.c3.abs() * x * x) * hi)
-        .fold(0.0, f64::max);
-    let omega = (stiff_max / i_min).sqrt();
-    let f = &c.fins;
-    let v_max = c.ship.speed_kn.max() * KNOT_M_S;
-    let fin_damping =
-        crate::fins::NUM_FINS as f64 * crate::ship::fin_moment_coef(f) * v_max * f.arm_m;
-    let damping_rate = ((sh.b1 + sh.b2 * std::f64::consts::PI) * hi + fin_damping) / i_min;
-    let h = c.sim.dt_s / c.sim.substeps.max(1) as f64;
-    for (field, rate, what) in [
-        ("sim.substeps", omega, "the fastest restoring frequency"),
-        (
-            "sim.substeps",
-            damping_rate,
-            "the fastest damping rate (hull and fins)",
-        ),
-    ] {
-        if (rate * h).is_nan() || rate * h > MAX_RATE_TIMES_SUBSTEP {
-            return Err(ConfigError::invalid(
-                field,
-                format!(
-                    "{what}, {rate} 1/s, times the RK4 substep dt / substeps = {h} s is {}, more \
-                     than {MAX_RATE_TIMES_SUBSTEP}: use more substeps or a shorter dt_s (or a \
-                     physically sensible hull)",
-                    rate * h
-                ),
-            ));
-        }
-    }
-    Ok(())
-}
 
 /// The shortest warning time for which the `project` shield is guaranteed to close in
 /// time: full travel (2·max angle) at the rate limit, plus one control step, s.

@@ -76,6 +76,7 @@ pub mod sampled;
 mod serde_lanes;
 pub mod shield;
 pub mod ship;
+pub mod validate;
 pub mod waves;
 
 pub use config::{Config, PRESETS};

@@ -103,6 +103,60 @@ impl Sampled {
     }
 }
 
+/// A value of JSON type `item` (`"number"`, `"integer"`), or a `[lo, hi]` pair of them.
+fn pair_schema(item: &str) -> schemars::Schema {
+    schemars::json_schema!({
+        "type": [item, "array"],
+        "items": {"type": item},
+        "minItems": 2,
+        "maxItems": 2,
+        "x-sampled": true,
+    })
+}
+
+/// The JSON Schema of a sampled scalar: a number, or a `[lo, hi]` pair; a field's declared
+/// range applies to each number (`x-sampled` tells [`crate::config::settings`] so).
+impl schemars::JsonSchema for Sampled {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Sampled".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        pair_schema("number")
+    }
+}
+
+/// An integer, or an inclusive `[lo, hi]` pair of integers.
+impl schemars::JsonSchema for SampledInt {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "SampledInt".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        pair_schema("integer")
+    }
+}
+
+/// A rate in deg/s, or the string `"unlimited"` (or `null`, read as `"unlimited"`).
+impl schemars::JsonSchema for RateLimit {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "RateLimit".into()
+    }
+    fn inline_schema() -> bool {
+        true
+    }
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        schemars::json_schema!({
+            "type": ["number", "string", "null"],
+            "pattern": "^unlimited$",
+        })
+    }
+}
+
 impl From<f64> for Sampled {
     fn from(v: f64) -> Self {
         Sampled::Fixed(v)

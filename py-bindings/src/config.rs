@@ -76,6 +76,20 @@ pub(crate) fn config_valid_range(field: &str) -> Option<String> {
     finstab_core::config::valid_range(field)
 }
 
+/// Every configuration key as declared (`finstab_core::config::settings_json`), as JSON text:
+/// a list of `{path, description, unit, valid, shared, shapes_observation, sampled, nullable,
+/// default}`.
+#[pyfunction]
+pub(crate) fn config_settings_json() -> String {
+    finstab_core::config::settings_json().to_string()
+}
+
+/// The configuration's JSON Schema (draft 2020-12) as JSON text.
+#[pyfunction]
+pub(crate) fn config_schema_json() -> String {
+    finstab_core::config::schema().to_string()
+}
+
 /// A configuration as TOML text.
 #[pyfunction]
 pub(crate) fn config_json_to_toml(text: &str) -> PyResult<String> {

@@ -53,6 +53,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
             .map(|(name, kind, mode)| (*name, kind.name(), mode.name()))
             .collect::<Vec<_>>(),
     )?;
+    m.add(
+        "DEFAULT_EPISODE_STEPS",
+        finstab_core::Config::default().episode_steps(),
+    )?;
     m.add("MAX_THREADS", finstab_core::MAX_THREADS)?;
     m.add("MAX_ENVS", finstab_core::MAX_ENVS)?;
     m.add("MAX_CONFIG_BYTES", finstab_core::config::MAX_CONFIG_BYTES)?;
@@ -86,6 +90,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(config::load_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::load_config_layer_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::config_valid_range, m)?)?;
+    m.add_function(wrap_pyfunction!(config::config_settings_json, m)?)?;
+    m.add_function(wrap_pyfunction!(config::config_schema_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::config_json_to_toml, m)?)?;
     m.add_function(wrap_pyfunction!(config::safe_interval, m)?)?;
     m.add_function(wrap_pyfunction!(config::paper_closed_form, m)?)?;

@@ -376,7 +376,7 @@ pub(crate) fn check_tables(v: &Value, template: &Value, path: &str) -> Result<()
 
 /// The JSON pointer of a dotted field path (`obstacles.schedule[0].start_s` →
 /// `/obstacles/schedule/0/start_s`).
-fn pointer(field: &str) -> String {
+pub(crate) fn pointer(field: &str) -> String {
     let mut out = String::new();
     for part in field.split('.') {
         let (name, rest) = part.split_once('[').unwrap_or((part, ""));
@@ -391,30 +391,6 @@ fn pointer(field: &str) -> String {
         }
     }
     out
-}
-
-/// What validation says is the valid range of `field`, found by validating `merged` with
-/// the field set to an absurd number; None if that does not single the field out.
-pub(crate) fn valid_range(
-    merged: &Value,
-    field: &str,
-    validate: impl Fn(Value) -> Result<(), ConfigError>,
-) -> Option<String> {
-    const PROBE: f64 = 1e300;
-    let mut probe = merged.clone();
-    let slot = probe.pointer_mut(&pointer(field))?;
-    *slot = Value::Number(Number::from_f64(PROBE)?);
-    match validate(probe) {
-        Err(ConfigError::Invalid { field: f, message }) if f == field => {
-            let shown = format!("{PROBE}");
-            Some(
-                message
-                    .strip_prefix(&shown)
-                    .map_or(message.clone(), |m| m.trim_start().to_string()),
-            )
-        }
-        _ => None,
-    }
 }
 
 #[cfg(test)]

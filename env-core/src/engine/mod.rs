@@ -118,73 +118,18 @@ pub enum Seeds<'a> {
     PerEnv(&'a [Option<u64>]),
 }
 
-/// The first field that every env of a batch must share (array shapes, spaces; see
+/// The first key that every env of a batch must share (array shapes, spaces, the step's
+/// arithmetic: the keys declared `x-batch = "shared"`, [`crate::config::shared_keys`]; see
 /// [`BatchEnv::with_configs`]) in which `c` differs from `c0`.
 fn unshared_field(c: &Config, c0: &Config) -> Option<&'static str> {
-    let (o, o0) = (&c.observation, &c0.observation);
-    let checks: [(&'static str, bool); 18] = [
-        ("sim.dt_s", c.sim.dt_s == c0.sim.dt_s),
-        ("sim.substeps", c.sim.substeps == c0.sim.substeps),
-        ("sim.episode_s", c.sim.episode_s == c0.sim.episode_s),
-        (
-            "waves.components",
-            c.waves.components == c0.waves.components,
-        ),
-        (
-            "fins.max_angle_deg",
-            c.fins.max_angle_deg == c0.fins.max_angle_deg,
-        ),
-        (
-            "observation.encounter_horizon_s",
-            o.encounter_horizon_s == o0.encounter_horizon_s,
-        ),
-        (
-            "observation.history_steps",
-            o.history_steps == o0.history_steps,
-        ),
-        (
-            "observation.history_padding",
-            o.history_padding == o0.history_padding,
-        ),
-        (
-            "observation.wave_preview_s",
-            o.wave_preview_s == o0.wave_preview_s,
-        ),
-        (
-            "observation.wave_preview_spacing_s",
-            o.wave_preview_spacing_s == o0.wave_preview_spacing_s,
-        ),
-        (
-            "observation.uncertainty_preview",
-            o.uncertainty_preview == o0.uncertainty_preview,
-        ),
-        (
-            "observation.roll_noise_std_deg",
-            o.roll_noise_std_deg == o0.roll_noise_std_deg,
-        ),
-        (
-            "observation.roll_rate_noise_std_deg_s",
-            o.roll_rate_noise_std_deg_s == o0.roll_rate_noise_std_deg_s,
-        ),
-        (
-            "observation.fin_angle_noise_std_deg",
-            o.fin_angle_noise_std_deg == o0.fin_angle_noise_std_deg,
-        ),
-        (
-            "observation.latency_steps",
-            o.latency_steps == o0.latency_steps,
-        ),
-        (
-            "observation.wave_preview_error",
-            o.wave_preview_error == o0.wave_preview_error,
-        ),
-        (
-            "observation.sea_statistics",
-            o.sea_statistics == o0.sea_statistics,
-        ),
-        ("residual.policy", c.residual.policy == c0.residual.policy),
-    ];
-    checks.iter().find(|(_, ok)| !ok).map(|(field, _)| *field)
+    if c == c0 {
+        return None;
+    }
+    let (v, v0) = (c.to_value(), c0.to_value());
+    crate::config::shared_keys().find(|k| {
+        let p = format!("/{}", k.replace('.', "/"));
+        v.pointer(&p) != v0.pointer(&p)
+    })
 }
 
 /// N environments in one batch (see the module docs).
@@ -221,13 +166,10 @@ impl BatchEnv {
     }
 
     /// One env per config (at most [`MAX_ENVS`]). The configs may differ in everything but
-    /// the fields that fix array shapes and spaces: `sim.dt_s`, `sim.substeps`,
-    /// `sim.episode_s`, `waves.components`, `fins.max_angle_deg`, the `observation`
-    /// section (`encounter_horizon_s`, `history_steps`, `history_padding`, `wave_preview_s`,
-    /// `wave_preview_spacing_s`, `uncertainty_preview`, the three `*_noise_std_*`,
-    /// `latency_steps`, `wave_preview_error`, `sea_statistics`; the radar error's ε₀, τ_h and
-    /// p may differ)
-    /// and `residual.policy`.
+    /// the keys that fix array shapes, spaces and the step's arithmetic for the whole batch:
+    /// those declared `x-batch = "shared"` ([`crate::config::shared_keys`], listed with the
+    /// other keys in the manual's configuration reference). A config that differs in one is
+    /// refused naming it.
     ///
     /// `num_threads`: 0 = one per core, 1 = always on the calling thread; at most
     /// [`MAX_THREADS`].

@@ -1,5 +1,7 @@
-//! The configuration reference (docs/config.md) repeats the defaults: check every row
-//! against `Config::default()` and `Config::preset("paper")`, and that every key is listed.
+//! The configuration reference (docs/config.md) repeats the defaults and the declarations:
+//! check every row against `Config::default()` and `Config::preset("paper")`, its unit, valid
+//! range and batch agreement against the key's declaration (`config::settings`), and that
+//! every key is listed.
 
 use finstab_core::Config;
 use serde_json::Value;
@@ -28,7 +30,21 @@ fn config_reference_matches_the_defaults() {
     for line in text.lines().filter(|l| l.starts_with("| `")) {
         let cells: Vec<&str> = line.split('|').map(str::trim).collect();
         let key = cells[1].trim_matches('`').to_string();
-        rows.insert(key, (cells[2].to_string(), cells[3].to_string()));
+        rows.insert(key.clone(), (cells[2].to_string(), cells[3].to_string()));
+        let Some(decl) = finstab_core::config::setting(&key) else {
+            continue;
+        };
+        assert_eq!(cells[4], decl.unit, "unit of `{key}`");
+        if let Some(range) = decl.range_text() {
+            let range = range.trim_end_matches(&format!(" {}", decl.unit));
+            assert!(
+                cells[5].starts_with(range),
+                "valid range of `{key}`: the docs say {:?}, the declaration {range:?}",
+                cells[5]
+            );
+        }
+        let batch = if decl.shared { "shared" } else { "" };
+        assert_eq!(cells[6], batch, "batch agreement of `{key}`");
     }
     let mut realistic = Vec::new();
     flatten(&Config::default().to_value(), "", &mut realistic);

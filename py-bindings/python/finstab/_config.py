@@ -33,6 +33,11 @@ for _sec, _keys in _SECTIONS.items():
         OVERRIDES[_k] = (_sec, _k)
         OVERRIDES[f"{_sec}_{_k}"] = (_sec, _k)
 
+#: Every configuration key as its Rust field declares it (``config::settings``), by dotted
+#: path: ``description``, ``unit``, ``valid`` (the range's text or None), ``shared`` (every
+#: env of a batch must agree), ``shapes_observation``, ``sampled``, ``nullable``, ``default``.
+SETTINGS: dict[str, dict[str, Any]] = {s["path"]: s for s in json.loads(_core.config_settings_json())}
+
 #: Largest integer a configuration value may be (JSON numbers beyond it lose precision).
 _MAX_INT = 2**63 - 1
 

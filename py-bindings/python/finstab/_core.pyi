@@ -20,6 +20,7 @@ __all__ = [
     "EPISODE_PARAM_KEYS",
     "AUTORESET_MODES",
     "POLICY_CATALOG",
+    "DEFAULT_EPISODE_STEPS",
     "MAX_THREADS",
     "MAX_ENVS",
     "MAX_CONFIG_BYTES",
@@ -31,6 +32,8 @@ __all__ = [
     "presets",
     "load_config_layer_json",
     "config_valid_range",
+    "config_settings_json",
+    "config_schema_json",
     "parse_autoreset_mode",
     "resolve_config_layers_json",
     "default_config_json",
@@ -62,6 +65,7 @@ EPISODE_KEYS: list[str]
 EPISODE_PARAM_KEYS: list[str]
 AUTORESET_MODES: list[str]
 POLICY_CATALOG: list[tuple[str, str, str]]
+DEFAULT_EPISODE_STEPS: int
 MAX_THREADS: int
 MAX_ENVS: int
 MAX_CONFIG_BYTES: int
@@ -168,6 +172,8 @@ def resolve_config_json(text: str) -> str: ...
 def load_config_json(path: str) -> str: ...
 def load_config_layer_json(path: str) -> str: ...
 def config_valid_range(field: str) -> str | None: ...
+def config_settings_json() -> str: ...
+def config_schema_json() -> str: ...
 def config_json_to_toml(text: str) -> str: ...
 def safe_interval(
     config: str, center: tuple[float, float, float] | list[float], radius: float

@@ -16,9 +16,10 @@ from finstab._core import CoreBatch, CoreState
 #: (``address`` set).
 Core = CoreBatch
 
-#: Episode length in steps of the default (``realistic``) configuration; the registered
-#: ``finstab/FinStab-v0`` uses it as ``max_episode_steps``.
-DEFAULT_EPISODE_STEPS = 2000
+#: Episode length in steps of the default (``realistic``) configuration
+#: (``sim.episode_s / sim.dt_s``, from the Rust default). The registered ids set no
+#: ``max_episode_steps``: every front end truncates at its own configuration's length.
+DEFAULT_EPISODE_STEPS: int = _core.DEFAULT_EPISODE_STEPS
 
 #: The render modes of every front end. ``"human"`` is not offered: it needs a display
 #: server; wrap an ``rgb_array`` env in ``gymnasium.wrappers.HumanRendering`` (pygame) to

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from finstab._config import SETTINGS
 from finstab.baselines import POLICIES, SEEDED, make_policy
 
 __all__ = ["ALGOS", "POLICIES", "SEEDED", "SENSOR_KEYS", "Predict", "algo_class", "check_model_zip", "check_policy",
@@ -76,14 +77,12 @@ def read_run(run_file: Path) -> dict[str, Any]:
     return run
 
 #: The ``observation`` keys that shape the observation (the sensors): a trained policy's env
-#: must have its training values.
-SENSOR_KEYS = (
-    "history_steps",
-    "history_padding",
-    "wave_preview_s",
-    "wave_preview_spacing_s",
-    "uncertainty_preview",
-    "sea_statistics",
+#: must have its training values. Declared in Rust (``x-shapes-observation`` on the field,
+#: ``_config.SETTINGS``).
+SENSOR_KEYS = tuple(
+    path.split(".", 1)[1]
+    for path, s in SETTINGS.items()
+    if s["shapes_observation"] and path.startswith("observation.")
 )
 
 #: The SB3 algorithms ``train`` offers and saved models are loaded as (``ppo_lstm``:

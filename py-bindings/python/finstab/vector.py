@@ -75,13 +75,14 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             ``final_info`` in the info) or ``DISABLED`` (reset ended envs with
             ``reset(options={"reset_mask": mask})``); the enum or its string value.
         num_threads: worker threads (0 = one per core). Results do not depend on it.
-        max_episode_steps: if given, the episode length in steps (``gymnasium.make_vec`` passes
-            the registered 2000).
+        max_episode_steps: if given, the episode length in steps (``gymnasium.make_vec(...,
+            max_episode_steps=N)`` passes it; the registered ids set none).
         env_configs: optional per-env overrides (a list of ``num_envs`` dicts or None), merged
-            over ``config`` and ``**overrides``: a different speed or sea per env. Keys that fix
-            array shapes (``sim.dt_s``, ``sim.substeps``, ``sim.episode_s``,
-            ``waves.components``, ``fins.max_angle_deg``, ``observation.encounter_horizon_s``)
-            must agree.
+            over ``config`` and ``**overrides``: a different speed or sea per env. The keys
+            that fix array shapes, spaces or the step's arithmetic for the whole batch must
+            agree: those declared shared in Rust (the ``batch`` column of the configuration
+            reference; ``finstab._config.SETTINGS[key]["shared"]``); a differing one is
+            refused naming it.
         render_mode: None or ``"rgb_array"`` (see :class:`finstab.FinStabEnv`): :meth:`render`
             returns one frame per env as ``SyncVectorEnv`` does (a tuple);
             :meth:`render_frames` returns chosen envs' frames as one array. Frames are drawn

@@ -1036,9 +1036,47 @@ def test_server_settings_from_python_are_checked_naming_the_keyword() -> None:
         ({"build_timeout_s": True}, TypeError, "build_timeout_s"),
         ({"max_streams": 0}, ValueError, "--max-streams"),
         ({"build_timeout_s": float("nan")}, ValueError, "--build-timeout-s"),
+        ({"max_env": 8}, TypeError, 'unexpected keyword "max_env"; the settings are address, '),
+        ({"token_file": 5}, TypeError, "token_file: expected a str or a path"),
     ):
         with pytest.raises(exc, match=name):
             Server(address="127.0.0.1:0", **kw)
+
+
+def test_server_settings_are_declared_once() -> None:
+    """Every ``ServerConfig`` field is a keyword of ``Server`` (and of its stub); every
+    public one a flag of ``finstab serve`` whose help states the declared range, and a row of
+    the manual's table."""
+    import ast
+    import json
+    from pathlib import Path
+
+    from finstab import _core
+    from finstab.__main__ import build_parser
+    from finstab.server import server_settings
+
+    declared = json.loads(_core.server_settings_json())
+    names = [s["path"] for s in declared]
+    assert {"address", "max_envs", "idle_timeout_s", "tls_key", "test_hooks"} <= set(names)
+    # The stub's keywords.
+    tree = ast.parse((Path(_core.__file__).parent / "_core.pyi").read_text())
+    cls = next(c for c in tree.body if isinstance(c, ast.ClassDef) and c.name == "Server")
+    new = next(f for f in cls.body if isinstance(f, ast.FunctionDef) and f.name == "__new__")
+    assert sorted(a.arg for a in new.args.kwonlyargs) == sorted(names)
+    # The CLI's flags, and their help from the declaration.
+    serve = build_parser()._subparsers._group_actions[0].choices["serve"]  # type: ignore[union-attr]
+    flags = {a.option_strings[0]: a for a in serve._actions if a.option_strings and a.dest != "help"}
+    public = server_settings()
+    assert sorted(flags) == sorted(s["flag"] for s in public)
+    for s in public:
+        assert flags[s["flag"]].help == s["help"] and s["flag"] == "--" + s["path"].replace("_", "-")
+        if s["valid"]:
+            assert s["valid"] in s["help"], s
+    # The manual's table: one row per public setting.
+    text = (Path(__file__).resolve().parents[1] / "docs" / "serving.md").read_text()
+    rows = [line for line in text.splitlines() if line.startswith("| `--")]
+    documented = {f.strip("` ") for line in rows for f in line.split("|")[1].split("(")[0].split(",")}
+    assert documented == {s["flag"] for s in public}
 
 
 def test_a_remote_batch_refuses_what_the_in_process_batch_refuses() -> None:

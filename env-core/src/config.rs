@@ -22,7 +22,10 @@ use crate::sampled::{RateLimit, Sampled, SampledInt};
 
 mod declared;
 mod parse;
-pub use declared::{schema, setting, settings, settings_json, shared_keys, valid_range, Setting};
+pub use declared::{
+    check_settings, schema, setting, settings, settings_json, settings_json_of, settings_of,
+    shared_keys, valid_range, Setting,
+};
 pub use parse::{MAX_CONFIG_BYTES, MAX_CONFIG_ELEMENTS, MAX_KEY_BYTES};
 
 /// Standard gravity used by the `realistic` preset's conversion of the paper's kgf-based

@@ -102,5 +102,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<policy::CorePolicy>()?;
     m.add_function(wrap_pyfunction!(batch::remote_batch, m)?)?;
     m.add_class::<server::Server>()?;
+    m.add_function(wrap_pyfunction!(server::server_settings_json, m)?)?;
     Ok(())
 }

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -49,98 +49,89 @@ fn server_err(e: finstab_server::ServerError) -> PyErr {
     }
 }
 
+/// Every server setting as declared (`finstab_server::config::settings_json`), as JSON text:
+/// what `python -m finstab serve` makes its flags from.
+#[pyfunction]
+pub(crate) fn server_settings_json() -> String {
+    finstab_server::config::settings_json().to_string()
+}
+
 #[pymethods]
 impl Server {
-    /// Starts a server (the settings are `ServerConfig`'s fields; None = its default) and
-    /// returns once it listens.
+    /// Starts a server (the settings are `ServerConfig`'s fields, read by their declared
+    /// types; None = the default) and returns once it listens.
     #[new]
-    #[pyo3(signature = (address=None, token_file=None, max_envs=None, max_worlds_per_connection=None, max_worlds=None, max_envs_total=None, max_message_bytes=None, max_config_bytes=None, max_in_flight=None, max_queued_answer_bytes=None, max_streams=None, idle_timeout_s=None, max_concurrent_builds=None, max_queued_builds=None, build_timeout_s=None, threads=None, tls_cert=None, tls_key=None, test_hooks=false))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        py: Python<'_>,
-        address: Option<String>,
-        token_file: Option<std::path::PathBuf>,
-        max_envs: Option<&Bound<'_, PyAny>>,
-        max_worlds_per_connection: Option<&Bound<'_, PyAny>>,
-        max_worlds: Option<&Bound<'_, PyAny>>,
-        max_envs_total: Option<&Bound<'_, PyAny>>,
-        max_message_bytes: Option<&Bound<'_, PyAny>>,
-        max_config_bytes: Option<&Bound<'_, PyAny>>,
-        max_in_flight: Option<&Bound<'_, PyAny>>,
-        max_queued_answer_bytes: Option<&Bound<'_, PyAny>>,
-        max_streams: Option<&Bound<'_, PyAny>>,
-        idle_timeout_s: Option<&Bound<'_, PyAny>>,
-        max_concurrent_builds: Option<&Bound<'_, PyAny>>,
-        max_queued_builds: Option<&Bound<'_, PyAny>>,
-        build_timeout_s: Option<&Bound<'_, PyAny>>,
-        threads: Option<&Bound<'_, PyAny>>,
-        tls_cert: Option<std::path::PathBuf>,
-        tls_key: Option<std::path::PathBuf>,
-        test_hooks: bool,
-    ) -> PyResult<Self> {
-        let d = finstab_server::ServerConfig::default();
-        // Each number is read naming its keyword; the ranges are the server's own checks
-        // (which name the command-line flag).
-        let count = |v: Option<&Bound<'_, PyAny>>, name: &str, default: usize| -> PyResult<usize> {
-            match v {
-                None => Ok(default),
-                Some(v) => {
-                    Ok(crate::args::int_arg(v, name, 0, i128::from(u32::MAX) << 16)? as usize)
-                }
+    #[pyo3(signature = (**settings))]
+    fn new(py: Python<'_>, settings: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let mut map = serde_json::Map::new();
+        for (k, v) in settings.into_iter().flatten() {
+            let name: String = k.extract()?;
+            if v.is_none() {
+                continue;
             }
-        };
-        let seconds = |v: Option<&Bound<'_, PyAny>>, name: &str, default: f64| -> PyResult<f64> {
-            match v {
-                None => Ok(default),
-                Some(v) if v.is_instance_of::<pyo3::types::PyBool>() => {
-                    Err(pyo3::exceptions::PyTypeError::new_err(format!(
-                        "{name}: expected seconds, got a bool"
-                    )))
+            let Some(s) = finstab_server::config::settings()
+                .iter()
+                .find(|s| s.path == name)
+            else {
+                let known: Vec<&str> = finstab_server::config::settings()
+                    .iter()
+                    .map(|s| s.path.as_str())
+                    .collect();
+                return Err(PyTypeError::new_err(format!(
+                    "unexpected keyword {name:?}; the settings are {}",
+                    known.join(", ")
+                )));
+            };
+            let type_name = || {
+                v.get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_default()
+            };
+            let value = match s.kind.as_str() {
+                // Each number is read naming its keyword; the ranges are the server's own
+                // checks (which name the command-line flag).
+                "integer" => serde_json::Value::from(crate::args::int_arg(
+                    &v,
+                    &name,
+                    0,
+                    i128::from(u32::MAX) << 16,
+                )? as u64),
+                "number" => {
+                    if v.is_instance_of::<pyo3::types::PyBool>() {
+                        return Err(PyTypeError::new_err(format!(
+                            "{name}: expected a number, got a bool"
+                        )));
+                    }
+                    let x: f64 = v.extract().map_err(|_| {
+                        PyTypeError::new_err(format!(
+                            "{name}: expected a number, got {}",
+                            type_name()
+                        ))
+                    })?;
+                    serde_json::Number::from_f64(x)
+                        .map_or(serde_json::Value::Null, serde_json::Value::Number)
                 }
-                Some(v) => v.extract::<f64>().map_err(|_| {
-                    pyo3::exceptions::PyTypeError::new_err(format!(
-                        "{name}: expected a number of seconds, got {}",
-                        v.get_type()
-                            .name()
-                            .map(|n| n.to_string())
-                            .unwrap_or_default()
-                    ))
-                }),
-            }
-        };
-        let cfg = finstab_server::ServerConfig {
-            address: address.unwrap_or(d.address),
-            token_file,
-            max_envs: count(max_envs, "max_envs", d.max_envs)?,
-            max_worlds_per_connection: count(
-                max_worlds_per_connection,
-                "max_worlds_per_connection",
-                d.max_worlds_per_connection,
-            )?,
-            max_worlds: count(max_worlds, "max_worlds", d.max_worlds)?,
-            max_envs_total: count(max_envs_total, "max_envs_total", d.max_envs_total)?,
-            max_message_bytes: count(max_message_bytes, "max_message_bytes", d.max_message_bytes)?,
-            max_config_bytes: count(max_config_bytes, "max_config_bytes", d.max_config_bytes)?,
-            max_in_flight: count(max_in_flight, "max_in_flight", d.max_in_flight)?,
-            max_queued_answer_bytes: count(
-                max_queued_answer_bytes,
-                "max_queued_answer_bytes",
-                d.max_queued_answer_bytes,
-            )?,
-            max_streams: count(max_streams, "max_streams", d.max_streams)?,
-            idle_timeout_s: seconds(idle_timeout_s, "idle_timeout_s", d.idle_timeout_s)?,
-            max_concurrent_builds: count(
-                max_concurrent_builds,
-                "max_concurrent_builds",
-                d.max_concurrent_builds,
-            )?,
-            max_queued_builds: count(max_queued_builds, "max_queued_builds", d.max_queued_builds)?,
-            build_timeout_s: seconds(build_timeout_s, "build_timeout_s", d.build_timeout_s)?,
-            threads: count(threads, "threads", d.threads)?,
-            tls_cert,
-            tls_key,
-            test_hooks,
-        };
+                "boolean" => serde_json::Value::from(v.extract::<bool>().map_err(|_| {
+                    PyTypeError::new_err(format!("{name}: expected a bool, got {}", type_name()))
+                })?),
+                _ => {
+                    let path: std::path::PathBuf = v.extract().map_err(|_| {
+                        PyTypeError::new_err(format!(
+                            "{name}: expected a str or a path, got {}",
+                            type_name()
+                        ))
+                    })?;
+                    let text = path.to_str().ok_or_else(|| {
+                        PyValueError::new_err(format!("{name}: {path:?} is not valid UTF-8"))
+                    })?;
+                    serde_json::Value::from(text)
+                }
+            };
+            map.insert(name, value);
+        }
+        let cfg = finstab_server::ServerConfig::from_value(&serde_json::Value::Object(map))
+            .map_err(server_err)?;
         let running = py
             .detach(|| finstab_server::start(cfg))
             .map_err(server_err)?;

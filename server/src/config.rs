@@ -1,15 +1,26 @@
-//! [`ServerConfig`]: every setting of the server, its default and its limits. The binary's
-//! flags and `python -m finstab serve`'s flags are these fields (`--max-envs` is
-//! `max_envs`, …).
+//! [`ServerConfig`]: every setting of the server, declared once on its field: its doc
+//! comment (the first sentence is the flag's help), its default (`Default`), and its range in
+//! one `#[schemars]` attribute, as the env's configuration keys are
+//! (`finstab_core::config::settings_of`). From the declaration come the range checks
+//! ([`ServerConfig::check`]), the binary's flags ([`ServerConfig::command`]: `--max-envs` is
+//! `max_envs`, …), `python -m finstab serve`'s flags and `Server`'s keywords (both through
+//! `finstab._core.server_settings_json`), and the manual's table (checked by a test).
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use finstab_core::config::Setting;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
 
 use crate::error::ServerError;
 
 /// The settings of a server. `Default` holds every default; [`ServerConfig::check`] the
 /// rules.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
 pub struct ServerConfig {
     /// Where to listen, `HOST:PORT` (default `127.0.0.1:50051`; port 0 takes a free port).
     /// A non-loopback host needs `token_file`.
@@ -19,57 +30,72 @@ pub struct ServerConfig {
     /// only). At least 16 bytes.
     pub token_file: Option<PathBuf>,
     /// Most envs in one world (default 65 536; 1 – 2^20).
+    #[schemars(range(min = 1, max = finstab_core::MAX_ENVS))]
     pub max_envs: usize,
     /// Most worlds one connection may own at a time (default 16).
+    #[schemars(range(min = 1, max = 1 << 16))]
     pub max_worlds_per_connection: usize,
     /// Most worlds on the server at a time (default 256).
+    #[schemars(range(min = 1, max = 1 << 20))]
     pub max_worlds: usize,
     /// Most envs over all worlds at a time (default 262 144, about 2.7 GB of state).
+    #[schemars(range(min = 1, max = 1 << 28))]
     pub max_envs_total: usize,
     /// Largest request the server reads, bytes (default 16 MiB; 1 KiB – 1 GiB): larger ones
     /// are refused with an error naming this limit (the stream stays usable up to
     /// [`ServerConfig::transport_limit_bytes`], beyond which the transport ends the stream). Every request is also checked,
     /// before it is decoded, against what its fields may hold (see [`crate::inbound`]).
+    #[schemars(range(min = 1024, max = 1 << 30), extend("x-unit" = "bytes"))]
     pub max_message_bytes: usize,
     /// Largest configuration text of a world, bytes (default 1 MiB, finstab-core's
     /// `MAX_CONFIG_BYTES`).
+    #[schemars(range(min = 16, max = 1 << 30), extend("x-unit" = "bytes"))]
     pub max_config_bytes: usize,
     /// Answers a stream may have queued for a client that does not read them (default
     /// 16; 1 – 65 536): beyond it the server stops reading that stream's requests (flow
     /// control) until the client catches up.
+    #[schemars(range(min = 1, max = 1 << 16))]
     pub max_in_flight: usize,
     /// Bytes of answers a stream may have queued for a client that does not read them
     /// (default 32 MiB; 64 KiB – 2 GiB): as `max_in_flight`, counted in bytes (an answer
     /// larger than this is queued alone).
+    #[schemars(range(min = 64 << 10, max = 2usize << 30), extend("x-unit" = "bytes"))]
     pub max_queued_answer_bytes: usize,
     /// Most streams open at a time, over all connections (default 64; 1 – 65 536): a
     /// stream beyond it is refused with `RESOURCE_EXHAUSTED` naming this limit.
+    #[schemars(range(min = 1, max = 1 << 16))]
     pub max_streams: usize,
     /// A stream that makes no progress for this long, s — no request arrives, or its
     /// client reads no answer — is ended and its worlds freed (default 600; 0 = never;
     /// at most 1e7).
+    #[schemars(range(min = 0.0, max = 1e7), extend("x-unit" = "s"))]
     pub idle_timeout_s: f64,
     /// Worlds built at a time (CreateWorld: its configurations parsed and its batch built,
     /// on threads of their own, never on the threads that serve requests); default 0 =
     /// half the cores, at least 1; at most 1024.
+    #[schemars(range(min = 0, max = 1024))]
     pub max_concurrent_builds: usize,
     /// CreateWorld requests that may wait in the builders' queue (default 64; 1 – 65 536),
     /// besides the one next in line (tower's buffer hands one request to its worker ahead
     /// of the queue): one beyond is refused at once with `RESOURCE_EXHAUSTED` naming this
     /// limit.
+    #[schemars(range(min = 1, max = 1 << 16))]
     pub max_queued_builds: usize,
     /// How long a CreateWorld may wait for its builder and be built, s (default 60; > 0,
     /// at most 1e6): beyond it the request is refused with `DEADLINE_EXCEEDED` naming this
     /// limit (a build that already started finishes on its thread and is discarded).
+    #[schemars(range(max = 1e6), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub build_timeout_s: f64,
     /// Worker threads of a large world's batch (default 0 = one per core; worlds below
     /// finstab-core's `MIN_PARALLEL_ENVS` envs always step on one thread).
+    #[schemars(range(min = 0, max = finstab_core::MAX_THREADS))]
     pub threads: usize,
     /// PEM certificate chain for TLS (with `tls_key`; default none: plain TCP).
     pub tls_cert: Option<PathBuf>,
     /// PEM private key for TLS (with `tls_cert`).
     pub tls_key: Option<PathBuf>,
     /// Test hooks (a world setting that makes it panic): off, and only for the test suite.
+    #[schemars(extend("x-hidden" = true))]
     pub test_hooks: bool,
 }
 
@@ -99,6 +125,86 @@ impl Default for ServerConfig {
     }
 }
 
+/// Every setting as its field declares it (`finstab_core::config::Setting`), in the
+/// schema's (alphabetical) order.
+pub fn settings() -> &'static [Setting] {
+    static SETTINGS: OnceLock<Vec<Setting>> = OnceLock::new();
+    SETTINGS.get_or_init(|| finstab_core::config::settings_of(schema()))
+}
+
+/// The JSON Schema of [`ServerConfig`] (schemars).
+fn schema() -> &'static Value {
+    static SCHEMA: OnceLock<Value> = OnceLock::new();
+    SCHEMA.get_or_init(|| {
+        serde_json::to_value(schemars::schema_for!(ServerConfig)).unwrap_or(Value::Null)
+    })
+}
+
+/// [`settings`] as JSON for Python (`_core.server_settings_json`): the env config's
+/// fields (`finstab_core::config::settings_json_of`) plus `flag`, `help` and `hidden`.
+pub fn settings_json() -> Value {
+    let mut v = finstab_core::config::settings_json_of(settings());
+    if let Value::Array(items) = &mut v {
+        for (item, s) in items.iter_mut().zip(settings()) {
+            if let Value::Object(m) = item {
+                m.insert("flag".into(), Value::from(flag(&s.path)));
+                m.insert("help".into(), Value::from(help(s)));
+                m.insert("hidden".into(), Value::from(hidden(s)));
+            }
+        }
+    }
+    v
+}
+
+/// The command-line flag of a setting (`max_envs` → `--max-envs`); `"settings"` for none.
+pub fn flag(path: &str) -> &'static str {
+    static FLAGS: OnceLock<Vec<(String, String)>> = OnceLock::new();
+    let flags = FLAGS.get_or_init(|| {
+        settings()
+            .iter()
+            .map(|s| (s.path.clone(), format!("--{}", s.path.replace('_', "-"))))
+            .collect()
+    });
+    flags
+        .iter()
+        .find(|(p, _)| p == path)
+        .map_or("settings", |(_, f)| f.as_str())
+}
+
+/// A flag's help: the first sentence of the setting's doc comment without the default and
+/// range it states in words, then the declared range and the default.
+fn help(s: &Setting) -> String {
+    let text = s.description.replace('\n', " ");
+    let mut first = text
+        .split(". ")
+        .next()
+        .unwrap_or(&text)
+        .trim_end_matches('.');
+    for cut in [" (default", "; default", ": beyond", ": larger", " (with"] {
+        if let Some(i) = first.find(cut) {
+            first = &first[..i];
+        }
+    }
+    let d = serde_json::to_value(ServerConfig::default()).unwrap_or(Value::Null);
+    let default = match d.get(&s.path) {
+        Some(Value::Null) | None => "none".to_string(),
+        Some(Value::String(t)) => t.clone(),
+        Some(v) => v.to_string(),
+    };
+    match s.range_text() {
+        Some(r) => format!("{first} (valid {r}; default {default})"),
+        None => format!("{first} (default {default})"),
+    }
+}
+
+/// Whether a setting is kept off the command line and the docs (`x-hidden`: the test hooks).
+fn hidden(s: &Setting) -> bool {
+    schema()
+        .pointer(&format!("/properties/{}/x-hidden", s.path))
+        .and_then(Value::as_bool)
+        == Some(true)
+}
+
 /// The smallest token accepted, bytes.
 pub const MIN_TOKEN_BYTES: usize = 16;
 
@@ -124,64 +230,11 @@ impl ServerConfig {
                 ),
             ));
         }
-        let ranges: [(&'static str, usize, usize, usize); 11] = [
-            ("--max-envs", self.max_envs, 1, finstab_core::MAX_ENVS),
-            (
-                "--max-worlds-per-connection",
-                self.max_worlds_per_connection,
-                1,
-                1 << 16,
-            ),
-            ("--max-worlds", self.max_worlds, 1, 1 << 20),
-            ("--max-envs-total", self.max_envs_total, 1, 1 << 28),
-            ("--max-message-bytes", self.max_message_bytes, 1024, 1 << 30),
-            ("--max-config-bytes", self.max_config_bytes, 16, 1 << 30),
-            ("--max-in-flight", self.max_in_flight, 1, 1 << 16),
-            (
-                "--max-queued-answer-bytes",
-                self.max_queued_answer_bytes,
-                64 << 10,
-                2 << 30,
-            ),
-            ("--max-streams", self.max_streams, 1, 1 << 16),
-            (
-                "--max-concurrent-builds",
-                self.max_concurrent_builds,
-                0,
-                1024,
-            ),
-            ("--max-queued-builds", self.max_queued_builds, 1, 1 << 16),
-        ];
-        for (flag, v, lo, hi) in ranges {
-            if !(lo..=hi).contains(&v) {
-                return Err(invalid(flag, format!("{v} is outside [{lo}, {hi}]")));
-            }
-        }
-        if self.threads > finstab_core::MAX_THREADS {
-            return Err(invalid(
-                "--threads",
-                format!(
-                    "{} is outside [0, {}]",
-                    self.threads,
-                    finstab_core::MAX_THREADS
-                ),
-            ));
-        }
-        if !(self.idle_timeout_s.is_finite() && (0.0..=1e7).contains(&self.idle_timeout_s)) {
-            return Err(invalid(
-                "--idle-timeout-s",
-                format!("{} s is outside [0, 1e7] (0 = never)", self.idle_timeout_s),
-            ));
-        }
-        if !(self.build_timeout_s.is_finite()
-            && self.build_timeout_s > 0.0
-            && self.build_timeout_s <= 1e6)
-        {
-            return Err(invalid(
-                "--build-timeout-s",
-                format!("{} s is outside (0, 1e6]", self.build_timeout_s),
-            ));
-        }
+        let value = serde_json::to_value(self).map_err(|e| invalid("settings", e.to_string()))?;
+        finstab_core::config::check_settings(settings(), &value).map_err(|e| match e {
+            finstab_core::ConfigError::Invalid { field, message } => invalid(flag(&field), message),
+            other => invalid("settings", other.to_string()),
+        })?;
         if self.tls_cert.is_some() != self.tls_key.is_some() {
             return Err(invalid(
                 "--tls-cert",
@@ -189,6 +242,87 @@ impl ServerConfig {
             ));
         }
         Ok(addr)
+    }
+
+    /// Settings given as JSON (keys the fields; absent ones keep their default), checked
+    /// ([`ServerConfig::check`]); an unknown key or a value of the wrong type is refused
+    /// naming its flag.
+    pub fn from_value(value: &Value) -> Result<ServerConfig, ServerError> {
+        let cfg: ServerConfig = serde_path_to_error::deserialize(value.clone()).map_err(|e| {
+            let path = e.path().to_string();
+            let message = e.inner().to_string();
+            match message.strip_prefix("unknown field `") {
+                Some(rest) => {
+                    let name = rest.split('`').next().unwrap_or(rest);
+                    let known: Vec<&str> = settings()
+                        .iter()
+                        .filter(|s| !hidden(s))
+                        .map(|s| s.path.as_str())
+                        .collect();
+                    ServerError::Invalid {
+                        setting: "settings",
+                        message: format!(
+                            "unknown setting {name:?}; the settings are {}",
+                            known.join(", ")
+                        ),
+                    }
+                }
+                None => ServerError::Invalid {
+                    setting: flag(&path),
+                    message,
+                },
+            }
+        })?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    /// The binary's command line, one flag per setting (but the test hooks): `--max-envs`
+    /// for `max_envs`, its help the first sentence of the field's doc comment and its
+    /// default. [`ServerConfig::from_matches`] reads it back.
+    pub fn command() -> clap::Command {
+        let mut cmd = clap::Command::new("finstab-server")
+            .version(env!("CARGO_PKG_VERSION"))
+            .about("Serve finstab environments over the network (dm_env_rpc v1 on gRPC).");
+        for s in settings().iter().filter(|s| !hidden(s)) {
+            cmd = cmd.arg(
+                clap::Arg::new(s.path.as_str())
+                    .long(flag(&s.path).trim_start_matches("--"))
+                    .value_name(match s.kind.as_str() {
+                        "integer" => "N",
+                        "number" => "X",
+                        _ => "TEXT",
+                    })
+                    .help(help(s))
+                    .num_args(1),
+            );
+        }
+        cmd
+    }
+
+    /// The settings given on a command line made by [`ServerConfig::command`], checked.
+    pub fn from_matches(m: &clap::ArgMatches) -> Result<ServerConfig, ServerError> {
+        let mut map = serde_json::Map::new();
+        for s in settings().iter().filter(|s| !hidden(s)) {
+            let Some(text) = m.get_one::<String>(s.path.as_str()) else {
+                continue;
+            };
+            let bad = |what: &str| ServerError::Invalid {
+                setting: flag(&s.path),
+                message: format!("expected {what}, got {text:?}"),
+            };
+            let v = match s.kind.as_str() {
+                "integer" => Value::from(text.parse::<u64>().map_err(|_| bad("a whole number"))?),
+                "number" => {
+                    let x = text.parse::<f64>().map_err(|_| bad("a number"))?;
+                    serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
+                }
+                "boolean" => Value::from(text.parse::<bool>().map_err(|_| bad("true or false"))?),
+                _ => Value::from(text.clone()),
+            };
+            map.insert(s.path.clone(), v);
+        }
+        ServerConfig::from_value(&Value::Object(map))
     }
 
     /// Worlds built at a time: `max_concurrent_builds`, or half the cores (at least 1)
@@ -244,5 +378,62 @@ impl ServerConfig {
             )));
         }
         Ok(Some(token.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_command_line_is_the_declaration() {
+        let cmd = ServerConfig::command();
+        let longs: Vec<&str> = cmd.get_arguments().filter_map(|a| a.get_long()).collect();
+        assert!(longs.contains(&"max-envs") && longs.contains(&"tls-key"));
+        assert!(
+            !longs.contains(&"test-hooks"),
+            "the test hooks are not a flag"
+        );
+        let m = ServerConfig::command()
+            .try_get_matches_from([
+                "finstab-server",
+                "--max-envs",
+                "8",
+                "--idle-timeout-s",
+                "2.5",
+            ])
+            .unwrap();
+        let c = ServerConfig::from_matches(&m).unwrap();
+        assert_eq!((c.max_envs, c.idle_timeout_s), (8, 2.5));
+        assert_eq!(c.max_streams, ServerConfig::default().max_streams);
+    }
+
+    #[test]
+    fn ranges_and_keys_name_the_flag() {
+        let err = |v: serde_json::Value| ServerConfig::from_value(&v).unwrap_err().to_string();
+        let e = err(serde_json::json!({"max_envs": 0}));
+        assert_eq!(e, "--max-envs: 0 is outside the valid range [1, 1048576]");
+        let e = err(serde_json::json!({"build_timeout_s": 0.0}));
+        assert!(
+            e.starts_with("--build-timeout-s: 0 is outside the valid range (0, 1e6] s"),
+            "{e}"
+        );
+        let e = err(serde_json::json!({"max_streams": "8"}));
+        assert!(e.starts_with("--max-streams: invalid type"), "{e}");
+        let e = err(serde_json::json!({"max_env": 8}));
+        assert!(
+            e.contains("unknown setting \"max_env\"") && e.contains("max_envs"),
+            "{e}"
+        );
+        let c = ServerConfig {
+            idle_timeout_s: f64::NAN,
+            ..ServerConfig::default()
+        };
+        assert!(c
+            .check()
+            .unwrap_err()
+            .to_string()
+            .starts_with("--idle-timeout-s: is not a finite"));
+        assert_eq!(flag("max_queued_answer_bytes"), "--max-queued-answer-bytes");
     }
 }

@@ -51,6 +51,9 @@ pub struct Setting {
     pub sampled: bool,
     /// Whether `null` is a value of the key (an optional number).
     pub nullable: bool,
+    /// The JSON type of a value (`"integer"`, `"number"`, `"string"`, `"boolean"`,
+    /// `"array"`), `null` aside; empty for a name from a list (an enum).
+    pub kind: String,
     /// The default (of the `realistic` preset), as JSON.
     pub default: Value,
 }
@@ -62,6 +65,14 @@ impl Setting {
         if self.minimum.is_none() && self.maximum.is_none() {
             return None;
         }
+        // Whole numbers as such (`1048576`), reals as the manual writes them (`1e6`).
+        let num = |v: f64| {
+            if self.kind == "integer" {
+                format!("{v}")
+            } else {
+                num(v)
+            }
+        };
         let lo = match (&self.minimum_key, self.minimum) {
             (Some(k), _) => format!("[{k}"),
             (None, Some((v, true))) => format!("({}", num(v)),
@@ -147,12 +158,15 @@ pub fn schema() -> &'static Value {
 /// Every key of the configuration as declared, in the schema's (alphabetical) order.
 pub fn settings() -> &'static [Setting] {
     static SETTINGS: OnceLock<Vec<Setting>> = OnceLock::new();
-    SETTINGS.get_or_init(|| {
-        let root = schema();
-        let mut out = Vec::new();
-        flatten(root, root, "", &mut out);
-        out
-    })
+    SETTINGS.get_or_init(|| settings_of(schema()))
+}
+
+/// The settings of any type's JSON Schema made by schemars with these declarations (the
+/// server's settings are declared the same way: `finstab_server::ServerConfig`).
+pub fn settings_of(schema: &Value) -> Vec<Setting> {
+    let mut out = Vec::new();
+    flatten(schema, schema, "", &mut out);
+    out
 }
 
 /// The declaration of one key (a dotted path; a list entry's index as `[]` or a number).
@@ -262,8 +276,22 @@ fn leaf(prop: &Value, target: &Value, path: String) -> Setting {
         shapes_observation: get("x-shapes-observation").and_then(Value::as_bool) == Some(true),
         sampled: sampled(prop) || sampled(target),
         nullable: nullable(prop) || nullable(target),
+        kind: kind(target),
         default: get("default").cloned().unwrap_or(Value::Null),
     }
+}
+
+fn kind(s: &Value) -> String {
+    let types: Vec<&str> = match s.get("type") {
+        Some(Value::Array(ts)) => ts.iter().filter_map(Value::as_str).collect(),
+        Some(Value::String(t)) => vec![t.as_str()],
+        _ => Vec::new(),
+    };
+    types
+        .into_iter()
+        .find(|t| *t != "null")
+        .unwrap_or_default()
+        .to_string()
 }
 
 fn nullable(s: &Value) -> bool {
@@ -289,7 +317,12 @@ fn sampled(s: &Value) -> bool {
 /// finite and in range, a sampled `[lo, hi]` ordered with both ends in range, each number of a
 /// list in range. The first key out of range is named, in the schema's order.
 pub fn check(value: &Value) -> Result<(), ConfigError> {
-    for s in settings() {
+    check_settings(settings(), value)
+}
+
+/// [`check`] against any list of settings ([`settings_of`]).
+pub fn check_settings(settings: &[Setting], value: &Value) -> Result<(), ConfigError> {
+    for s in settings {
         if s.minimum.is_none() && s.maximum.is_none() {
             continue;
         }
@@ -387,7 +420,12 @@ fn check_one(
 /// range's text or null, `shared`, `shapes_observation`, `sampled`, `nullable`, `default`):
 /// what Python reads (`_core.config_settings_json`).
 pub fn settings_json() -> Value {
-    settings()
+    settings_json_of(settings())
+}
+
+/// [`settings_json`] of any list of settings.
+pub fn settings_json_of(settings: &[Setting]) -> Value {
+    settings
         .iter()
         .map(|s| {
             serde_json::json!({
@@ -399,6 +437,7 @@ pub fn settings_json() -> Value {
                 "shapes_observation": s.shapes_observation,
                 "sampled": s.sampled,
                 "nullable": s.nullable,
+                "kind": s.kind,
                 "default": s.default,
             })
         })

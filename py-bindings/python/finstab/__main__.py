@@ -60,6 +60,7 @@ from finstab import _core
 from finstab._args import (bounded_int, check_output_dir, check_output_file, finite_float, json_object,
                            non_negative_float, non_negative_int, positive_float, positive_int)
 from finstab.baselines import POLICIES, SEEDED, make_policy
+from finstab.server import server_settings
 
 DEMO_POLICIES = ("rbf-coop", "pid", "passive")
 
@@ -258,29 +259,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--window", nargs=2, type=finite_float, default=None, metavar=("T0", "T1"), help="time window, s")
     pl.add_argument("--frames", action="store_true", help="also write rgb_array frames beside the plot")
     sv = sub.add_parser("serve", help="serve environments over the network (dm_env_rpc on gRPC)")
-    sv.add_argument("--address", default=None, help="HOST:PORT to listen on (default 127.0.0.1:50051; port 0 = a free port)")
-    sv.add_argument("--token-file", default=None, help="file holding the token clients must send (needed off loopback)")
     count = bounded_int(0, 2**63)  # the server checks each setting's own range, naming its flag
-    for flag, kind, what in (
-        ("--max-envs", count, "most envs in one world"),
-        ("--max-worlds", count, "most worlds on the server"),
-        ("--max-worlds-per-connection", count, "most worlds one connection may own"),
-        ("--max-envs-total", count, "most envs over all worlds"),
-        ("--max-message-bytes", count, "largest request, bytes"),
-        ("--max-config-bytes", count, "largest configuration text, bytes"),
-        ("--max-in-flight", count, "answers queued per stream before the server stops reading it"),
-        ("--max-queued-answer-bytes", count, "bytes of answers queued per stream before the server stops reading it"),
-        ("--max-streams", count, "most streams open at once"),
-        ("--idle-timeout-s", non_negative_float,
-         "end a stream that makes no progress (no request, no answer read) this long, s (0 = never)"),
-        ("--max-concurrent-builds", count, "worlds built at once, off the serving threads (0 = half the cores)"),
-        ("--max-queued-builds", count, "CreateWorld requests that may wait for a builder"),
-        ("--build-timeout-s", positive_float, "longest wait for a builder plus build, s"),
-        ("--threads", count, "threads of a large world (0 = one per core)"),
-    ):
-        sv.add_argument(flag, type=kind, default=None, help=f"{what} (default: the server's)")
-    sv.add_argument("--tls-cert", default=None, help="PEM certificate chain (TLS, with --tls-key)")
-    sv.add_argument("--tls-key", default=None, help="PEM private key (TLS, with --tls-cert)")
+    for setting in server_settings():  # one flag per field of the Rust ServerConfig
+        kind = {"integer": count, "number": finite_float}.get(setting["kind"], str)
+        sv.add_argument(setting["flag"], dest=setting["path"], type=kind, default=None, help=setting["help"])
     im = sub.add_parser("imitate", help="fit a policy with wave preview or memory to mpc's actions (DAgger)")
     im.add_argument("--config", required=True, help="preset or file, with observation.wave_preview_s or history_steps > 0")
     im.add_argument("--out", required=True, help="output directory")
@@ -437,10 +419,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "serve":
         from finstab.server import serve
 
-        keys = ("address", "token_file", "max_envs", "max_worlds", "max_worlds_per_connection", "max_envs_total",
-                "max_message_bytes", "max_config_bytes", "max_in_flight", "max_queued_answer_bytes", "max_streams",
-                "idle_timeout_s", "max_concurrent_builds", "max_queued_builds", "build_timeout_s", "threads",
-                "tls_cert", "tls_key")
+        keys = [setting["path"] for setting in server_settings()]
         try:
             return serve(**{k: getattr(args, k) for k in keys})
         except (ValueError, OSError) as e:  # the server's own checks: one line naming the flag or file

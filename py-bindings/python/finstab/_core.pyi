@@ -1,5 +1,6 @@
 """Type stubs of the compiled core (checked against the module by ``mypy.stubtest``)."""
 
+import os
 from typing import Any, ClassVar, TypedDict, final, type_check_only
 
 import numpy as np
@@ -34,6 +35,7 @@ __all__ = [
     "config_valid_range",
     "config_settings_json",
     "config_schema_json",
+    "server_settings_json",
     "parse_autoreset_mode",
     "resolve_config_layers_json",
     "default_config_json",
@@ -174,6 +176,7 @@ def load_config_layer_json(path: str) -> str: ...
 def config_valid_range(field: str) -> str | None: ...
 def config_settings_json() -> str: ...
 def config_schema_json() -> str: ...
+def server_settings_json() -> str: ...
 def config_json_to_toml(text: str) -> str: ...
 def safe_interval(
     config: str, center: tuple[float, float, float] | list[float], radius: float
@@ -324,8 +327,9 @@ class Server:
 
     def __new__(
         cls,
+        *,
         address: str | None = None,
-        token_file: str | None = None,
+        token_file: str | os.PathLike[str] | None = None,
         max_envs: int | None = None,
         max_worlds_per_connection: int | None = None,
         max_worlds: int | None = None,
@@ -340,9 +344,9 @@ class Server:
         max_queued_builds: int | None = None,
         build_timeout_s: float | None = None,
         threads: int | None = None,
-        tls_cert: str | None = None,
-        tls_key: str | None = None,
-        test_hooks: bool = False,
+        tls_cert: str | os.PathLike[str] | None = None,
+        tls_key: str | os.PathLike[str] | None = None,
+        test_hooks: bool | None = None,
     ) -> Server: ...
     @property
     def address(self) -> str: ...

@@ -11,14 +11,24 @@ install 'finstab[remote]'``), in any language with gRPC.
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 from types import FrameType
 from typing import Any
 
+from finstab import _core
 from finstab._core import Server
 
-__all__ = ["Server", "serve"]
+__all__ = ["Server", "serve", "server_settings"]
+
+
+def server_settings() -> list[dict[str, Any]]:
+    """Every setting of the server as the Rust ``ServerConfig`` declares it (the test hooks
+    aside): ``path`` (the keyword), ``flag`` (``--max-envs``), ``help``, ``kind``
+    (``integer``, ``number``, ``string``), ``unit``, ``valid`` (the range's text or None) and
+    ``default``. ``python -m finstab serve`` makes its flags from it."""
+    return [s for s in json.loads(_core.server_settings_json()) if not s["hidden"]]
 
 
 def _terminate(signum: int, frame: FrameType | None) -> None:
@@ -26,14 +36,10 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
 
 
 def serve(**settings: Any) -> int:
-    """Starts a server with ``settings`` (the fields of the Rust ``ServerConfig``:
-    ``address``, ``token_file``, ``max_envs``, ``max_worlds``, ``max_worlds_per_connection``,
-    ``max_envs_total``, ``max_message_bytes``, ``max_config_bytes``, ``max_in_flight``,
-    ``max_queued_answer_bytes``, ``max_streams``, ``idle_timeout_s``, ``max_concurrent_builds``,
-    ``max_queued_builds``, ``build_timeout_s``, ``threads``, ``tls_cert``, ``tls_key``; None = the
-    default), prints
-    ``listening on HOST:PORT`` as the first line on stdout, and serves until Ctrl-C or
-    SIGTERM, which shut it down gracefully (exit code 0)."""
+    """Starts a server with ``settings`` (the fields of the Rust ``ServerConfig``, listed by
+    :func:`server_settings`; None = the default), prints ``listening on HOST:PORT`` as the
+    first line on stdout, and serves until Ctrl-C or SIGTERM, which shut it down gracefully
+    (exit code 0)."""
     server = Server(**{k: v for k, v in settings.items() if v is not None})
     print(f"listening on {server.address}", flush=True)
     previous = signal.signal(signal.SIGTERM, _terminate)

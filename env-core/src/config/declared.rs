@@ -320,7 +320,8 @@ pub fn check(value: &Value) -> Result<(), ConfigError> {
     check_settings(settings(), value)
 }
 
-/// [`check`] against any list of settings ([`settings_of`]).
+/// Checks a configuration's JSON against any list of settings ([`settings_of`]), as the
+/// env configuration's own check does (every number finite and in its declared range).
 pub fn check_settings(settings: &[Setting], value: &Value) -> Result<(), ConfigError> {
     for s in settings {
         if s.minimum.is_none() && s.maximum.is_none() {

@@ -26,6 +26,7 @@ pub use declared::{
     check_settings, schema, setting, settings, settings_json, settings_json_of, settings_of,
     shared_keys, valid_range, Setting,
 };
+pub(crate) use parse::pointer;
 pub use parse::{MAX_CONFIG_BYTES, MAX_CONFIG_ELEMENTS, MAX_KEY_BYTES};
 
 /// Standard gravity used by the `realistic` preset's conversion of the paper's kgf-based

@@ -248,7 +248,7 @@ impl ServerConfig {
     /// ([`ServerConfig::check`]); an unknown key or a value of the wrong type is refused
     /// naming its flag.
     pub fn from_value(value: &Value) -> Result<ServerConfig, ServerError> {
-        let cfg: ServerConfig = serde_path_to_error::deserialize(value.clone()).map_err(|e| {
+        let cfg: ServerConfig = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             let message = e.inner().to_string();
             match message.strip_prefix("unknown field `") {

@@ -127,7 +127,7 @@ fn unshared_field(c: &Config, c0: &Config) -> Option<&'static str> {
     }
     let (v, v0) = (c.to_value(), c0.to_value());
     crate::config::shared_keys().find(|k| {
-        let p = format!("/{}", k.replace('.', "/"));
+        let p = crate::config::pointer(k);
         v.pointer(&p) != v0.pointer(&p)
     })
 }

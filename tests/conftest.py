@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
 import pytest
+
+# Ray starts its workers at nice 15 (its `worker_niceness`), so on a busy machine any nice-0
+# process beside the suite starves the test clusters' env runners (measured: ~4 % CPU each against
+# two busy loops' 93 %, and the two-node test never finishing). The tests' clusters run their
+# workers at the suite's own priority; the raylets and the subprocesses the tests start inherit it.
+os.environ.setdefault("RAY_worker_niceness", "0")
 
 try:  # the test extras; the core's tests run without them
     import torch

@@ -128,6 +128,33 @@ def test_controller_state_and_gains() -> None:
     assert a.shape == (2,) and state is None and (a == 0).all()
 
 
+def test_every_controllers_gains_are_declared_once() -> None:
+    """Each controller's keys come from its Rust declaration: the policy's ``gains`` (or
+    ``options``) are those keys in that order, its docstring names each of them, and an
+    override is checked against the declared range, named in the error."""
+    from finstab.baselines import BoundPolicy, MpcObserverPolicy, MpcPolicy
+
+    cases = [(RbfSmcPolicy, RbfSmcPolicy(1).gains), (PidPolicy, PidPolicy(1).gains),
+             (BoundPolicy, BoundPolicy(1).options), (MpcPolicy, MpcPolicy(1).options),
+             (MpcObserverPolicy, MpcObserverPolicy(1).options)]
+    for cls, gains in cases:
+        declared = cls.gain_settings()
+        keys = [s["path"] for s in declared]
+        assert [k for k in gains if k != "mode"] == keys, cls.__name__
+        doc = cls.__doc__ or ""
+        missing = [k for k in keys if f"``{k}``" not in doc]
+        assert not missing, f"{cls.__name__}'s docstring does not name {missing}"
+        for s in declared:
+            assert s["kind"] in ("number", "integer", "boolean") and s["description"], s
+            if s["valid"] is not None and s["kind"] == "integer":
+                lo = float(s["valid"].strip("[]()").split(",")[0])
+                with pytest.raises(ValueError, match=rf"gains\.{s['path']}: {lo - 1:g} is out of range \(valid: an integer in "):
+                    cls(1, gains={s["path"]: lo - 1}) if cls in (RbfSmcPolicy, PidPolicy) else cls(1, options={s["path"]: lo - 1})
+    assert PassivePolicy.gain_settings() == []
+    gamma = next(s for s in RbfSmcPolicy.gain_settings() if s["path"] == "gamma")
+    assert gamma["nullable"] and gamma["valid"] == "(0, inf)"
+
+
 @pytest.mark.parametrize(
     "make, exc, match",
     [

@@ -29,8 +29,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             bound_too = v != "0";
         } else if let Some((sec, key)) = k.split_once('.') {
             value[sec][key] = serde_json::from_str(v)?;
-        } else if !opts.set(k, v.parse()?) {
-            return Err(format!("unknown option {k}").into());
+        } else {
+            opts.set(k, v.parse()?)?;
         }
     }
     value["preset"] = preset.clone().into();

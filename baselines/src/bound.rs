@@ -53,32 +53,39 @@ use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 use finstab_core::engine::threads::ProcessPool;
 use finstab_core::inputs::{record, EpisodeInputs, RollScalar};
 use finstab_core::{Config, EnvError};
 
-use crate::gains::{check, count, Gains, GainsError};
+use crate::gains::{Gains, GainsError};
 use crate::runner::{self, EpisodeRecord};
 use crate::{Cancel, Policy};
 
 /// Options of the bound's solver; [`Default`] holds every default. They are the bound's
-/// "gains" for the command line and Python (keys of [`Gains::KEYS`], one set `default`),
+/// "gains" for the command line and Python (keys of [`Gains::keys`], one set `default`),
 /// so that they are parsed and range-checked like every controller's.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
 pub struct BoundOptions {
     /// Most SQP iterations. Default 60, valid 1–10 000.
+    #[schemars(range(min = 1, max = 10_000))]
     pub max_iterations: usize,
     /// Stop when the last [`STALL_WINDOW`] iterations together lowered J by less than this
     /// fraction of J. Default 1e-6 (the roll reduction is then exact to ~1e-7), valid
     /// (0, 1).
+    #[schemars(extend("exclusiveMinimum" = 0.0, "exclusiveMaximum" = 1.0))]
     pub tolerance: f64,
     /// ρ: weight of the mean square pair angle (rad², so dimensionless) in J. Default
     /// 1e-7 (~1e-4 of J), valid [0, 1].
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub regularization: f64,
     /// Threads solving a batch of episodes (0 = rayon's default: `RAYON_NUM_THREADS`, else
     /// every core; always a pool of the bound's own, see the [crate docs](crate)). Default 0,
     /// valid 0–[`finstab_core::MAX_THREADS`].
+    #[schemars(range(max = finstab_core::MAX_THREADS))]
     pub num_threads: usize,
 }
 
@@ -95,12 +102,6 @@ impl Default for BoundOptions {
 
 impl Gains for BoundOptions {
     const SETS: &'static [&'static str] = &["default"];
-    const KEYS: &'static [&'static str] = &[
-        "max_iterations",
-        "tolerance",
-        "regularization",
-        "num_threads",
-    ];
 
     fn for_preset(_preset: &str) -> Self {
         BoundOptions::default()
@@ -108,55 +109,6 @@ impl Gains for BoundOptions {
 
     fn named(name: &str, _preset: &str) -> Option<Self> {
         (name == "default").then(BoundOptions::default)
-    }
-
-    fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "max_iterations" => self.max_iterations as f64,
-            "tolerance" => self.tolerance,
-            "regularization" => self.regularization,
-            "num_threads" => self.num_threads as f64,
-            _ => return None,
-        })
-    }
-
-    fn set(&mut self, key: &str, value: f64) -> bool {
-        match key {
-            "max_iterations" => self.max_iterations = count(value),
-            "tolerance" => self.tolerance = value,
-            "regularization" => self.regularization = value,
-            "num_threads" => self.num_threads = count(value),
-            _ => return false,
-        }
-        true
-    }
-
-    fn validate(&self) -> Result<(), GainsError> {
-        let it = self.max_iterations;
-        check(
-            "max_iterations",
-            it as f64,
-            (1..=10_000).contains(&it),
-            "an integer in 1–10000",
-        )?;
-        check(
-            "tolerance",
-            self.tolerance,
-            self.tolerance > 0.0 && self.tolerance < 1.0,
-            "(0, 1)",
-        )?;
-        check(
-            "regularization",
-            self.regularization,
-            (0.0..=1.0).contains(&self.regularization),
-            "[0, 1]",
-        )?;
-        check(
-            "num_threads",
-            self.num_threads as f64,
-            self.num_threads <= finstab_core::MAX_THREADS,
-            "an integer in 0–1024 (0: every core)",
-        )
     }
 }
 

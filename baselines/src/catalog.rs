@@ -59,6 +59,19 @@ impl Kind {
     pub fn parse(s: &str) -> Option<Kind> {
         Kind::ALL.into_iter().find(|k| k.name() == s)
     }
+
+    /// The kind's gains as declared ([`Gains::settings_json`]: one object per key, in
+    /// order); empty for passive fins, which have none.
+    pub fn gain_settings_json(self) -> serde_json::Value {
+        match self {
+            Kind::Rbf => RbfSmcGains::settings_json(),
+            Kind::Pid => PidGains::settings_json(),
+            Kind::Passive => serde_json::Value::Array(Vec::new()),
+            Kind::Bound => BoundOptions::settings_json(),
+            Kind::Mpc => MpcOptions::settings_json(),
+            Kind::Observer => ObserverOptions::settings_json(),
+        }
+    }
 }
 
 /// The command-line names of the built-in policies, with the kind and mode each means.
@@ -149,7 +162,7 @@ impl AnyPolicy {
 
     /// The gains as (key, value) pairs (none for passive; the solver's options for the
     /// bound).
-    pub fn gains(&self) -> Vec<(&'static str, f64)> {
+    pub fn gains(&self) -> Vec<(String, f64)> {
         match self {
             AnyPolicy::Rbf(p) => p.gains().table(),
             AnyPolicy::Pid(p) => p.gains().table(),

@@ -2,10 +2,21 @@
 //! some gains overridden, each checked against its valid range. The Python bindings and the
 //! command line go through here, so that the names, keys and ranges exist once.
 //!
-//! | controller | sets | keys |
-//! |---|---|---|
-//! | RBF-SMC | `paper` (the paper's published gains), `tuned` (tuned on the `realistic` presets) | `c` > 0, `eta` ≥ 0, `delta` > 0, `gamma` > 0 (∞: no adaptation), `width` > 0, `latency_compensation` 0 or 1 |
-//! | PID | `paper` (tuned on the `paper` preset: the paper prints no PID gains), `realistic` (tuned on the `realistic` presets), `tuned` (the one for the preset) | `kp`, `ki`, `kd`, `i_limit`, finite; `latency_compensation` 0 or 1 |
+//! Each gain is declared once, on its field (`RbfSmcGains`, `PidGains`, and the options of
+//! the bound, the MPC and the observer, their "gains"): the doc comment, and a `#[schemars]`
+//! attribute with its range (`range(min, max)`, `exclusiveMinimum`) and unit (`x-unit`), as
+//! the env's configuration keys are ([`finstab_core::config::settings_of`]). From that
+//! declaration [`Gains`] derives the keys in their order, reading and setting a key by name,
+//! the range checks and their messages, and [`Gains::settings_json`] (what Python and the
+//! manual read). A gain that may be infinite (`gamma`: no adaptation) is declared nullable,
+//! infinity reading back as JSON's null; a flag (`latency_compensation`,
+//! `uncertainty_preview`) is given as 0 or 1; a count as a whole number.
+//!
+//! | controller | sets |
+//! |---|---|
+//! | RBF-SMC | `paper` (the paper's published gains), `tuned` (tuned on the `realistic` presets) |
+//! | PID | `paper` (tuned on the `paper` preset: the paper prints no PID gains), `realistic` (tuned on the `realistic` presets), `tuned` (the one for the preset) |
+//! | bound, MPC, observer | `default` |
 //!
 //! `latency_compensation` (default 1 in every set) carries measurements that the sensors'
 //! latency made late to the present ([`crate::latency`]); it acts only with latency.
@@ -13,6 +24,13 @@
 //! Without a name, each controller takes the set for its config's preset: the paper's
 //! gains (RBF) or those tuned on it (PID) for `paper`, the `realistic` ones otherwise.
 
+use std::fmt;
+
+use finstab_core::config::{settings_json_of, settings_of, Setting};
+use schemars::JsonSchema;
+use serde::de::{DeserializeOwned, IgnoredAny, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize};
+use serde_json::Value;
 use thiserror::Error;
 
 use crate::pid::PidGains;
@@ -34,18 +52,18 @@ pub enum GainsError {
     UnknownKey {
         /// The key.
         key: String,
-        /// The controller's keys.
-        expected: &'static [&'static str],
+        /// The controller's keys, in their declared order.
+        expected: Vec<String>,
     },
     /// A gain outside its valid range.
     #[error("gains.{key}: {value} is out of range (valid: {valid})")]
     OutOfRange {
         /// The gain's key.
-        key: &'static str,
-        /// Its value.
+        key: String,
+        /// Its value (as given).
         value: f64,
-        /// The valid range.
-        valid: &'static str,
+        /// The valid range, from the declaration.
+        valid: String,
     },
 }
 
@@ -62,27 +80,98 @@ pub enum GainRequest {
     Overrides(Vec<(String, f64)>),
 }
 
-/// A controller's gains, as named sets and keyed values with valid ranges.
-pub trait Gains: Copy + Sized {
+/// A controller's gains, as named sets and keyed values with valid ranges. A type declares
+/// its sets; its keys, their ranges and units come from its fields' declarations (the
+/// [module docs](self)).
+pub trait Gains: Copy + Sized + Serialize + DeserializeOwned + JsonSchema {
     /// The names of the sets.
     const SETS: &'static [&'static str];
-    /// The keys, in order.
-    const KEYS: &'static [&'static str];
 
     /// The default set for a preset.
     fn for_preset(preset: &str) -> Self;
     /// A set by name (the preset decides `tuned` where a controller has one per preset).
     fn named(name: &str, preset: &str) -> Option<Self>;
-    /// The value of a key (one of [`Gains::KEYS`]).
-    fn get(&self, key: &str) -> Option<f64>;
-    /// Sets a key; false if the controller has no such key.
-    fn set(&mut self, key: &str, value: f64) -> bool;
-    /// Checks every gain against its valid range.
-    fn validate(&self) -> Result<(), GainsError>;
-    /// Checks a value before [`Gains::set`] stores it, for keys whose type cannot hold a
-    /// bad value for [`Gains::validate`] to find (a flag given as 0 or 1). Default: every
-    /// value passes.
-    fn check_value(_key: &str, _value: f64) -> Result<(), GainsError> {
+
+    /// Every gain as declared, in the fields' order.
+    fn settings() -> Vec<Setting> {
+        let schema = serde_json::to_value(schemars::schema_for!(Self)).unwrap_or(Value::Null);
+        let mut all = settings_of(&schema);
+        let order = field_order(&Self::for_preset("realistic"));
+        all.sort_by_key(|s| order.iter().position(|k| *k == s.path));
+        all
+    }
+
+    /// The keys, in the fields' order.
+    fn keys() -> Vec<String> {
+        field_order(&Self::for_preset("realistic"))
+    }
+
+    /// [`Gains::settings`] as JSON, one object per key (`path`, `description`, `unit`,
+    /// `valid`, `kind`, `nullable`, …, as the env configuration's settings).
+    fn settings_json() -> Value {
+        settings_json_of(&Self::settings())
+    }
+
+    /// The value of a key: a flag as 0 or 1, a count as a number, +∞ for a nullable gain at
+    /// infinity; None for a key the controller does not have.
+    fn get(&self, key: &str) -> Option<f64> {
+        match as_json(self).get(key)? {
+            Value::Bool(b) => Some(f64::from(u8::from(*b))),
+            Value::Null => Some(f64::INFINITY),
+            v => v.as_f64(),
+        }
+    }
+
+    /// Sets a key, checking the value against the key's declaration (a flag 0 or 1, a count
+    /// a whole number in range, a number finite and in range, or +∞ where the key allows it).
+    fn set(&mut self, key: &str, value: f64) -> Result<(), GainsError> {
+        let settings = Self::settings();
+        let Some(s) = settings.iter().find(|s| s.path == key) else {
+            return Err(GainsError::UnknownKey {
+                key: key.to_string(),
+                expected: Self::keys(),
+            });
+        };
+        let bad = || GainsError::OutOfRange {
+            key: key.to_string(),
+            value,
+            valid: valid_text(s),
+        };
+        let json = match s.kind.as_str() {
+            "boolean" if value == 0.0 || value == 1.0 => Value::Bool(value == 1.0),
+            "integer" if value.fract() == 0.0 && s.admits(value, None, None) => {
+                Value::from(value as u64)
+            }
+            "number" if value == f64::INFINITY && s.nullable => Value::Null,
+            "number" if s.admits(value, None, None) => Value::from(value),
+            _ => return Err(bad()),
+        };
+        let mut all = as_json(self);
+        if let Value::Object(m) = &mut all {
+            m.insert(key.to_string(), json);
+        }
+        *self = serde_json::from_value(all).map_err(|_| bad())?;
+        Ok(())
+    }
+
+    /// Checks every gain against its declared range, in the keys' order.
+    fn validate(&self) -> Result<(), GainsError> {
+        let value = as_json(self);
+        for s in Self::settings() {
+            let v = match value.get(&s.path) {
+                Some(Value::Null) if s.nullable => continue,
+                Some(Value::Number(n)) => n.as_f64().unwrap_or(f64::NAN),
+                Some(Value::Bool(_)) => continue,
+                _ => f64::NAN,
+            };
+            if !s.admits(v, None, None) {
+                return Err(GainsError::OutOfRange {
+                    key: s.path.clone(),
+                    value: v,
+                    valid: valid_text(&s),
+                });
+            }
+        }
         Ok(())
     }
 
@@ -99,101 +188,104 @@ pub trait Gains: Copy + Sized {
             GainRequest::Overrides(over) => {
                 let mut g = Self::for_preset(preset);
                 for (k, v) in over {
-                    Self::check_value(k, *v)?;
-                    if !g.set(k, *v) {
-                        return Err(GainsError::UnknownKey {
-                            key: k.clone(),
-                            expected: Self::KEYS,
-                        });
-                    }
+                    g.set(k, *v)?;
                 }
                 g
             }
         };
-        g.validate().map_err(|e| as_given(e, request))?;
+        g.validate()?;
         Ok(g)
     }
 
-    /// The gains as (key, value) pairs, in the order of [`Gains::KEYS`].
-    fn table(&self) -> Vec<(&'static str, f64)> {
-        Self::KEYS
-            .iter()
-            .map(|&k| (k, self.get(k).unwrap_or(f64::NAN)))
+    /// The gains as (key, value) pairs, in the keys' order ([`Gains::get`]'s values).
+    fn table(&self) -> Vec<(String, f64)> {
+        Self::keys()
+            .into_iter()
+            .map(|k| {
+                let v = self.get(&k).unwrap_or(f64::NAN);
+                (k, v)
+            })
             .collect()
     }
 }
 
-/// `e` with the value as the request gave it when it is about an overridden key: a count
-/// ([`count`]) stores a value it cannot hold (2.5, −1, 10¹²) as a sentinel that the range
-/// check refuses, and the error must name what was given, not the sentinel.
-fn as_given(e: GainsError, request: &GainRequest) -> GainsError {
-    match (e, request) {
-        (GainsError::OutOfRange { key, value, valid }, GainRequest::Overrides(over)) => {
-            let given = over.iter().rev().find(|(k, _)| k == key).map(|(_, v)| *v);
-            GainsError::OutOfRange {
-                key,
-                value: given.unwrap_or(value),
-                valid,
+/// The gains as JSON (an object; a non-finite number reads back as null).
+fn as_json<T: Serialize>(g: &T) -> Value {
+    serde_json::to_value(g).unwrap_or(Value::Null)
+}
+
+/// The valid values of a gain in words, from its declaration: `"an integer in 1–100"`, `"(0,
+/// 60] s"`, `"(0, inf), or inf"`, `"0 or 1"`, `"finite"`.
+fn valid_text(s: &Setting) -> String {
+    match s.kind.as_str() {
+        "boolean" => "0 or 1".to_string(),
+        "integer" => match (s.minimum, s.maximum) {
+            (Some((lo, false)), Some((hi, false))) => format!("an integer in {lo}–{hi}"),
+            _ => s.range_text().unwrap_or_else(|| "an integer".into()),
+        },
+        _ => {
+            let range = s.range_text().unwrap_or_else(|| "finite".into());
+            if s.nullable {
+                format!("{range}, or inf")
+            } else {
+                range
             }
         }
-        (e, _) => e,
     }
 }
 
-/// A count option read from a float: the integer if `value` is one in 0–10⁹, else a value
-/// (`usize::MAX`) that every range check refuses.
-pub(crate) fn count(value: f64) -> usize {
-    if value.fract() == 0.0 && (0.0..=1e9).contains(&value) {
-        value as usize
-    } else {
-        usize::MAX
+/// The field names of a struct in the order it serialises them (its declaration's): a
+/// JSON object's keys read back in order, as serde_json's map sorts them.
+fn field_order<T: Serialize>(g: &T) -> Vec<String> {
+    struct Keys(Vec<String>);
+    impl<'de> Deserialize<'de> for Keys {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            struct V;
+            impl<'de> Visitor<'de> for V {
+                type Value = Keys;
+                fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                    f.write_str("an object")
+                }
+                fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Keys, A::Error> {
+                    let mut keys = Vec::new();
+                    while let Some((k, IgnoredAny)) = map.next_entry::<String, IgnoredAny>()? {
+                        keys.push(k);
+                    }
+                    Ok(Keys(keys))
+                }
+            }
+            d.deserialize_map(V)
+        }
     }
+    serde_json::to_string(g)
+        .ok()
+        .and_then(|text| serde_json::from_str::<Keys>(&text).ok())
+        .map_or_else(Vec::new, |k| k.0)
 }
 
-pub(crate) fn check(
-    key: &'static str,
-    value: f64,
-    ok: bool,
-    valid: &'static str,
-) -> Result<(), GainsError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(GainsError::OutOfRange { key, value, valid })
+/// Serialises +∞ as JSON's null and reads null back as +∞, for a gain whose infinity means
+/// something (`gamma`: no adaptation); declare the field `#[schemars(with = "Option<f64>")]`.
+pub(crate) mod infinity_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub(crate) fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if *v == f64::INFINITY {
+            s.serialize_none()
+        } else if v.is_nan() {
+            // Not null, which would read as +∞ and pass the range check.
+            s.serialize_str("NaN")
+        } else {
+            s.serialize_f64(*v)
+        }
     }
-}
 
-/// A flag given as a gain's value: 0 or 1 (`valid` says what each means).
-pub(crate) fn check_flag(
-    key: &'static str,
-    value: f64,
-    valid: &'static str,
-) -> Result<(), GainsError> {
-    check(key, value, value == 0.0 || value == 1.0, valid)
-}
-
-/// The feedback controllers' [`Gains::check_value`]: their flag `latency_compensation`.
-fn check_latency_flag(key: &str, value: f64) -> Result<(), GainsError> {
-    match key {
-        "latency_compensation" => check_flag(
-            "latency_compensation",
-            value,
-            "0 (read late measurements as they are) or 1 (carry them to the present)",
-        ),
-        _ => Ok(()),
+    pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
     }
 }
 
 impl Gains for RbfSmcGains {
     const SETS: &'static [&'static str] = &["paper", "tuned"];
-    const KEYS: &'static [&'static str] = &[
-        "c",
-        "eta",
-        "delta",
-        "gamma",
-        "width",
-        "latency_compensation",
-    ];
 
     fn for_preset(preset: &str) -> Self {
         RbfSmcGains::for_preset(preset)
@@ -205,74 +297,10 @@ impl Gains for RbfSmcGains {
             _ => None,
         }
     }
-    fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "c" => self.c,
-            "eta" => self.eta,
-            "delta" => self.delta,
-            "gamma" => self.gamma,
-            "width" => self.width,
-            "latency_compensation" => f64::from(u8::from(self.latency_compensation)),
-            _ => return None,
-        })
-    }
-    fn set(&mut self, key: &str, value: f64) -> bool {
-        let slot = match key {
-            "c" => &mut self.c,
-            "eta" => &mut self.eta,
-            "delta" => &mut self.delta,
-            "gamma" => &mut self.gamma,
-            "width" => &mut self.width,
-            "latency_compensation" => {
-                self.latency_compensation = value != 0.0;
-                return true;
-            }
-            _ => return false,
-        };
-        *slot = value;
-        true
-    }
-    fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
-        check_latency_flag(key, value)
-    }
-    fn validate(&self) -> Result<(), GainsError> {
-        let fin = f64::is_finite;
-        check(
-            "c",
-            self.c,
-            fin(self.c) && self.c > 0.0,
-            "finite, > 0 (1/s)",
-        )?;
-        check(
-            "eta",
-            self.eta,
-            fin(self.eta) && self.eta >= 0.0,
-            "finite, >= 0 (rad/s²)",
-        )?;
-        check(
-            "delta",
-            self.delta,
-            fin(self.delta) && self.delta > 0.0,
-            "finite, > 0 (rad/s)",
-        )?;
-        check(
-            "gamma",
-            self.gamma,
-            self.gamma > 0.0,
-            "> 0, or inf for no adaptation",
-        )?;
-        check(
-            "width",
-            self.width,
-            fin(self.width) && self.width > 0.0,
-            "finite, > 0",
-        )
-    }
 }
 
 impl Gains for PidGains {
     const SETS: &'static [&'static str] = &["paper", "realistic", "tuned"];
-    const KEYS: &'static [&'static str] = &["kp", "ki", "kd", "i_limit", "latency_compensation"];
 
     fn for_preset(preset: &str) -> Self {
         PidGains::for_preset(preset)
@@ -285,50 +313,14 @@ impl Gains for PidGains {
             _ => None,
         }
     }
-    fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "kp" => self.kp,
-            "ki" => self.ki,
-            "kd" => self.kd,
-            "i_limit" => self.i_limit,
-            "latency_compensation" => f64::from(u8::from(self.latency_compensation)),
-            _ => return None,
-        })
-    }
-    fn set(&mut self, key: &str, value: f64) -> bool {
-        let slot = match key {
-            "kp" => &mut self.kp,
-            "ki" => &mut self.ki,
-            "kd" => &mut self.kd,
-            "i_limit" => &mut self.i_limit,
-            "latency_compensation" => {
-                self.latency_compensation = value != 0.0;
-                return true;
-            }
-            _ => return false,
-        };
-        *slot = value;
-        true
-    }
-    fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
-        check_latency_flag(key, value)
-    }
-    fn validate(&self) -> Result<(), GainsError> {
-        check("kp", self.kp, self.kp.is_finite(), "finite")?;
-        check("ki", self.ki, self.ki.is_finite(), "finite")?;
-        check("kd", self.kd, self.kd.is_finite(), "finite")?;
-        check(
-            "i_limit",
-            self.i_limit,
-            self.i_limit.is_finite() && self.i_limit >= 0.0,
-            "finite, >= 0 (rad·s)",
-        )
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bound::BoundOptions;
+    use crate::mpc::MpcOptions;
+    use crate::observer::ObserverOptions;
 
     #[test]
     fn requests_resolve_to_validated_gains() {
@@ -346,23 +338,32 @@ mod tests {
             (3.0, f64::INFINITY, RbfSmcGains::TUNED.eta)
         );
         let bad = RbfSmcGains::resolve(&GainRequest::Overrides(vec![("c".into(), -1.0)]), "x");
-        assert!(matches!(bad, Err(GainsError::OutOfRange { key: "c", .. })));
+        assert_eq!(
+            bad.unwrap_err().to_string(),
+            "gains.c: -1 is out of range (valid: (0, inf) 1/s)"
+        );
         let nan = PidGains::resolve(&GainRequest::Overrides(vec![("kd".into(), f64::NAN)]), "x");
-        assert!(matches!(nan, Err(GainsError::OutOfRange { key: "kd", .. })));
-        // A count that is not one is named as given, not as the sentinel it is stored as.
+        assert_eq!(
+            nan.unwrap_err().to_string(),
+            "gains.kd: NaN is out of range (valid: finite)"
+        );
+        // A count that is not one is named as given.
         for (v, shown) in [
             (2.5, "2.5"),
             (-1.0, "-1"),
             (1e26, "100000000000000000000000000"),
         ] {
             let over = GainRequest::Overrides(vec![("replan_steps".into(), v)]);
-            let e = crate::mpc::MpcOptions::resolve(&over, "x").unwrap_err();
+            let e = MpcOptions::resolve(&over, "x").unwrap_err();
             let want =
                 format!("gains.replan_steps: {shown} is out of range (valid: an integer in 1–100)");
             assert_eq!(e.to_string(), want);
         }
         let key = PidGains::resolve(&GainRequest::Overrides(vec![("c".into(), 1.0)]), "x");
-        assert!(matches!(key, Err(GainsError::UnknownKey { .. })));
+        assert_eq!(
+            key.unwrap_err().to_string(),
+            "gains: unknown key \"c\" (expected kp, ki, kd, i_limit, latency_compensation)"
+        );
         let set = PidGains::resolve(&GainRequest::Named("nope".into()), "x");
         assert!(set
             .unwrap_err()
@@ -372,14 +373,153 @@ mod tests {
             PidGains::resolve(&GainRequest::Named("tuned".into()), "paper"),
             Ok(PidGains::TUNED_PAPER)
         );
+        // A flag is 0 or 1; infinity only where the key allows it.
+        let flag = GainRequest::Overrides(vec![("latency_compensation".into(), 0.5)]);
+        assert_eq!(
+            PidGains::resolve(&flag, "x").unwrap_err().to_string(),
+            "gains.latency_compensation: 0.5 is out of range (valid: 0 or 1)"
+        );
+        let off = GainRequest::Overrides(vec![("uncertainty_preview".into(), 0.0)]);
+        assert!(!MpcOptions::resolve(&off, "x").unwrap().uncertainty_preview);
+        let inf = GainRequest::Overrides(vec![("c".into(), f64::INFINITY)]);
+        assert!(RbfSmcGains::resolve(&inf, "x").is_err());
+        let threads = GainRequest::Overrides(vec![("num_threads".into(), 1025.0)]);
+        assert_eq!(
+            BoundOptions::resolve(&threads, "x")
+                .unwrap_err()
+                .to_string(),
+            "gains.num_threads: 1025 is out of range (valid: an integer in 0–1024)"
+        );
     }
 
     #[test]
-    fn tables_list_every_key() {
+    fn a_struct_built_in_rust_is_checked_by_its_declarations() {
+        let nan_gamma = RbfSmcGains {
+            gamma: f64::NAN,
+            ..RbfSmcGains::PAPER
+        };
+        assert!(matches!(
+            nan_gamma.validate(),
+            Err(GainsError::OutOfRange { ref key, .. }) if key == "gamma"
+        ));
+        let h = MpcOptions {
+            horizon_s: 61.0,
+            ..MpcOptions::default()
+        };
+        assert_eq!(
+            h.validate().unwrap_err().to_string(),
+            "gains.horizon_s: 61 is out of range (valid: (0, 60] s)"
+        );
+        let t = BoundOptions {
+            tolerance: 1.0,
+            ..BoundOptions::default()
+        };
+        assert!(t.validate().is_err());
+        for g in [RbfSmcGains::PAPER, RbfSmcGains::TUNED] {
+            assert_eq!(g.validate(), Ok(()));
+        }
+        assert_eq!(PidGains::TUNED_PAPER.validate(), Ok(()));
+        assert_eq!(ObserverOptions::default().validate(), Ok(()));
+    }
+
+    #[test]
+    fn tables_list_every_key_in_declared_order() {
         let t = RbfSmcGains::PAPER.table();
-        assert_eq!(t.len(), 6);
-        assert_eq!(t[5], ("latency_compensation", 1.0));
-        assert_eq!(t[0], ("c", 15.0));
-        assert_eq!(PidGains::TUNED_REALISTIC.table()[2], ("kd", 16.0));
+        let keys: Vec<&str> = t.iter().map(|(k, _)| k.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "c",
+                "eta",
+                "delta",
+                "gamma",
+                "width",
+                "latency_compensation"
+            ]
+        );
+        assert_eq!(t[5].1, 1.0);
+        assert_eq!(t[0].1, 15.0);
+        assert_eq!(RbfSmcGains::TUNED.table()[3].1, f64::INFINITY);
+        assert_eq!(
+            PidGains::TUNED_REALISTIC.table()[2],
+            ("kd".to_string(), 16.0)
+        );
+        let o = ObserverOptions::default().table();
+        assert_eq!(o.len(), 9);
+        assert_eq!(o[6], ("modes".to_string(), 128.0));
+    }
+
+    /// Every controller's settings are its keys, each with a kind, and the doc comments' "Valid
+    /// (lo, hi]" / "valid lo–hi" are the declared ranges.
+    #[test]
+    fn declarations_read_back_and_match_the_doc_comments() {
+        fn check<G: Gains>() -> usize {
+            let settings = G::settings();
+            let paths: Vec<String> = settings.iter().map(|s| s.path.clone()).collect();
+            assert_eq!(paths, G::keys());
+            let mut checked = 0;
+            for s in &settings {
+                assert!(!s.kind.is_empty(), "{}", s.path);
+                assert!(!s.description.is_empty(), "{}", s.path);
+                let text = s.description.replace('\n', " ");
+                let Some(rest) = text.split(['V', 'v']).find_map(|t| t.strip_prefix("alid "))
+                else {
+                    continue;
+                };
+                let words: Vec<&str> = rest.split_whitespace().collect();
+                let Some(first) = words.first() else { continue };
+                let w = first.trim_end_matches(['.', ',', ';']);
+                if let Some((lo, hi)) = w.split_once('–') {
+                    let hi = hi
+                        .trim_start_matches("[`finstab_core::")
+                        .trim_end_matches("`]");
+                    let hi = if hi == "MAX_THREADS" {
+                        finstab_core::MAX_THREADS as f64
+                    } else {
+                        hi.replace(' ', "").parse().unwrap()
+                    };
+                    let hi = if words
+                        .get(1)
+                        .is_some_and(|x| x.chars().all(|c| c.is_ascii_digit() || c == '.'))
+                    {
+                        format!("{hi}{}", words[1].trim_end_matches('.'))
+                            .parse()
+                            .unwrap()
+                    } else {
+                        hi
+                    };
+                    assert_eq!(s.minimum, Some((lo.parse().unwrap(), false)), "{}", s.path);
+                    assert_eq!(s.maximum, Some((hi, false)), "{}", s.path);
+                    checked += 1;
+                } else if w.starts_with(['[', '(']) {
+                    let end = rest.find([']', ')']).unwrap();
+                    let (open, close) = (rest.starts_with('('), &rest[end..end + 1] == ")");
+                    let (lo, hi) = rest[1..end].split_once(',').unwrap();
+                    assert_eq!(
+                        s.minimum,
+                        Some((lo.trim().parse().unwrap(), open)),
+                        "{}",
+                        s.path
+                    );
+                    match hi.trim() {
+                        "inf" => {
+                            assert_eq!(s.maximum, None, "{}", s.path);
+                            assert_eq!(s.nullable, !close, "{}: `inf]` is a nullable gain", s.path);
+                        }
+                        hi => {
+                            assert_eq!(s.maximum, Some((hi.parse().unwrap(), close)), "{}", s.path)
+                        }
+                    }
+                    checked += 1;
+                }
+            }
+            checked
+        }
+        let n = check::<RbfSmcGains>()
+            + check::<PidGains>()
+            + check::<BoundOptions>()
+            + check::<MpcOptions>()
+            + check::<ObserverOptions>();
+        assert!(n >= 22, "{n}");
     }
 }

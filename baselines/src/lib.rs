@@ -103,13 +103,14 @@ pub enum Mode {
 }
 
 impl Mode {
-    /// Parses `"rbf"`, `"avoid"` or `"cooperative"` (or `"coop"`).
+    /// Every mode.
+    pub const ALL: [Mode; 3] = [Mode::Rbf, Mode::Avoid, Mode::Cooperative];
+
+    /// Parses a mode's [`Mode::name`] (or `"coop"` for cooperative).
     pub fn parse(s: &str) -> Option<Mode> {
         match s {
-            "rbf" => Some(Mode::Rbf),
-            "avoid" => Some(Mode::Avoid),
-            "cooperative" | "coop" => Some(Mode::Cooperative),
-            _ => None,
+            "coop" => Some(Mode::Cooperative),
+            s => Mode::ALL.into_iter().find(|m| m.name() == s),
         }
     }
 

@@ -29,6 +29,8 @@
 //! through the commands it sent since, on its model.
 
 use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 use finstab_core::engine::threads::ProcessPool;
 use finstab_core::env::sensors::{preview_error_rms, radar_error_sea};
@@ -37,26 +39,34 @@ use finstab_core::waves::slope_at;
 use finstab_core::{obs, AutoresetMode, BatchEnv, Config, EnvError, Seeds, OBS_DIM};
 
 use crate::bound::{action_for, sqp, thread_pool, BoundError, Problem};
-use crate::gains::{check, check_flag, count, Gains, GainsError};
+use crate::gains::{Gains, GainsError};
 use crate::{Cancel, Policy};
 
 /// Options of [`Mpc`]; [`Default`] holds every default. Like the bound's, they are its
 /// "gains" for the command line and Python.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
 pub struct MpcOptions {
     /// Preview horizon H, s. Default 5, valid (0, 60].
+    #[schemars(range(max = 60.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub horizon_s: f64,
     /// Steps between re-plans. Default 2, valid 1–100.
+    #[schemars(range(min = 1, max = 100))]
     pub replan_steps: usize,
     /// SQP iterations per plan (warm-started). Default 4, valid 1–100.
+    #[schemars(range(min = 1, max = 100))]
     pub max_iterations: usize,
     /// Weight of the roll energy at the horizon's end, as seconds of roll (see the
     /// [module docs](self)). Default 2, valid [0, 600].
+    #[schemars(range(min = 0.0, max = 600.0), extend("x-unit" = "s"))]
     pub terminal_s: f64,
     /// ρ of the bound's regulariser. Default 1e-7, valid [0, 1].
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub regularization: f64,
     /// Threads planning a batch's envs (0 = rayon's default: `RAYON_NUM_THREADS`, else every
-    /// core; always a pool of the MPC's own, see the [crate docs](crate)). Default 0.
+    /// core; always a pool of the MPC's own, see the [crate docs](crate)). Default 0, valid
+    /// 0–[`finstab_core::MAX_THREADS`].
+    #[schemars(range(max = finstab_core::MAX_THREADS))]
     pub num_threads: usize,
     /// Whether the plans know the model uncertainty f over the horizon (true) or take f = 0
     /// (false: the wave preview alone). Default true; `uncertainty_preview` 1 or 0 in the
@@ -80,15 +90,6 @@ impl Default for MpcOptions {
 
 impl Gains for MpcOptions {
     const SETS: &'static [&'static str] = &["default"];
-    const KEYS: &'static [&'static str] = &[
-        "horizon_s",
-        "replan_steps",
-        "max_iterations",
-        "terminal_s",
-        "regularization",
-        "num_threads",
-        "uncertainty_preview",
-    ];
 
     fn for_preset(_preset: &str) -> Self {
         MpcOptions::default()
@@ -96,73 +97,6 @@ impl Gains for MpcOptions {
 
     fn named(name: &str, _preset: &str) -> Option<Self> {
         (name == "default").then(MpcOptions::default)
-    }
-
-    fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "horizon_s" => self.horizon_s,
-            "replan_steps" => self.replan_steps as f64,
-            "max_iterations" => self.max_iterations as f64,
-            "terminal_s" => self.terminal_s,
-            "regularization" => self.regularization,
-            "num_threads" => self.num_threads as f64,
-            "uncertainty_preview" => f64::from(u8::from(self.uncertainty_preview)),
-            _ => return None,
-        })
-    }
-
-    fn set(&mut self, key: &str, value: f64) -> bool {
-        match key {
-            "horizon_s" => self.horizon_s = value,
-            "replan_steps" => self.replan_steps = count(value),
-            "max_iterations" => self.max_iterations = count(value),
-            "terminal_s" => self.terminal_s = value,
-            "regularization" => self.regularization = value,
-            "num_threads" => self.num_threads = count(value),
-            "uncertainty_preview" => self.uncertainty_preview = value != 0.0,
-            _ => return false,
-        }
-        true
-    }
-
-    fn check_value(key: &str, value: f64) -> Result<(), GainsError> {
-        match key {
-            "uncertainty_preview" => check_flag(
-                "uncertainty_preview",
-                value,
-                "0 (plan with f = 0) or 1 (preview f)",
-            ),
-            _ => Ok(()),
-        }
-    }
-
-    fn validate(&self) -> Result<(), GainsError> {
-        let h = self.horizon_s;
-        check("horizon_s", h, h > 0.0 && h <= 60.0, "(0, 60] s")?;
-        let r = self.replan_steps;
-        check(
-            "replan_steps",
-            r as f64,
-            (1..=100).contains(&r),
-            "an integer in 1–100",
-        )?;
-        let m = self.max_iterations;
-        check(
-            "max_iterations",
-            m as f64,
-            (1..=100).contains(&m),
-            "an integer in 1–100",
-        )?;
-        let t = self.terminal_s;
-        check("terminal_s", t, (0.0..=600.0).contains(&t), "[0, 600] s")?;
-        let g = self.regularization;
-        check("regularization", g, (0.0..=1.0).contains(&g), "[0, 1]")?;
-        check(
-            "num_threads",
-            self.num_threads as f64,
-            self.num_threads <= finstab_core::MAX_THREADS,
-            "an integer in 0–1024 (0: every core)",
-        )
     }
 }
 

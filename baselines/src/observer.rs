@@ -58,9 +58,11 @@ use finstab_core::inputs::EpisodeInputs;
 use finstab_core::ship::{pair_moment_coef, Hull};
 use finstab_core::{obs, EpisodeParams};
 use nalgebra::{DMatrix, DVector, Matrix2};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 use crate::bound::{action_for, BoundError, Problem};
-use crate::gains::{check, count, Gains, GainsError};
+use crate::gains::{Gains, GainsError};
 use crate::mpc::{act_lanes, first_episode, terminal_weights, Plan, Pool};
 use crate::{Cancel, Policy};
 
@@ -72,26 +74,36 @@ const FIT_POINTS: usize = 4000;
 
 /// Options of [`MpcObserver`]; [`Default`] holds every default (its "gains" for the command
 /// line and Python).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
 pub struct ObserverOptions {
     /// Planning horizon, s. Default 1.5, valid (0, 60].
+    #[schemars(range(max = 60.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub horizon_s: f64,
     /// Steps between re-plans. Default 1, valid 1–100.
+    #[schemars(range(min = 1, max = 100))]
     pub replan_steps: usize,
     /// SQP iterations per plan (warm-started). Default 4, valid 1–100.
+    #[schemars(range(min = 1, max = 100))]
     pub max_iterations: usize,
     /// Weight of the roll energy at the horizon's end, as seconds of roll
     /// ([`crate::mpc`]). Default 5, valid [0, 600].
+    #[schemars(range(min = 0.0, max = 600.0), extend("x-unit" = "s"))]
     pub terminal_s: f64,
     /// ρ of the bound's regulariser. Default 1e-7, valid [0, 1].
+    #[schemars(range(min = 0.0, max = 1.0))]
     pub regularization: f64,
-    /// Threads planning a batch's envs (0 = every core, see [`crate::mpc`]). Default 0.
+    /// Threads planning a batch's envs (0 = every core, see [`crate::mpc`]). Default 0,
+    /// valid 0–[`finstab_core::MAX_THREADS`].
+    #[schemars(range(max = finstab_core::MAX_THREADS))]
     pub num_threads: usize,
     /// Oscillator modes of the disturbance model, M. Default 128, valid 1–256.
+    #[schemars(range(min = 1, max = 256))]
     pub modes: usize,
     /// Standard deviation of the roll acceleration the nominal model misses, per control
     /// step (the filter's process noise on the roll rate: `model_noise_rad_s2` × dt),
     /// rad/s². Default 0.002, valid [0, 1].
+    #[schemars(range(min = 0.0, max = 1.0), extend("x-unit" = "rad/s²"))]
     pub model_noise_rad_s2: f64,
     /// Factor on the configured measurement noise variances that the filter assumes (R =
     /// factor × σ² for roll and roll rate; with exact sensors R stays at the float32 floor and
@@ -99,6 +111,7 @@ pub struct ObserverOptions {
     /// sensors' datasheet says: the margin for what the nominal model and the disturbance
     /// model cannot explain in it. Default 4 (chosen by measurement, see the manual's
     /// *Without clairvoyance*), valid [0.01, 100].
+    #[schemars(range(min = 0.01, max = 100.0))]
     pub measurement_noise_factor: f64,
 }
 
@@ -120,17 +133,6 @@ impl Default for ObserverOptions {
 
 impl Gains for ObserverOptions {
     const SETS: &'static [&'static str] = &["default"];
-    const KEYS: &'static [&'static str] = &[
-        "horizon_s",
-        "replan_steps",
-        "max_iterations",
-        "terminal_s",
-        "regularization",
-        "num_threads",
-        "modes",
-        "model_noise_rad_s2",
-        "measurement_noise_factor",
-    ];
 
     fn for_preset(_preset: &str) -> Self {
         ObserverOptions::default()
@@ -138,79 +140,6 @@ impl Gains for ObserverOptions {
 
     fn named(name: &str, _preset: &str) -> Option<Self> {
         (name == "default").then(ObserverOptions::default)
-    }
-
-    fn get(&self, key: &str) -> Option<f64> {
-        Some(match key {
-            "horizon_s" => self.horizon_s,
-            "replan_steps" => self.replan_steps as f64,
-            "max_iterations" => self.max_iterations as f64,
-            "terminal_s" => self.terminal_s,
-            "regularization" => self.regularization,
-            "num_threads" => self.num_threads as f64,
-            "modes" => self.modes as f64,
-            "model_noise_rad_s2" => self.model_noise_rad_s2,
-            "measurement_noise_factor" => self.measurement_noise_factor,
-            _ => return None,
-        })
-    }
-
-    fn set(&mut self, key: &str, value: f64) -> bool {
-        match key {
-            "horizon_s" => self.horizon_s = value,
-            "replan_steps" => self.replan_steps = count(value),
-            "max_iterations" => self.max_iterations = count(value),
-            "terminal_s" => self.terminal_s = value,
-            "regularization" => self.regularization = value,
-            "num_threads" => self.num_threads = count(value),
-            "modes" => self.modes = count(value),
-            "model_noise_rad_s2" => self.model_noise_rad_s2 = value,
-            "measurement_noise_factor" => self.measurement_noise_factor = value,
-            _ => return false,
-        }
-        true
-    }
-
-    fn validate(&self) -> Result<(), GainsError> {
-        let h = self.horizon_s;
-        check("horizon_s", h, h > 0.0 && h <= 60.0, "(0, 60] s")?;
-        for (key, v) in [
-            ("replan_steps", self.replan_steps),
-            ("max_iterations", self.max_iterations),
-        ] {
-            check(key, v as f64, (1..=100).contains(&v), "an integer in 1–100")?;
-        }
-        let m = self.modes;
-        check(
-            "modes",
-            m as f64,
-            (1..=256).contains(&m),
-            "an integer in 1–256",
-        )?;
-        let t = self.terminal_s;
-        check("terminal_s", t, (0.0..=600.0).contains(&t), "[0, 600] s")?;
-        let g = self.regularization;
-        check("regularization", g, (0.0..=1.0).contains(&g), "[0, 1]")?;
-        let q = self.model_noise_rad_s2;
-        check(
-            "model_noise_rad_s2",
-            q,
-            (0.0..=1.0).contains(&q),
-            "[0, 1] rad/s²",
-        )?;
-        let r = self.measurement_noise_factor;
-        check(
-            "measurement_noise_factor",
-            r,
-            (0.01..=100.0).contains(&r),
-            "[0.01, 100]",
-        )?;
-        check(
-            "num_threads",
-            self.num_threads as f64,
-            self.num_threads <= finstab_core::MAX_THREADS,
-            "an integer in 0–1024 (0: every core)",
-        )
     }
 }
 

@@ -5,20 +5,26 @@
 //! latency it reads the late measurement carried to the present ([`crate::latency`]).
 
 use finstab_core::Config;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 use crate::latency::Carry;
 use crate::{distribute, row, write_action, Mode, Policy};
 
-/// PID gains.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// PID gains; each gain's range is declared on its field ([`crate::gains`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct PidGains {
-    /// Proportional gain, rad of pair angle per rad of roll.
+    /// Proportional gain, rad of pair angle per rad of roll. Any finite value.
     pub kp: f64,
-    /// Integral gain, rad per (rad·s).
+    /// Integral gain, rad per (rad·s). Any finite value.
+    #[schemars(extend("x-unit" = "1/s"))]
     pub ki: f64,
-    /// Derivative gain, rad per (rad/s).
+    /// Derivative gain, rad per (rad/s). Any finite value.
+    #[schemars(extend("x-unit" = "s"))]
     pub kd: f64,
-    /// Clamp of the integral ∫φ dt, rad·s.
+    /// Clamp of the integral ∫φ dt, rad·s. Valid [0, inf).
+    #[schemars(range(min = 0.0), extend("x-unit" = "rad·s"))]
     pub i_limit: f64,
     /// Whether the controller carries late measurements to the present
     /// ([`crate::latency`]) when the config has `observation.latency_steps` > 0. Acts only

@@ -29,24 +29,34 @@
 
 use finstab_core::obs;
 use finstab_core::Config;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 use crate::latency::Carry;
 use crate::nominal::Nominal;
 use crate::{distribute, row, write_action, Mode, Policy};
 
-/// Gains of the RBF sliding-mode controller.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// Gains of the RBF sliding-mode controller; each gain's range is declared on its field
+/// ([`crate::gains`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct RbfSmcGains {
-    /// Sliding-surface slope c, 1/s. Paper: 15.
+    /// Sliding-surface slope c, 1/s. Paper: 15. Valid (0, inf).
+    #[schemars(extend("exclusiveMinimum" = 0.0, "x-unit" = "1/s"))]
     pub c: f64,
-    /// Switching gain η, rad/s². Paper: 12.
+    /// Switching gain η, rad/s². Paper: 12. Valid [0, inf).
+    #[schemars(range(min = 0.0), extend("x-unit" = "rad/s²"))]
     pub eta: f64,
-    /// Boundary-layer thickness Δ of sat(s/Δ), rad/s. Paper: 1.2.
+    /// Boundary-layer thickness Δ of sat(s/Δ), rad/s. Paper: 1.2. Valid (0, inf).
+    #[schemars(extend("exclusiveMinimum" = 0.0, "x-unit" = "rad/s"))]
     pub delta: f64,
-    /// Adaptation constant γ of (24) (rate 1/γ); `f64::INFINITY` switches adaptation off.
-    /// Paper: 0.40.
+    /// Adaptation constant γ of (24) (rate 1/γ); `f64::INFINITY` (None in Python, null in
+    /// JSON) switches adaptation off. Paper: 0.40. Valid (0, inf].
+    #[serde(with = "crate::gains::infinity_as_null")]
+    #[schemars(with = "Option<f64>", extend("exclusiveMinimum" = 0.0))]
     pub gamma: f64,
-    /// Width b of the Gaussian nodes. Paper: 1.0.
+    /// Width b of the Gaussian nodes. Paper: 1.0. Valid (0, inf).
+    #[schemars(extend("exclusiveMinimum" = 0.0))]
     pub width: f64,
     /// Whether the controller carries late measurements to the present
     /// ([`crate::latency`]) when the config has `observation.latency_steps` > 0. Acts only

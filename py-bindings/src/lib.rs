@@ -5,7 +5,8 @@
 //! |---|---|
 //! | `guard.rs` | the one GIL-release + `catch_unwind` + poison helper; the exhaustive mapping of the core's errors to Python exceptions |
 //! | `args.rs` | arguments from Python (actions, seeds, bounded integers), read naming them |
-//! | `config.rs` | presets, config resolution and files, the fin geometry |
+//! | `config.rs` | presets, config resolution and files, the declared settings |
+//! | `geometry.rs` | the fin geometry: safe intervals, the paper's closed form, spheres placed to touch a fin |
 //! | `batch.rs` | `CoreBatch`, the one handle of the Gymnasium and SB3 front ends, in this process or in a world on a server (`finstab_server::client`) |
 //! | `info.rs` | the encoders of infos and episode records, driven by the core's field lists |
 //! | `policy.rs` | `CorePolicy`: the reference controllers and their closed loops |
@@ -15,6 +16,7 @@
 mod args;
 mod batch;
 mod config;
+mod geometry;
 mod guard;
 mod info;
 mod policy;
@@ -93,10 +95,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(config::config_settings_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::config_schema_json, m)?)?;
     m.add_function(wrap_pyfunction!(config::config_json_to_toml, m)?)?;
-    m.add_function(wrap_pyfunction!(config::safe_interval, m)?)?;
-    m.add_function(wrap_pyfunction!(config::paper_closed_form, m)?)?;
-    m.add_function(wrap_pyfunction!(config::place_sphere, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry::safe_interval, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry::paper_closed_form, m)?)?;
+    m.add_function(wrap_pyfunction!(geometry::place_sphere, m)?)?;
     m.add_function(wrap_pyfunction!(policy::exploration_noise, m)?)?;
+    m.add_function(wrap_pyfunction!(policy::gain_settings_json, m)?)?;
     m.add_class::<batch::CoreBatch>()?;
     m.add_class::<batch::CoreState>()?;
     m.add_class::<policy::CorePolicy>()?;

@@ -33,6 +33,25 @@ use crate::config::parse_configs;
 use crate::guard::{bound_err, env_err, gains_err, Exclusive, Guard, Stop};
 use crate::info::{info_schema, params_schema, stats_schema, Columns};
 
+/// A controller kind's name ([`Kind::name`]), or an error naming `kind` and every kind.
+fn kind_arg(kind: &str) -> PyResult<Kind> {
+    Kind::parse(kind).ok_or_else(|| {
+        let names: Vec<String> = Kind::ALL
+            .iter()
+            .map(|k| format!("'{}'", k.name()))
+            .collect();
+        PyValueError::new_err(format!("kind: {kind:?} is not one of {}", names.join(", ")))
+    })
+}
+
+/// A controller kind's gains as declared (`finstab_baselines::Kind::gain_settings_json`), as
+/// JSON text: a list of `{path, description, unit, valid, kind, nullable, default, ...}` in the
+/// keys' order; empty for `passive`.
+#[pyfunction]
+pub(crate) fn gain_settings_json(kind: &str) -> PyResult<String> {
+    Ok(kind_arg(kind)?.gain_settings_json().to_string())
+}
+
 /// The gains argument: None, a set's name, or a dict of overrides (None or ±inf = inf).
 fn gain_request(gains: Option<&Bound<'_, PyAny>>) -> PyResult<GainRequest> {
     let Some(g) = gains.filter(|g| !g.is_none()) else {
@@ -134,16 +153,13 @@ impl CorePolicy {
         index: Option<numpy::PyReadonlyArray1<'_, u32>>,
         owner: &str,
     ) -> PyResult<Self> {
-        let k = Kind::parse(kind).ok_or_else(|| {
-            PyValueError::new_err(format!(
-                "kind: {kind:?} is not one of 'rbf', 'pid', 'passive', 'bound', 'mpc', \
-                 'mpc-observer'"
-            ))
-        })?;
+        let k = kind_arg(kind)?;
         let m = Mode::parse(mode).ok_or_else(|| {
-            PyValueError::new_err(format!(
-                "mode: {mode:?} is not one of 'rbf', 'avoid', 'cooperative'"
-            ))
+            let names: Vec<String> = Mode::ALL
+                .iter()
+                .map(|m| format!("'{}'", m.name()))
+                .collect();
+            PyValueError::new_err(format!("mode: {mode:?} is not one of {}", names.join(", ")))
         })?;
         let request = gain_request(gains)?;
         let distinct = parse_configs(&configs)?;

@@ -141,7 +141,9 @@ fn the_uncertainty_flag_is_zero_or_one() {
     }
     for good in [0.0, 1.0] {
         let p = ask(good).unwrap();
-        assert!(p.gains().contains(&("uncertainty_preview", good)));
+        assert!(p
+            .gains()
+            .contains(&("uncertainty_preview".to_string(), good)));
     }
 }
 

@@ -93,8 +93,9 @@ impl Setting {
         Some(format!("{lo}, {hi}{unit}"))
     }
 
-    /// Whether `v` lies in the range, with the key bounds' values `key_lo` / `key_hi`.
-    fn admits(&self, v: f64, key_lo: Option<f64>, key_hi: Option<f64>) -> bool {
+    /// Whether `v` is finite and lies in the range, with the key bounds' values `key_lo` /
+    /// `key_hi` (None: a key bound is not checked).
+    pub fn admits(&self, v: f64, key_lo: Option<f64>, key_hi: Option<f64>) -> bool {
         let lo_ok = match self.minimum {
             Some((m, true)) => v > m,
             Some((m, false)) => v >= m,

@@ -46,6 +46,7 @@ __all__ = [
     "paper_closed_form",
     "place_sphere",
     "exploration_noise",
+    "gain_settings_json",
     "CoreBatch",
     "CoreState",
     "CorePolicy",
@@ -185,6 +186,7 @@ def paper_closed_form(
     config: str, center: tuple[float, float, float] | list[float], radius: float
 ) -> float | None: ...
 def exploration_noise(seed: int, num_envs: int, steps: int) -> npt.NDArray[np.float64]: ...
+def gain_settings_json(kind: str) -> str: ...
 def place_sphere(
     config: str,
     contact_rad: float,

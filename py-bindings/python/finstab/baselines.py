@@ -46,6 +46,15 @@ class _Policy:
 
     _kind = ""
 
+    @classmethod
+    def gain_settings(cls) -> list[dict[str, Any]]:
+        """The controller's gains (for the seeded policies, their options) as declared on
+        their Rust fields, in order: one dict per key with ``path`` (the key), ``description``,
+        ``unit``, ``valid`` (the range's text, None for a flag or an unbounded gain), ``kind``
+        (``"number"``, ``"integer"`` or ``"boolean"``: a flag given as 0 or 1) and ``nullable``
+        (None and inf are values: ``gamma``'s "no adaptation"). Empty for passive fins."""
+        return list(json.loads(_core.gain_settings_json(cls._kind)))
+
     def __init__(
         self,
         num_envs: int,

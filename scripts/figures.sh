@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Regenerates every figure of docs/ from the command that makes it (docs/pictures.md lists
 # them). The reference-controller figures take a few minutes; the learned-policy figures need
-# the RL runs of baselines/scripts/learn_vs_reference.sh (hours: pass their directory).
+# the RL runs of scripts/learn_vs_reference.sh (hours: pass their directory).
 #   scripts/figures.sh            # demo, episode plots and frames, the paper's figures
 #   scripts/figures.sh RUNS_DIR   # ... and the learning curves and learned-policy episodes
 set -euo pipefail

@@ -9,7 +9,7 @@
 # RLlib PPO run of docs/learning.md ("PPO on Ray RLlib"; about 18 min), its evaluation beside
 # the SB3 PPO and the two learning curves on one figure.
 #
-#   baselines/scripts/learn_vs_reference.sh [OUT_DIR]    (default: runs/)
+#   scripts/learn_vs_reference.sh [OUT_DIR]    (default: runs/)
 set -euo pipefail
 out="${1:-runs}"
 mkdir -p "$out"
@@ -43,7 +43,7 @@ fi
 # penalty; then the default sea with 256 wave components (the caveat); two runs at a
 # time with one torch thread each (about 10 min a pair here), then the default sea's 16
 # held-out episodes and the grid, every run beside the bound, and their curves.
-configs="$(cd "$(dirname "$0")" && pwd)/configs"
+configs="$(cd "$(dirname "$0")/.." && pwd)/py-bindings/python/finstab/experiments/configs"
 run_cfg() {  # name config
   [ -f "$1/model.zip" ] && return 0
   rm -rf "$1"
@@ -141,7 +141,7 @@ python -m finstab evaluate --policy mpc-wave mpc --grid default --episodes 16 --
 imitate dagger_wave_hist8 preview5_hist8.toml 5 & p5=$!
 imitate dagger_hist32 history32.toml 5 & p6=$!
 both "$p5" "$p6"
-OMP_NUM_THREADS=1 python "$(dirname "$configs")/forecast_fold.py" ppo_preview5_wide_2m4 forecast64 | tee forecast64.log
+OMP_NUM_THREADS=1 python -m finstab.experiments.forecast_fold ppo_preview5_wide_2m4 forecast64 | tee forecast64.log
 python -m finstab evaluate --policy dagger_wave_hist8/model.zip dagger_hist32/model.zip forecast64/model.zip \
   --grid default --episodes 16 --out eval_default_memory | tee eval_default_memory.log
 python -m finstab evaluate --policy forecast64/model.zip --episodes 2 --out eval_grid_forecast64 \

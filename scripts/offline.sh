@@ -20,7 +20,7 @@ dataset() {  # id, then the flags of `finstab dataset`
 }
 dataset finstab/rbf-coop-v0 --policy rbf-coop --config train --episodes 1000 --seed 0
 dataset finstab/rbf-coop-noise0p2-v0 --policy rbf-coop --config train --episodes 1000 --seed 0 --noise 0.2
-dataset finstab/mpc-preview5-v0 --policy mpc --config "$here/baselines/scripts/configs/preview5_unc.toml" \
+dataset finstab/mpc-preview5-v0 --policy mpc --config "$here/py-bindings/python/finstab/experiments/configs/preview5_unc.toml" \
   --episodes 100 --seed 0
 offline() {  # run name, dataset id, then the flags of `finstab offline`
   [ -f "$1/policy.d3" ] && return 0

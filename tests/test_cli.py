@@ -289,3 +289,22 @@ def test_help_describes_every_command_in_plain_text(capsys) -> None:
     for name in commands:
         assert f"\n- {name} " in description, name
     assert "``" not in text
+
+
+def test_each_command_is_one_module_of_the_cli_package() -> None:
+    """`finstab.cli.COMMANDS` is the command line: each command a module of its name with its
+    help line, its paragraph of `--help` (the docstring), its flags and its run; the parser's
+    subcommands are exactly those, and `python -m finstab`'s old names still import."""
+    import finstab.__main__ as old
+    from finstab.cli import COMMANDS, build_parser
+
+    names = [c.NAME for c in COMMANDS]
+    assert len(set(names)) == len(names) and names[0] == "demo"
+    parser = build_parser()
+    commands = next(a for a in parser._actions if a.dest == "cmd").choices
+    assert list(commands) == names
+    for c in COMMANDS:
+        assert c.__name__ == f"finstab.cli.{c.NAME}", c.__name__
+        assert c.HELP and callable(c.add_arguments) and callable(c.run)
+        assert (c.__doc__ or "").startswith(f"``{c.NAME}"), c.NAME
+    assert callable(old.main) and callable(old.demo_figure) and callable(old.plot_figure)

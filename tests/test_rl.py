@@ -353,7 +353,7 @@ def test_imitate_fits_mpc_by_dagger_into_a_model_that_evaluates(tmp_path) -> Non
 
 @pytest.mark.slow
 def test_forecast_fold_turns_a_preview_policy_into_one_over_the_history(tmp_path) -> None:
-    """``baselines/scripts/forecast_fold.py``: a ridge forecast of the wave preview from the
+    """``python -m finstab.experiments.forecast_fold``: a ridge forecast of the wave preview from the
     history, folded into a preview policy's first layers, gives a PPO model over the history
     alone that acts as forecast-then-preview-policy (the script checks that itself before it
     saves) and loads like a trained model, its sensors from run.json."""
@@ -367,8 +367,9 @@ def test_forecast_fold_turns_a_preview_policy_into_one_over_the_history(tmp_path
     from finstab.policies import predictor
     from finstab.sb3 import FinStabVecEnv
 
-    root = Path(__file__).parents[1] / "baselines" / "scripts"
-    cfg = base_config(str(root / "configs" / "preview5.toml"))
+    from finstab.experiments import CONFIGS
+
+    cfg = base_config(str(CONFIGS / "preview5.toml"))
     src = tmp_path / "src"
     src.mkdir()
     venv = VecNormalize(FinStabVecEnv(2, cfg), gamma=0.98)
@@ -379,7 +380,7 @@ def test_forecast_fold_turns_a_preview_policy_into_one_over_the_history(tmp_path
         src / "model.zip")
     venv.save(str(src / "vecnormalize.pkl"))
     out = tmp_path / "fold"
-    res = subprocess.run([sys.executable, str(root / "forecast_fold.py"), str(src), str(out), "--history", "2",
+    res = subprocess.run([sys.executable, "-m", "finstab.experiments.forecast_fold", str(src), str(out), "--history", "2",
                           "--envs", "2", "--rounds", "2"], capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert "round 1" in res.stdout and "rms error of the forecast" in res.stdout
@@ -397,6 +398,6 @@ def test_forecast_fold_turns_a_preview_policy_into_one_over_the_history(tmp_path
     plain = VecNormalize(FinStabVecEnv(1, "train"))
     PPO("MlpPolicy", plain, device="cpu").save(bad / "model.zip")
     plain.save(str(bad / "vecnormalize.pkl"))
-    res = subprocess.run([sys.executable, str(root / "forecast_fold.py"), str(bad), str(tmp_path / "x")],
+    res = subprocess.run([sys.executable, "-m", "finstab.experiments.forecast_fold", str(bad), str(tmp_path / "x")],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode != 0 and "preview5.toml" in res.stderr

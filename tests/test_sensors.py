@@ -393,10 +393,11 @@ def test_evaluate_on_the_default_sea_only() -> None:
 
 
 def test_the_shipped_experiment_configs_are_valid() -> None:
-    """Every config of baselines/scripts/configs (learn_vs_reference.sh's runs) builds an env."""
-    from pathlib import Path
+    """Every config of finstab.experiments.CONFIGS (scripts/learn_vs_reference.sh's runs, installed
+    with the package) builds an env."""
+    from finstab.experiments import CONFIGS
 
-    configs = sorted((Path(__file__).parents[1] / "baselines" / "scripts" / "configs").glob("*.toml"))
+    configs = sorted(CONFIGS.glob("*.toml"))
     assert len(configs) >= 10
     for path in configs:
         env = FinStabVectorEnv(1, str(path))

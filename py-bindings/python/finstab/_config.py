@@ -277,31 +277,6 @@ def resolve_layers(*layers: Mapping[str, Any]) -> dict[str, Any]:
     return loads(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
 
 
-_CORE_ACTION_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
-
-
-def as_actions(actions: Any, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
-    """Actions as a float64 or float32 array of the given shape (what the core reads: it
-    widens float32 exactly, as numpy would), or a clear error. Other inputs are converted to
-    a C-contiguous float64 array."""
-    if (
-        isinstance(actions, np.ndarray)
-        and actions.dtype in _CORE_ACTION_DTYPES
-        and actions.shape == shape
-    ):
-        return actions
-    try:
-        arr = np.asarray(actions)
-    except Exception as e:  # ragged lists and the like
-        raise TypeError(f"{name}: cannot be converted to a float array ({e})") from None
-    if arr.dtype.kind not in "biuf":
-        raise TypeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    if arr.shape != shape:
-        raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
-    return arr
-
-
 def base_config(config: Any, constraint: str | None = None) -> dict[str, Any]:
     """The complete configuration of ``config`` (a preset name, a path, a dict or None), with
     ``constraint.mode`` replaced by ``constraint`` if given (validated)."""

@@ -28,8 +28,9 @@ from finstab import _core
 
 if TYPE_CHECKING:
     from finstab._core import Encounter, EpisodeParams
-from finstab._config import as_actions, loads, resolve
+from finstab._config import loads, resolve
 from finstab._frontend import (
+    as_actions,
     RENDER_MODES,
     CoreHandle,
     make_core,

@@ -17,8 +17,9 @@ if TYPE_CHECKING:
     from gymnasium.envs.registration import EnvSpec
 
     from finstab._core import Encounter, EpisodeParams
-from finstab._config import as_actions, constructor_keys, loads, resolve
+from finstab._config import constructor_keys, loads, resolve
 from finstab._frontend import (
+    as_actions,
     RENDER_MODES,
     CoreHandle,
     check_num_envs,

@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """A policy without preview from a policy with it: a learned wave forecaster folded into a
 wave-preview PPO policy (docs/learning.md, "The wave preview alone, and memory").
 
@@ -14,7 +13,7 @@ trained model. The fold is checked against the composite (forecast, then the pre
 over 8 fresh episodes before it is saved (exact up to float32 wherever the preview policy's
 own input clip does not act; the steps where it acts are counted).
 
-    baselines/scripts/forecast_fold.py SOURCE_DIR OUT_DIR [--history 64] [--envs 128]
+    python -m finstab.experiments.forecast_fold SOURCE_DIR OUT_DIR [--history 64] [--envs 128]
         [--rounds 4] [--ridge 1e-4] [--seed 50000]
 
 SOURCE_DIR holds a PPO ``model.zip`` and ``vecnormalize.pkl`` trained on ``preview5.toml``
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecNormalize
 
 from finstab import FinStabVectorEnv
@@ -61,8 +61,10 @@ def main() -> None:
     dim = PLAIN * (a.history + 1)  # the history policy's observation
 
     src = PPO.load(a.source / "model.zip", device="cpu")
-    n_prev = src.observation_space.shape[0] - PLAIN
-    if FinStabVectorEnv(1, cfg_data).single_observation_space.shape[0] != dim + n_prev:
+    src_shape, data_shape = src.observation_space.shape, FinStabVectorEnv(1, cfg_data).single_observation_space.shape
+    assert src_shape is not None and data_shape is not None
+    n_prev = src_shape[0] - PLAIN
+    if data_shape[0] != dim + n_prev:
         raise SystemExit(f"source: {a.source} was not trained on {PREVIEW_CONFIG.name}")
     src_vn = VecNormalize.load(str(a.source / "vecnormalize.pkl"), FinStabVecEnv(1, cfg_prev))
     src_vn.training = False
@@ -135,10 +137,12 @@ def main() -> None:
     # The reward statistics are the source's, for a `train -i` from the fold.
     venv = VecNormalize(FinStabVecEnv(1, cfg_hist), gamma=src_vn.gamma, clip_obs=np.inf,
                         norm_reward=src_vn.norm_reward, clip_reward=src_vn.clip_reward)
-    venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = m, v, n
+    rms, src_rms = venv.obs_rms, src_vn.obs_rms
+    assert isinstance(rms, RunningMeanStd) and isinstance(src_rms, RunningMeanStd)  # a Box observation's
+    rms.mean, rms.var, rms.count = m, v, n
     venv.ret_rms = src_vn.ret_rms
     s = np.sqrt(v + venv.epsilon)
-    mu, sigma = src_vn.obs_rms.mean, np.sqrt(src_vn.obs_rms.var + src_vn.epsilon)
+    mu, sigma = src_rms.mean, np.sqrt(src_rms.var + src_vn.epsilon)
     sel = np.zeros((dim, PLAIN + n_prev))
     sel[:PLAIN, :PLAIN] = np.eye(PLAIN)
     sel[:, PLAIN:] = w[:-1]

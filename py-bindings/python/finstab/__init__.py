@@ -21,7 +21,7 @@ from typing import Any
 import gymnasium
 
 from finstab import _core, _rllib
-from finstab._config import dumps, loads
+from finstab._config import ResolvedConfig, dumps, loads
 from finstab.env import FinStabEnv
 from finstab.vector import FinStabVectorEnv
 
@@ -30,6 +30,7 @@ __version__: str = _core.__version__
 __all__ = [
     "FinStabEnv",
     "FinStabVectorEnv",
+    "ResolvedConfig",
     "__version__",
     "default_config",
     "load_config",

@@ -1,8 +1,15 @@
 """Turning the ``config=`` argument, keyword overrides and per-env overrides into validated
-JSON configurations (merged and validated in Rust), with errors that name the key."""
+JSON configurations (merged and validated in Rust), with errors that name the key.
+
+A configuration is resolved once, at the edge (a constructor, a command, a public function),
+into a :class:`ResolvedConfig`: an immutable, hashable, picklable value that holds the
+complete configuration's JSON. Every layer below takes that value as its ``config`` and
+reads it without resolving it again (no JSON round trip through Rust)."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import math
 import os
@@ -20,6 +27,55 @@ def loads(text: str) -> dict[str, Any]:
     if not isinstance(v, dict):
         raise TypeError("expected a JSON object")
     return v
+
+
+@functools.lru_cache(maxsize=1024)
+def _merged(layers: tuple[str, ...]) -> str:
+    """JSON layers merged and validated in Rust, remembered: the per-env layers of an
+    evaluation grid over one resolved configuration are merged once for all its policies (a
+    refused merge raises, and is not remembered)."""
+    return _core.resolve_config_layers_json(list(layers))
+
+
+@dataclasses.dataclass(frozen=True)
+class ResolvedConfig:
+    """A complete, validated configuration: the value every layer passes down.
+
+    Made once from whatever a user gives (:meth:`of`: a preset name, a TOML/JSON path, a
+    dict, None, or a ResolvedConfig, which is returned as it is); immutable, hashable and
+    equal by its canonical JSON (Rust's serialisation of the complete configuration),
+    picklable (for subprocess vector envs and Ray). Every function that takes ``config=``
+    takes one, and reads it without resolving it again. :meth:`to_dict` is a fresh, mutable
+    copy; :meth:`with_layers` a new value with (partial) layers merged over this one."""
+
+    #: The complete configuration as JSON text.
+    json: str
+
+    @classmethod
+    def of(cls, config: Any = None, constraint: str | None = None) -> ResolvedConfig:
+        """``config`` resolved (merged over its preset and validated in Rust), with
+        ``constraint.mode`` set to ``constraint`` if given. A ResolvedConfig without a
+        constraint to set is returned as it is."""
+        if isinstance(config, ResolvedConfig):
+            return config if constraint is None else config.with_layers({"constraint": {"mode": constraint}})
+        layers = [_base(config)]
+        if constraint is not None:
+            layers.append({"constraint": {"mode": constraint}})
+        return cls(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration as a new dict (a copy: changing it changes nothing here)."""
+        return loads(self.json)
+
+    def with_layers(self, *layers: Mapping[str, Any]) -> ResolvedConfig:
+        """A new value: these (partial) layers merged over this configuration, validated."""
+        if not layers:
+            return self
+        return ResolvedConfig(_merged((self.json, *(dumps(layer) for layer in layers))))
+
+    def __repr__(self) -> str:
+        d = self.to_dict()
+        return f"ResolvedConfig(preset={d.get('preset')!r}, constraint={d['constraint']['mode']!r})"
 
 
 _SECTIONS: dict[str, dict[str, Any]] = {
@@ -83,8 +139,11 @@ def _plain(value: Any, path: str) -> Any:
     )
 
 
-def dumps(config: Mapping[str, Any]) -> str:
-    """A (partial) configuration as JSON text (see :func:`_plain` for what is refused)."""
+def dumps(config: Mapping[str, Any] | ResolvedConfig) -> str:
+    """A (partial) configuration as JSON text (see :func:`_plain` for what is refused); a
+    :class:`ResolvedConfig`'s own."""
+    if isinstance(config, ResolvedConfig):
+        return config.json
     return json.dumps(_plain(config, ""))
 
 
@@ -137,6 +196,8 @@ def _base(config: Any) -> dict[str, Any]:
     override it by their keyword names, as ``FinStabEnv("smoke", sea_state=6)``."""
     if config is None:
         return {}
+    if isinstance(config, ResolvedConfig):
+        return config.to_dict()
     if isinstance(config, Mapping) and "config" in config:
         rest = {k: v for k, v in config.items() if k != "config"}
         if "preset" in rest:
@@ -233,8 +294,14 @@ def resolve(
     Every env's configuration is its layers merged in this order: the preset, ``config``,
     the keyword ``overrides``, ``max_episode_steps``, then ``env_configs[i]``. A ``preset`` key
     in ``env_configs[i]`` (or in ``config``) chooses the preset under all of them."""
-    layers = [dumps(_base(config)), dumps(overrides_to_dict(overrides, owner))]
-    text = _core.resolve_config_layers_json(layers)
+    if isinstance(config, ResolvedConfig):  # resolved already: no second round trip
+        layers = [config.json]
+        if overrides:
+            layers.append(dumps(overrides_to_dict(overrides, owner)))
+        text = config.json if len(layers) == 1 else _merged(tuple(layers))
+    else:
+        layers = [dumps(_base(config)), dumps(overrides_to_dict(overrides, owner))]
+        text = _core.resolve_config_layers_json(layers)
     if max_episode_steps is not None:
         steps = check_max_episode_steps(max_episode_steps)
         dt = loads(text)["sim"]["dt_s"]
@@ -263,7 +330,7 @@ def resolve(
             raise type(e)(f"env_configs[{i}]: {e}") from None
         if layer not in seen:
             try:
-                texts.append(_core.resolve_config_layers_json(layers + [layer]))
+                texts.append(_merged((*layers, layer)))
             except ValueError as e:
                 raise ValueError(f"env_configs[{i}]: {e}") from None
             seen[layer] = len(texts) - 1
@@ -271,16 +338,14 @@ def resolve(
     return texts, index
 
 
-def resolve_layers(*layers: Mapping[str, Any]) -> dict[str, Any]:
+def resolve_layers(*layers: Mapping[str, Any] | ResolvedConfig) -> dict[str, Any]:
     """Configuration layers (dicts, each deep-merged over the ones before it, in Rust) as one
     complete, validated configuration."""
     return loads(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
 
 
 def base_config(config: Any, constraint: str | None = None) -> dict[str, Any]:
-    """The complete configuration of ``config`` (a preset name, a path, a dict or None), with
-    ``constraint.mode`` replaced by ``constraint`` if given (validated)."""
-    layers: list[Mapping[str, Any]] = [_base(config)]
-    if constraint is not None:
-        layers.append({"constraint": {"mode": constraint}})
-    return resolve_layers(*layers)
+    """The complete configuration of ``config`` (a preset name, a path, a dict, None or a
+    :class:`ResolvedConfig`), with ``constraint.mode`` replaced by ``constraint`` if given
+    (validated), as a new dict: :meth:`ResolvedConfig.of`'s, copied."""
+    return ResolvedConfig.of(config, constraint).to_dict()

@@ -10,6 +10,7 @@ from typing import Any
 
 from finstab import _core
 from finstab._args import bounded_int
+from finstab._config import ResolvedConfig
 
 #: A count of envs in one batch (``--episodes``, ``--envs-per-runner``, …).
 ENVS = bounded_int(1, _core.MAX_ENVS)
@@ -59,13 +60,13 @@ def check_arg(q: argparse.ArgumentParser, flag: str | None, check: Callable[...,
         q.error(one_line(str(e) if flag is None else f"{flag}: {e}"))
 
 
-def checked_config(q: argparse.ArgumentParser, config: Any, constraint: str | None = None, flag: str = "--config") -> dict[str, Any]:
-    """The complete configuration of ``config`` (with ``constraint``), or ``q``'s usage error
-    naming ``flag`` and, for a file whose error does not, the file."""
-    from finstab._config import base_config
-
+def checked_config(q: argparse.ArgumentParser, config: Any, constraint: str | None = None,
+                   flag: str = "--config") -> ResolvedConfig:
+    """The configuration of ``config`` (with ``constraint``) resolved once, the value the
+    command passes down, or ``q``'s usage error naming ``flag`` and, for a file whose error does
+    not, the file."""
     try:
-        return base_config(config, constraint)
+        return ResolvedConfig.of(config, constraint)
     except ValueError as e:
         msg = str(e).removeprefix("config: ")
         if isinstance(config, str) and config not in msg:

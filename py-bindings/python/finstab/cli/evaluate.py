@@ -37,7 +37,7 @@ def run(args: argparse.Namespace, q: argparse.ArgumentParser) -> int:
     from finstab.rl.grid import conditions
 
     check_policies(q, args.policy)
-    checked_config(q, args.config, args.constraint)
+    cfg = checked_config(q, args.config, args.constraint)
     envs = args.episodes * (len(conditions()) if args.grid == "full" else 1)
     if envs > _core.MAX_ENVS:
         q.error(f"--episodes: {args.episodes} episodes per condition make {envs} envs, above the maximum, "
@@ -46,8 +46,8 @@ def run(args: argparse.Namespace, q: argparse.ArgumentParser) -> int:
     check_seed(q, seed, envs)
     check_arg(q, "--out", check_output_dir, args.out)
     try:
-        res = evaluate(args.policy, args.config, episodes=args.episodes, seed=seed, out=args.out,
-                       constraint=args.constraint, bound=not args.no_bound, grid=args.grid)
+        res = evaluate(args.policy, cfg, episodes=args.episodes, seed=seed, out=args.out,
+                       bound=not args.no_bound, grid=args.grid)
     except ValueError as e:
         return argument_error(NAME, e)
     print(table(res))

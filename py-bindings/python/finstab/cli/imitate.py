@@ -39,8 +39,10 @@ def run(args: argparse.Namespace, q: argparse.ArgumentParser) -> int:
     """Checks the arguments of ``imitate`` (a usage error on ``q``, naming the flag) and runs it."""
     cfg = checked_config(q, args.config)
     if args.episode_s is not None:
-        cfg["sim"]["episode_s"] = args.episode_s
-        cfg = checked_config(q, cfg, flag="--episode-s")
+        try:
+            cfg = cfg.with_layers({"sim": {"episode_s": args.episode_s}})
+        except ValueError as e:
+            q.error(one_line(f"--episode-s: {str(e).removeprefix('config: ')}"))
     from finstab.rl.imitate import teacher_options
 
     opts = dict(args.expert_options or {})

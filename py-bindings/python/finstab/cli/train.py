@@ -79,12 +79,12 @@ def run(args: argparse.Namespace, q: argparse.ArgumentParser) -> int:
         check_seed(q, args.seed, 1, SB3_SEEDS)
         if args.trained_agent is not None:
             check_arg(q, None, check_trained_agent, args.trained_agent, args.algo, over, "-i/--trained-agent")
-    checked_config(q, args.config, args.constraint)
+    cfg = checked_config(q, args.config, args.constraint)
     check_arg(q, "--out", check_output_dir, args.out)
     if args.backend == "rllib":
         try:
-            info = rllib.train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
-                               constraint=args.constraint, num_env_runners=args.num_env_runners,
+            info = rllib.train(args.algo, args.timesteps, cfg, args.out, seed=args.seed,
+                               num_env_runners=args.num_env_runners,
                                envs_per_runner=args.envs_per_runner, address=args.address,
                                eval_episodes=args.eval_episodes, overrides=over,
                                verbose=0 if args.no_progress else 1)
@@ -94,8 +94,8 @@ def run(args: argparse.Namespace, q: argparse.ArgumentParser) -> int:
         from finstab.rl import train
 
         try:
-            info = train(args.algo, args.timesteps, args.config, args.out, seed=args.seed,
-                         constraint=args.constraint, eval_episodes=args.eval_episodes,
+            info = train(args.algo, args.timesteps, cfg, args.out, seed=args.seed,
+                         eval_episodes=args.eval_episodes,
                          progress_bar=not args.no_progress, tensorboard=not args.no_tensorboard, overrides=over,
                          trained_agent=args.trained_agent, torch_threads=args.torch_threads or 1)
         except ValueError as e:

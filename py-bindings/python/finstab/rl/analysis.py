@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from finstab._config import base_config
+from finstab._config import ResolvedConfig, base_config
 from finstab.baselines import POLICIES, SEEDED, make_policy
 from finstab.policies import policy_config, predictor, read_run
 from finstab.rl.grid import EVAL_SEED, SPEEDS_KN
@@ -139,13 +139,13 @@ def feedback_fit(policy: str, config: Any = "realistic", speeds_kn: Sequence[flo
     command, all steps). The PID of ``finstab.baselines`` is k_p = 0, k_d = 16 s exactly."""
     from finstab.vector import FinStabVectorEnv
 
-    base = base_config(config, None)
-    base["obstacles"]["enabled"] = False
+    resolved = ResolvedConfig.of(config).with_layers({"obstacles": {"enabled": False}})
+    base = resolved.to_dict()
     grid = [(ss, kn) for ss in sea_states for kn in speeds_kn]
     env_cfgs = [{"waves": {"sea_state": ss}, "ship": {"speed_kn": float(kn)}} for ss, kn in grid]
     n = len(grid)
-    env = FinStabVectorEnv(n, policy_config(policy, base), autoreset_mode="disabled", env_configs=env_cfgs)
-    predict = predictor(policy, base, num_envs=n)
+    env = FinStabVectorEnv(n, policy_config(policy, resolved), autoreset_mode="disabled", env_configs=env_cfgs)
+    predict = predictor(policy, resolved, num_envs=n)
     obs, _ = env.reset(seed=seed)
     skip = int(round(base["sim"]["warmup_s"] / base["sim"]["dt_s"]))
     xs, acts = [], []

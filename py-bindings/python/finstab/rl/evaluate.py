@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from finstab import _core
-from finstab._config import base_config, resolve_layers
+from finstab._config import ResolvedConfig
 from finstab.baselines import BOUND, POLICIES, SEEDED, make_policy
 from finstab.episode import record
 from finstab.policies import policy_config, policy_label, predictor
@@ -31,7 +31,7 @@ GRIDS = ("full", "default")
 #: The default sea's condition: (sea state, speed in kn, obstacles on).
 DEFAULT_SEA = (5, 12.0, False)
 
-def _run_policy(name: str, base: dict[str, Any], env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
+def _run_policy(name: str, base: ResolvedConfig, env_cfgs: list[dict[str, Any]], seed: int) -> dict[str, np.ndarray]:
     """One episode per env (env i seeded ``seed + i``): per-episode statistics."""
     n = len(env_cfgs)
     if name in POLICIES or name in SEEDED:
@@ -78,7 +78,8 @@ def evaluate(
     (:func:`feedback_fit` of every feedback policy but passive) to ``out`` if given; returns
     the per-condition rows. ``grid``: ``"full"`` (sea states 3–6 × 8–18 kn × ``obstacles``)
     or ``"default"`` (the default sea only: sea state 5, 12 kn, obstacles off)."""
-    base = base_config(config, constraint)
+    resolved = ResolvedConfig.of(config, constraint)  # once: every layer below takes this value
+    base = resolved.to_dict()
     if grid not in GRIDS:
         raise ValueError(f"grid: {grid!r} is not one of {', '.join(GRIDS)}")
     cells = conditions(obstacles) if grid == "full" else [DEFAULT_SEA]
@@ -88,7 +89,7 @@ def evaluate(
     names = list(dict.fromkeys(policies))
     if bound:
         names += [n for n in (GAP_REFERENCE, BOUND) if n not in names]
-    results = {name: _run_policy(name, base, cfgs, seed) for name in names}
+    results = {name: _run_policy(name, resolved, cfgs, seed) for name in names}
     rows = []
     for name in names:
         r = results[name]
@@ -122,15 +123,15 @@ def evaluate(
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         write(res, out)
-        _plot_one(policies, base, cells, cfgs, episodes, seed, out / "evaluation_episode.png")
-        fits = {policy_label(name): feedback_fit(name, base, seed=seed) for name in policies
+        _plot_one(policies, resolved, cells, cfgs, episodes, seed, out / "evaluation_episode.png")
+        fits = {policy_label(name): feedback_fit(name, resolved, seed=seed) for name in policies
                 if name != "passive" and name not in SEEDED}
         if fits:
             (out / "feedback_fit.md").write_text(feedback_table(fits) + "\n")
     return res
 
 
-def _plot_one(policies: Sequence[str], base: dict[str, Any], grid: list[tuple[int, float, bool]],
+def _plot_one(policies: Sequence[str], base: ResolvedConfig, grid: list[tuple[int, float, bool]],
               cfgs: list[dict[str, Any]], episodes: int, seed: int, path: Path) -> None:
     """Plots the first evaluated episode of sea state 5 at 12 kn (with obstacles if they
     were evaluated) under every policy, with the plotting code of ``plot``."""
@@ -143,7 +144,7 @@ def _plot_one(policies: Sequence[str], base: dict[str, Any], grid: list[tuple[in
         return
     c = pick[-1]  # obstacles on come after off in the grid
     j = c * episodes
-    cfg = resolve_layers(base, cfgs[j])
+    cfg = base.with_layers(cfgs[j])
     runs = {policy_label(name): record(name, cfg, seed=seed + j) for name in policies}
     ss, kn, ob = grid[c]
     plot_episode(runs, path, title=f"evaluation episode: sea state {ss}, {kn:g} kn, obstacles {'on' if ob else 'off'}, "

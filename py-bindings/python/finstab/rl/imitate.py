@@ -35,11 +35,13 @@ from typing import Any, cast
 
 import numpy as np
 
+from finstab._config import ResolvedConfig
+
 __all__ = ["imitate", "teacher_options"]
 
 
 def _rollout(
-    cfg: dict[str, Any],
+    cfg: ResolvedConfig,
     episodes: int,
     seed: int,
     expert_name: str,
@@ -82,14 +84,13 @@ def teacher_options(config: Any, expert: str, expert_options: dict[str, Any] | N
     ``expert_options`` over its defaults (for ``mpc`` and ``mpc-wave`` ``replan_steps`` 1,
     and ``uncertainty_preview`` set by the expert). Raises ValueError naming ``expert`` or
     the bad option (``gains.KEY``) before anything long runs."""
-    from finstab._config import base_config
     from finstab.baselines import MPC, MPC_OBSERVER, MPC_WAVE, MpcObserverPolicy, MpcPolicy
 
     if expert not in (MPC, MPC_WAVE, MPC_OBSERVER):
         raise ValueError(f"expert: {expert!r} is not one of {MPC!r}, {MPC_WAVE!r}, {MPC_OBSERVER!r}")
     if "uncertainty_preview" in (expert_options or {}):
         raise ValueError("expert_options: uncertainty_preview is set by expert ('mpc' previews f, 'mpc-wave' not)")
-    cfg = base_config(config)
+    cfg = ResolvedConfig.of(config)
     if expert == MPC_OBSERVER:
         opts = dict(expert_options or {})
         MpcObserverPolicy(1, cfg, options=opts)  # its options checked (by name) first
@@ -129,13 +130,12 @@ def imitate(
     from every state). Writes ``model.zip``, ``vecnormalize.pkl`` and ``run.json`` (with the
     per-round roll reductions of the rollouts: round 0 the expert's, then the policy's) to
     ``out`` and returns the run's record."""
-    from finstab._config import base_config
 
     if episodes < 1 or rounds < 1 or epochs < 1 or batch_size < 1:
         raise ValueError(f"episodes, rounds, epochs, batch_size: must be ≥ 1, got {episodes}, {rounds}, {epochs}, "
                          f"{batch_size}")
-    cfg = base_config(config)
-    ob = cfg["observation"]
+    cfg = ResolvedConfig.of(config)  # once: every step below takes this value
+    ob = cfg.to_dict()["observation"]
     if not ob["wave_preview_s"] and not ob["history_steps"]:
         raise ValueError("config: observation.wave_preview_s and observation.history_steps are both 0; the policy "
                          "would neither see what mpc previews nor remember the motion to infer it from")
@@ -221,7 +221,7 @@ def imitate(
         "batch_size": batch_size,
         "learning_rate": learning_rate,
         "wall_s": time.perf_counter() - t0,
-        "config": cfg,
+        "config": cfg.to_dict(),
     }
     (out / "run.json").write_text(json.dumps(info, indent=1))
     return info

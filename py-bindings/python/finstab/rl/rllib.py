@@ -38,7 +38,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from finstab._config import base_config
+from finstab._config import ResolvedConfig
 from finstab.rl.grid import EVAL_SEED
 
 __all__ = [
@@ -456,7 +456,7 @@ def train(
                          f"seeds (the training seeds run to seed + (K+1)·N - 1 and must stay below {EVAL_SEED})")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = base_config(config, constraint)
+    cfg = ResolvedConfig.of(config, constraint)  # once; Ray gets its dict (another process re-reads it)
     try:
         import torch
 
@@ -468,7 +468,7 @@ def train(
     started = _init_ray(address, k_runners, verbose)
     try:
         register_env(ENV_NAME, env_creator)
-        algo_cfg = build_config(algo, hp, {"config": cfg, "seed": seed}, seed, k_runners, n_envs)
+        algo_cfg = build_config(algo, hp, {"config": cfg.to_dict(), "seed": seed}, seed, k_runners, n_envs)
         trainer = algo_cfg.build_algo()
         try:
             _set_log_std(trainer, hp.get("log_std_init"))
@@ -508,13 +508,13 @@ def _set_log_std(trainer: Any, value: float | None) -> None:
     trainer.env_runner_group.sync_weights(from_worker_or_learner_group=trainer.learner_group, inference_only=True)
 
 
-def _loop(trainer: Any, algo: str, hp: dict[str, Any], cfg: dict[str, Any], out: Path, seed: int, total: int,
+def _loop(trainer: Any, algo: str, hp: dict[str, Any], cfg: ResolvedConfig, out: Path, seed: int, total: int,
           k_runners: int, n_envs: int, eval_episodes: int, evaluations: int, checkpoint: bool,
           verbose: int) -> dict[str, Any]:
     """The training iterations with their held-out evaluations; writes the run's files."""
     import ray
 
-    meta = {"backend": "rllib", "algo": algo, "config": cfg, "seed": seed}
+    meta = {"backend": "rllib", "algo": algo, "config": cfg.to_dict(), "seed": seed}
     # Evaluations after the iterations that cross each 1/evaluations of the budget, and at the end.
     eval_every = max(1, total // max(1, evaluations))
     next_eval = eval_every

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from finstab._config import base_config
+from finstab._config import ResolvedConfig
 from finstab.policies import ALGOS, algo_class
 from finstab.rl.grid import EVAL_SEED
 
@@ -265,7 +265,7 @@ def train(
         hp["policy_kwargs"] = _policy_kwargs(hp["policy_kwargs"])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = base_config(config, constraint)
+    cfg = ResolvedConfig.of(config, constraint)  # once: the envs below take this value
     # FinStabVecEnv's infos carry Monitor's "episode" entry: SB3 logs rollout/ep_rew_mean and
     # evaluates whole episodes with it, no VecMonitor needed.
     env: Any = FinStabVecEnv(n_envs, cfg)
@@ -342,7 +342,7 @@ def train(
         "wall_s": wall,
         "seed": seed,
         "n_envs": n_envs,
-        "config": cfg,
+        "config": cfg.to_dict(),
         "hyperparams": {k: (repr(v) if not isinstance(v, (int, float, str, bool)) else v) for k, v in hp.items()},
         "normalize": normalize,
         "torch_threads": torch_threads,

@@ -251,6 +251,14 @@ fn poisoned_err(name: &str, why: &str) -> RequestError {
     )
 }
 
+/// A world that was destroyed (by its owner's DestroyWorld, or its owner's connection
+/// ending) while this stream was joined to it: nothing failed, the world is gone.
+fn destroyed_err(name: &str, why: &str) -> RequestError {
+    RequestError::precondition(format!(
+        "world {name:?} no longer exists ({why}): join or create another world"
+    ))
+}
+
 /// A stream's place in the sequence of a world it has joined: protocol state that belongs
 /// to the stream (another stream joining, stepping or resetting the same `shared` world
 /// never changes it, except that a reset starts a new sequence for every stream).
@@ -348,11 +356,11 @@ impl WorldHandle {
         let mut g = self.world.lock().unwrap_or_else(|p| p.into_inner());
         if let Some(why) = self.destroyed.get() {
             g.take();
-            return Err(poisoned_err(&self.name, why));
+            return Err(destroyed_err(&self.name, why));
         }
         match g.as_ref() {
             Some(w) => w.check()?,
-            None => return Err(poisoned_err(&self.name, "destroyed")),
+            None => return Err(destroyed_err(&self.name, "destroyed")),
         }
         Ok(WorldGuard {
             world: g,
@@ -561,6 +569,22 @@ impl World {
         join: JoinSettings,
         actions: &HashMap<u64, Tensor>,
     ) -> Result<(), RequestError> {
+        match self.parse_actions(join, actions)? {
+            Some(values) => self.actions.copy_from_slice(&values),
+            // No action: the fins are commanded to 0 (centred).
+            None => self.actions.fill(0.0),
+        }
+        Ok(())
+    }
+
+    /// The actions of a Step request, checked (the UIDs of the stream's action spec, one of
+    /// them, its shape, finite, in bounds for float32), or None if it sends none; nothing
+    /// changes. The first step of a sequence, whose actions are ignored, is checked the same.
+    fn parse_actions(
+        &self,
+        join: JoinSettings,
+        actions: &HashMap<u64, Tensor>,
+    ) -> Result<Option<Vec<f64>>, RequestError> {
         let n = self.num_envs();
         let want_dims: Vec<usize> = self.catalog.dims(ACT_DIM);
         let mut chosen: Option<(&Tensor, DataType, &str)> = None;
@@ -597,9 +621,7 @@ impl World {
             chosen = Some((t, dt, name));
         }
         let Some((t, dt, name)) = chosen else {
-            // No action: the fins are commanded to 0 (centred).
-            self.actions.fill(0.0);
-            return Ok(());
+            return Ok(None);
         };
         let values = tensor::real_values(t, dt, name, &want_dims)?;
         debug_assert_eq!(values.len(), n * ACT_DIM);
@@ -627,8 +649,7 @@ impl World {
                 )));
             }
         }
-        self.actions.copy_from_slice(&values);
-        Ok(())
+        Ok(Some(values))
     }
 
     /// One Step of the stream whose place in the sequence is `seq` and which joined with
@@ -665,6 +686,8 @@ impl World {
             next = Sequence::joined(self);
         }
         if next.first {
+            // Its actions are ignored, but a bad one is refused as on any other step.
+            self.parse_actions(join, actions)?;
             next.first = false;
             let ended = self.env.needs_reset(0);
             if self.sequence_rule() && next.terminated_sent && ended {

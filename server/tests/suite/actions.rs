@@ -301,3 +301,133 @@ async fn a_float64_action_commands_what_the_same_float32_action_commands() {
     }
     server.shutdown().unwrap();
 }
+
+/// The first Step of a sequence (after JoinWorld, after a Reset) ignores its actions, but
+/// refuses a bad one as every later step does (issue 41.5): NaN, an action of another dtype, a
+/// wrong shape and an unknown UID are each INVALID_ARGUMENT or NOT_FOUND, and the refused
+/// request changes nothing (the next good step is still the sequence's first).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_first_step_of_a_sequence_checks_its_actions_like_any_other() {
+    let _machine = common::shared().await;
+    let mut server = server(ServerConfig::default());
+    let mut c = Client::connect(server.local_addr).await;
+    let (world, specs) = c.create_join(settings(3, false)).await;
+    let obs = uid(&specs, "observation");
+    let bad: Vec<(&str, HashMap<u64, Tensor>, Code)> = vec![
+        (
+            "NaN",
+            [(1, tensor::floats(vec![f32::NAN; 6], &[3, 2]))].into(),
+            Code::InvalidArgument,
+        ),
+        (
+            "a string",
+            [(1, string("left"))].into(),
+            Code::InvalidArgument,
+        ),
+        (
+            "a wrong shape",
+            [(1, tensor::floats(vec![0.0; 4], &[2, 2]))].into(),
+            Code::InvalidArgument,
+        ),
+        (
+            "out of bounds",
+            [(1, tensor::floats(vec![2.0; 6], &[3, 2]))].into(),
+            Code::InvalidArgument,
+        ),
+        (
+            "an unknown UID",
+            [(99, tensor::floats(vec![0.0; 6], &[3, 2]))].into(),
+            Code::NotFound,
+        ),
+        (
+            "action_f64 unasked",
+            [(2, tensor::doubles(vec![0.0; 6], &[3, 2]))].into(),
+            Code::NotFound,
+        ),
+    ];
+    // A reference world of the same settings, never sent a bad step.
+    let mut r = Client::connect(server.local_addr).await;
+    r.create_join(settings(3, false)).await;
+    let reseed = || ResetRequest {
+        settings: [("seed".to_string(), int(5))].into_iter().collect(),
+    };
+    for when in ["after JoinWorld", "after Reset"] {
+        for (what, actions, code) in &bad {
+            let answer = step(&mut c, actions.clone(), obs).await;
+            let (got, message) =
+                refusal(&answer).unwrap_or_else(|| panic!("{when}: {what} accepted: {answer:?}"));
+            assert_eq!(got, *code as i32, "{when}: {what}: {message}");
+        }
+        // Nothing changed: the first good step is the sequence's first (it ignores its
+        // action), and the next one steps as the reference world's does.
+        let push = [(1, tensor::floats(vec![1.0; 6], &[3, 2]))];
+        for k in 0..2 {
+            let (Resp::Step(mine), Resp::Step(theirs)) = (
+                step(&mut c, push.clone().into(), obs).await,
+                step(&mut r, push.clone().into(), obs).await,
+            ) else {
+                panic!("{when}: step {k}")
+            };
+            assert_eq!(
+                mine.observations[&obs], theirs.observations[&obs],
+                "{when}: step {k}"
+            );
+        }
+        for x in [&mut c, &mut r] {
+            let Resp::Reset(_) = x.call(Req::Reset(reseed())).await else {
+                panic!("reset")
+            };
+        }
+    }
+    c.call(Req::DestroyWorld(DestroyWorldRequest { world_name: world }))
+        .await;
+    server.shutdown().unwrap();
+}
+
+/// A stream joined to a `shared` world that its owner destroyed is told the world no longer
+/// exists (FAILED_PRECONDITION, naming it), not that it is poisoned: nothing failed (issue 41.5).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_shared_world_its_owner_destroyed_is_gone_not_poisoned() {
+    let _machine = common::shared().await;
+    let mut server = server(ServerConfig::default());
+    let mut owner = Client::connect(server.local_addr).await;
+    let mut guest = Client::connect(server.local_addr).await;
+    let (world, _) = owner.create_join(settings(1, true)).await;
+    let Resp::JoinWorld(_) = guest
+        .call(Req::JoinWorld(JoinWorldRequest {
+            world_name: world.clone(),
+            settings: HashMap::new(),
+        }))
+        .await
+    else {
+        panic!("join")
+    };
+    let Resp::Step(_) = guest.call(Req::Step(StepRequest::default())).await else {
+        panic!("step")
+    };
+    owner.call(Req::LeaveWorld(LeaveWorldRequest {})).await;
+    let Resp::DestroyWorld(_) = owner
+        .call(Req::DestroyWorld(DestroyWorldRequest {
+            world_name: world.clone(),
+        }))
+        .await
+    else {
+        panic!("destroy")
+    };
+    for req in [
+        Req::Step(StepRequest::default()),
+        Req::Reset(ResetRequest {
+            settings: HashMap::new(),
+        }),
+    ] {
+        let r = guest.call(req).await;
+        let (code, message) = refusal(&r).unwrap_or_else(|| panic!("{r:?}"));
+        assert_eq!(code, Code::FailedPrecondition as i32, "{message}");
+        assert!(
+            message.contains(&world) && message.contains("no longer exists"),
+            "{message}"
+        );
+        assert!(!message.contains("poisoned"), "{message}");
+    }
+    server.shutdown().unwrap();
+}

@@ -823,6 +823,63 @@ def test_a_timeout_closes_the_stream_instead_of_pairing_a_late_answer() -> None:
         _stop(p)
 
 
+def test_the_front_ends_take_tls_ca_and_timeout_s(tmp_path: Any) -> None:
+    """Every front end passes ``tls_ca`` (a private CA's PEM: the server's certificate is
+    trusted through it, and refused without it) and ``timeout_s`` (a stopped server gives
+    ``TimeoutError`` after it, not after 60 s) to its remote batch (issue 41.5); both are
+    refused, by name, without an address."""
+    trustme = pytest.importorskip("trustme")
+    from finstab.sb3 import FinStabVecEnv
+
+    ca = trustme.CA()
+    leaf = ca.issue_cert("localhost")
+    ca_pem, cert_pem, key_pem = tmp_path / "ca.pem", tmp_path / "cert.pem", tmp_path / "key.pem"
+    ca.cert_pem.write_to_path(str(ca_pem))
+    cert_pem.write_bytes(b"".join(p.bytes() for p in leaf.cert_chain_pems))
+    leaf.private_key_pem.write_to_path(str(key_pem))
+    with Server(address="127.0.0.1:0", tls_cert=str(cert_pem), tls_key=str(key_pem)) as s:
+        https = f"https://localhost:{s.address.rsplit(':', 1)[1]}"
+        local = FinStabVectorEnv(2, "smoke")
+        remote = FinStabVectorEnv(2, "smoke", address=https, tls_ca=ca_pem, timeout_s=5.0)
+        assert_array_identical(remote.reset(seed=4)[0], local.reset(seed=4)[0])
+        a = np.full((2, 2), 0.3, np.float32)
+        assert_array_identical(remote.step(a)[0], local.step(a)[0])
+        remote.close()
+        single = FinStabEnv("smoke", address=https, tls_ca=str(ca_pem))
+        assert_array_identical(single.reset(seed=4)[0], FinStabEnv("smoke").reset(seed=4)[0])
+        single.close()
+        vec = FinStabVecEnv(2, "smoke", address=https, tls_ca=ca_pem)
+        vec.seed(4)
+        vec.reset()
+        vec.close()
+        with pytest.raises(ConnectionError):  # the private CA is not among the system's roots
+            FinStabVectorEnv(1, "smoke", address=https, timeout_s=5.0)
+        # Plaintext to the TLS port: refused, saying to connect with https:// (or, if the
+        # server's TLS layer waits for more, no answer in the timeout).
+        plain = https.removeprefix("https://")
+        with pytest.raises((ConnectionError, TimeoutError)) as refused:
+            FinStabVectorEnv(1, "smoke", address=plain, timeout_s=5.0)
+        if refused.type is ConnectionError:
+            assert f'address="https://{plain}"' in str(refused.value), refused.value
+    for make in (lambda **kw: FinStabVectorEnv(1, "smoke", **kw), lambda **kw: FinStabEnv("smoke", **kw),
+                 lambda **kw: FinStabVecEnv(1, "smoke", **kw)):
+        for kw in ({"tls_ca": str(ca_pem)}, {"timeout_s": 1.0}):
+            with pytest.raises(ValueError, match=f"{next(iter(kw))}: given without an address"):
+                make(**kw)
+    p, address = _serve_process()
+    try:
+        env = FinStabVectorEnv(2, "smoke", address=address, timeout_s=1.0)
+        env.reset(seed=0)
+        _pause(p)
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError):
+            env.step(np.zeros((2, 2), np.float32))
+        assert time.monotonic() - t0 < TIMEOUT_S / 2  # its 1 s, not the default 60 s
+        p.send_signal(signal.SIGCONT)
+    finally:
+        _stop(p)
+
+
 def test_timeout_s_is_checked() -> None:
     from finstab._core import RemoteBatch
 

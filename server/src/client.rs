@@ -320,7 +320,17 @@ impl Stream {
             })?;
             open(channel, token, 4)
                 .await
-                .map_err(|s| stream_ended(&s, address))
+                .map_err(|s| match stream_ended(&s, address) {
+                    // A TLS server answers a plaintext HTTP/2 preface with garbage (to h2: a
+                    // protocol error): say what the likely cause is.
+                    ClientError::Connection(m) if scheme == "http" => {
+                        ClientError::Connection(format!(
+                            "{m}; if the server serves TLS (its --tls-cert), connect with \
+                     address=\"https://{host}\""
+                        ))
+                    }
+                    e => e,
+                })
         })
         .map_err(|e| match e {
             Some(i) => ClientError::Interrupted(i),

@@ -4,6 +4,7 @@ observation's layout by name."""
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,11 @@ OBS_INDEX: dict[str, int] = {name: i for i, name in enumerate(_core.OBS_NAMES)}
 ALLOWED = slice(OBS_INDEX["allowed_front_lo_rad"], OBS_INDEX["allowed_rear_hi_rad"] + 1)
 
 
+#: The front ends' keywords that put the batch in a world on a server, with their defaults:
+#: every front end takes them (its signature declares them; :func:`make_core` reads them).
+REMOTE_KEYWORDS: dict[str, Any] = {"address": None, "token": None, "tls_ca": None, "timeout_s": None}
+
+
 def make_core(
     texts: list[str],
     mode: str,
@@ -41,24 +47,37 @@ def make_core(
     *,
     address: str | None,
     token: str | None,
+    tls_ca: str | os.PathLike[str] | None = None,
+    timeout_s: float | None = None,
     per_step: bool = True,
     owner: str = "CoreBatch",
 ) -> Core:
     """The batch of a front end: in this process, or (``address`` given) in a new world on
-    the finstab server at ``address`` (``HOST:PORT``; ``https://HOST:PORT`` for TLS),
-    authenticated with ``token``. Both give the same results bit for bit. ``owner``: the
-    front end's class name, which the batch's errors name (a call from a second thread while
-    one runs)."""
+    the finstab server at ``address`` (``HOST:PORT``; ``https://HOST:PORT`` for TLS, trusting
+    the server's certificate through the PEM file ``tls_ca`` when a private CA signed it),
+    authenticated with ``token``, each answer awaited at most ``timeout_s`` seconds (default
+    60; (0, 1e9]). Both give the same results bit for bit. ``owner``: the front end's class
+    name, which the batch's errors name (a call from a second thread while one runs)."""
     if address is None:
-        if token is not None:
-            raise ValueError("token: given without an address (it is the server's token)")
+        for name, value in (("token", token), ("tls_ca", tls_ca), ("timeout_s", timeout_s)):
+            if value is not None:
+                raise ValueError(f"{name}: given without an address (it is for a server's world)")
         return _core.CoreBatch(texts, mode, threads, index, owner=owner)
     if not isinstance(address, str) or not address:
         raise TypeError(f"address: expected 'HOST:PORT', got {address!r}")
     if token is not None and not isinstance(token, str):
         raise TypeError(f"token: expected a str, got {type(token).__name__}")
+    remote: dict[str, Any] = {}
+    if tls_ca is not None:
+        if not isinstance(tls_ca, (str, os.PathLike)):
+            raise TypeError(f"tls_ca: expected a path to a PEM file, got {type(tls_ca).__name__}")
+        remote["tls_ca"] = os.fspath(tls_ca)
+    if timeout_s is not None:
+        if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float, np.integer, np.floating)):
+            raise TypeError(f"timeout_s: expected a number of seconds, got {type(timeout_s).__name__}")
+        remote["timeout_s"] = float(timeout_s)
     return _core.CoreBatch(
-        texts, mode, threads, index, owner=owner, address=address, token=token, per_step=per_step
+        texts, mode, threads, index, owner=owner, address=address, token=token, per_step=per_step, **remote
     )
 
 

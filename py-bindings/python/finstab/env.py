@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import os
 import sys
 from types import FrameType
 from typing import TYPE_CHECKING, Any, cast
@@ -20,6 +21,7 @@ from finstab._config import constructor_keys, loads, resolve
 from finstab._frontend import (
     as_actions,
     DEFAULT_EPISODE_STEPS,
+    REMOTE_KEYWORDS,
     RENDER_MODES,
     CoreHandle,
     make_core,
@@ -189,7 +191,7 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
     - ``render_width_px``, ``render_height_px``: frame size, px (default 600 × 400; width
       480–4096, height 320–4096).
     - ``num_threads``: worker threads of the core (1 is right for a single env).
-    - ``address``, ``token``: run the env in a world on a finstab server (``python -m
+    - ``address``, ``token``, ``tls_ca``, ``timeout_s``: run the env in a world on a finstab server (``python -m
       finstab serve``) instead of in this process, with the same results bit for bit (see
       :class:`finstab.FinStabVectorEnv`).
 
@@ -226,13 +228,16 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         render_height_px: int = _core.RENDER_HEIGHT_PX,
         address: str | None = None,
         token: str | None = None,
+        tls_ca: str | os.PathLike[str] | None = None,
+        timeout_s: float | None = None,
         **overrides: Any,
     ) -> None:
         config, kw = constructor_keys(
             config,
             {"render_mode": render_mode, "max_episode_steps": max_episode_steps,
              "num_threads": num_threads, "render_width_px": render_width_px,
-             "render_height_px": render_height_px, "address": address, "token": token},
+             "render_height_px": render_height_px, "address": address, "token": token, "tls_ca": tls_ca,
+             "timeout_s": timeout_s},
             _KEYWORDS, "FinStabEnv",
         )
         check_render_mode(kw["render_mode"], self.metadata["render_modes"])
@@ -251,8 +256,8 @@ class FinStabEnv(CoreHandle, gym.Env[np.ndarray, np.ndarray]):
         """A core built from the constructor's arguments, with this episode length."""
         config, overrides, kw = self._build
         texts, index = resolve(config, overrides, max_episode_steps, owner="FinStabEnv")
-        core = make_core(texts, "disabled", kw["num_threads"], index, address=kw["address"],
-                         token=kw["token"], owner=type(self).__name__)
+        core = make_core(texts, "disabled", kw["num_threads"], index, owner=type(self).__name__,
+                         **{k: kw[k] for k in REMOTE_KEYWORDS})
         self._built_steps = max_episode_steps
         return core
 

@@ -7,6 +7,7 @@ options consumed by the next ``reset()`` — without a Python loop over envs.
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -114,7 +115,7 @@ class FinStabVecEnv(CoreHandle, VecEnv):
             ``VecVideoRecorder`` records them (``metadata["render_fps"]``: one frame per
             control step).
         render_width_px, render_height_px: frame size, px (default 600 × 400).
-        address, token: run the batch in a world on a finstab server (see
+        address, token, tls_ca, timeout_s: run the batch in a world on a finstab server (see
             :class:`finstab.FinStabVectorEnv`).
         overrides: configuration keys by name (keyword arguments), as for ``FinStabEnv``.
 
@@ -143,6 +144,8 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         render_height_px: int = _core.RENDER_HEIGHT_PX,
         address: str | None = None,
         token: str | None = None,
+        tls_ca: str | os.PathLike[str] | None = None,
+        timeout_s: float | None = None,
         **overrides: Any,
     ) -> None:
         num_envs = check_num_envs(num_envs)
@@ -150,8 +153,8 @@ class FinStabVecEnv(CoreHandle, VecEnv):
         self._render_size = check_render_size(render_width_px, render_height_px)
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVecEnv")
-        self._core = make_core(texts, "same_step", threads, index, address=address, token=token,
-                               owner=type(self).__name__)
+        self._core = make_core(texts, "same_step", threads, index, address=address, token=token, tls_ca=tls_ca,
+                               timeout_s=timeout_s, owner=type(self).__name__)
         self._render_mode = render_mode
         self._step_info = bool(step_info)
         self._views = [_EnvView(self, i) for i in range(int(num_envs))]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import os
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
@@ -20,6 +21,7 @@ if TYPE_CHECKING:
 from finstab._config import constructor_keys, loads, resolve
 from finstab._frontend import (
     as_actions,
+    REMOTE_KEYWORDS,
     RENDER_MODES,
     CoreHandle,
     check_num_envs,
@@ -99,6 +101,11 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             results bit for bit; ``num_threads`` is then the server's business (its
             ``--threads``). Rendering, snapshots and copies are not available remotely.
         token: the server's token (its ``--token-file``), if it asks for one.
+        tls_ca: with ``address="https://HOST:PORT"``, a PEM file of the certificate authority
+            that signed the server's certificate (a private CA, or the self-signed certificate
+            itself); default: the system's roots.
+        timeout_s: with ``address``, how long to wait for each answer, s (default 60; (0,
+            1e9]): a server that stopped answering gives ``TimeoutError`` after it.
         overrides: configuration keys by name (keyword arguments), as for ``FinStabEnv``.
 
     ``reset(seed=s)`` seeds env i with s + i (or pass a list of seeds), exactly like
@@ -123,6 +130,8 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         render_height_px: int = _core.RENDER_HEIGHT_PX,
         address: str | None = None,
         token: str | None = None,
+        tls_ca: str | os.PathLike[str] | None = None,
+        timeout_s: float | None = None,
         **overrides: Any,
     ) -> None:
         config, kw = constructor_keys(
@@ -130,14 +139,14 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
             {"autoreset_mode": autoreset_mode, "num_threads": num_threads,
              "max_episode_steps": max_episode_steps, "env_configs": env_configs,
              "render_mode": render_mode, "info": info, "render_width_px": render_width_px,
-             "render_height_px": render_height_px, "address": address, "token": token},
+             "render_height_px": render_height_px, "address": address, "token": token, "tls_ca": tls_ca,
+             "timeout_s": timeout_s},
             _KEYWORDS, "FinStabVectorEnv",
         )
         autoreset_mode, num_threads, max_episode_steps, env_configs = (
             kw["autoreset_mode"], kw["num_threads"], kw["max_episode_steps"], kw["env_configs"])
-        render_mode, info, render_width_px, render_height_px, address, token = (
-            kw["render_mode"], kw["info"], kw["render_width_px"], kw["render_height_px"],
-            kw["address"], kw["token"])
+        render_mode, info, render_width_px, render_height_px = (
+            kw["render_mode"], kw["info"], kw["render_width_px"], kw["render_height_px"])
         if info not in ("all", "episode"):
             raise ValueError(f"info: {info!r} is not 'all' or 'episode'")
         self._per_step = info == "all"
@@ -148,8 +157,8 @@ class FinStabVectorEnv(CoreHandle, VectorEnv[np.ndarray, np.ndarray, np.ndarray]
         threads = check_num_threads(num_threads)
         texts, index = resolve(config, overrides, max_episode_steps, env_configs, num_envs, owner="FinStabVectorEnv")
         self._core = make_core(
-            texts, _NAMES[mode], threads, index, address=address, token=token,
-            per_step=self._per_step, owner=type(self).__name__,
+            texts, _NAMES[mode], threads, index, per_step=self._per_step, owner=type(self).__name__,
+            **{k: kw[k] for k in REMOTE_KEYWORDS},
         )
         self.num_envs = int(num_envs)
         self.autoreset_mode = mode

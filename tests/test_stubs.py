@@ -66,3 +66,5 @@ def test_typed_records_match_the_cores_field_lists() -> None:
     for _ in range(10):
         *_, info = env.step(env.action_space.sample())
     assert list(info) == list(_core.INFO_KEYS) + list(_core.EPISODE_KEYS)
+    with _core.Server(address="127.0.0.1:0") as server:  # every field of the Rust Stats
+        assert sorted(server.stats()) == sorted(_typed_dict_keys("ServerStats"))

@@ -150,8 +150,11 @@ impl Server {
             .ok_or_else(|| PyRuntimeError::new_err("the server is shut down"))
     }
 
-    /// Counts: worlds, envs, connections (streams open), unauthenticated (streams refused
-    /// for their token), streams_refused (at `max_streams`).
+    /// Counts (every field of `finstab_server::service::Stats`, by name): worlds, envs,
+    /// connections (streams open), unauthenticated (streams refused for their token),
+    /// streams_refused (at `max_streams`), builds_running, sockets (TCP connections open),
+    /// sockets_cap, sockets_refused (at `max_connections`), sockets_refused_per_peer (at
+    /// `max_connections_per_peer`), handshakes_timed_out.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self
             .running
@@ -159,11 +162,11 @@ impl Server {
             .ok_or_else(|| PyRuntimeError::new_err("the server is shut down"))?
             .stats();
         let d = PyDict::new(py);
-        d.set_item("worlds", s.worlds)?;
-        d.set_item("envs", s.envs)?;
-        d.set_item("connections", s.connections)?;
-        d.set_item("unauthenticated", s.unauthenticated)?;
-        d.set_item("streams_refused", s.streams_refused)?;
+        if let Ok(serde_json::Value::Object(fields)) = serde_json::to_value(s) {
+            for (k, v) in fields {
+                d.set_item(k, v.as_u64().unwrap_or(0))?;
+            }
+        }
         Ok(d)
     }
 

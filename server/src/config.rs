@@ -61,6 +61,22 @@ pub struct ServerConfig {
     /// larger than this is queued alone).
     #[schemars(range(min = 64 << 10, max = 2usize << 30), extend("x-unit" = "bytes"))]
     pub max_queued_answer_bytes: usize,
+    /// Most connections open at a time (default 1024; 1 – 65 536), and never more than the
+    /// process's descriptor limit leaves room for (two descriptors each, besides
+    /// [`crate::serve::FD_RESERVE`] kept for the server's own files and the accept of a
+    /// connection it refuses): a connection beyond it is closed as soon as it is accepted.
+    #[schemars(range(min = 1, max = 1 << 16))]
+    pub max_connections: usize,
+    /// Most connections from one peer address at a time (default 64; 1 – 65 536): one
+    /// beyond it is closed as soon as it is accepted, so that one client cannot take the
+    /// connections every other needs.
+    #[schemars(range(min = 1, max = 1 << 16))]
+    pub max_connections_per_peer: usize,
+    /// A connection that has not made its first request this long after it was accepted,
+    /// s — its TLS handshake and HTTP/2 preface included — is closed (default 10; > 0, at
+    /// most 600).
+    #[schemars(range(max = 600.0), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
+    pub handshake_timeout_s: f64,
     /// Most streams open at a time, over all connections (default 64; 1 – 65 536): a
     /// stream beyond it is refused with `RESOURCE_EXHAUSTED` naming this limit.
     #[schemars(range(min = 1, max = 1 << 16))]
@@ -112,6 +128,9 @@ impl Default for ServerConfig {
             max_config_bytes: finstab_core::config::MAX_CONFIG_BYTES as usize,
             max_in_flight: 16,
             max_queued_answer_bytes: 32 << 20,
+            max_connections: 1024,
+            max_connections_per_peer: 64,
+            handshake_timeout_s: 10.0,
             max_streams: 64,
             idle_timeout_s: 600.0,
             max_concurrent_builds: 0,

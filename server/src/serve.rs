@@ -6,12 +6,13 @@ use std::net::{SocketAddr, TcpListener};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use tokio::sync::watch;
-use tokio_stream::wrappers::TcpListenerStream;
-use tokio_stream::StreamExt;
+use std::time::Duration;
+
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
 
 use crate::config::ServerConfig;
-use crate::connection::Io;
+use crate::connection::{Gate, Io, Refused};
 use crate::error::ServerError;
 use crate::service::{EnvironmentService, Shared, Stats};
 
@@ -157,6 +158,95 @@ async fn stopped(mut rx: watch::Receiver<bool>) {
     let _ = rx.wait_for(|&s| s).await;
 }
 
+/// Descriptors the connections' budget leaves to the server's own files (its token and
+/// TLS files, the runtime's, a blocking thread's) and to the accept of a connection it
+/// refuses: `--max-connections` is capped at (the process's soft `RLIMIT_NOFILE` − this) / 2.
+pub const FD_RESERVE: usize = 64;
+
+/// The most connections the server admits: `max_connections`, and no more than the
+/// process's descriptor limit leaves room for (two per connection, [`FD_RESERVE`] kept),
+/// at least 1.
+pub fn connection_cap(max_connections: usize) -> usize {
+    let limit = rlimit::getrlimit(rlimit::Resource::NOFILE).map_or(u64::MAX, |(soft, _)| soft);
+    let room = usize::try_from(limit)
+        .unwrap_or(usize::MAX)
+        .saturating_sub(FD_RESERVE)
+        / 2;
+    max_connections.min(room).max(1)
+}
+
+/// Whether an accept failed for want of a resource (descriptors, buffers, memory): the
+/// listener backs off instead of spinning on it.
+fn out_of_resources(e: &std::io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::EMFILE | libc::ENFILE | libc::ENOBUFS | libc::ENOMEM)
+    )
+}
+
+/// Longest pause of the accept loop after an accept that failed for want of resources.
+pub const ACCEPT_BACKOFF_MAX: Duration = Duration::from_secs(1);
+
+/// Accepts connections into `tx` until the server stops: each admitted by `gate` (one it
+/// refuses — the server's or its peer's budget reached — is closed at once, counted in
+/// `refused`), each closed if it has made no request after `handshake` (its watchdog holds
+/// it weakly), and a pause that doubles up to [`ACCEPT_BACKOFF_MAX`] after an accept that
+/// failed for want of descriptors or memory (which then frees itself, the budget holding
+/// the connections below the limit).
+async fn accept_loop(
+    listener: tokio::net::TcpListener,
+    tx: mpsc::Sender<std::io::Result<Io>>,
+    gate: Arc<Gate>,
+    handshake: Duration,
+    shared: Arc<Shared>,
+    stop: watch::Receiver<bool>,
+) {
+    let mut backoff = Duration::from_millis(5);
+    loop {
+        let accepted = tokio::select! {
+            r = listener.accept() => r,
+            () = stopped(stop.clone()) => return,
+        };
+        match accepted {
+            Ok((tcp, peer)) => {
+                backoff = Duration::from_millis(5);
+                let slot = match gate.admit(peer.ip()) {
+                    Ok(slot) => slot,
+                    Err(why) => {
+                        shared.connection_refused(why == Refused::Peer);
+                        drop(tcp);
+                        continue;
+                    }
+                };
+                let Ok(io) = Io::new(tcp, Some(slot)) else {
+                    continue;
+                };
+                gate.pending(io.connection());
+                let watch = io.connection().downgrade();
+                let cut = Arc::clone(&shared);
+                tokio::spawn(async move {
+                    tokio::time::sleep(handshake).await;
+                    if let Some(c) = watch.upgrade() {
+                        if !c.greeted() {
+                            cut.handshake_timed_out();
+                            c.cut();
+                        }
+                    }
+                });
+                if tx.send(Ok(io)).await.is_err() {
+                    return;
+                }
+            }
+            Err(e) if out_of_resources(&e) => {
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(ACCEPT_BACKOFF_MAX);
+            }
+            // A connection that failed before it was accepted (reset, aborted): only it.
+            Err(_) => {}
+        }
+    }
+}
+
 /// Checks `cfg`, binds its address and starts serving in a background thread.
 pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
     let addr = cfg.check()?;
@@ -204,16 +294,32 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
             })?;
     }
     let stop_rx = shared.stop_receiver();
+    let gate = Gate::new(
+        connection_cap(shared.cfg.max_connections),
+        shared.cfg.max_connections_per_peer,
+    );
+    shared.set_gate(Arc::clone(&gate));
+    let handshake = Duration::from_secs_f64(shared.cfg.handshake_timeout_s);
+    let accepting = Arc::clone(&shared);
     let thread = std::thread::Builder::new()
         .name("finstab-server".into())
         .spawn(move || {
             let r = runtime.block_on(async move {
                 let listener = tokio::net::TcpListener::from_std(listener)
                     .map_err(|e| ServerError::Transport(e.to_string()))?;
-                // Small answers must leave at once (no Nagle delay): nodelay on every
-                // accepted socket (the builder's own setting applies only to its own
-                // listener); each wrapped so that the server can cut it.
-                let incoming = TcpListenerStream::new(listener).map(|s| s.and_then(Io::new));
+                // The accept loop admits each connection within the budget, with no Nagle
+                // delay (the builder's own setting applies only to its own listener),
+                // wrapped so that the server can cut it.
+                let (tx, rx) = mpsc::channel(1);
+                tokio::spawn(accept_loop(
+                    listener,
+                    tx,
+                    gate,
+                    handshake,
+                    accepting,
+                    stop_rx.clone(),
+                ));
+                let incoming = ReceiverStream::new(rx);
                 let serve = builder
                     .add_service(service)
                     .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));

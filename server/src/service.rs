@@ -45,8 +45,9 @@ use crate::proto::dm_env_rpc::v1::*;
 use crate::proto::google::rpc::Status as RpcStatus;
 use crate::world::{parse_create, parse_join, JoinSettings, Sequence, World, WorldHandle};
 
-/// Counts the server keeps (for tests and monitoring).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// Counts the server keeps (for tests and monitoring; Python's `Server.stats()` has every
+/// field, by name).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct Stats {
     /// Worlds alive.
     pub worlds: usize,
@@ -61,6 +62,18 @@ pub struct Stats {
     /// Worlds being built now (at most `--max-concurrent-builds`, also while a build whose
     /// request timed out finishes).
     pub builds_running: usize,
+    /// TCP connections open (admitted by the connections' budget).
+    pub sockets: usize,
+    /// The most connections admitted at a time: `--max-connections`, capped by the
+    /// descriptor limit ([`crate::serve::connection_cap`]).
+    pub sockets_cap: usize,
+    /// Connections closed at accept: the server's budget (`--max-connections`) reached.
+    pub sockets_refused: u64,
+    /// Connections closed at accept: their peer's budget (`--max-connections-per-peer`)
+    /// reached.
+    pub sockets_refused_per_peer: u64,
+    /// Connections closed for making no request within `--handshake-timeout-s`.
+    pub handshakes_timed_out: u64,
 }
 
 struct Registry {
@@ -190,6 +203,10 @@ pub struct Shared {
     builders: Builders,
     builds_running: Arc<std::sync::atomic::AtomicUsize>,
     stop: watch::Sender<bool>,
+    gate: std::sync::OnceLock<Arc<crate::connection::Gate>>,
+    sockets_refused: AtomicU64,
+    sockets_refused_per_peer: AtomicU64,
+    handshakes_timed_out: AtomicU64,
 }
 
 impl Shared {
@@ -217,8 +234,32 @@ impl Shared {
             builders: builders(&cfg, Arc::clone(&running))?,
             builds_running: running,
             stop: watch::channel(false).0,
+            gate: std::sync::OnceLock::new(),
+            sockets_refused: AtomicU64::new(0),
+            sockets_refused_per_peer: AtomicU64::new(0),
+            handshakes_timed_out: AtomicU64::new(0),
             cfg,
         })
+    }
+
+    /// The connections' budget the accept loop admits by (set once, when serving starts).
+    pub fn set_gate(&self, gate: Arc<crate::connection::Gate>) {
+        let _ = self.gate.set(gate);
+    }
+
+    /// A connection was closed at accept (`per_peer`: its peer's budget, else the server's).
+    pub fn connection_refused(&self, per_peer: bool) {
+        let c = if per_peer {
+            &self.sockets_refused_per_peer
+        } else {
+            &self.sockets_refused
+        };
+        c.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// A connection was closed for making no request in time.
+    pub fn handshake_timed_out(&self) {
+        self.handshakes_timed_out.fetch_add(1, Ordering::Relaxed);
     }
 
     /// The current counts.
@@ -231,6 +272,11 @@ impl Shared {
             unauthenticated: r.unauthenticated,
             streams_refused: r.streams_refused,
             builds_running: self.builds_running.load(Ordering::SeqCst),
+            sockets: self.gate.get().map_or(0, |g| g.open()),
+            sockets_cap: self.gate.get().map_or(0, |g| g.cap()),
+            sockets_refused: self.sockets_refused.load(Ordering::Relaxed),
+            sockets_refused_per_peer: self.sockets_refused_per_peer.load(Ordering::Relaxed),
+            handshakes_timed_out: self.handshakes_timed_out.load(Ordering::Relaxed),
         }
     }
 
@@ -631,6 +677,9 @@ impl Shared {
             )));
         };
         let cut = crate::connection::Connection::of(request.extensions());
+        if let Some(c) = &cut {
+            c.greet(); // past its handshake: the handshake's watchdog leaves it alone
+        }
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel::<Queued>(self.cfg.max_in_flight);
         lock(&self.registry).connections += 1;

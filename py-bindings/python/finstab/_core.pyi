@@ -321,6 +321,12 @@ class ServerStats(TypedDict):
     connections: int
     unauthenticated: int
     streams_refused: int
+    builds_running: int
+    sockets: int
+    sockets_cap: int
+    sockets_refused: int
+    sockets_refused_per_peer: int
+    handshakes_timed_out: int
 
 @final
 class Server:

@@ -7,7 +7,9 @@
 
 mod actions;
 mod boundary;
+
 mod common;
+mod connections;
 mod fuzz;
 mod serve;
 mod stall;

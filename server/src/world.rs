@@ -569,7 +569,7 @@ impl World {
         join: JoinSettings,
         actions: &HashMap<u64, Tensor>,
     ) -> Result<(), RequestError> {
-        match self.parse_actions(join, actions)? {
+        match self.parse_actions(join, actions, false)? {
             Some(values) => self.actions.copy_from_slice(&values),
             // No action: the fins are commanded to 0 (centred).
             None => self.actions.fill(0.0),
@@ -579,16 +579,26 @@ impl World {
 
     /// The actions of a Step request, checked (the UIDs of the stream's action spec, one of
     /// them, its shape, finite, in bounds for float32), or None if it sends none; nothing
-    /// changes. The first step of a sequence, whose actions are ignored, is checked the same.
+    /// changes. The `first` step of a sequence, whose actions are ignored, is checked the
+    /// same for the actions of the stream's spec; other UIDs it ignores, as dm_env_rpc's
+    /// compliance suite requires.
     fn parse_actions(
         &self,
         join: JoinSettings,
         actions: &HashMap<u64, Tensor>,
+        first: bool,
     ) -> Result<Option<Vec<f64>>, RequestError> {
         let n = self.num_envs();
         let want_dims: Vec<usize> = self.catalog.dims(ACT_DIM);
         let mut chosen: Option<(&Tensor, DataType, &str)> = None;
         for (&uid, t) in actions {
+            let in_spec = uid == ACTION_UID || (uid == ACTION_F64_UID && join.float64_actions);
+            if first && !in_spec {
+                // dm_env_rpc's own compliance suite (`test_first_step_actions_are_ignored`)
+                // sends the first step an action of a UID no spec has and requires it to be
+                // ignored: the protocol's rule for the first step, kept for the UIDs.
+                continue;
+            }
             let (dt, name) = match uid {
                 ACTION_UID => (DataType::Float, "action"),
                 ACTION_F64_UID if join.float64_actions => (DataType::Double, "action_f64"),
@@ -686,8 +696,10 @@ impl World {
             next = Sequence::joined(self);
         }
         if next.first {
-            // Its actions are ignored, but a bad one is refused as on any other step.
-            self.parse_actions(join, actions)?;
+            // Its actions are ignored, but a bad value of an action of the stream's spec is
+            // refused as on any other step (UIDs outside the spec are ignored: see
+            // `parse_actions`).
+            self.parse_actions(join, actions, true)?;
             next.first = false;
             let ended = self.env.needs_reset(0);
             if self.sequence_rule() && next.terminated_sent && ended {

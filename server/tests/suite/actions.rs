@@ -303,9 +303,11 @@ async fn a_float64_action_commands_what_the_same_float32_action_commands() {
 }
 
 /// The first Step of a sequence (after JoinWorld, after a Reset) ignores its actions, but
-/// refuses a bad one as every later step does (issue 41.5): NaN, an action of another dtype, a
-/// wrong shape and an unknown UID are each INVALID_ARGUMENT or NOT_FOUND, and the refused
-/// request changes nothing (the next good step is still the sequence's first).
+/// refuses a bad value of an action of the stream's spec as every later step does (issue
+/// 41.5): NaN, a string, a wrong shape, out of bounds are each INVALID_ARGUMENT, and the
+/// refused request changes nothing (the next step is still the sequence's first). A UID
+/// outside the spec is ignored on the first step, as dm_env_rpc's compliance suite requires
+/// (`test_first_step_actions_are_ignored`), and refused on every later one.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_first_step_of_a_sequence_checks_its_actions_like_any_other() {
     let _machine = common::shared().await;
@@ -334,16 +336,11 @@ async fn the_first_step_of_a_sequence_checks_its_actions_like_any_other() {
             [(1, tensor::floats(vec![2.0; 6], &[3, 2]))].into(),
             Code::InvalidArgument,
         ),
-        (
-            "an unknown UID",
-            [(99, tensor::floats(vec![0.0; 6], &[3, 2]))].into(),
-            Code::NotFound,
-        ),
-        (
-            "action_f64 unasked",
-            [(2, tensor::doubles(vec![0.0; 6], &[3, 2]))].into(),
-            Code::NotFound,
-        ),
+    ];
+    // UIDs outside the stream's spec: ignored on the first step only.
+    let outside: Vec<HashMap<u64, Tensor>> = vec![
+        [(99, tensor::floats(vec![0.0; 6], &[3, 2]))].into(),
+        [(2, tensor::doubles(vec![0.0; 6], &[3, 2]))].into(), // action_f64, not asked for
     ];
     // A reference world of the same settings, never sent a bad step.
     let mut r = Client::connect(server.local_addr).await;
@@ -358,13 +355,18 @@ async fn the_first_step_of_a_sequence_checks_its_actions_like_any_other() {
                 refusal(&answer).unwrap_or_else(|| panic!("{when}: {what} accepted: {answer:?}"));
             assert_eq!(got, *code as i32, "{when}: {what}: {message}");
         }
-        // Nothing changed: the first good step is the sequence's first (it ignores its
-        // action), and the next one steps as the reference world's does.
-        let push = [(1, tensor::floats(vec![1.0; 6], &[3, 2]))];
+        // Nothing changed: the next step is the sequence's first (it ignores its actions,
+        // here one outside the spec), and the next one steps as the reference world's does.
+        let push: HashMap<u64, Tensor> = [(1, tensor::floats(vec![1.0; 6], &[3, 2]))].into();
         for k in 0..2 {
+            let mine = if k == 0 {
+                outside[0].clone()
+            } else {
+                push.clone()
+            };
             let (Resp::Step(mine), Resp::Step(theirs)) = (
-                step(&mut c, push.clone().into(), obs).await,
-                step(&mut r, push.clone().into(), obs).await,
+                step(&mut c, mine, obs).await,
+                step(&mut r, push.clone(), obs).await,
             ) else {
                 panic!("{when}: step {k}")
             };
@@ -372,6 +374,11 @@ async fn the_first_step_of_a_sequence_checks_its_actions_like_any_other() {
                 mine.observations[&obs], theirs.observations[&obs],
                 "{when}: step {k}"
             );
+        }
+        for actions in &outside {
+            let answer = step(&mut c, actions.clone(), obs).await;
+            let (got, _) = refusal(&answer).unwrap_or_else(|| panic!("{when}: {answer:?}"));
+            assert_eq!(got, Code::NotFound as i32, "{when}: a later step");
         }
         for x in [&mut c, &mut r] {
             let Resp::Reset(_) = x.call(Req::Reset(reseed())).await else {

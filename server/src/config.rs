@@ -32,7 +32,8 @@ pub struct ServerConfig {
     /// Most envs in one world (default 65 536; 1 – 2^20).
     #[schemars(range(min = 1, max = finstab_core::MAX_ENVS))]
     pub max_envs: usize,
-    /// Most worlds one connection may own at a time (default 16).
+    /// Most worlds the streams of one TCP connection may own at a time, together (default
+    /// 16).
     #[schemars(range(min = 1, max = 1 << 16))]
     pub max_worlds_per_connection: usize,
     /// Most worlds on the server at a time (default 256).

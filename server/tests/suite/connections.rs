@@ -281,3 +281,71 @@ fn cpu_s(pid: u32) -> f64 {
         .sum();
     ticks / 100.0 // USER_HZ
 }
+
+/// A CreateWorld of one env on `c`.
+async fn create(c: &mut Client) -> Resp {
+    let settings = [("num_envs".to_string(), int(1))].into_iter().collect();
+    c.call(Req::CreateWorld(CreateWorldRequest { settings }))
+        .await
+}
+
+/// `--max-worlds-per-connection` counts the worlds of every stream of one TCP connection
+/// (issue 41.3: one connection's streams owned 272 worlds under a limit of 16), gives a place
+/// back when a world is destroyed or its stream ends, and leaves other connections alone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_worlds_of_a_connection_count_over_all_its_streams() {
+    let _machine = common::shared().await;
+    let mut server = serve(ServerConfig {
+        max_worlds_per_connection: 2,
+        ..ServerConfig::default()
+    });
+    let ch = channel(server.local_addr).await; // one TCP connection, several streams on it
+    let mut streams = Vec::new();
+    for _ in 0..3 {
+        streams.push(Client::open(ch.clone()).await.expect("a stream"));
+    }
+    let mut names = Vec::new();
+    for c in streams.iter_mut().take(2) {
+        let Resp::CreateWorld(w) = create(c).await else {
+            panic!("create")
+        };
+        names.push(w.world_name);
+    }
+    let r = create(&mut streams[2]).await;
+    let (code, message) = refusal(&r).unwrap_or_else(|| panic!("a third world: {r:?}"));
+    assert_eq!(
+        code,
+        finstab_server::Code::ResourceExhausted as i32,
+        "{message}"
+    );
+    assert!(
+        message.contains("--max-worlds-per-connection = 2"),
+        "{message}"
+    );
+    // Another connection is not counted with this one.
+    let mut other = Client::connect(server.local_addr).await;
+    let Resp::CreateWorld(_) = create(&mut other).await else {
+        panic!("another connection")
+    };
+    // A destroyed world, and a stream that ends, give their places back.
+    let Resp::DestroyWorld(_) = streams[0]
+        .call(Req::DestroyWorld(DestroyWorldRequest {
+            world_name: names[0].clone(),
+        }))
+        .await
+    else {
+        panic!("destroy")
+    };
+    let Resp::CreateWorld(_) = create(&mut streams[2]).await else {
+        panic!("a place given back by DestroyWorld")
+    };
+    drop(streams.remove(1)); // its world goes with it
+    wait_for("the ended stream's world to be freed", || {
+        server.stats().worlds == 2
+    })
+    .await;
+    let Resp::CreateWorld(_) = create(&mut streams[0]).await else {
+        panic!("a place given back by a stream that ended")
+    };
+    server.shutdown().unwrap();
+}

@@ -120,12 +120,8 @@ async fn a_connection_that_makes_no_request_is_closed_after_the_handshake_timeou
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_tls_port_closes_a_connection_that_never_sends_its_client_hello() {
     let _machine = common::shared().await;
-    let dir = std::env::temp_dir().join(format!("finstab-hs-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
-    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
-    std::fs::write(&cert, ck.cert.pem()).unwrap();
-    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let (cert, key, _) = self_signed("hs");
+    let dir = cert.parent().map(std::path::Path::to_path_buf).unwrap();
     let mut server = serve(ServerConfig {
         handshake_timeout_s: 0.5,
         tls_cert: Some(cert),

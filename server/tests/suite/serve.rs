@@ -163,12 +163,8 @@ async fn a_world_steps_exactly_as_the_batch_in_process() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tls_serves_clients_that_trust_its_certificate() {
     let _machine = crate::common::shared().await;
-    let dir = std::env::temp_dir().join(format!("finstab-tls-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
-    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
-    std::fs::write(&cert, ck.cert.pem()).unwrap();
-    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    let (cert, key, pem) = crate::common::self_signed("tls");
+    let dir = cert.parent().map(std::path::Path::to_path_buf).unwrap();
     let mut server = finstab_server::start(ServerConfig {
         address: "127.0.0.1:0".into(),
         tls_cert: Some(cert.clone()),
@@ -178,7 +174,7 @@ async fn tls_serves_clients_that_trust_its_certificate() {
     .expect("start with TLS");
     let port = server.local_addr.port();
     let tls = tonic::transport::ClientTlsConfig::new()
-        .ca_certificate(tonic::transport::Certificate::from_pem(ck.cert.pem()))
+        .ca_certificate(tonic::transport::Certificate::from_pem(pem))
         .domain_name("localhost");
     let ch = tonic::transport::Endpoint::from_shared(format!("https://127.0.0.1:{port}"))
         .unwrap()

@@ -183,6 +183,18 @@ pub fn uid(specs: &ActionObservationSpecs, name: &str) -> u64 {
         .0
 }
 
+/// A self-signed certificate for `localhost` written as `cert.pem` and `key.pem` into a new
+/// directory of the temp dir named after `tag`: (certificate file, key file, certificate PEM).
+pub fn self_signed(tag: &str) -> (std::path::PathBuf, std::path::PathBuf, String) {
+    let dir = std::env::temp_dir().join(format!("finstab-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let ck = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    std::fs::write(&cert, ck.cert.pem()).unwrap();
+    std::fs::write(&key, ck.signing_key.serialize_pem()).unwrap();
+    (cert, key, ck.cert.pem())
+}
+
 /// Waits until `pred` holds (at most [`WAIT`]).
 pub async fn wait_for(what: &str, mut pred: impl FnMut() -> bool) {
     let t0 = Instant::now();

@@ -18,10 +18,13 @@
 //!   next step starts a new episode (its actions ignored). Larger worlds and `same_step`
 //!   worlds autoreset inside and stay `RUNNING`, as Gymnasium's vector envs do.
 //! - The first step after JoinWorld, Reset or ResetWorld ignores its actions and returns
-//!   the current observations (the protocol's rule).
+//!   the current observations (the protocol's rule); the values of the actions of the
+//!   stream's spec are checked all the same.
 //! - Security: loopback unless a token is set; the token is checked before anything else;
 //!   world names are 128 random bits and a world is visible only to its creator unless
-//!   `shared`; every limit is a setting, and a refusal names it.
+//!   `shared`; every limit is a setting, and a refusal names it. Connections are a budget
+//!   ([`connection::Gate`]: per peer address and for the server, within the descriptor
+//!   limit), and one that makes no request within `--handshake-timeout-s` is closed.
 #![warn(missing_docs)]
 
 pub mod catalog;

@@ -32,8 +32,10 @@ pub struct ServerConfig {
     /// Most envs in one world (default 65 536; 1 – 2^20).
     #[schemars(range(min = 1, max = finstab_core::MAX_ENVS))]
     pub max_envs: usize,
-    /// Most worlds the streams of one TCP connection may own at a time, together (default
-    /// 16).
+    /// Most worlds one dm_env_rpc connection — one stream — may own at a time (default 16).
+    /// gRPC may carry several streams on one TCP connection (a process's channels to one
+    /// address share it), each counted on its own; what one client may own over all its
+    /// streams is a per-client quota (not yet a setting).
     #[schemars(range(min = 1, max = 1 << 16))]
     pub max_worlds_per_connection: usize,
     /// Most worlds on the server at a time (default 256).

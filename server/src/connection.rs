@@ -6,7 +6,7 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::net::IpAddr;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, Weak};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
@@ -16,9 +16,6 @@ struct Socket {
     tcp: std::net::TcpStream,
     /// Whether a request of the connection passed the stream's checks (its token).
     greeted: AtomicBool,
-    /// Worlds its streams own (`--max-worlds-per-connection` counts them over all its
-    /// streams).
-    worlds: AtomicUsize,
 }
 
 /// A connection the server can cut: a second handle on its socket, so that a stream whose
@@ -38,11 +35,6 @@ impl Connection {
     /// Marks the connection as having made a request (it is past its handshake).
     pub fn greet(&self) {
         self.0.greeted.store(true, Ordering::Relaxed);
-    }
-
-    /// The count of worlds its streams own.
-    pub fn worlds(&self) -> &AtomicUsize {
-        &self.0.worlds
     }
 
     /// Whether it made a request.
@@ -250,7 +242,6 @@ impl Io {
             conn: Connection(Arc::new(Socket {
                 tcp: second,
                 greeted: AtomicBool::new(false),
-                worlds: AtomicUsize::new(0),
             })),
             _slot: slot,
         })

@@ -329,53 +329,12 @@ struct Conn {
     shared: Arc<Shared>,
     owned: Vec<String>,
     joined: Option<Joined>,
-    /// The TCP connection the stream runs on (None for a connection that did not come
-    /// through the accept loop): its streams' worlds count together against
-    /// `--max-worlds-per-connection`.
-    tcp: Option<crate::connection::Connection>,
-}
-
-impl Conn {
-    /// Takes a place among the worlds of this stream's TCP connection (or, without one, of
-    /// the stream), or refuses naming `--max-worlds-per-connection`.
-    fn take_world_place(&self) -> Result<(), RequestError> {
-        let max = self.shared.cfg.max_worlds_per_connection;
-        let full = match &self.tcp {
-            Some(c) => c
-                .worlds()
-                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| {
-                    (n < max).then_some(n + 1)
-                })
-                .is_err(),
-            None => self.owned.len() >= max,
-        };
-        if full {
-            return Err(RequestError::limit(
-                "CreateWorld: worlds of this connection (over all its streams)",
-                "--max-worlds-per-connection",
-                max,
-            ));
-        }
-        Ok(())
-    }
-
-    /// Gives back `n` places taken by [`Conn::take_world_place`].
-    fn give_world_places(&self, n: usize) {
-        if let Some(c) = &self.tcp {
-            let _ = c
-                .worlds()
-                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |k| {
-                    Some(k.saturating_sub(n))
-                });
-        }
-    }
 }
 
 impl Drop for Conn {
     fn drop(&mut self) {
         let mut r = lock(&self.shared.registry);
         let mut gone = Vec::new();
-        let owned = self.owned.len();
         for name in self.owned.drain(..) {
             if let Some(w) = r.worlds.remove(&name) {
                 r.envs -= w.num_envs;
@@ -385,7 +344,6 @@ impl Drop for Conn {
         }
         r.connections -= 1;
         drop(r);
-        self.give_world_places(owned);
         let destroy = move || {
             for w in gone {
                 w.destroy("destroyed: its owner's connection ended");
@@ -564,9 +522,7 @@ impl Conn {
                     }
                     removed
                 };
-                let before = self.owned.len();
                 self.owned.retain(|n| n != &d.world_name);
-                self.give_world_places(before - self.owned.len());
                 if removed {
                     if w.inline() {
                         w.destroy("destroyed");
@@ -585,17 +541,15 @@ impl Conn {
     }
 
     async fn create(&mut self, c: CreateWorldRequest) -> Result<CreateWorldResponse, RequestError> {
-        self.take_world_place()?;
-        let r = self.build(c).await;
-        if r.is_err() {
-            self.give_world_places(1);
-        }
-        r
-    }
-
-    async fn build(&mut self, c: CreateWorldRequest) -> Result<CreateWorldResponse, RequestError> {
         let shared = Arc::clone(&self.shared);
         let cfg = &shared.cfg;
+        if self.owned.len() >= cfg.max_worlds_per_connection {
+            return Err(RequestError::limit(
+                "CreateWorld: worlds of this stream (a dm_env_rpc connection)",
+                "--max-worlds-per-connection",
+                cfg.max_worlds_per_connection,
+            ));
+        }
         let name = shared.new_name();
         let deadline = std::time::Instant::now() + Duration::from_secs_f64(cfg.build_timeout_s);
         let job = {
@@ -734,7 +688,6 @@ impl Shared {
             shared: Arc::clone(&self),
             owned: Vec::new(),
             joined: None,
-            tcp: cut.clone(),
         };
         tokio::spawn(serve_stream(conn, inbound, tx, cut));
         let answers = ReceiverStream::new(rx).map(move |(answer, _budget)| {

@@ -136,7 +136,7 @@ impl Gate {
         };
         *n += 1;
         Ok(Slot {
-            _permit: permit,
+            permit,
             gate: Arc::clone(self),
             ip,
         })
@@ -182,7 +182,7 @@ impl Gate {
 /// A connection's place in the [`Gate`], given back when it drops.
 #[derive(Debug)]
 pub struct Slot {
-    _permit: Option<OwnedSemaphorePermit>,
+    permit: Option<OwnedSemaphorePermit>,
     gate: Arc<Gate>,
     ip: IpAddr,
 }
@@ -195,7 +195,7 @@ impl Drop for Slot {
                 .overdraft
                 .lock()
                 .unwrap_or_else(|p| p.into_inner());
-            match self._permit.take() {
+            match self.permit.take() {
                 // A connection admitted beyond the budget takes this permit over.
                 Some(p) if od.0 > 0 => {
                     od.0 -= 1;

@@ -12,7 +12,7 @@ use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
 
 use crate::config::ServerConfig;
-use crate::connection::{Gate, Io, Refused};
+use crate::connection::Io;
 use crate::error::ServerError;
 use crate::service::{EnvironmentService, Shared, Stats};
 
@@ -187,20 +187,22 @@ fn out_of_resources(e: &std::io::Error) -> bool {
 /// Longest pause of the accept loop after an accept that failed for want of resources.
 pub const ACCEPT_BACKOFF_MAX: Duration = Duration::from_secs(1);
 
-/// Accepts connections into `tx` until the server stops: each admitted by `gate` (one it
-/// refuses — the server's or its peer's budget reached — is closed at once, counted in
-/// `refused`), each closed if it has made no request after `handshake` (its watchdog holds
+/// Accepts connections into `tx` until the server stops: each admitted by `shared.gate`
+/// (one it refuses — the server's or its peer's budget reached — is closed at once and
+/// counted in `shared`'s stats), each closed if it has made no request after `handshake` (its watchdog holds
 /// it weakly), and a pause that doubles up to [`ACCEPT_BACKOFF_MAX`] after an accept that
 /// failed for want of descriptors or memory (which then frees itself, the budget holding
 /// the connections below the limit).
 async fn accept_loop(
     listener: tokio::net::TcpListener,
     tx: mpsc::Sender<std::io::Result<Io>>,
-    gate: Arc<Gate>,
-    handshake: Duration,
     shared: Arc<Shared>,
     stop: watch::Receiver<bool>,
 ) {
+    let (gate, handshake) = (
+        Arc::clone(&shared.gate),
+        Duration::from_secs_f64(shared.cfg.handshake_timeout_s),
+    );
     let mut backoff = Duration::from_millis(5);
     loop {
         let accepted = tokio::select! {
@@ -213,7 +215,7 @@ async fn accept_loop(
                 let slot = match gate.admit(peer.ip()) {
                     Ok(slot) => slot,
                     Err(why) => {
-                        shared.connection_refused(why == Refused::Peer);
+                        shared.connection_refused(why);
                         drop(tcp);
                         continue;
                     }
@@ -294,12 +296,6 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
             })?;
     }
     let stop_rx = shared.stop_receiver();
-    let gate = Gate::new(
-        connection_cap(shared.cfg.max_connections),
-        shared.cfg.max_connections_per_peer,
-    );
-    shared.set_gate(Arc::clone(&gate));
-    let handshake = Duration::from_secs_f64(shared.cfg.handshake_timeout_s);
     let accepting = Arc::clone(&shared);
     let thread = std::thread::Builder::new()
         .name("finstab-server".into())
@@ -311,14 +307,7 @@ pub fn start(cfg: ServerConfig) -> Result<Running, ServerError> {
                 // delay (the builder's own setting applies only to its own listener),
                 // wrapped so that the server can cut it.
                 let (tx, rx) = mpsc::channel(1);
-                tokio::spawn(accept_loop(
-                    listener,
-                    tx,
-                    gate,
-                    handshake,
-                    accepting,
-                    stop_rx.clone(),
-                ));
+                tokio::spawn(accept_loop(listener, tx, accepting, stop_rx.clone()));
                 let incoming = ReceiverStream::new(rx);
                 let serve = builder
                     .add_service(service)

@@ -203,7 +203,8 @@ pub struct Shared {
     builders: Builders,
     builds_running: Arc<std::sync::atomic::AtomicUsize>,
     stop: watch::Sender<bool>,
-    gate: std::sync::OnceLock<Arc<crate::connection::Gate>>,
+    /// The connections' budget the accept loop admits by.
+    pub gate: Arc<crate::connection::Gate>,
     sockets_refused: AtomicU64,
     sockets_refused_per_peer: AtomicU64,
     handshakes_timed_out: AtomicU64,
@@ -234,7 +235,10 @@ impl Shared {
             builders: builders(&cfg, Arc::clone(&running))?,
             builds_running: running,
             stop: watch::channel(false).0,
-            gate: std::sync::OnceLock::new(),
+            gate: crate::connection::Gate::new(
+                crate::serve::connection_cap(cfg.max_connections),
+                cfg.max_connections_per_peer,
+            ),
             sockets_refused: AtomicU64::new(0),
             sockets_refused_per_peer: AtomicU64::new(0),
             handshakes_timed_out: AtomicU64::new(0),
@@ -242,17 +246,11 @@ impl Shared {
         })
     }
 
-    /// The connections' budget the accept loop admits by (set once, when serving starts).
-    pub fn set_gate(&self, gate: Arc<crate::connection::Gate>) {
-        let _ = self.gate.set(gate);
-    }
-
-    /// A connection was closed at accept (`per_peer`: its peer's budget, else the server's).
-    pub fn connection_refused(&self, per_peer: bool) {
-        let c = if per_peer {
-            &self.sockets_refused_per_peer
-        } else {
-            &self.sockets_refused
+    /// A connection was closed at accept, for `why`.
+    pub fn connection_refused(&self, why: crate::connection::Refused) {
+        let c = match why {
+            crate::connection::Refused::Peer => &self.sockets_refused_per_peer,
+            crate::connection::Refused::Cap => &self.sockets_refused,
         };
         c.fetch_add(1, Ordering::Relaxed);
     }
@@ -272,8 +270,8 @@ impl Shared {
             unauthenticated: r.unauthenticated,
             streams_refused: r.streams_refused,
             builds_running: self.builds_running.load(Ordering::SeqCst),
-            sockets: self.gate.get().map_or(0, |g| g.open()),
-            sockets_cap: self.gate.get().map_or(0, |g| g.cap()),
+            sockets: self.gate.open(),
+            sockets_cap: self.gate.cap(),
             sockets_refused: self.sockets_refused.load(Ordering::Relaxed),
             sockets_refused_per_peer: self.sockets_refused_per_peer.load(Ordering::Relaxed),
             handshakes_timed_out: self.handshakes_timed_out.load(Ordering::Relaxed),

@@ -115,11 +115,7 @@ pub trait Gains: Copy + Sized + Serialize + DeserializeOwned + JsonSchema {
     /// The value of a key: a flag as 0 or 1, a count as a number, +∞ for a nullable gain at
     /// infinity; None for a key the controller does not have.
     fn get(&self, key: &str) -> Option<f64> {
-        match as_json(self).get(key)? {
-            Value::Bool(b) => Some(f64::from(u8::from(*b))),
-            Value::Null => Some(f64::INFINITY),
-            v => v.as_f64(),
-        }
+        as_json(self).get(key).and_then(gain_value)
     }
 
     /// Sets a key, checking the value against the key's declaration (a flag 0 or 1, a count
@@ -199,13 +195,24 @@ pub trait Gains: Copy + Sized + Serialize + DeserializeOwned + JsonSchema {
 
     /// The gains as (key, value) pairs, in the keys' order ([`Gains::get`]'s values).
     fn table(&self) -> Vec<(String, f64)> {
+        let all = as_json(self);
         Self::keys()
             .into_iter()
             .map(|k| {
-                let v = self.get(&k).unwrap_or(f64::NAN);
+                let v = all.get(&k).and_then(gain_value).unwrap_or(f64::NAN);
                 (k, v)
             })
             .collect()
+    }
+}
+
+/// A gain's value as its JSON holds it: a flag as 0 or 1, a count or a number as it is,
+/// null (a nullable gain at infinity) as +∞.
+fn gain_value(v: &Value) -> Option<f64> {
+    match v {
+        Value::Bool(b) => Some(f64::from(u8::from(*b))),
+        Value::Null => Some(f64::INFINITY),
+        v => v.as_f64(),
     }
 }
 

@@ -37,6 +37,12 @@ def _merged(layers: tuple[str, ...]) -> str:
     return _core.resolve_config_layers_json(list(layers))
 
 
+def _merge(*layers: Mapping[str, Any] | ResolvedConfig) -> str:
+    """Layers (dicts, or a :class:`ResolvedConfig` as its JSON) merged in Rust, each over the
+    ones before it: the complete configuration's JSON text."""
+    return _merged(tuple(dumps(layer) for layer in layers))
+
+
 @dataclasses.dataclass(frozen=True)
 class ResolvedConfig:
     """A complete, validated configuration: the value every layer passes down.
@@ -61,7 +67,7 @@ class ResolvedConfig:
         layers = [_base(config)]
         if constraint is not None:
             layers.append({"constraint": {"mode": constraint}})
-        return cls(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
+        return cls(_merge(*layers))
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as a new dict (a copy: changing it changes nothing here)."""
@@ -71,7 +77,7 @@ class ResolvedConfig:
         """A new value: these (partial) layers merged over this configuration, validated."""
         if not layers:
             return self
-        return ResolvedConfig(_merged((self.json, *(dumps(layer) for layer in layers))))
+        return ResolvedConfig(_merge(self, *layers))
 
     def __repr__(self) -> str:
         d = self.to_dict()
@@ -294,20 +300,18 @@ def resolve(
     Every env's configuration is its layers merged in this order: the preset, ``config``,
     the keyword ``overrides``, ``max_episode_steps``, then ``env_configs[i]``. A ``preset`` key
     in ``env_configs[i]`` (or in ``config``) chooses the preset under all of them."""
-    if isinstance(config, ResolvedConfig):  # resolved already: no second round trip
-        layers = [config.json]
-        if overrides:
-            layers.append(dumps(overrides_to_dict(overrides, owner)))
-        text = config.json if len(layers) == 1 else _merged(tuple(layers))
-    else:
-        layers = [dumps(_base(config)), dumps(overrides_to_dict(overrides, owner))]
-        text = _core.resolve_config_layers_json(layers)
+    resolved = isinstance(config, ResolvedConfig)
+    layers = [dumps(config if resolved else _base(config))]
+    if overrides:
+        layers.append(dumps(overrides_to_dict(overrides, owner)))
+    # A resolved configuration alone is its own text: no second round trip through Rust.
+    text = layers[0] if resolved and len(layers) == 1 else _merged(tuple(layers))
     if max_episode_steps is not None:
         steps = check_max_episode_steps(max_episode_steps)
         dt = loads(text)["sim"]["dt_s"]
         layers.append(dumps({"sim": {"episode_s": steps * dt}}))
         try:
-            text = _core.resolve_config_layers_json(layers)
+            text = _merged(tuple(layers))
         except ValueError as e:
             raise ValueError(f"max_episode_steps: {steps} steps of {dt} s: {e}") from None
     if env_configs is None:
@@ -341,7 +345,7 @@ def resolve(
 def resolve_layers(*layers: Mapping[str, Any] | ResolvedConfig) -> dict[str, Any]:
     """Configuration layers (dicts, each deep-merged over the ones before it, in Rust) as one
     complete, validated configuration."""
-    return loads(_core.resolve_config_layers_json([dumps(layer) for layer in layers]))
+    return loads(_merge(*layers))
 
 
 def base_config(config: Any, constraint: str | None = None) -> dict[str, Any]:

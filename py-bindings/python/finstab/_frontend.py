@@ -34,9 +34,9 @@ OBS_INDEX: dict[str, int] = {name: i for i, name in enumerate(_core.OBS_NAMES)}
 ALLOWED = slice(OBS_INDEX["allowed_front_lo_rad"], OBS_INDEX["allowed_rear_hi_rad"] + 1)
 
 
-#: The front ends' keywords that put the batch in a world on a server, with their defaults:
-#: every front end takes them (its signature declares them; :func:`make_core` reads them).
-REMOTE_KEYWORDS: dict[str, Any] = {"address": None, "token": None, "tls_ca": None, "timeout_s": None}
+#: The front ends' keywords that put the batch in a world on a server: every front end takes
+#: them (its signature declares them, with their defaults; :func:`make_core` reads them).
+REMOTE_KEYWORDS = ("address", "token", "tls_ca", "timeout_s")
 
 
 def make_core(

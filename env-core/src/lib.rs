@@ -82,7 +82,8 @@ pub mod waves;
 pub use config::{Config, PRESETS};
 pub use engine::residual::Reference;
 pub use engine::{
-    AutoresetMode, BatchEnv, Seeds, Snapshot, LANES, MAX_ENVS, MAX_THREADS, MIN_PARALLEL_ENVS,
+    AutoresetMode, BatchEnv, Footprint, Seeds, Snapshot, Term, LANES, MAX_ENVS, MAX_THREADS,
+    MIN_PARALLEL_ENVS,
 };
 pub use env::columns::{Column, Columns, RowsMut};
 pub use env::episode::EpisodeParams;

@@ -44,6 +44,19 @@ pub struct ServerConfig {
     /// Most envs over all worlds at a time (default 262 144, about 2.7 GB of state).
     #[schemars(range(min = 1, max = 1 << 28))]
     pub max_envs_total: usize,
+    /// Most memory all worlds may hold together, bytes (default 0 = half the machine's
+    /// memory: the least of its physical memory, its control group's limit and the
+    /// process's address-space limit; at most 2^50). A world's memory is computed from its
+    /// settings before anything of it is built ([`crate::world::footprint`]: its batch, its
+    /// spec and its answers), and a CreateWorld beyond what is left is refused at once with
+    /// `RESOURCE_EXHAUSTED` naming this limit and the setting that makes the world large.
+    #[schemars(range(min = 0, max = 1u64 << 50), extend("x-unit" = "bytes"))]
+    pub max_memory_bytes: u64,
+    /// Most memory one world may hold, bytes (default 0 = a quarter of
+    /// `max_memory_bytes`; at most 2^50): a CreateWorld beyond it is refused at once, as for
+    /// `max_memory_bytes`.
+    #[schemars(range(min = 0, max = 1u64 << 50), extend("x-unit" = "bytes"))]
+    pub max_world_bytes: u64,
     /// Largest request the server reads, bytes (default 16 MiB; 1 KiB – 1 GiB): larger ones
     /// are refused with an error naming this limit (the stream stays usable up to
     /// [`ServerConfig::transport_limit_bytes`], beyond which the transport ends the stream). Every request is also checked,
@@ -102,7 +115,7 @@ pub struct ServerConfig {
     pub max_queued_builds: usize,
     /// How long a CreateWorld may wait for its builder and be built, s (default 60; > 0,
     /// at most 1e6): beyond it the request is refused with `DEADLINE_EXCEEDED` naming this
-    /// limit (a build that already started finishes on its thread and is discarded).
+    /// limit (a build that already started is cancelled: it stops within about 50 ms).
     #[schemars(range(max = 1e6), extend("exclusiveMinimum" = 0.0, "x-unit" = "s"))]
     pub build_timeout_s: f64,
     /// Worker threads of a large world's batch (default 0 = one per core; worlds below
@@ -127,6 +140,8 @@ impl Default for ServerConfig {
             max_worlds_per_connection: 16,
             max_worlds: 256,
             max_envs_total: 262_144,
+            max_memory_bytes: 0,
+            max_world_bytes: 0,
             max_message_bytes: 16 << 20,
             max_config_bytes: finstab_core::config::MAX_CONFIG_BYTES as usize,
             max_in_flight: 16,
@@ -225,6 +240,37 @@ fn hidden(s: &Setting) -> bool {
         .pointer(&format!("/properties/{}/x-hidden", s.path))
         .and_then(Value::as_bool)
         == Some(true)
+}
+
+/// The memory this process may use, bytes: the least of the machine's physical memory,
+/// its control group's limit (a container's) and the process's address-space limit
+/// (`RLIMIT_AS`), read once (sysinfo, rlimit). 1 GiB if none can be read.
+pub fn machine_memory_bytes() -> u64 {
+    static BYTES: OnceLock<u64> = OnceLock::new();
+    *BYTES.get_or_init(|| {
+        let mut least = u64::MAX;
+        if let Ok(mut sys) = sysinfo::System::new() {
+            sys.refresh_memory();
+            if sys.total_memory() > 0 {
+                least = least.min(sys.total_memory());
+            }
+            if let Some(c) = sys.cgroup_limits() {
+                if c.total_memory > 0 {
+                    least = least.min(c.total_memory);
+                }
+            }
+        }
+        if let Ok((soft, _)) = rlimit::Resource::AS.get() {
+            if soft != rlimit::INFINITY && soft > 0 {
+                least = least.min(soft);
+            }
+        }
+        if least == u64::MAX {
+            1 << 30
+        } else {
+            least
+        }
+    })
 }
 
 /// The smallest token accepted, bytes.
@@ -353,6 +399,25 @@ impl ServerConfig {
         match self.max_concurrent_builds {
             0 => std::thread::available_parallelism().map_or(1, |n| (n.get() / 2).max(1)),
             n => n,
+        }
+    }
+
+    /// The memory all worlds may hold, bytes: `max_memory_bytes`, or for 0 half of
+    /// [`machine_memory_bytes`].
+    pub fn memory_budget_bytes(&self) -> u64 {
+        match self.max_memory_bytes {
+            0 => machine_memory_bytes() / 2,
+            b => b,
+        }
+    }
+
+    /// The memory one world may hold, bytes: `max_world_bytes`, or for 0 a quarter of
+    /// [`ServerConfig::memory_budget_bytes`]; never more than that.
+    pub fn world_budget_bytes(&self) -> u64 {
+        let all = self.memory_budget_bytes();
+        match self.max_world_bytes {
+            0 => all / 4,
+            b => b.min(all),
         }
     }
 

@@ -7,6 +7,8 @@ use thiserror::Error;
 /// gRPC status codes (`google.rpc.Code`) the server answers with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Code {
+    /// The operation was cancelled: a build nobody waits for any more (`CANCELLED`, 1).
+    Cancelled = 1,
     /// A request's content is malformed or out of range (`INVALID_ARGUMENT`, 3).
     InvalidArgument = 3,
     /// A request waited longer than a limit allows, e.g. a CreateWorld for a builder

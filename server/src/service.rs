@@ -22,7 +22,7 @@
 use std::collections::HashMap;
 use std::convert::Infallible;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
@@ -53,6 +53,11 @@ pub struct Stats {
     pub worlds: usize,
     /// Envs over all worlds (and those being built).
     pub envs: usize,
+    /// Bytes the worlds alive and being built hold, as computed from their settings
+    /// ([`crate::world::footprint`]).
+    pub memory_bytes: u64,
+    /// The most they may hold together (`--max-memory-bytes`, resolved), bytes.
+    pub memory_budget_bytes: u64,
     /// Streams open.
     pub connections: usize,
     /// Streams refused for a missing or wrong token.
@@ -82,9 +87,20 @@ struct Registry {
     envs: usize,
     /// Worlds alive and being built.
     count: usize,
+    /// Bytes the worlds alive and being built hold ([`crate::world::footprint`]).
+    bytes: u64,
     connections: usize,
     unauthenticated: u64,
     streams_refused: u64,
+}
+
+impl Registry {
+    /// Gives back the place of a world of `envs` envs holding `bytes` bytes.
+    fn release(&mut self, envs: usize, bytes: u64) {
+        self.envs -= envs;
+        self.bytes -= bytes;
+        self.count -= 1;
+    }
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -98,6 +114,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 pub struct Reservation {
     registry: Arc<Mutex<Registry>>,
     envs: usize,
+    bytes: u64,
     committed: bool,
 }
 
@@ -110,11 +127,60 @@ impl Reservation {
 impl Drop for Reservation {
     fn drop(&mut self) {
         if !self.committed {
-            let mut r = lock(&self.registry);
-            r.envs -= self.envs;
-            r.count -= 1;
+            lock(&self.registry).release(self.envs, self.bytes);
         }
     }
+}
+
+/// Bytes as a reader takes them in: `14.4 MB`, `3.72 GB` (decimal units).
+pub fn bytes_text(b: u64) -> String {
+    const UNITS: [&str; 5] = ["kB", "MB", "GB", "TB", "PB"];
+    if b < 1000 {
+        return format!("{b} B");
+    }
+    let mut v = b as f64 / 1000.0;
+    let mut u = 0;
+    while v >= 999.95 && u + 1 < UNITS.len() {
+        v /= 1000.0;
+        u += 1;
+    }
+    format!("{v:.1} {}", UNITS[u])
+}
+
+/// The refusal of a world that would hold more than `budget` bytes (`flag` the limit;
+/// `held` what the other worlds hold, for the server's budget): says what the world
+/// would hold, its largest part and the setting that drives it.
+fn memory_refusal(
+    f: &finstab_core::Footprint,
+    flag: &str,
+    budget: u64,
+    held: Option<u64>,
+) -> RequestError {
+    let total = f.total_bytes();
+    let part = match f.largest() {
+        Some(t) => format!(
+            "; the largest part, {}, is {}, which {} drives",
+            bytes_text(t.bytes),
+            t.what,
+            t.driver
+        ),
+        None => String::new(),
+    };
+    let beside = match held {
+        Some(h) => format!(" beside the {} the server's worlds hold", bytes_text(h)),
+        None => String::new(),
+    };
+    RequestError::new(
+        Code::ResourceExhausted,
+        format!(
+            "CreateWorld: the world would hold {} ({} envs × {}{part}){beside}: the limit \
+             {flag} = {} ({budget} bytes) is reached",
+            bytes_text(total),
+            f.num_envs,
+            bytes_text(f.bytes_per_env()),
+            bytes_text(budget),
+        ),
+    )
 }
 
 /// A world built, with its reservation.
@@ -124,19 +190,33 @@ pub struct Built {
     reservation: Reservation,
 }
 
+/// A build's work, given the flag that cancels it.
+type BuildFn = Box<dyn FnOnce(&AtomicBool) -> Result<Built, RequestError> + Send + 'static>;
+
 /// A build: parse CreateWorld's settings, reserve the world's place, build it; skipped if
 /// it starts after its deadline (its request was refused already).
 pub struct Job {
-    run: Box<dyn FnOnce() -> Result<Built, RequestError> + Send + 'static>,
+    run: BuildFn,
     deadline: std::time::Instant,
+}
+
+/// Sets its flag when dropped: the builders' future holds it, so a build whose request
+/// timed out (tower's timeout drops the future) or whose stream ended is told to stop.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
 }
 
 /// The builders (see the module docs).
 type Builders = BoxCloneSyncService<Job, Result<Built, RequestError>, BoxError>;
 
 /// tower's layers queue, shed and time out the requests; the builds run on a pool of
-/// exactly `concurrent_builds` threads, so that a build whose request timed out (it keeps
-/// running: a build cannot be cancelled) never lets more than that run at once.
+/// exactly `concurrent_builds` threads. A build whose request timed out, or whose stream
+/// ended, is cancelled (its future drops a [`CancelOnDrop`]): it stops at its next check
+/// ([`World::build`]), and until then it still counts among the builds running.
 fn builders(
     cfg: &ServerConfig,
     running: Arc<std::sync::atomic::AtomicUsize>,
@@ -159,6 +239,8 @@ fn builders(
             let (pool, running) = (Arc::clone(&pool), Arc::clone(&running));
             async move {
                 let (tx, rx) = tokio::sync::oneshot::channel();
+                let cancel = Arc::new(AtomicBool::new(false));
+                let _guard = CancelOnDrop(Arc::clone(&cancel));
                 pool.spawn(move || {
                     running.fetch_add(1, Ordering::SeqCst);
                     let r = if std::time::Instant::now() >= job.deadline {
@@ -167,7 +249,8 @@ fn builders(
                             "CreateWorld: its deadline passed before a builder was free",
                         ))
                     } else {
-                        std::panic::catch_unwind(std::panic::AssertUnwindSafe(job.run))
+                        let run = job.run;
+                        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(&cancel)))
                             .unwrap_or_else(|_| {
                                 Err(RequestError::new(
                                     Code::Internal,
@@ -225,6 +308,7 @@ impl Shared {
                 worlds: HashMap::new(),
                 envs: 0,
                 count: 0,
+                bytes: 0,
                 connections: 0,
                 unauthenticated: 0,
                 streams_refused: 0,
@@ -266,6 +350,8 @@ impl Shared {
         Stats {
             worlds: r.worlds.len(),
             envs: r.envs,
+            memory_bytes: r.bytes,
+            memory_budget_bytes: self.cfg.memory_budget_bytes(),
             connections: r.connections,
             unauthenticated: r.unauthenticated,
             streams_refused: r.streams_refused,
@@ -335,8 +421,7 @@ impl Drop for Conn {
         let mut gone = Vec::new();
         for name in self.owned.drain(..) {
             if let Some(w) = r.worlds.remove(&name) {
-                r.envs -= w.num_envs;
-                r.count -= 1;
+                r.release(w.num_envs, w.bytes);
                 gone.push(w);
             }
         }
@@ -515,8 +600,7 @@ impl Conn {
                     let mut r = lock(&self.shared.registry);
                     let removed = r.worlds.remove(&d.world_name).is_some();
                     if removed {
-                        r.envs -= w.num_envs;
-                        r.count -= 1;
+                        r.release(w.num_envs, w.bytes);
                     }
                     removed
                 };
@@ -552,13 +636,32 @@ impl Conn {
         let deadline = std::time::Instant::now() + Duration::from_secs_f64(cfg.build_timeout_s);
         let job = {
             let (name, registry, cfg) = (name.clone(), Arc::clone(&shared.registry), cfg.clone());
-            let run = Box::new(move || {
+            let run = Box::new(move |cancel: &AtomicBool| {
                 // Parsing the configurations is part of the build: it never runs on the
                 // serving threads.
                 let s = parse_create(&c.settings, &cfg)?;
                 let n = s.index.len();
+                let footprint = crate::world::footprint(&s);
+                let bytes = footprint.total_bytes();
+                if bytes > cfg.world_budget_bytes() {
+                    return Err(memory_refusal(
+                        &footprint,
+                        "--max-world-bytes",
+                        cfg.world_budget_bytes(),
+                        None,
+                    ));
+                }
                 let reservation = {
                     let mut r = lock(&registry);
+                    let budget = cfg.memory_budget_bytes();
+                    if r.bytes.saturating_add(bytes) > budget {
+                        return Err(memory_refusal(
+                            &footprint,
+                            "--max-memory-bytes",
+                            budget,
+                            Some(r.bytes),
+                        ));
+                    }
                     if r.count >= cfg.max_worlds {
                         return Err(RequestError::limit(
                             "CreateWorld: worlds on the server",
@@ -577,15 +680,17 @@ impl Conn {
                         ));
                     }
                     r.envs += n;
+                    r.bytes += bytes;
                     r.count += 1;
                     Reservation {
                         registry: Arc::clone(&registry),
                         envs: n,
+                        bytes,
                         committed: false,
                     }
                 };
                 let shared_world = s.shared;
-                let world = World::new(name, s, cfg.threads)?;
+                let world = World::build(name, s, cfg.threads, cancel)?;
                 Ok(Built {
                     world,
                     shared: shared_world,

@@ -8,7 +8,10 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, OnceLock};
 
-use finstab_core::{AutoresetMode, BatchEnv, Config, Seeds, StepInfo, ACT_DIM, MIN_PARALLEL_ENVS};
+use finstab_core::{
+    AutoresetMode, BatchEnv, Config, EpisodeStats, FieldKind, Fields, Footprint, Seeds, StepInfo,
+    Term, ACT_DIM, MIN_PARALLEL_ENVS,
+};
 
 use crate::catalog::{Catalog, Columns, Item, ACTION_F64_UID, ACTION_UID};
 use crate::config::ServerConfig;
@@ -242,6 +245,95 @@ pub struct World {
     pub poisoned: Option<String>,
     steps: u64,
     panic_at_step: Option<u64>,
+    /// What it holds of the server's memory budget, bytes ([`footprint`] of its settings).
+    pub bytes: u64,
+}
+
+/// What a world's catalog holds beside its bounds (the specs' names, shapes and UIDs),
+/// bytes: measured at about 35 kB by this crate's `tests/footprint.rs`.
+const CATALOG_BYTES: u64 = 48 << 10;
+
+/// Bytes one info field takes per env in an answer: 8 per value (f64, i64; a flag is
+/// counted as wide).
+fn field_bytes(kind: FieldKind) -> u64 {
+    match kind {
+        FieldKind::Float | FieldKind::Int | FieldKind::Flag | FieldKind::IntOrNone => 8,
+        FieldKind::Floats(k) | FieldKind::Flags(k) => 8 * k as u64,
+    }
+}
+
+/// What a world of `s` will hold, bytes, computed from its settings before anything of it
+/// is built: its batch ([`Footprint::of`], measured by finstab-core's `tests/footprint.rs`)
+/// and the world's own buffers: its actions, its observation spec (the bounds, one row per
+/// env) and that spec encoded for JoinWorld and Reset, and one Step answer with every
+/// observation and info, built and encoded (measured by this crate's `tests/footprint.rs`).
+/// What a stream queues for a client that does not read is budgeted apart
+/// (`--max-queued-answer-bytes`).
+pub fn footprint(s: &WorldSettings) -> Footprint {
+    let mut f = Footprint::of(&s.configs, &s.index);
+    let batch = f.total_bytes();
+    let n = s.index.len() as u64;
+    let obs = f.observation_bytes();
+    let rows = f
+        .terms
+        .iter()
+        .find(|t| t.what.starts_with("the observation rows"))
+        .map_or("num_envs", |t| t.driver);
+    let fields: u64 = StepInfo::schema()
+        .iter()
+        .chain(EpisodeStats::schema().iter())
+        .map(|s| field_bytes(s.kind))
+        .sum();
+    // Reward, discount, the step types, the episode flags and the fields' masks, per env.
+    let scalars = 128;
+    f.terms.push(Term {
+        what: "the world's catalog (its specs' names and metadata)",
+        driver: "num_envs",
+        bytes: CATALOG_BYTES,
+    });
+    f.terms.push(Term {
+        what: "the actions",
+        driver: "num_envs",
+        bytes: n.saturating_mul((ACT_DIM * std::mem::size_of::<f64>()) as u64),
+    });
+    f.terms.push(Term {
+        what: "the observation spec's bounds (a row per env, in the catalog and its specs)",
+        driver: rows,
+        bytes: obs.saturating_mul(4),
+    });
+    // Transients: at the build, the copy of a small batch that is timed once; later, a
+    // JoinWorld's specs and a step's answer, built and encoded (they may overlap: a join
+    // does not wait for the world's lock). The larger of the two counts.
+    let copy = if s.index.len() <= INLINE_ENVS {
+        batch
+    } else {
+        0
+    };
+    let answers = obs.saturating_mul(4).saturating_add(
+        obs.saturating_add(n.saturating_mul(fields + scalars))
+            .saturating_mul(2),
+    );
+    f.terms.push(if copy > answers {
+        Term {
+            what: "a copy of the batch, timed once at the build (small worlds only)",
+            driver: "num_envs",
+            bytes: copy,
+        }
+    } else {
+        Term {
+            what: "the specs' answer to JoinWorld and a step's answer, built and encoded",
+            driver: rows,
+            bytes: answers,
+        }
+    });
+    f.terms.push(Term {
+        what: "the last step's infos and statistics",
+        driver: "num_envs",
+        bytes: n.saturating_mul(
+            (std::mem::size_of::<StepInfo>() + std::mem::size_of::<EpisodeStats>()) as u64,
+        ),
+    });
+    f
 }
 
 fn poisoned_err(name: &str, why: &str) -> RequestError {
@@ -309,6 +401,8 @@ pub struct WorldHandle {
     pub shared: bool,
     /// Number of envs.
     pub num_envs: usize,
+    /// The bytes it holds of the server's memory budget ([`footprint`]).
+    pub bytes: u64,
     inline: AtomicBool,
     destroyed: OnceLock<String>,
     world: Mutex<Option<World>>,
@@ -322,6 +416,7 @@ impl WorldHandle {
             owner,
             shared,
             num_envs: w.num_envs(),
+            bytes: w.bytes,
             inline: AtomicBool::new(w.inline),
             destroyed: OnceLock::new(),
             world: Mutex::new(Some(w)),
@@ -427,12 +522,44 @@ fn probe_ns(env: &BatchEnv) -> u64 {
 impl World {
     /// Builds the world of `s` (and resets it with its seed).
     pub fn new(name: String, s: WorldSettings, threads: usize) -> Result<Self, RequestError> {
+        World::build(name, s, threads, &AtomicBool::new(false))
+    }
+
+    /// [`World::new`], stopped with `CANCELLED` as soon as `cancel` is set (nobody waits
+    /// for the world any more: its request timed out or its stream ended): checked before
+    /// the batch is allocated, after, and between the resets of its envs (in chunks of a
+    /// few milliseconds' work), so that a costly build gives its builder and its memory
+    /// back within about 50 ms.
+    pub fn build(
+        name: String,
+        s: WorldSettings,
+        threads: usize,
+        cancel: &AtomicBool,
+    ) -> Result<Self, RequestError> {
+        let cancelled = || -> Result<(), RequestError> {
+            if cancel.load(Ordering::Relaxed) {
+                Err(RequestError::new(
+                    Code::Cancelled,
+                    "CreateWorld: the build was cancelled (its request timed out or its stream ended)",
+                ))
+            } else {
+                Ok(())
+            }
+        };
         if let Some(ms) = s.build_sleep_ms {
-            std::thread::sleep(std::time::Duration::from_millis(ms.min(60_000)));
+            let until =
+                std::time::Instant::now() + std::time::Duration::from_millis(ms.min(60_000));
+            while std::time::Instant::now() < until {
+                cancelled()?;
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
         }
+        cancelled()?;
         let n = s.index.len();
+        let bytes = footprint(&s).total_bytes();
         let threads = if n < MIN_PARALLEL_ENVS { 1 } else { threads };
         let mut env = BatchEnv::with_shared_configs(&s.configs, &s.index, s.mode, threads)?;
+        cancelled()?;
         if env.residual_policy().is_some() {
             // The reference controllers live in finstab-baselines, which the server does not
             // link: refuse rather than step without one.
@@ -446,7 +573,27 @@ impl World {
             Some(b) => Seeds::Base(b),
             None => Seeds::Continue,
         };
-        env.reset(seeds, None)?;
+        // Envs reset independently (each from its own seed or stream), so resetting them
+        // chunk by chunk is the same as at once: the chunks grow while they stay quick.
+        let (mut first, mut chunk) = (0, 1usize);
+        let mut mask = vec![false; n];
+        while first < n {
+            cancelled()?;
+            let last = (first + chunk).min(n);
+            if first == 0 && last == n {
+                env.reset(seeds, None)?;
+            } else {
+                mask[first..last].fill(true);
+                let t0 = std::time::Instant::now();
+                env.reset(seeds, Some(&mask))?;
+                mask[first..last].fill(false);
+                if t0.elapsed() < std::time::Duration::from_millis(10) {
+                    chunk = chunk.saturating_mul(2);
+                }
+            }
+            first = last;
+        }
+        cancelled()?;
         let inline = n <= INLINE_ENVS && probe_ns(&env) < INLINE_MAX_NS;
         let catalog = Arc::new(Catalog::new(n, &env.observation_bounds()));
         Ok(World {
@@ -461,6 +608,7 @@ impl World {
             poisoned: None,
             steps: 0,
             panic_at_step: s.panic_at_step,
+            bytes,
         })
     }
 
@@ -870,6 +1018,45 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The per-env figures docs/serving.md quotes ("Memory is a budget") are the
+    /// footprint's, for worlds of 1024 envs.
+    #[test]
+    fn the_manuals_memory_figures_are_the_footprints() {
+        let docs = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/serving.md"),
+        )
+        .unwrap()
+        .replace("\n  ", " ");
+        let per_env = |config: &str| {
+            let mut m = HashMap::new();
+            m.insert(
+                "config".to_string(),
+                crate::tensor::strings(vec![config.into()], &[]),
+            );
+            m.insert(
+                "num_envs".to_string(),
+                crate::tensor::int64s(vec![1024], &[]),
+            );
+            let s = parse_create(&m, &ServerConfig::default()).unwrap();
+            (
+                crate::service::bytes_text(footprint(&s).bytes_per_env()),
+                crate::service::bytes_text(Footprint::of(&s.configs, &s.index).bytes_per_env()),
+            )
+        };
+        let (world, batch) = per_env("{}");
+        let quoted = format!("the default configuration about {world} ({batch} of it the batch)");
+        assert!(docs.contains(&quoted), "{quoted}");
+        let (world, _) = per_env(r#"{"observation": {"history_steps": 64}}"#);
+        let quoted = format!("with a 64-step history about {world}");
+        assert!(docs.contains(&quoted), "{quoted}");
+        let (world, _) = per_env(
+            r#"{"sim": {"dt_s": 0.0001}, "observation": {"wave_preview_s": 60,
+                "wave_preview_spacing_s": 0.0001, "history_steps": 64, "uncertainty_preview": true}}"#,
+        );
+        let quoted = format!("uncertainty preview) about {world}");
+        assert!(docs.contains(&quoted), "{quoted}");
+    }
 
     fn small_world() -> World {
         let s = parse_create(&HashMap::new(), &ServerConfig::default()).unwrap();

@@ -25,6 +25,7 @@
 //! [`Seeds::Base`] gives env i the seed `base + i`, as Gymnasium's vector envs do, so a
 //! batch equals single envs seeded `base + i` (see [`crate::env::episode`] for the streams).
 
+pub mod footprint;
 pub mod lanes;
 pub mod residual;
 pub mod snapshot;
@@ -42,6 +43,7 @@ use crate::kernel::Simd;
 use crate::obstacles::Encounter;
 use crate::waves::WaveComponent;
 
+pub use footprint::{Footprint, Term};
 use lanes::{Chunk, Engine, Lanes, Shared};
 use residual::{Reference, Residual};
 pub use snapshot::Snapshot;

@@ -318,6 +318,8 @@ class ServerStats(TypedDict):
 
     worlds: int
     envs: int
+    memory_bytes: int
+    memory_budget_bytes: int
     connections: int
     unauthenticated: int
     streams_refused: int
@@ -342,6 +344,8 @@ class Server:
         max_worlds_per_connection: int | None = None,
         max_worlds: int | None = None,
         max_envs_total: int | None = None,
+        max_memory_bytes: int | None = None,
+        max_world_bytes: int | None = None,
         max_message_bytes: int | None = None,
         max_config_bytes: int | None = None,
         max_in_flight: int | None = None,

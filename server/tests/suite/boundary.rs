@@ -651,9 +651,10 @@ async fn small_but_costly_worlds_run_off_the_serving_threads() {
     server.shutdown().unwrap();
 }
 
-/// Builds whose requests time out keep running (a build cannot be cancelled), but never
-/// more than --max-concurrent-builds at once, and the ones that start after their deadline
-/// are skipped.
+/// Builds whose requests time out are cancelled: a build that would take a minute stops
+/// (the builders are idle again long before it would end), never more than
+/// --max-concurrent-builds run at once, and the ones that start after their deadline are
+/// skipped.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn timed_out_builds_never_exceed_the_concurrency_limit() {
     let _machine = crate::common::shared().await;
@@ -664,7 +665,7 @@ async fn timed_out_builds_never_exceed_the_concurrency_limit() {
     });
     let addr = server.local_addr;
     let slow = encode(Req::CreateWorld(CreateWorldRequest {
-        settings: one("_test_build_sleep_ms", int(400)),
+        settings: one("_test_build_sleep_ms", int(60_000)),
     }));
     let mut clients = Vec::new();
     for _ in 0..4 {
@@ -686,5 +687,104 @@ async fn timed_out_builds_never_exceed_the_concurrency_limit() {
     assert_eq!(most, 1, "builds ran at once: {most}");
     wait_for("the builds to end", || server.stats().builds_running == 0).await;
     assert_eq!(server.stats().envs, 0);
+    server.shutdown().unwrap();
+}
+
+fn sized_world(config: &str, n: i64) -> HashMap<String, Tensor> {
+    [
+        ("config".to_string(), string(config)),
+        ("num_envs".to_string(), int(n)),
+    ]
+    .into_iter()
+    .collect()
+}
+
+/// The bytes a world of these settings would hold (what the server budgets).
+fn world_bytes(settings: &HashMap<String, Tensor>) -> u64 {
+    let s = finstab_server::world::parse_create(settings, &ServerConfig::default()).unwrap();
+    finstab_server::world::footprint(&s).total_bytes()
+}
+
+/// A world's memory is computed from its settings before anything is built: one larger
+/// than --max-world-bytes is refused at once (the issue's memory bomb: every setting
+/// within its range, ~60 MB per env), naming the limit and the setting that makes it large;
+/// worlds beyond --max-memory-bytes together are refused naming that limit; the budget is
+/// given back when a world goes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn worlds_beyond_the_memory_budgets_are_refused_before_they_are_built() {
+    let _machine = crate::common::shared().await;
+    const BOMB: &str = r#"{"sim": {"dt_s": 0.0001}, "observation": {"wave_preview_s": 60,
+        "wave_preview_spacing_s": 0.0001, "history_steps": 64, "uncertainty_preview": true}}"#;
+    let plain = sized_world("{}", 1000);
+    let one_world = world_bytes(&plain);
+    let mut server = server(ServerConfig {
+        max_memory_bytes: one_world * 5 / 2,
+        max_world_bytes: one_world * 2,
+        ..ServerConfig::default()
+    });
+    let mut c = Client::connect(server.local_addr).await;
+    // The bomb: refused by the world's budget, with nothing built (a build of 256 such
+    // envs takes minutes and 16 GB).
+    let t0 = Instant::now();
+    let r = c
+        .call(Req::CreateWorld(CreateWorldRequest {
+            settings: sized_world(BOMB, 256),
+        }))
+        .await;
+    let (code, msg) = refusal(&r).expect("refused");
+    assert_eq!(code, Code::ResourceExhausted as i32, "{msg}");
+    for part in [
+        "--max-world-bytes",
+        "256 envs",
+        "observation.wave_preview_s / observation.wave_preview_spacing_s",
+    ] {
+        assert!(msg.contains(part), "{part:?} not in {msg}");
+    }
+    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+    assert_eq!((server.stats().envs, server.stats().memory_bytes), (0, 0));
+    // Two plain worlds fit, a third does not, by the server's budget.
+    let mut names = Vec::new();
+    for _ in 0..2 {
+        let Resp::CreateWorld(w) = c
+            .call(Req::CreateWorld(CreateWorldRequest {
+                settings: plain.clone(),
+            }))
+            .await
+        else {
+            panic!("create")
+        };
+        names.push(w.world_name);
+    }
+    assert_eq!(server.stats().memory_bytes, 2 * one_world);
+    assert_eq!(server.stats().memory_budget_bytes, one_world * 5 / 2);
+    let r = c
+        .call(Req::CreateWorld(CreateWorldRequest {
+            settings: plain.clone(),
+        }))
+        .await;
+    let (code, msg) = refusal(&r).expect("refused");
+    assert_eq!(code, Code::ResourceExhausted as i32, "{msg}");
+    assert!(
+        msg.contains("--max-memory-bytes") && msg.contains("beside the"),
+        "{msg}"
+    );
+    assert_eq!(server.stats().memory_bytes, 2 * one_world);
+    // A world destroyed gives its bytes back.
+    let r = c
+        .call(Req::DestroyWorld(DestroyWorldRequest {
+            world_name: names.pop().unwrap(),
+        }))
+        .await;
+    assert!(matches!(r, Resp::DestroyWorld(_)), "{r:?}");
+    assert_eq!(server.stats().memory_bytes, one_world);
+    let r = c
+        .call(Req::CreateWorld(CreateWorldRequest { settings: plain }))
+        .await;
+    assert!(matches!(r, Resp::CreateWorld(_)), "{r:?}");
+    drop(c);
+    wait_for("the stream's worlds to go", || {
+        server.stats().memory_bytes == 0
+    })
+    .await;
     server.shutdown().unwrap();
 }

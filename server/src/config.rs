@@ -102,9 +102,10 @@ pub struct ServerConfig {
     /// at most 1e7).
     #[schemars(range(min = 0.0, max = 1e7), extend("x-unit" = "s"))]
     pub idle_timeout_s: f64,
-    /// Worlds built at a time (CreateWorld: its configurations parsed and its batch built,
-    /// on threads of their own, never on the threads that serve requests); default 0 =
-    /// half the cores, at least 1; at most 1024.
+    /// Costly worlds built at a time (CreateWorld: its batch built on threads of its own,
+    /// never on the threads that serve requests); default 0 = half the cores, at least 1;
+    /// at most 1024. Besides them one quick builder reads every CreateWorld's settings and
+    /// builds the cheap worlds itself (`finstab_server::service::QUICK_BUILD_WORK`).
     #[schemars(range(min = 0, max = 1024))]
     pub max_concurrent_builds: usize,
     /// CreateWorld requests that may wait in the builders' queue (default 64; 1 – 65 536),

@@ -10,7 +10,12 @@
 //!   at most [`crate::world::INLINE_ENVS`] envs); larger worlds step, reset and answer on blocking
 //!   threads, and every CreateWorld (its configurations parsed, its batch built) goes through
 //!   the builders: tower's load-shed, timeout, buffer and concurrency-limit layers in front of
-//!   blocking threads (`--max-concurrent-builds`, `--max-queued-builds`, `--build-timeout-s`);
+//!   blocking threads (`--max-concurrent-builds`, `--max-queued-builds`, `--build-timeout-s`),
+//!   first the quick builder (one thread: the settings read, the memory budgets checked, a
+//!   cheap world built, see [`QUICK_BUILD_WORK`]), then for a costly world the builders; a
+//!   build nobody waits for any more is cancelled;
+//! - memory: a world's bytes are computed from its settings before it is built
+//!   ([`crate::world::footprint`]) and budgeted (`--max-world-bytes`, `--max-memory-bytes`);
 //! - memory: requests are checked before decoding ([`crate::inbound`]); answers queued for a
 //!   client that does not read them are bounded in number and bytes (`--max-in-flight`,
 //!   `--max-queued-answer-bytes`);
@@ -190,8 +195,24 @@ pub struct Built {
     reservation: Reservation,
 }
 
+/// What a build gives back: the world, or (from the quick builder) the settings and the
+/// reservation of a world too costly for it, for the builders.
+pub enum Outcome {
+    /// The world, built.
+    Built(Box<Built>),
+    /// A world whose work ([`finstab_core::Footprint::work`]) is more than
+    /// [`QUICK_BUILD_WORK`]: the builders build it.
+    Costly(Box<crate::world::WorldSettings>, Reservation),
+}
+
+/// Builds of at most this work ([`finstab_core::Footprint::work`], wave-component
+/// evaluations: about 0.1 s) run on the quick builder as soon as their settings are read;
+/// costlier ones go on to the builders (`--max-concurrent-builds`), so that they never
+/// make a cheap build wait.
+pub const QUICK_BUILD_WORK: u64 = 8_000_000;
+
 /// A build's work, given the flag that cancels it.
-type BuildFn = Box<dyn FnOnce(&AtomicBool) -> Result<Built, RequestError> + Send + 'static>;
+type BuildFn = Box<dyn FnOnce(&AtomicBool) -> Result<Outcome, RequestError> + Send + 'static>;
 
 /// A build: parse CreateWorld's settings, reserve the world's place, build it; skipped if
 /// it starts after its deadline (its request was refused already).
@@ -211,7 +232,7 @@ impl Drop for CancelOnDrop {
 }
 
 /// The builders (see the module docs).
-type Builders = BoxCloneSyncService<Job, Result<Built, RequestError>, BoxError>;
+type Builders = BoxCloneSyncService<Job, Result<Outcome, RequestError>, BoxError>;
 
 /// tower's layers queue, shed and time out the requests; the builds run on a pool of
 /// exactly `concurrent_builds` threads. A build whose request timed out, or whose stream
@@ -219,12 +240,14 @@ type Builders = BoxCloneSyncService<Job, Result<Built, RequestError>, BoxError>;
 /// ([`World::build`]), and until then it still counts among the builds running.
 fn builders(
     cfg: &ServerConfig,
+    threads: usize,
+    name: &'static str,
     running: Arc<std::sync::atomic::AtomicUsize>,
 ) -> Result<Builders, crate::ServerError> {
     let pool = Arc::new(
         rayon::ThreadPoolBuilder::new()
-            .num_threads(cfg.concurrent_builds())
-            .thread_name(|i| format!("finstab-build-{i}"))
+            .num_threads(threads)
+            .thread_name(move |i| format!("{name}-{i}"))
             .build()
             .map_err(|e| {
                 crate::ServerError::Transport(format!("cannot start the builders: {e}"))
@@ -234,7 +257,7 @@ fn builders(
         .load_shed()
         .timeout(Duration::from_secs_f64(cfg.build_timeout_s))
         .buffer(cfg.max_queued_builds)
-        .concurrency_limit(cfg.concurrent_builds())
+        .concurrency_limit(threads)
         .service_fn(move |job: Job| {
             let (pool, running) = (Arc::clone(&pool), Arc::clone(&running));
             async move {
@@ -283,6 +306,9 @@ pub struct Shared {
     names: Mutex<ChaCha20Rng>,
     next_conn: AtomicU64,
     streams: Arc<Semaphore>,
+    /// One thread: reads every CreateWorld's settings, and builds the cheap worlds.
+    quick: Builders,
+    /// `--max-concurrent-builds` threads: build the costly worlds.
     builders: Builders,
     builds_running: Arc<std::sync::atomic::AtomicUsize>,
     stop: watch::Sender<bool>,
@@ -316,7 +342,13 @@ impl Shared {
             names: Mutex::new(rng),
             next_conn: AtomicU64::new(1),
             streams: Arc::new(Semaphore::new(cfg.max_streams)),
-            builders: builders(&cfg, Arc::clone(&running))?,
+            quick: builders(&cfg, 1, "finstab-quick-build", Arc::clone(&running))?,
+            builders: builders(
+                &cfg,
+                cfg.concurrent_builds(),
+                "finstab-build",
+                Arc::clone(&running),
+            )?,
             builds_running: running,
             stop: watch::channel(false).0,
             gate: crate::connection::Gate::new(
@@ -689,41 +721,36 @@ impl Conn {
                         committed: false,
                     }
                 };
-                let shared_world = s.shared;
-                let world = World::build(name, s, cfg.threads, cancel)?;
-                Ok(Built {
-                    world,
-                    shared: shared_world,
-                    reservation,
-                })
+                // (A test's slow build counts as costly: it stands for one.)
+                if footprint.work > QUICK_BUILD_WORK || s.build_sleep_ms.is_some() {
+                    return Ok(Outcome::Costly(Box::new(s), reservation));
+                }
+                build(name, s, cfg.threads, reservation, cancel)
             });
             Job { run, deadline }
         };
-        let built = match shared.builders.clone().oneshot(job).await {
-            Ok(r) => r?,
-            Err(e) if e.is::<tower::load_shed::error::Overloaded>() => {
-                return Err(RequestError::limit(
-                    "CreateWorld: world builds waiting for a builder",
-                    "--max-queued-builds",
-                    cfg.max_queued_builds,
-                ))
-            }
-            Err(e) if e.is::<tower::timeout::error::Elapsed>() => {
-                return Err(RequestError::new(
-                    Code::DeadlineExceeded,
-                    format!(
-                        "CreateWorld: not built within --build-timeout-s = {} s (the server's \
-                         {} builders are busy with other worlds)",
-                        cfg.build_timeout_s,
-                        cfg.concurrent_builds()
-                    ),
-                ))
-            }
-            Err(e) => {
-                return Err(RequestError::new(
-                    Code::Internal,
-                    format!("CreateWorld: {e}"),
-                ))
+        let built = match submit(&shared.quick, job, cfg, 1).await? {
+            Outcome::Built(b) => *b,
+            Outcome::Costly(s, reservation) => {
+                let (name, threads) = (name.clone(), cfg.threads);
+                let job = Job {
+                    run: Box::new(move |cancel: &AtomicBool| {
+                        build(name, *s, threads, reservation, cancel)
+                    }),
+                    deadline,
+                };
+                let builds = submit(&shared.builders, job, cfg, cfg.concurrent_builds());
+                match tokio::time::timeout_at(deadline.into(), builds).await {
+                    Ok(Ok(Outcome::Built(b))) => *b,
+                    Ok(Ok(Outcome::Costly(..))) => {
+                        return Err(RequestError::new(
+                            Code::Internal,
+                            "CreateWorld: a builder handed the world back",
+                        ))
+                    }
+                    Ok(Err(e)) => return Err(e),
+                    Err(_) => return Err(build_timed_out(cfg, cfg.concurrent_builds())),
+                }
             }
         };
         let handle = Arc::new(WorldHandle::new(built.world, self.id, built.shared));
@@ -731,6 +758,58 @@ impl Conn {
         built.reservation.commit();
         self.owned.push(name.clone());
         Ok(CreateWorldResponse { world_name: name })
+    }
+}
+
+/// Builds the world of `s` with its `reservation` ([`World::build`]).
+fn build(
+    name: String,
+    s: crate::world::WorldSettings,
+    threads: usize,
+    reservation: Reservation,
+    cancel: &AtomicBool,
+) -> Result<Outcome, RequestError> {
+    let shared = s.shared;
+    let world = World::build(name, s, threads, cancel)?;
+    Ok(Outcome::Built(Box::new(Built {
+        world,
+        shared,
+        reservation,
+    })))
+}
+
+/// The refusal of a CreateWorld not built in time by `threads` builders.
+fn build_timed_out(cfg: &ServerConfig, threads: usize) -> RequestError {
+    RequestError::new(
+        Code::DeadlineExceeded,
+        format!(
+            "CreateWorld: not built within --build-timeout-s = {} s (the server's {threads} \
+             builder(s) for worlds like this one are busy with other worlds)",
+            cfg.build_timeout_s,
+        ),
+    )
+}
+
+/// Runs `job` on `builders` (of `threads` threads); a full queue and a timeout are refused
+/// naming their limits.
+async fn submit(
+    builders: &Builders,
+    job: Job,
+    cfg: &ServerConfig,
+    threads: usize,
+) -> Result<Outcome, RequestError> {
+    match builders.clone().oneshot(job).await {
+        Ok(r) => r,
+        Err(e) if e.is::<tower::load_shed::error::Overloaded>() => Err(RequestError::limit(
+            "CreateWorld: world builds waiting for a builder",
+            "--max-queued-builds",
+            cfg.max_queued_builds,
+        )),
+        Err(e) if e.is::<tower::timeout::error::Elapsed>() => Err(build_timed_out(cfg, threads)),
+        Err(e) => Err(RequestError::new(
+            Code::Internal,
+            format!("CreateWorld: {e}"),
+        )),
     }
 }
 
@@ -919,6 +998,12 @@ async fn serve_stream(
                     biased;
                     () = stopping(&stop) => {
                         let _ = tx.try_send((Err(shutting_down()), None));
+                        drain = false;
+                        break;
+                    }
+                    // The client is gone (it reset the stream: its answers' receiver is
+                    // dropped): the request is dropped too, which cancels a build.
+                    () = tx.closed() => {
                         drain = false;
                         break;
                     }

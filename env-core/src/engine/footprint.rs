@@ -3,7 +3,7 @@
 //! [`Footprint::of`] adds up, term by term, the buffers [`super::BatchEnv::with_shared_configs`]
 //! allocates and those its first reset and steps grow (the wave previews' rings, the sensors'
 //! delay lines), from the same sizes the constructors use (`size_of` of each per-env
-//! record, the phasor banks' [`crate::waves::bank_len`], the observation
+//! record, the phasor banks' length, the observation
 //! [`Layout`]). Each term names the configuration key that drives it, so a budget
 //! that refuses a batch can say what to change. The integration test `tests/footprint.rs`
 //! measures the bytes a batch really holds (a counting allocator) and checks that the
@@ -41,7 +41,23 @@ pub struct Footprint {
     pub obs_dim: usize,
     /// The buffers, in the order the batch allocates them.
     pub terms: Vec<Term>,
+    /// The work of the build and the first reset, in wave-component evaluations (a sine,
+    /// a cosine and a few multiply-adds each: about 12.5 ns on the machine of the
+    /// manual's figures): every env draws its components ([`DRAW_WORK_PER_COMPONENT`]
+    /// each) and, with a preview, fills its ring of α_m up to the lead (twice with the
+    /// radar's error), plus [`RESET_WORK_PER_ENV`] for the rest of its reset. What a server
+    /// sorts its builds by.
+    pub work: u64,
 }
+
+/// The work of an env's reset beside its wave components, in wave-component evaluations
+/// (its sea and obstacles drawn, its state and observation set): measured at about 300.
+pub const RESET_WORK_PER_ENV: u64 = 300;
+
+/// The work of drawing one wave component and setting its phasors, in wave-component
+/// evaluations (its frequency, amplitude and phase drawn from the spectrum): measured at
+/// about 12.
+pub const DRAW_WORK_PER_COMPONENT: u64 = 12;
 
 /// What the batch allocates beside its itemised buffers, once, bytes: its configs'
 /// validation (JSON values, freed when the build ends) and the thread parts. Measured at
@@ -89,6 +105,7 @@ impl Footprint {
                 num_envs: n,
                 obs_dim: 0,
                 terms: Vec::new(),
+                work: 0,
             };
         };
         let layout = Layout::of(c0);
@@ -209,10 +226,20 @@ impl Footprint {
                 bytes: times(n, (ACT_DIM + 1) * size_of::<f64>()),
             });
         }
+        let rings = if layout.radar_error { 2 } else { 1 };
+        let ring_work = if layout.preview > 0 {
+            rings * (layout.lead_steps() as u64 + 1)
+        } else {
+            0
+        };
+        let per_env = (components as u64)
+            .saturating_mul(DRAW_WORK_PER_COMPONENT.saturating_add(ring_work))
+            .saturating_add(RESET_WORK_PER_ENV);
         Footprint {
             num_envs: n,
             obs_dim: layout.dim(),
             terms,
+            work: per_env.saturating_mul(n as u64),
         }
     }
 
@@ -251,4 +278,63 @@ fn config_heap(c: &Config) -> u64 {
         c.obstacles.schedule.len(),
         size_of::<crate::config::EncounterSpec>(),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(text: &str) -> Config {
+        Config::from_json_str(text).expect("a valid configuration")
+    }
+
+    #[test]
+    fn the_work_grows_with_the_envs_the_components_and_the_preview() {
+        let plain = config("{}");
+        let one = Footprint::uniform(1, &plain).work;
+        assert_eq!(
+            one,
+            64 * DRAW_WORK_PER_COMPONENT + RESET_WORK_PER_ENV,
+            "the default: 64 components, no preview"
+        );
+        assert_eq!(Footprint::uniform(1000, &plain).work, 1000 * one);
+        // A 10 s preview at 0.1 s: a ring of 101 slopes of 64 components; twice with the
+        // radar's error.
+        let preview =
+            Footprint::uniform(1, &config(r#"{"observation": {"wave_preview_s": 10}}"#)).work;
+        assert_eq!(preview, one + 64 * 101);
+        let radar = Footprint::uniform(
+            1,
+            &config(r#"{"preset": "sensors-realistic", "observation": {"wave_preview_s": 10}}"#),
+        )
+        .work;
+        assert_eq!(radar, one + 2 * 64 * 101);
+        let costly = config(
+            r#"{"waves": {"components": 1024}, "sim": {"dt_s": 0.001, "substeps": 1},
+                "observation": {"wave_preview_s": 60, "wave_preview_spacing_s": 0.1}}"#,
+        );
+        assert_eq!(
+            Footprint::uniform(1, &costly).work,
+            1024 * (DRAW_WORK_PER_COMPONENT + 60_001) + RESET_WORK_PER_ENV
+        );
+    }
+
+    #[test]
+    fn the_largest_batch_is_reckoned_and_its_driver_named() {
+        let c = config(
+            r#"{"sim": {"dt_s": 0.0001}, "observation": {"wave_preview_s": 60,
+                "wave_preview_spacing_s": 0.0001, "history_steps": 64, "uncertainty_preview": true}}"#,
+        );
+        let f = Footprint::uniform(crate::MAX_ENVS, &c);
+        assert!(f.total_bytes() > 1 << 40);
+        assert_eq!(
+            f.largest().map(|t| t.driver),
+            Some("observation.wave_preview_s / observation.wave_preview_spacing_s")
+        );
+        // No envs: the set-up allowance and the configs' own heap only.
+        let empty = Footprint::of(std::slice::from_ref(&c), &[]).total_bytes();
+        assert!(
+            (SETUP_ALLOWANCE_BYTES as u64..SETUP_ALLOWANCE_BYTES as u64 + 1024).contains(&empty)
+        );
+    }
 }

@@ -788,3 +788,49 @@ async fn worlds_beyond_the_memory_budgets_are_refused_before_they_are_built() {
     .await;
     server.shutdown().unwrap();
 }
+
+/// A costly build never makes a cheap one wait: every CreateWorld's settings are read by
+/// the quick builder, which builds the cheap worlds itself and hands the costly ones to the
+/// builders. With the only builder busy with a world that takes a minute, another client's
+/// 1-env world is built (while that build still runs); when the costly build's stream ends,
+/// its build is cancelled.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_costly_build_never_makes_a_cheap_one_wait() {
+    let _machine = crate::common::shared().await;
+    let mut server = server(ServerConfig {
+        max_concurrent_builds: 1,
+        ..ServerConfig::default()
+    });
+    let addr = server.local_addr;
+    let mut costly = Client::connect(addr).await;
+    costly
+        .send_raw(encode(Req::CreateWorld(CreateWorldRequest {
+            settings: one("_test_build_sleep_ms", int(60_000)),
+        })))
+        .await;
+    wait_for("the costly build to start", || {
+        server.stats().builds_running == 1
+    })
+    .await;
+    let mut cheap = Client::connect(addr).await;
+    for _ in 0..3 {
+        let r = cheap
+            .call(Req::CreateWorld(CreateWorldRequest {
+                settings: sized_world("{}", 4),
+            }))
+            .await;
+        assert!(matches!(r, Resp::CreateWorld(_)), "{r:?}");
+    }
+    assert_eq!(
+        server.stats().builds_running,
+        1,
+        "the costly build ended early"
+    );
+    assert_eq!(server.stats().worlds, 3);
+    drop(costly);
+    wait_for("the costly build to be cancelled", || {
+        server.stats().builds_running == 0
+    })
+    .await;
+    server.shutdown().unwrap();
+}

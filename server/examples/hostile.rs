@@ -18,6 +18,9 @@
 //! - `memory-bomb`: a client asks again and again for 256 envs of a configuration at the edge
 //!   of every range (~62 MB per env by its footprint).
 //!
+//! Last, SIGTERM while a world of 4096 costly envs is in the middle of a reset of several
+//! seconds: the server must exit within its documented bound (`SHUTDOWN_GRACE_S`).
+//!
 //! `FINSTAB_SERVER_BINARY=PATH` probes another binary. Run it alone on the machine.
 
 #[path = "../tests/suite/common/mod.rs"]
@@ -371,13 +374,80 @@ async fn main() {
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
     let peak = status_kb(pid, "VmHWM:") / 1024.0;
+    // SIGTERM under load: a client resets a world of 4096 costly envs (each reset takes
+    // seconds) again and again; the server is told to stop in the middle of one.
+    let exit_s = if matches!(child.try_wait(), Ok(None)) {
+        let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
+        let loader = tokio::spawn(async move {
+            let mut c = Client::connect(addr).await;
+            let config =
+                r#"{"waves": {"components": 1024}, "observation": {"wave_preview_s": 10}}"#;
+            let Resp::CreateWorld(w) = c
+                .call(Req::CreateWorld(CreateWorldRequest {
+                    settings: world_settings(config, 4096),
+                }))
+                .await
+            else {
+                return;
+            };
+            let Resp::JoinWorld(_) = c
+                .call(Req::JoinWorld(JoinWorldRequest {
+                    world_name: w.world_name,
+                    settings: HashMap::new(),
+                }))
+                .await
+            else {
+                return;
+            };
+            let reset = encode(Req::Reset(ResetRequest {
+                settings: HashMap::new(),
+            }));
+            c.send_raw(reset.clone()).await;
+            let _ = ready_tx.send(());
+            while let Ok(Some(_)) = c.answer().await {
+                c.send_raw(reset.clone()).await;
+            }
+        });
+        match tokio::time::timeout(Duration::from_secs(120), ready_rx).await {
+            Ok(Ok(())) => {
+                tokio::time::sleep(Duration::from_millis(500)).await;
+                let t0 = Instant::now();
+                let _ = Command::new("kill")
+                    .args(["-TERM", &pid.to_string()])
+                    .status();
+                let exit = loop {
+                    if let Ok(Some(_)) = child.try_wait() {
+                        break t0.elapsed().as_secs_f64();
+                    }
+                    if t0.elapsed() > Duration::from_secs(30) {
+                        break f64::INFINITY;
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                };
+                loader.abort();
+                exit
+            }
+            _ => {
+                eprintln!("sigterm: the 4096-env world was not built");
+                f64::NAN
+            }
+        }
+    } else {
+        f64::NAN
+    };
     println!(
         "\nattack           steps  median ms   p99 ms  worst ms  new client s  RSS MB alive  goal (worst < {WORST_STEP_GOAL_MS} ms, new client < {NEW_CLIENT_GOAL_S} s, alive)"
     );
     for r in rows {
         println!("{r}");
     }
-    println!("\nserver peak RSS {peak:.0} MB; every goal met: {met_all}");
+    let bound = finstab_server::serve::SHUTDOWN_GRACE_S;
+    println!(
+        "\nSIGTERM while a 4096-env world resets: exited in {exit_s:.2} s (documented bound {bound} s: {})",
+        if exit_s <= bound { "met" } else { "NOT met" }
+    );
+    met_all &= exit_s <= bound;
+    println!("server peak RSS {peak:.0} MB; every goal met: {met_all}");
     let _ = child.kill();
     let _ = child.wait();
 }

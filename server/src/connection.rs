@@ -16,6 +16,8 @@ struct Socket {
     tcp: std::net::TcpStream,
     /// Whether a request of the connection passed the stream's checks (its token).
     greeted: AtomicBool,
+    /// Whether the client has sent anything (its TLS ClientHello or HTTP/2 preface).
+    spoke: AtomicBool,
 }
 
 /// A connection the server can cut: a second handle on its socket, so that a stream whose
@@ -40,6 +42,11 @@ impl Connection {
     /// Whether it made a request.
     pub fn greeted(&self) -> bool {
         self.0.greeted.load(Ordering::Relaxed)
+    }
+
+    /// Whether its client has sent anything yet.
+    pub fn spoke(&self) -> bool {
+        self.0.spoke.load(Ordering::Relaxed)
     }
 
     /// A handle that does not keep the socket open (the handshake's watchdog holds one).
@@ -70,9 +77,11 @@ impl WeakConnection {
 
 /// The connections' budget: at most `cap` open at a time, and at most `per_peer` from one
 /// peer address (`--max-connections`, `--max-connections-per-peer`). When the server's
-/// budget is reached, a new connection takes the place of the oldest one that has made no
-/// request yet (still in its handshake: the likeliest to be a flood's), which is closed; a
-/// connection is refused only when every open one has made a request.
+/// budget is reached, a new connection takes the place of the oldest one that has sent
+/// nothing yet, else of the oldest that has made no request (still in its handshake: the
+/// likeliest to be a flood's), which is closed; a connection is refused only when every
+/// open one has made a request. A client that sends its handshake at once is thus never
+/// closed by a flood of silent connections, however many arrive after it.
 #[derive(Debug)]
 pub struct Gate {
     open: Arc<Semaphore>,
@@ -153,18 +162,24 @@ impl Gate {
         q.push_back(c.downgrade());
     }
 
-    /// Closes the oldest open connection that has made no request; false if there is none.
+    /// Closes the oldest open connection that has sent nothing, else the oldest that has
+    /// made no request; false if there is none.
     fn evict_oldest_pending(&self) -> bool {
         let mut q = self.pending.lock().unwrap_or_else(|p| p.into_inner());
-        while let Some(w) = q.pop_front() {
-            if let Some(c) = w.upgrade() {
-                if !c.greeted() {
-                    c.cut();
-                    return true;
-                }
-            }
-        }
-        false
+        // Those closed or past their handshake are forgotten on the way.
+        q.retain(|w| w.upgrade().is_some_and(|c| !c.greeted()));
+        let silent = q
+            .iter()
+            .position(|w| w.upgrade().is_some_and(|c| !c.spoke()));
+        let Some(c) = silent
+            .or((!q.is_empty()).then_some(0))
+            .and_then(|i| q.remove(i))
+            .and_then(|w| w.upgrade())
+        else {
+            return false;
+        };
+        c.cut();
+        true
     }
 
     /// The most connections it admits at a time.
@@ -242,6 +257,7 @@ impl Io {
             conn: Connection(Arc::new(Socket {
                 tcp: second,
                 greeted: AtomicBool::new(false),
+                spoke: AtomicBool::new(false),
             })),
             _slot: slot,
         })
@@ -274,7 +290,13 @@ impl tokio::io::AsyncRead for Io {
         cx: &mut std::task::Context<'_>,
         buf: &mut tokio::io::ReadBuf<'_>,
     ) -> std::task::Poll<std::io::Result<()>> {
-        std::pin::Pin::new(&mut self.get_mut().inner).poll_read(cx, buf)
+        let me = self.get_mut();
+        let before = buf.filled().len();
+        let r = std::pin::Pin::new(&mut me.inner).poll_read(cx, buf);
+        if buf.filled().len() > before && !me.conn.spoke() {
+            me.conn.0.spoke.store(true, Ordering::Relaxed);
+        }
+        r
     }
 }
 

@@ -196,6 +196,63 @@ async fn one_peer_cannot_take_the_connections_every_other_needs() {
     server.shutdown().unwrap();
 }
 
+/// At the budget, a connection whose client has sent something (its handshake under way)
+/// is closed only when no silent one is left: a client that began its handshake before a
+/// flood of silent connections from many machines survives it, the silent ones take each
+/// other's places, and once only speaking ones are left the oldest of those goes.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_connection_that_speaks_outlives_a_flood_of_silent_ones() {
+    let _machine = common::shared().await;
+    let mut server = serve(ServerConfig {
+        max_connections: 8,
+        handshake_timeout_s: 60.0,
+        ..ServerConfig::default()
+    });
+    let addr = server.local_addr;
+    // Half an HTTP/2 preface: it has spoken, and made no request.
+    let mut speaking = tcp_from([127, 0, 0, 2], addr).await;
+    speaking.write_all(b"PRI * HTTP/2.0\r\n").await.unwrap();
+    wait_for("the server to read it", || server.stats().sockets == 1).await;
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    // 40 silent connections from 20 addresses: the budget (8) is filled and each new one
+    // replaces an older silent one (up to MAX_OVERDRAFT admitted beyond it while those
+    // close).
+    let mut silent = Vec::new();
+    for k in 0..40u8 {
+        silent.push(tcp_from([127, 0, 1, 1 + k % 20], addr).await);
+    }
+    let mut closed = 0;
+    for s in &mut silent {
+        closed += usize::from(closed_within(s, Duration::from_millis(300)).await);
+    }
+    let overdraft = finstab_server::connection::MAX_OVERDRAFT;
+    assert!(
+        closed >= 40 - 7 - overdraft,
+        "{closed} closed: {:?}",
+        server.stats()
+    );
+    assert!(
+        server.stats().sockets <= 8 + overdraft,
+        "{:?}",
+        server.stats()
+    );
+    assert!(
+        !closed_within(&mut speaking, Duration::from_millis(300)).await,
+        "the connection that spoke was closed for a silent one"
+    );
+    // Only speaking connections left: the next ones replace the oldest of them.
+    drop(silent);
+    let mut later = Vec::new();
+    for k in 0..8u8 {
+        let mut s = tcp_from([127, 0, 2, 1 + k], addr).await;
+        s.write_all(b"PRI * HTTP/2.0\r\n").await.unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        later.push(s);
+    }
+    assert!(closed_within(&mut speaking, Duration::from_secs(2)).await);
+    server.shutdown().unwrap();
+}
+
 /// The server binary under a descriptor limit of 256 (the budget: (256 − 64) / 2 = 96),
 /// sent 400 silent connections: it stays alive, uses little CPU while they are held (no
 /// accept loop spinning on `EMFILE`), and serves a new client once they are gone.

@@ -35,7 +35,7 @@ pub struct ServerConfig {
     /// Most worlds one dm_env_rpc connection — one stream — may own at a time (default 16).
     /// gRPC may carry several streams on one TCP connection (a process's channels to one
     /// address share it), each counted on its own; what one client may own over all its
-    /// streams is a per-client quota (not yet a setting).
+    /// streams is `max_worlds_per_client`.
     #[schemars(range(min = 1, max = 1 << 16))]
     pub max_worlds_per_connection: usize,
     /// Most worlds on the server at a time (default 256).
@@ -57,6 +57,23 @@ pub struct ServerConfig {
     /// `max_memory_bytes`.
     #[schemars(range(min = 0, max = 1u64 << 50), extend("x-unit" = "bytes"))]
     pub max_world_bytes: u64,
+    /// Most streams one client may have open at a time (default 0 = no quota beyond
+    /// `max_streams`; at most 65 536). A client is its peer address: with `token_file`
+    /// every client presents the same token, which tells nobody apart.
+    #[schemars(range(min = 0, max = 1 << 16))]
+    pub max_streams_per_client: usize,
+    /// Most worlds one client may own at a time, over all its streams (default 0 = no quota
+    /// beyond `max_worlds`; at most 2^20).
+    #[schemars(range(min = 0, max = 1 << 20))]
+    pub max_worlds_per_client: usize,
+    /// Most envs one client's worlds may hold together (default 0 = no quota beyond
+    /// `max_envs_total`; at most 2^28).
+    #[schemars(range(min = 0, max = 1 << 28))]
+    pub max_envs_per_client: usize,
+    /// Most bytes one client's worlds may hold together, as `max_memory_bytes` counts them
+    /// (default 0 = no quota beyond `max_memory_bytes`; at most 2^50).
+    #[schemars(range(min = 0, max = 1u64 << 50), extend("x-unit" = "bytes"))]
+    pub max_memory_bytes_per_client: u64,
     /// Largest request the server reads, bytes (default 16 MiB; 1 KiB – 1 GiB): larger ones
     /// are refused with an error naming this limit (the stream stays usable up to
     /// [`ServerConfig::transport_limit_bytes`], beyond which the transport ends the stream). Every request is also checked,
@@ -143,6 +160,10 @@ impl Default for ServerConfig {
             max_envs_total: 262_144,
             max_memory_bytes: 0,
             max_world_bytes: 0,
+            max_streams_per_client: 0,
+            max_worlds_per_client: 0,
+            max_envs_per_client: 0,
+            max_memory_bytes_per_client: 0,
             max_message_bytes: 16 << 20,
             max_config_bytes: finstab_core::config::MAX_CONFIG_BYTES as usize,
             max_in_flight: 16,

@@ -44,6 +44,11 @@ impl Connection {
         self.0.greeted.load(Ordering::Relaxed)
     }
 
+    /// The peer's address (None if the socket cannot tell).
+    pub fn peer(&self) -> Option<IpAddr> {
+        self.0.tcp.peer_addr().ok().map(|a| a.ip())
+    }
+
     /// Whether its client has sent anything yet.
     pub fn spoke(&self) -> bool {
         self.0.spoke.load(Ordering::Relaxed)

@@ -26,6 +26,7 @@
 
 use std::collections::HashMap;
 use std::convert::Infallible;
+use std::net::IpAddr;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -63,11 +64,13 @@ pub struct Stats {
     pub memory_bytes: u64,
     /// The most they may hold together (`--max-memory-bytes`, resolved), bytes.
     pub memory_budget_bytes: u64,
+    /// Clients (peer addresses) holding a stream or a world.
+    pub clients: usize,
     /// Streams open.
     pub connections: usize,
     /// Streams refused for a missing or wrong token.
     pub unauthenticated: u64,
-    /// Streams refused at `--max-streams`.
+    /// Streams refused at `--max-streams` or `--max-streams-per-client`.
     pub streams_refused: u64,
     /// Worlds being built now (at most `--max-concurrent-builds`, also while a build whose
     /// request timed out finishes).
@@ -94,18 +97,66 @@ struct Registry {
     count: usize,
     /// Bytes the worlds alive and being built hold ([`crate::world::footprint`]).
     bytes: u64,
+    /// What each client holds (the clients holding something).
+    clients: HashMap<IpAddr, Usage>,
     connections: usize,
     unauthenticated: u64,
     streams_refused: u64,
 }
 
+/// What one client (a peer address) holds: the per-client quotas count it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct Usage {
+    streams: usize,
+    worlds: usize,
+    envs: usize,
+    bytes: u64,
+}
+
 impl Registry {
-    /// Gives back the place of a world of `envs` envs holding `bytes` bytes.
-    fn release(&mut self, envs: usize, bytes: u64) {
+    /// Gives back the place of a world of `client` of `envs` envs holding `bytes` bytes.
+    fn release(&mut self, client: IpAddr, envs: usize, bytes: u64) {
         self.envs -= envs;
         self.bytes -= bytes;
         self.count -= 1;
+        self.client_mut(client, |u| {
+            u.worlds -= 1;
+            u.envs -= envs;
+            u.bytes -= bytes;
+        });
     }
+
+    /// Changes what `client` holds; forgets a client that holds nothing.
+    fn client_mut(&mut self, client: IpAddr, f: impl FnOnce(&mut Usage)) {
+        let u = self.clients.entry(client).or_default();
+        f(u);
+        if *u == Usage::default() {
+            self.clients.remove(&client);
+        }
+    }
+
+    /// What `client` holds.
+    fn usage(&self, client: IpAddr) -> Usage {
+        self.clients.get(&client).copied().unwrap_or_default()
+    }
+}
+
+/// Refuses when a client's `used` plus `more` passes its `quota` (0: none), naming the flag.
+fn quota<T: Copy + PartialOrd + std::ops::Add<Output = T> + std::fmt::Display + Default>(
+    what: &str,
+    used: T,
+    more: T,
+    quota: T,
+    flag: &str,
+) -> Result<(), RequestError> {
+    if quota != T::default() && used + more > quota {
+        return Err(RequestError::limit(
+            &format!("{what} (this client, its peer address, holds {used})"),
+            flag,
+            quota,
+        ));
+    }
+    Ok(())
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -118,6 +169,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// (`commit`) or dropped (the build failed, or nobody waits for it any more).
 pub struct Reservation {
     registry: Arc<Mutex<Registry>>,
+    client: IpAddr,
     envs: usize,
     bytes: u64,
     committed: bool,
@@ -132,7 +184,7 @@ impl Reservation {
 impl Drop for Reservation {
     fn drop(&mut self) {
         if !self.committed {
-            lock(&self.registry).release(self.envs, self.bytes);
+            lock(&self.registry).release(self.client, self.envs, self.bytes);
         }
     }
 }
@@ -335,6 +387,7 @@ impl Shared {
                 envs: 0,
                 count: 0,
                 bytes: 0,
+                clients: HashMap::new(),
                 connections: 0,
                 unauthenticated: 0,
                 streams_refused: 0,
@@ -383,6 +436,7 @@ impl Shared {
             worlds: r.worlds.len(),
             envs: r.envs,
             memory_bytes: r.bytes,
+            clients: r.clients.len(),
             memory_budget_bytes: self.cfg.memory_budget_bytes(),
             connections: r.connections,
             unauthenticated: r.unauthenticated,
@@ -442,6 +496,8 @@ struct Joined {
 /// (the stream ended, however) destroys its worlds.
 struct Conn {
     id: u64,
+    /// The client: its peer address.
+    client: IpAddr,
     shared: Arc<Shared>,
     owned: Vec<String>,
     joined: Option<Joined>,
@@ -453,11 +509,12 @@ impl Drop for Conn {
         let mut gone = Vec::new();
         for name in self.owned.drain(..) {
             if let Some(w) = r.worlds.remove(&name) {
-                r.release(w.num_envs, w.bytes);
+                r.release(w.client, w.num_envs, w.bytes);
                 gone.push(w);
             }
         }
         r.connections -= 1;
+        r.client_mut(self.client, |u| u.streams -= 1);
         drop(r);
         let destroy = move || {
             for w in gone {
@@ -632,7 +689,7 @@ impl Conn {
                     let mut r = lock(&self.shared.registry);
                     let removed = r.worlds.remove(&d.world_name).is_some();
                     if removed {
-                        r.release(w.num_envs, w.bytes);
+                        r.release(w.client, w.num_envs, w.bytes);
                     }
                     removed
                 };
@@ -668,6 +725,7 @@ impl Conn {
         let deadline = std::time::Instant::now() + Duration::from_secs_f64(cfg.build_timeout_s);
         let job = {
             let (name, registry, cfg) = (name.clone(), Arc::clone(&shared.registry), cfg.clone());
+            let client = self.client;
             let run = Box::new(move |cancel: &AtomicBool| {
                 // Parsing the configurations is part of the build: it never runs on the
                 // serving threads.
@@ -701,6 +759,31 @@ impl Conn {
                             cfg.max_worlds,
                         ));
                     }
+                    let u = r.usage(client);
+                    quota(
+                        "CreateWorld: worlds",
+                        u.worlds,
+                        1,
+                        cfg.max_worlds_per_client,
+                        "--max-worlds-per-client",
+                    )?;
+                    quota(
+                        &format!("num_envs: {n} more envs"),
+                        u.envs,
+                        n,
+                        cfg.max_envs_per_client,
+                        "--max-envs-per-client",
+                    )?;
+                    if cfg.max_memory_bytes_per_client > 0
+                        && u.bytes.saturating_add(bytes) > cfg.max_memory_bytes_per_client
+                    {
+                        return Err(memory_refusal(
+                            &footprint,
+                            "--max-memory-bytes-per-client",
+                            cfg.max_memory_bytes_per_client,
+                            Some(u.bytes),
+                        ));
+                    }
                     if r.envs + n > cfg.max_envs_total {
                         return Err(RequestError::limit(
                             &format!(
@@ -714,8 +797,14 @@ impl Conn {
                     r.envs += n;
                     r.bytes += bytes;
                     r.count += 1;
+                    r.client_mut(client, |u| {
+                        u.worlds += 1;
+                        u.envs += n;
+                        u.bytes += bytes;
+                    });
                     Reservation {
                         registry: Arc::clone(&registry),
+                        client,
                         envs: n,
                         bytes,
                         committed: false,
@@ -753,7 +842,12 @@ impl Conn {
                 }
             }
         };
-        let handle = Arc::new(WorldHandle::new(built.world, self.id, built.shared));
+        let handle = Arc::new(WorldHandle::new(
+            built.world,
+            self.id,
+            self.client,
+            built.shared,
+        ));
         lock(&shared.registry).worlds.insert(name.clone(), handle);
         built.reservation.commit();
         self.owned.push(name.clone());
@@ -859,14 +953,35 @@ impl Shared {
             )));
         };
         let cut = crate::connection::Connection::of(request.extensions());
+        let client = cut
+            .as_ref()
+            .and_then(|c| c.peer())
+            .or_else(|| request.remote_addr().map(|a| a.ip()))
+            .unwrap_or(IpAddr::V4(std::net::Ipv4Addr::UNSPECIFIED));
+        {
+            let mut r = lock(&self.registry);
+            let used = r.usage(client).streams;
+            if let Err(e) = quota(
+                "streams",
+                used,
+                1,
+                self.cfg.max_streams_per_client,
+                "--max-streams-per-client",
+            ) {
+                r.streams_refused += 1;
+                return Err(Status::resource_exhausted(e.message));
+            }
+            r.connections += 1;
+            r.client_mut(client, |u| u.streams += 1);
+        }
         if let Some(c) = &cut {
             c.greet(); // past its handshake: the handshake's watchdog leaves it alone
         }
         let inbound = request.into_inner();
         let (tx, rx) = mpsc::channel::<Queued>(self.cfg.max_in_flight);
-        lock(&self.registry).connections += 1;
         let conn = Conn {
             id: self.next_conn.fetch_add(1, Ordering::Relaxed),
+            client,
             shared: Arc::clone(&self),
             owned: Vec::new(),
             joined: None,

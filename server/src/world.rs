@@ -397,6 +397,8 @@ pub struct WorldHandle {
     pub name: String,
     /// The stream that created it.
     pub owner: u64,
+    /// The client (peer address) whose quotas it counts in.
+    pub client: std::net::IpAddr,
     /// Whether other streams may join, step and reset it.
     pub shared: bool,
     /// Number of envs.
@@ -409,11 +411,12 @@ pub struct WorldHandle {
 }
 
 impl WorldHandle {
-    /// The handle of `w`, created by stream `owner`.
-    pub fn new(w: World, owner: u64, shared: bool) -> Self {
+    /// The handle of `w`, created by stream `owner` of `client`.
+    pub fn new(w: World, owner: u64, client: std::net::IpAddr, shared: bool) -> Self {
         WorldHandle {
             name: w.name.clone(),
             owner,
+            client,
             shared,
             num_envs: w.num_envs(),
             bytes: w.bytes,
@@ -1086,7 +1089,7 @@ mod tests {
     /// only by a later request.
     #[test]
     fn a_world_destroyed_in_use_is_freed_when_its_use_ends() {
-        let h = WorldHandle::new(small_world(), 1, true);
+        let h = WorldHandle::new(small_world(), 1, std::net::Ipv4Addr::LOCALHOST.into(), true);
         let g = h.lock().unwrap();
         h.destroy("destroyed");
         drop(g);

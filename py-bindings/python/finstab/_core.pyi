@@ -320,6 +320,7 @@ class ServerStats(TypedDict):
     envs: int
     memory_bytes: int
     memory_budget_bytes: int
+    clients: int
     connections: int
     unauthenticated: int
     streams_refused: int
@@ -346,6 +347,10 @@ class Server:
         max_envs_total: int | None = None,
         max_memory_bytes: int | None = None,
         max_world_bytes: int | None = None,
+        max_streams_per_client: int | None = None,
+        max_worlds_per_client: int | None = None,
+        max_envs_per_client: int | None = None,
+        max_memory_bytes_per_client: int | None = None,
         max_message_bytes: int | None = None,
         max_config_bytes: int | None = None,
         max_in_flight: int | None = None,

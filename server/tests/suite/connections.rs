@@ -15,7 +15,7 @@ use common::*;
 use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
 use finstab_server::proto::dm_env_rpc::v1::*;
-use finstab_server::{Running, ServerConfig};
+use finstab_server::{Code, Running, ServerConfig};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpSocket, TcpStream};
 
@@ -250,6 +250,97 @@ async fn a_connection_that_speaks_outlives_a_flood_of_silent_ones() {
         later.push(s);
     }
     assert!(closed_within(&mut speaking, Duration::from_secs(2)).await);
+    server.shutdown().unwrap();
+}
+
+fn envs(n: i64) -> HashMap<String, Tensor> {
+    [("num_envs".to_string(), int(n))].into_iter().collect()
+}
+
+/// A CreateWorld of `n` envs on `c`'s stream.
+async fn create(c: &mut Client, n: i64) -> Resp {
+    c.call(Req::CreateWorld(CreateWorldRequest { settings: envs(n) }))
+        .await
+}
+
+/// Per-client quotas (a client is its peer address: 127.0.0.2 and 127.0.0.3 play two
+/// machines): one client's streams, worlds, envs and memory stop at its quotas, each
+/// refusal naming its flag, while the other client still gets what the server has; what a
+/// client held comes back when its stream ends.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn per_client_quotas_hold_between_two_clients() {
+    let _machine = common::shared().await;
+    let s = finstab_server::world::parse_create(&envs(4), &ServerConfig::default()).unwrap();
+    let four = finstab_server::world::footprint(&s).total_bytes();
+    let mut server = serve(ServerConfig {
+        max_streams_per_client: 2,
+        max_worlds_per_client: 3,
+        max_envs_per_client: 10,
+        max_memory_bytes_per_client: 4 * four,
+        ..ServerConfig::default()
+    });
+    let addr = server.local_addr;
+    let (a, b) = ([127, 0, 0, 2], [127, 0, 0, 3]);
+    // Streams: a's third is refused naming the quota; b still opens two.
+    let mut a1 = client_from(a, addr).await.expect("a's first stream");
+    let _a2 = client_from(a, addr).await.expect("a's second stream");
+    let Err(e) = client_from(a, addr).await else {
+        panic!("a's third stream was opened")
+    };
+    assert!(e.contains("--max-streams-per-client = 2"), "{e}");
+    let mut b1 = client_from(b, addr).await.expect("b's first stream");
+    let _b2 = client_from(b, addr).await.expect("b's second stream");
+    // (client_from made one 2-env world on each stream.) Worlds: a owns 2; its third is
+    // allowed, its fourth refused.
+    assert!(matches!(create(&mut a1, 1).await, Resp::CreateWorld(_)));
+    let r = create(&mut a1, 1).await;
+    let (code, msg) = refusal(&r).expect("a's fourth world refused");
+    assert_eq!(code, Code::ResourceExhausted as i32);
+    assert!(msg.contains("--max-worlds-per-client = 3"), "{msg}");
+    // Envs: b holds 4 (two 2-env worlds); 7 more would pass its 10.
+    let r = create(&mut b1, 7).await;
+    let (_, msg) = refusal(&r).expect("b's envs beyond its quota refused");
+    assert!(msg.contains("--max-envs-per-client = 10"), "{msg}");
+    // Memory: a 4-env world fits b's bytes (4 × a 4-env world's) beside its two; a world
+    // of costlier envs, within every other quota, does not.
+    assert!(matches!(create(&mut b1, 4).await, Resp::CreateWorld(_)));
+    let mut c = client_from([127, 0, 0, 4], addr)
+        .await
+        .expect("a third client");
+    let costly = |n: i64| -> HashMap<String, Tensor> {
+        let mut m = envs(n);
+        m.insert(
+            "config".into(),
+            string(
+                r#"{"sim": {"dt_s": 0.01, "substeps": 1},
+                    "observation": {"wave_preview_s": 60, "wave_preview_spacing_s": 0.01}}"#,
+            ),
+        );
+        m
+    };
+    let s = finstab_server::world::parse_create(&costly(6), &ServerConfig::default()).unwrap();
+    let big = finstab_server::world::footprint(&s).total_bytes();
+    assert!(big > 4 * four, "{big} vs 4 × {four}");
+    let r = c
+        .call(Req::CreateWorld(CreateWorldRequest {
+            settings: costly(6),
+        }))
+        .await;
+    let (_, msg) = refusal(&r).expect("c's costly world refused");
+    assert!(msg.contains("--max-memory-bytes-per-client"), "{msg}");
+    assert_eq!(server.stats().clients, 3);
+    drop(c);
+    // a's streams end: its quota is back, and b is untouched.
+    drop(a1);
+    drop(_a2);
+    wait_for("a's and c's streams to end", || server.stats().clients == 1).await;
+    let mut a3 = client_from(a, addr)
+        .await
+        .expect("a's stream after its others ended");
+    assert!(matches!(create(&mut a3, 1).await, Resp::CreateWorld(_)));
+    let Resp::Step(_) = b1.call(Req::Step(StepRequest::default())).await else {
+        panic!("b's step")
+    };
     server.shutdown().unwrap();
 }
 

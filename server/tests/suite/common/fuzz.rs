@@ -3,7 +3,8 @@
 //! wrong types, invalid UTF-8, byte-level mutations of valid requests), interleaved with
 //! good requests on one stream whose world has a twin on another stream that sees only what
 //! the first stream's world accepted (its world name swapped for the twin's); chaos streams
-//! (garbage, oversize messages, abrupt disconnects, raw TCP junk) beside them. After each
+//! (garbage, oversize messages, abrupt disconnects, raw TCP junk) and chaos connections
+//! (half-open, slow, abandoned and reset handshakes, up to 256 held open) beside them. After each
 //! batch it checks that the server lives, answers a fresh client, and that the world and its
 //! twin are bit-identical.
 //!
@@ -35,7 +36,8 @@ pub struct Report {
     pub refused: u64,
     /// Fuzzed requests it accepted (mirrored to the twin).
     pub accepted: u64,
-    /// Chaos streams opened (and dropped, broken or fed garbage).
+    /// Chaos streams and connections opened (dropped, broken, fed garbage, half-open,
+    /// stalled or reset).
     pub chaos: u64,
     /// Batches checked (server alive, a fresh client served, world ≡ twin).
     pub batches: u64,
@@ -357,11 +359,96 @@ fn good_step(r: &mut ChaCha8Rng, obs: u64) -> Vec<u8> {
     .to_vec()
 }
 
-/// A stream that misbehaves at the transport: garbage, an oversize message, a stream
-/// dropped mid-request or mid-answer, raw TCP junk.
-async fn chaos(addr: std::net::SocketAddr, r: &mut ChaCha8Rng, limit: usize, report: &mut Report) {
+/// Raw connections the chaos keeps open a while (half-open, stalled in their handshake),
+/// at most this many: the oldest is dropped when a new one comes.
+const HELD: usize = 256;
+
+/// The HTTP/2 client preface.
+const PREFACE: &[u8] = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n";
+
+/// An empty HTTP/2 SETTINGS frame (what a client sends after its preface).
+const SETTINGS: [u8; 9] = [0, 0, 0, 4, 0, 0, 0, 0, 0];
+
+/// A raw TCP connection to `addr` from one of 50 loopback addresses (127.0.3.1 – 50, in
+/// turn): chaos from other machines than the fuzzer's own streams (127.0.0.1), so that the
+/// connections it holds never take the per-peer budget those need.
+fn raw(addr: std::net::SocketAddr) -> std::io::Result<std::net::TcpStream> {
+    static NEXT: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+    let k = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed) % 50;
+    let s = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None)?;
+    s.bind(&std::net::SocketAddr::from(([127, 0, 3, 1 + k], 0)).into())?;
+    s.connect(&addr.into())?;
+    Ok(s.into())
+}
+
+/// Keeps `s` open among the `held` connections (dropping the oldest beyond [`HELD`]).
+fn hold(held: &mut std::collections::VecDeque<std::net::TcpStream>, s: std::net::TcpStream) {
+    if held.len() >= HELD {
+        held.pop_front();
+    }
+    held.push_back(s);
+}
+
+/// A stream or a connection that misbehaves at the transport: garbage, an oversize
+/// message, a stream dropped mid-request or mid-answer, raw TCP junk; and at the
+/// connection's level: a connection half-closed after its preface (kept open), a preface
+/// sent a byte at a time then abandoned, a handshake cut short and kept open, a connection
+/// reset (RST) at once or after its preface.
+async fn chaos(
+    addr: std::net::SocketAddr,
+    r: &mut ChaCha8Rng,
+    limit: usize,
+    report: &mut Report,
+    held: &mut std::collections::VecDeque<std::net::TcpStream>,
+) {
     report.chaos += 1;
-    match r.random_range(0..5) {
+    match r.random_range(0..9) {
+        5 => {
+            // Half-open: the preface and settings, then the client's side shut for writing.
+            if let Ok(mut s) = raw(addr) {
+                let _ = s.write_all(PREFACE);
+                let _ = s.write_all(&SETTINGS);
+                let _ = s.shutdown(std::net::Shutdown::Write);
+                hold(held, s);
+            }
+        }
+        6 => {
+            // Slow: the preface a byte at a time, then abandoned (dropped or kept).
+            if let Ok(mut s) = raw(addr) {
+                let upto = r.random_range(1..=PREFACE.len());
+                for b in &PREFACE[..upto] {
+                    if s.write_all(std::slice::from_ref(b)).is_err() {
+                        break;
+                    }
+                    tokio::time::sleep(Duration::from_millis(r.random_range(0..3))).await;
+                }
+                if r.random_bool(0.5) {
+                    hold(held, s);
+                }
+            }
+        }
+        7 => {
+            // A handshake cut short (part of the preface, or the preface and part of a
+            // frame header) and kept open.
+            if let Ok(mut s) = raw(addr) {
+                let mut bytes = PREFACE.to_vec();
+                bytes.extend_from_slice(&SETTINGS);
+                let upto = r.random_range(0..bytes.len());
+                let _ = s.write_all(&bytes[..upto]);
+                hold(held, s);
+            }
+        }
+        8 => {
+            // Reset: SO_LINGER 0, so that closing sends RST, at once or after the preface.
+            if let Ok(mut s) = raw(addr) {
+                if r.random_bool(0.5) {
+                    let _ = s.write_all(PREFACE);
+                    let _ = s.write_all(&SETTINGS);
+                }
+                let _ = socket2::SockRef::from(&s).set_linger(Some(Duration::ZERO));
+                drop(s);
+            }
+        }
         0 => {
             let c = Client::connect(addr).await;
             for _ in 0..r.random_range(1..5) {
@@ -475,6 +562,7 @@ pub async fn run(
     let mut report = Report::default();
     let t0 = Instant::now();
     let mut p = pair(addr, 1).await;
+    let mut held = std::collections::VecDeque::new();
     while report.batches == 0 || t0.elapsed() < budget {
         for _ in 0..per_batch {
             match r.random_range(0..10) {
@@ -494,7 +582,7 @@ pub async fn run(
                     .to_vec();
                     both(&mut p, &s, &mut report).await?;
                 }
-                4 => chaos(addr, &mut r, transport_limit, &mut report).await,
+                4 => chaos(addr, &mut r, transport_limit, &mut report, &mut held).await,
                 _ => {
                     let b = fuzzed(&mut r, &p.w);
                     report.requests += 1;

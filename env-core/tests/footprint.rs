@@ -4,9 +4,6 @@
 //! much (within 10 % plus the fixed set-up allowance and 4 kB), for a spread of configurations. One test
 //! function: the allocator counts the whole process, so nothing may run beside it.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicI64, Ordering};
-
 use finstab_core::config::Config;
 use finstab_core::engine::footprint::SETUP_ALLOWANCE_BYTES;
 use finstab_core::engine::{AutoresetMode, BatchEnv, Footprint, Seeds};
@@ -15,50 +12,23 @@ use finstab_core::engine::{AutoresetMode, BatchEnv, Footprint, Seeds};
 /// 4 kB.
 const SLACK: i64 = SETUP_ALLOWANCE_BYTES as i64 + 4096;
 
-struct Counting;
-static LIVE: AtomicI64 = AtomicI64::new(0);
-static PEAK: AtomicI64 = AtomicI64::new(0);
-
-fn grow(by: i64) {
-    let now = LIVE.fetch_add(by, Ordering::SeqCst) + by;
-    PEAK.fetch_max(now, Ordering::SeqCst);
-}
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts sizes.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        grow(l.size() as i64);
-        System.alloc(l)
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        grow(l.size() as i64);
-        System.alloc_zeroed(l)
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        LIVE.fetch_sub(l.size() as i64, Ordering::SeqCst);
-        System.dealloc(p, l)
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        grow(n as i64 - l.size() as i64);
-        System.realloc(p, l, n)
-    }
-}
+#[path = "common/counting.rs"]
+mod counting;
 
 #[global_allocator]
-static COUNTING: Counting = Counting;
+static COUNTING: counting::Counting = counting::Counting;
 
 /// (held after build, reset and steps; peak meanwhile), bytes.
 fn measure(configs: &[Config], index: &[u32], mode: AutoresetMode) -> (i64, i64) {
-    let base = LIVE.load(Ordering::SeqCst);
-    PEAK.store(base, Ordering::SeqCst);
+    let base = counting::start();
     let mut b = BatchEnv::with_shared_configs(configs, index, mode, 1).expect("a valid batch");
     let actions = vec![0.3; index.len() * 2];
     b.reset(Seeds::Base(7), None).expect("reset");
     for _ in 0..3 {
         b.step(&actions).expect("step");
     }
-    let held = LIVE.load(Ordering::SeqCst) - base;
-    let peak = PEAK.load(Ordering::SeqCst) - base;
+    let held = counting::live() - base;
+    let peak = counting::peak() - base;
     drop(b);
     (held, peak)
 }

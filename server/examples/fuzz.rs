@@ -13,54 +13,18 @@
 #[path = "../tests/suite/common/mod.rs"]
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
+use common::{rss_mb, spawn_server_process};
 use finstab_server::ServerConfig;
-
-fn rss_mb(pid: u32) -> f64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|k| k.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let seconds: f64 = args.first().and_then(|s| s.parse().ok()).unwrap_or(600.0);
     let seed: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(1);
-    // The server binary: FINSTAB_SERVER_BINARY, or the release build beside this example.
-    let exe = std::env::current_exe().expect("exe");
-    let binary = std::env::var_os("FINSTAB_SERVER_BINARY")
-        .map(std::path::PathBuf::from)
-        .or_else(|| {
-            exe.parent()
-                .and_then(|p| p.parent())
-                .map(|p| p.join("finstab-server"))
-        })
-        .filter(|p| p.exists())
-        .expect("build the server first: cargo build --release -p finstab-server");
-    let mut child = Command::new(&binary)
-        .args(["--address", "127.0.0.1:0", "--idle-timeout-s", "60"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("spawn the server");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("its first line");
-    let addr: std::net::SocketAddr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .and_then(|a| a.parse().ok())
-        .expect("listening on HOST:PORT");
+    let (mut child, addr) = spawn_server_process(&["--idle-timeout-s", "60"]);
     let pid = child.id();
     let rss0 = rss_mb(pid);
     let limit = ServerConfig::default().transport_limit_bytes();

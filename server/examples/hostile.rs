@@ -27,9 +27,9 @@
 mod common;
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::SocketAddr;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -48,47 +48,6 @@ const BOMB: &str = r#"{"sim": {"dt_s": 0.0001}, "observation": {"wave_preview_s"
     "wave_preview_spacing_s": 0.0001, "history_steps": 64, "uncertainty_preview": true}}"#;
 const COSTLY: &str = r#"{"waves": {"components": 1024}, "sim": {"dt_s": 0.001, "substeps": 1},
     "observation": {"wave_preview_s": 60, "wave_preview_spacing_s": 0.1}}"#;
-
-fn status_kb(pid: u32, field: &str) -> f64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with(field))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|k| k.parse::<f64>().ok())
-        })
-        .unwrap_or(f64::NAN)
-}
-
-fn spawn_server(args: &[&str]) -> (Child, SocketAddr) {
-    let exe = std::env::current_exe().expect("exe");
-    let binary = std::env::var_os("FINSTAB_SERVER_BINARY")
-        .map(std::path::PathBuf::from)
-        .or_else(|| {
-            exe.parent()
-                .and_then(|p| p.parent())
-                .map(|p| p.join("finstab-server"))
-        })
-        .filter(|p| p.exists())
-        .expect("build the server first: cargo build --release -p finstab-server");
-    let mut child = Command::new(&binary)
-        .args(["--address", "127.0.0.1:0"])
-        .args(args)
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("spawn the server");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("its first line");
-    let addr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .and_then(|a| a.parse().ok())
-        .expect("listening on HOST:PORT");
-    (child, addr)
-}
 
 /// A victim stepping a 1-env world every [`PERIOD`] until `stop`: its step round trips.
 async fn victim(addr: SocketAddr, stop: Arc<AtomicBool>) -> Vec<f64> {
@@ -330,7 +289,7 @@ async fn main() {
     if let Ok((_, hard)) = rlimit::Resource::NOFILE.get() {
         let _ = rlimit::Resource::NOFILE.set(hard.min(1 << 20), hard);
     }
-    let (mut child, addr) = spawn_server(&[]);
+    let (mut child, addr) = spawn_server_process(&[]);
     let pid = child.id();
     println!("finstab-server (pid {pid}, default settings) on {addr}");
     let mut rows = Vec::new();
@@ -346,7 +305,7 @@ async fn main() {
         let fresh = new_client(addr).await;
         let rest = (seconds / 2.0 - fresh.unwrap_or(0.0)).max(0.5);
         tokio::time::sleep(Duration::from_secs_f64(rest)).await;
-        let rss = status_kb(pid, "VmRSS:") / 1024.0;
+        let rss = rss_mb(pid);
         let fate = match held {
             Some(h) => end(h).await,
             None => String::new(),
@@ -373,7 +332,7 @@ async fn main() {
         }
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
-    let peak = status_kb(pid, "VmHWM:") / 1024.0;
+    let peak = status_bytes(&pid.to_string(), "VmHWM:") as f64 / (1024.0 * 1024.0);
     // SIGTERM under load: a client resets a world of 4096 costly envs (each reset takes
     // seconds) again and again; the server is told to stop in the middle of one.
     let exit_s = if matches!(child.try_wait(), Ok(None)) {

@@ -13,8 +13,7 @@
 #[path = "../tests/suite/common/mod.rs"]
 mod common;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -24,18 +23,6 @@ use finstab_server::proto::dm_env_rpc::v1::environment_request::Payload as Req;
 use finstab_server::proto::dm_env_rpc::v1::environment_response::Payload as Resp;
 use finstab_server::proto::dm_env_rpc::v1::*;
 use finstab_server::ServerConfig;
-
-fn rss_mb(pid: u32) -> f64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmRSS:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|k| k.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
 
 /// Median, 99th percentile and maximum, ms.
 fn summary(mut v: Vec<f64>) -> (f64, f64, f64) {
@@ -57,31 +44,7 @@ async fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let seconds: f64 = args.first().and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let attackers: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(3);
-    // The server binary: FINSTAB_SERVER_BINARY, or the release build beside this example.
-    let exe = std::env::current_exe().expect("exe");
-    let binary = std::env::var_os("FINSTAB_SERVER_BINARY")
-        .map(std::path::PathBuf::from)
-        .or_else(|| {
-            exe.parent()
-                .and_then(|p| p.parent())
-                .map(|p| p.join("finstab-server"))
-        })
-        .filter(|p| p.exists())
-        .expect("build the server first: cargo build --release -p finstab-server");
-    let mut child = Command::new(&binary)
-        .args(["--address", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("spawn the server");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("its first line");
-    let addr: std::net::SocketAddr = line
-        .trim()
-        .strip_prefix("listening on ")
-        .and_then(|a| a.parse().ok())
-        .expect("listening on HOST:PORT");
+    let (mut child, addr) = spawn_server_process(&[]);
     let pid = child.id();
     let cfg = ServerConfig::default();
     println!(

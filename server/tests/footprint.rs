@@ -5,9 +5,7 @@
 //! 25 % plus the batch's fixed set-up allowance and 64 kB). One test function: the
 //! allocator counts the whole process, so nothing may run beside it.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicI64, Ordering};
 
 use finstab_core::engine::footprint::SETUP_ALLOWANCE_BYTES;
 use finstab_server::proto::dm_env_rpc::v1::Tensor;
@@ -16,37 +14,11 @@ use finstab_server::world::{footprint, parse_create, parse_join, Sequence, World
 use finstab_server::ServerConfig;
 use prost::Message;
 
-struct Counting;
-static LIVE: AtomicI64 = AtomicI64::new(0);
-static PEAK: AtomicI64 = AtomicI64::new(0);
-
-fn grow(by: i64) {
-    let now = LIVE.fetch_add(by, Ordering::SeqCst) + by;
-    PEAK.fetch_max(now, Ordering::SeqCst);
-}
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts sizes.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        grow(l.size() as i64);
-        System.alloc(l)
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        grow(l.size() as i64);
-        System.alloc_zeroed(l)
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        LIVE.fetch_sub(l.size() as i64, Ordering::SeqCst);
-        System.dealloc(p, l)
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        grow(n as i64 - l.size() as i64);
-        System.realloc(p, l, n)
-    }
-}
+#[path = "../../env-core/tests/common/counting.rs"]
+mod counting;
 
 #[global_allocator]
-static COUNTING: Counting = Counting;
+static COUNTING: counting::Counting = counting::Counting;
 
 fn settings(config: &str, n: usize) -> HashMap<String, Tensor> {
     let mut s = HashMap::new();
@@ -84,8 +56,7 @@ fn the_world_footprint_bounds_what_a_world_and_its_answers_take() {
         let s = parse_create(&settings(text, n), &cfg).expect("valid settings");
         let f = footprint(&s);
         let join = parse_join(&HashMap::new()).expect("no join settings");
-        let base = LIVE.load(Ordering::SeqCst);
-        PEAK.store(base, Ordering::SeqCst);
+        let base = counting::start();
         {
             let mut w = World::new("w".into(), s, 1).expect("a world");
             let spec = w.catalog.specs(true).encode_to_vec();
@@ -97,8 +68,8 @@ fn the_world_footprint_bounds_what_a_world_and_its_answers_take() {
                 let answer = w.step(&mut seq, join, &actions, &all).expect("a step");
                 drop(answer.encode_to_vec());
             }
-            let held = LIVE.load(Ordering::SeqCst) - base;
-            let peak = PEAK.load(Ordering::SeqCst) - base;
+            let held = counting::live() - base;
+            let peak = counting::peak() - base;
             let est = f.total_bytes() as i64;
             if std::env::var_os("FOOTPRINT_PROBE").is_some() {
                 println!(

@@ -215,7 +215,13 @@ pub fn rss_bytes() -> u64 {
 }
 
 fn rss_field(name: &str) -> u64 {
-    std::fs::read_to_string("/proc/self/status")
+    status_bytes("self", name)
+}
+
+/// A field of `/proc/PID/status` in bytes (`VmRSS:`, `VmHWM:`; `pid` a number or "self"),
+/// 0 if it cannot be read.
+pub fn status_bytes(pid: &str, name: &str) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
         .ok()
         .and_then(|s| {
             s.lines()
@@ -224,6 +230,44 @@ fn rss_field(name: &str) -> u64 {
                 .and_then(|k| k.parse::<u64>().ok())
         })
         .map_or(0, |kb| kb * 1024)
+}
+
+/// The resident memory of process `pid`, MB (`VmRSS`).
+pub fn rss_mb(pid: u32) -> f64 {
+    status_bytes(&pid.to_string(), "VmRSS:") as f64 / (1024.0 * 1024.0)
+}
+
+/// A `finstab-server` process listening on 127.0.0.1:0 with `args` (the binary
+/// `FINSTAB_SERVER_BINARY`, or the release build beside the running example), and the
+/// address it prints. What the long-run examples measure.
+pub fn spawn_server_process(args: &[&str]) -> (std::process::Child, std::net::SocketAddr) {
+    use std::io::BufRead;
+    let exe = std::env::current_exe().expect("exe");
+    let binary = std::env::var_os("FINSTAB_SERVER_BINARY")
+        .map(std::path::PathBuf::from)
+        .or_else(|| {
+            exe.parent()
+                .and_then(|p| p.parent())
+                .map(|p| p.join("finstab-server"))
+        })
+        .filter(|p| p.exists())
+        .expect("build the server first: cargo build --release -p finstab-server");
+    let mut child = std::process::Command::new(&binary)
+        .args(["--address", "127.0.0.1:0"])
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn the server");
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("its first line");
+    let addr = line
+        .trim()
+        .strip_prefix("listening on ")
+        .and_then(|a| a.parse().ok())
+        .expect("listening on HOST:PORT");
+    (child, addr)
 }
 
 /// Settings of one string.

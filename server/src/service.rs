@@ -205,13 +205,13 @@ pub fn bytes_text(b: u64) -> String {
 }
 
 /// The refusal of a world that would hold more than `budget` bytes (`flag` the limit;
-/// `held` what the other worlds hold, for the server's budget): says what the world
-/// would hold, its largest part and the setting that drives it.
+/// `held` the bytes other worlds hold already and whose they are, for a shared budget):
+/// says what the world would hold, its largest part and the setting that drives it.
 fn memory_refusal(
     f: &finstab_core::Footprint,
     flag: &str,
     budget: u64,
-    held: Option<u64>,
+    held: Option<(u64, &str)>,
 ) -> RequestError {
     let total = f.total_bytes();
     let part = match f.largest() {
@@ -224,7 +224,7 @@ fn memory_refusal(
         None => String::new(),
     };
     let beside = match held {
-        Some(h) => format!(" beside the {} the server's worlds hold", bytes_text(h)),
+        Some((h, whose)) => format!(" beside the {} {whose} hold", bytes_text(h)),
         None => String::new(),
     };
     RequestError::new(
@@ -749,7 +749,7 @@ impl Conn {
                             &footprint,
                             "--max-memory-bytes",
                             budget,
-                            Some(r.bytes),
+                            Some((r.bytes, "the server's worlds")),
                         ));
                     }
                     if r.count >= cfg.max_worlds {
@@ -781,7 +781,7 @@ impl Conn {
                             &footprint,
                             "--max-memory-bytes-per-client",
                             cfg.max_memory_bytes_per_client,
-                            Some(u.bytes),
+                            Some((u.bytes, "this client's worlds (its peer address)")),
                         ));
                     }
                     if r.envs + n > cfg.max_envs_total {

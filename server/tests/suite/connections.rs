@@ -327,7 +327,10 @@ async fn per_client_quotas_hold_between_two_clients() {
         }))
         .await;
     let (_, msg) = refusal(&r).expect("c's costly world refused");
-    assert!(msg.contains("--max-memory-bytes-per-client"), "{msg}");
+    assert!(
+        msg.contains("--max-memory-bytes-per-client") && msg.contains("this client's worlds"),
+        "{msg}"
+    );
     assert_eq!(server.stats().clients, 3);
     drop(c);
     // a's streams end: its quota is back, and b is untouched.

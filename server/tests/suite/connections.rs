@@ -242,6 +242,7 @@ async fn a_connection_that_speaks_outlives_a_flood_of_silent_ones() {
     );
     // Only speaking connections left: the next ones replace the oldest of them.
     drop(silent);
+    wait_for("the silent ones to close", || server.stats().sockets == 1).await;
     let mut later = Vec::new();
     for k in 0..8u8 {
         let mut s = tcp_from([127, 0, 2, 1 + k], addr).await;

@@ -171,16 +171,17 @@ impl Gate {
     /// made no request; false if there is none.
     fn evict_oldest_pending(&self) -> bool {
         let mut q = self.pending.lock().unwrap_or_else(|p| p.into_inner());
-        // Those closed or past their handshake are forgotten on the way.
-        q.retain(|w| w.upgrade().is_some_and(|c| !c.greeted()));
+        let waiting = |w: &WeakConnection| w.upgrade().filter(|c| !c.greeted());
+        // Those at the front that closed or are past their handshake are forgotten (the
+        // rest of the queue is pruned by `pending`), so that the front is the oldest still
+        // waiting: the one to close when none is silent.
+        while q.front().is_some_and(|w| waiting(w).is_none()) {
+            q.pop_front();
+        }
         let silent = q
             .iter()
-            .position(|w| w.upgrade().is_some_and(|c| !c.spoke()));
-        let Some(c) = silent
-            .or((!q.is_empty()).then_some(0))
-            .and_then(|i| q.remove(i))
-            .and_then(|w| w.upgrade())
-        else {
+            .position(|w| waiting(w).is_some_and(|c| !c.spoke()));
+        let Some(c) = q.remove(silent.unwrap_or(0)).and_then(|w| waiting(&w)) else {
             return false;
         };
         c.cut();

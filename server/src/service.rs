@@ -142,14 +142,14 @@ impl Registry {
 }
 
 /// Refuses when a client's `used` plus `more` passes its `quota` (0: none), naming the flag.
-fn quota<T: Copy + PartialOrd + std::ops::Add<Output = T> + std::fmt::Display + Default>(
+fn quota(
     what: &str,
-    used: T,
-    more: T,
-    quota: T,
+    used: usize,
+    more: usize,
+    quota: usize,
     flag: &str,
 ) -> Result<(), RequestError> {
-    if quota != T::default() && used + more > quota {
+    if quota != 0 && used.saturating_add(more) > quota {
         return Err(RequestError::limit(
             &format!("{what} (this client, its peer address, holds {used})"),
             flag,
@@ -846,6 +846,7 @@ impl Conn {
             built.world,
             self.id,
             self.client,
+            built.reservation.bytes,
             built.shared,
         ));
         lock(&shared.registry).worlds.insert(name.clone(), handle);

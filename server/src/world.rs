@@ -245,8 +245,6 @@ pub struct World {
     pub poisoned: Option<String>,
     steps: u64,
     panic_at_step: Option<u64>,
-    /// What it holds of the server's memory budget, bytes ([`footprint`] of its settings).
-    pub bytes: u64,
 }
 
 /// What a world's catalog holds beside its bounds (the specs' names, shapes and UIDs),
@@ -274,11 +272,7 @@ pub fn footprint(s: &WorldSettings) -> Footprint {
     let batch = f.total_bytes();
     let n = s.index.len() as u64;
     let obs = f.observation_bytes();
-    let rows = f
-        .terms
-        .iter()
-        .find(|t| t.what.starts_with("the observation rows"))
-        .map_or("num_envs", |t| t.driver);
+    let rows = f.obs_driver;
     let fields: u64 = StepInfo::schema()
         .iter()
         .chain(EpisodeStats::schema().iter())
@@ -403,7 +397,8 @@ pub struct WorldHandle {
     pub shared: bool,
     /// Number of envs.
     pub num_envs: usize,
-    /// The bytes it holds of the server's memory budget ([`footprint`]).
+    /// The bytes it holds of the server's memory budget (its settings' [`footprint`], as
+    /// reserved before it was built).
     pub bytes: u64,
     inline: AtomicBool,
     destroyed: OnceLock<String>,
@@ -411,15 +406,16 @@ pub struct WorldHandle {
 }
 
 impl WorldHandle {
-    /// The handle of `w`, created by stream `owner` of `client`.
-    pub fn new(w: World, owner: u64, client: std::net::IpAddr, shared: bool) -> Self {
+    /// The handle of `w`, created by stream `owner` of `client`, holding `bytes` of the
+    /// memory budget.
+    pub fn new(w: World, owner: u64, client: std::net::IpAddr, bytes: u64, shared: bool) -> Self {
         WorldHandle {
             name: w.name.clone(),
             owner,
             client,
             shared,
             num_envs: w.num_envs(),
-            bytes: w.bytes,
+            bytes,
             inline: AtomicBool::new(w.inline),
             destroyed: OnceLock::new(),
             world: Mutex::new(Some(w)),
@@ -559,7 +555,6 @@ impl World {
         }
         cancelled()?;
         let n = s.index.len();
-        let bytes = footprint(&s).total_bytes();
         let threads = if n < MIN_PARALLEL_ENVS { 1 } else { threads };
         let mut env = BatchEnv::with_shared_configs(&s.configs, &s.index, s.mode, threads)?;
         cancelled()?;
@@ -611,7 +606,6 @@ impl World {
             poisoned: None,
             steps: 0,
             panic_at_step: s.panic_at_step,
-            bytes,
         })
     }
 
@@ -1089,7 +1083,13 @@ mod tests {
     /// only by a later request.
     #[test]
     fn a_world_destroyed_in_use_is_freed_when_its_use_ends() {
-        let h = WorldHandle::new(small_world(), 1, std::net::Ipv4Addr::LOCALHOST.into(), true);
+        let h = WorldHandle::new(
+            small_world(),
+            1,
+            std::net::Ipv4Addr::LOCALHOST.into(),
+            0,
+            true,
+        );
         let g = h.lock().unwrap();
         h.destroy("destroyed");
         drop(g);

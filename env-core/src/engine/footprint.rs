@@ -39,6 +39,9 @@ pub struct Footprint {
     pub num_envs: usize,
     /// Entries of one observation (f32 each).
     pub obs_dim: usize,
+    /// The configuration key the observation's length grows with (`num_envs` for the
+    /// plain observation): what drives every buffer of observations.
+    pub obs_driver: &'static str,
     /// The buffers, in the order the batch allocates them.
     pub terms: Vec<Term>,
     /// The work of the build and the first reset, in wave-component evaluations (a sine,
@@ -104,6 +107,7 @@ impl Footprint {
             return Footprint {
                 num_envs: n,
                 obs_dim: 0,
+                obs_driver: "num_envs",
                 terms: Vec::new(),
                 work: 0,
             };
@@ -120,6 +124,15 @@ impl Footprint {
         };
         let slopes_per_block = SLOPE_BLOCK_STEPS * 2 * substeps * lanes * size_of::<f64>();
         let bank = bank_len(components, lanes) * size_of::<f64>();
+        let obs_driver = if layout.preview > 0 {
+            "observation.wave_preview_s / observation.wave_preview_spacing_s"
+        } else if layout.is_plain() {
+            "num_envs"
+        } else {
+            "observation.history_steps"
+        };
+        // The rings of α_m a preview fills: its own, and the radar error's.
+        let rings: usize = if layout.radar_error { 2 } else { 1 };
         let mut terms = vec![
             Term {
                 what: "the batch's bookkeeping and set-up (an allowance: the configs' \
@@ -175,17 +188,12 @@ impl Footprint {
             let dim = layout.dim();
             terms.push(Term {
                 what: "the observation rows and final rows",
-                driver: if layout.preview > 0 {
-                    "observation.wave_preview_s / observation.wave_preview_spacing_s"
-                } else {
-                    "observation.history_steps"
-                },
+                driver: obs_driver,
                 bytes: times(n, dim).saturating_mul(2 * size_of::<f32>() as u64),
             });
             if layout.preview > 0 {
                 // The ring of α_m at every control step up to the lead (and the radar
                 // error's), the phasors pushed one component at a time.
-                let rings = if layout.radar_error { 2 } else { 1 };
                 let phasor_planes = if layout.radar_error { 6 } else { 4 };
                 let ring = (layout.lead_steps() + 1) * size_of::<f64>();
                 let per_env = size_of::<Preview>()
@@ -226,9 +234,8 @@ impl Footprint {
                 bytes: times(n, (ACT_DIM + 1) * size_of::<f64>()),
             });
         }
-        let rings = if layout.radar_error { 2 } else { 1 };
         let ring_work = if layout.preview > 0 {
-            rings * (layout.lead_steps() as u64 + 1)
+            rings as u64 * (layout.lead_steps() as u64 + 1)
         } else {
             0
         };
@@ -238,6 +245,7 @@ impl Footprint {
         Footprint {
             num_envs: n,
             obs_dim: layout.dim(),
+            obs_driver,
             terms,
             work: per_env.saturating_mul(n as u64),
         }
